@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# One-time, idempotent set-up for clmarl on a fresh Debian machine.
+#
+# Why a script: tch needs libtorch 2.13.0, which only ships (for Linux) inside the
+# CUDA torch wheel; rerun's native viewer ships inside the rerun-sdk wheel. Both go
+# into a venv kept in a cache *outside* the clone, so fresh CI clones reuse it.
+# A second run does no network work: every step checks before it acts.
+set -euo pipefail
+
+CACHE="${CLMARL_CACHE:-$HOME/.cache/clmarl}"
+VENV="$CACHE/venv"
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+TORCH_VERSION=2.13.0
+RERUN_VERSION=0.36.3
+
+mkdir -p "$CACHE/target"
+
+# Debian packages: only what tests/GUI need (fonts for screenshots, xvfb for headless GUI).
+need_apt=()
+for pkg in pkg-config; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
+done
+if [ ${#need_apt[@]} -gt 0 ]; then
+  echo "setup: installing Debian packages: ${need_apt[*]}"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "setup: creating venv at $VENV"
+  python3 -m venv "$VENV"
+fi
+if [ ! -f "$VENV/lib/python3.11/site-packages/torch/lib/libtorch_cpu.so" ]; then
+  echo "setup: installing libtorch $TORCH_VERSION (torch wheel, no deps)"
+  "$VENV/bin/pip" install -q --no-deps "torch==$TORCH_VERSION" \
+    nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
+fi
+if [ ! -x "$VENV/bin/rerun" ]; then
+  echo "setup: installing the Rerun viewer (rerun-sdk==$RERUN_VERSION)"
+  "$VENV/bin/pip" install -q "rerun-sdk==$RERUN_VERSION"
+fi
+
+# Links from the clone into the cache, so plain `cargo build` / `cargo test` work too:
+# .cargo/config.toml points LIBTORCH at .venv, and target/ is the cached target dir.
+ln -sfn "$VENV" "$ROOT/.venv"
+if [ ! -L "$ROOT/target" ]; then
+  [ -e "$ROOT/target" ] && rm -rf "$ROOT/target"
+  ln -s "$CACHE/target" "$ROOT/target"
+fi
+echo "setup: ok (cache $CACHE)"

@@ -1,0 +1,235 @@
+//! SMAC conformance: featurise recorded unit configurations with the arena's own code and
+//! compare with the observations, state and available actions SMAC computed for them
+//! (the format of `shared/vectors/smac_featurisation.json`).
+
+use super::features::{FeatureFlags, FeatureLayout, Features, Geometry, UnitView, featurise};
+use super::maps::map_by_name;
+use super::units::UnitKind;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Differences above this fail (the vectors are rounded to 6 decimals).
+pub const TOLERANCE: f64 = 1e-5;
+
+#[derive(Debug, Deserialize)]
+pub struct VectorFile {
+    #[serde(default)]
+    pub source: String,
+    pub maps: BTreeMap<String, VectorMap>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct VectorMap {
+    pub n_agents: usize,
+    pub n_enemies: usize,
+    pub n_actions: usize,
+    pub obs_shape: usize,
+    pub state_shape: usize,
+    #[serde(default)]
+    pub episode_limit: Option<u32>,
+    pub cases: Vec<VectorCase>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct VectorUnit {
+    pub kind: String,
+    pub x: f64,
+    pub y: f64,
+    pub health: f64,
+    #[serde(default)]
+    pub shield: f64,
+    #[serde(default)]
+    pub weapon_cooldown: f64,
+    #[serde(default)]
+    pub energy: f64,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct VectorCase {
+    pub map_x: f64,
+    pub map_y: f64,
+    pub playable_w: f64,
+    pub playable_h: f64,
+    pub allies: Vec<VectorUnit>,
+    pub enemies: Vec<VectorUnit>,
+    pub last_action: Vec<usize>,
+    pub episode_step: u32,
+    pub obs: Vec<Vec<f64>>,
+    pub state: Vec<f64>,
+    pub avail_actions: Vec<Vec<u8>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Mismatch {
+    pub case: usize,
+    /// "obs", "state" or "avail".
+    pub what: String,
+    pub agent: Option<usize>,
+    pub index: usize,
+    /// The feature's meaning, e.g. "enemy 2 health".
+    pub meaning: String,
+    pub expected: f64,
+    pub actual: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapReport {
+    pub map: String,
+    pub cases: usize,
+    pub max_obs_diff: f64,
+    pub max_state_diff: f64,
+    pub avail_mismatches: usize,
+    pub first_mismatch: Option<Mismatch>,
+}
+
+impl MapReport {
+    pub fn passed(&self) -> bool {
+        self.first_mismatch.is_none()
+    }
+}
+
+fn parse_kind(name: &str) -> Result<UnitKind, String> {
+    UnitKind::from_name(name).ok_or_else(|| format!("unknown unit kind '{name}'"))
+}
+
+fn view(u: &VectorUnit) -> Result<UnitView, String> {
+    let kind = parse_kind(&u.kind)?;
+    Ok(UnitView {
+        kind,
+        x: u.x as f32,
+        y: u.y as f32,
+        health: u.health as f32,
+        health_max: kind.stats().health,
+        shield: u.shield as f32,
+        cooldown: u.weapon_cooldown as f32,
+        energy: u.energy as f32,
+    })
+}
+
+/// Parse a vector file; malformed JSON is an error that says where.
+pub fn parse(text: &str) -> Result<VectorFile, String> {
+    serde_json::from_str(text).map_err(|e| format!("malformed conformance file: {e}"))
+}
+
+/// Check every case of every map in the file.
+pub fn check(file: &VectorFile) -> Result<Vec<MapReport>, String> {
+    file.maps.iter().map(|(name, m)| check_map(name, m)).collect()
+}
+
+fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
+    let spec = map_by_name(name).map_err(|e| e.to_string())?;
+    let layout = FeatureLayout::new(&spec, FeatureFlags::default());
+    let ours = (layout.n_agents, layout.n_enemies, layout.n_actions, layout.obs_size, layout.state_size);
+    let theirs = (vm.n_agents, vm.n_enemies, vm.n_actions, vm.obs_shape, vm.state_shape);
+    if ours != theirs {
+        return Err(format!(
+            "map {name}: the file's (agents, enemies, actions, obs, state) {theirs:?} differ from the arena's {ours:?}"
+        ));
+    }
+    let mut report = MapReport {
+        map: name.to_string(),
+        cases: vm.cases.len(),
+        max_obs_diff: 0.0,
+        max_state_diff: 0.0,
+        avail_mismatches: 0,
+        first_mismatch: None,
+    };
+    let mut out = Features::new(&layout);
+    for (ci, case) in vm.cases.iter().enumerate() {
+        let shape_err = |what: &str| format!("map {name} case {ci}: {what} has the wrong length");
+        if case.allies.len() != layout.n_agents || case.last_action.len() != layout.n_agents {
+            return Err(shape_err("allies/last_action"));
+        }
+        if case.enemies.len() != layout.n_enemies {
+            return Err(shape_err("enemies"));
+        }
+        if case.obs.len() != layout.n_agents || case.obs.iter().any(|o| o.len() != layout.obs_size) {
+            return Err(shape_err("obs"));
+        }
+        if case.state.len() != layout.state_size {
+            return Err(shape_err("state"));
+        }
+        if case.avail_actions.len() != layout.n_agents
+            || case.avail_actions.iter().any(|a| a.len() != layout.n_actions)
+        {
+            return Err(shape_err("avail_actions"));
+        }
+        if let Some(&bad) = case.last_action.iter().find(|&&a| a >= layout.n_actions) {
+            return Err(format!("map {name} case {ci}: last action {bad} is out of range"));
+        }
+        let allies: Vec<UnitView> = case.allies.iter().map(view).collect::<Result<_, _>>()?;
+        let enemies: Vec<UnitView> = case.enemies.iter().map(view).collect::<Result<_, _>>()?;
+        let mut geom = Geometry::new(case.map_x as f32, case.map_y as f32, &[]);
+        geom.playable_w = case.playable_w as f32;
+        geom.playable_h = case.playable_h as f32;
+        featurise(&layout, &geom, &allies, &enemies, &case.last_action, case.episode_step, &mut out);
+        let mut note = |m: Mismatch| {
+            if report.first_mismatch.is_none() {
+                report.first_mismatch = Some(m);
+            }
+        };
+        for a in 0..layout.n_agents {
+            let got = out.agent_obs(&layout, a);
+            for (i, (&e, &g)) in case.obs[a].iter().zip(got).enumerate() {
+                let d = (e - g as f64).abs();
+                report.max_obs_diff = report.max_obs_diff.max(d);
+                if d > TOLERANCE {
+                    note(Mismatch {
+                        case: ci,
+                        what: "obs".into(),
+                        agent: Some(a),
+                        index: i,
+                        meaning: layout.describe_obs(i),
+                        expected: e,
+                        actual: g as f64,
+                    });
+                }
+            }
+            let got = out.agent_avail(&layout, a);
+            for (i, (&e, &g)) in case.avail_actions[a].iter().zip(got).enumerate() {
+                if e != g {
+                    report.avail_mismatches += 1;
+                    note(Mismatch {
+                        case: ci,
+                        what: "avail".into(),
+                        agent: Some(a),
+                        index: i,
+                        meaning: format!("action {i}"),
+                        expected: e as f64,
+                        actual: g as f64,
+                    });
+                }
+            }
+        }
+        for (i, (&e, &g)) in case.state.iter().zip(&out.state).enumerate() {
+            let d = (e - g as f64).abs();
+            report.max_state_diff = report.max_state_diff.max(d);
+            if d > TOLERANCE {
+                note(Mismatch {
+                    case: ci,
+                    what: "state".into(),
+                    agent: None,
+                    index: i,
+                    meaning: layout.describe_state(i),
+                    expected: e,
+                    actual: g as f64,
+                });
+            }
+        }
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_map_and_malformed_file_are_clear_errors() {
+        assert!(parse("{not json").unwrap_err().contains("malformed"));
+        let f = parse(r#"{"maps":{"nope":{"n_agents":1,"n_enemies":1,"n_actions":7,"obs_shape":1,"state_shape":1,"cases":[]}}}"#).unwrap();
+        assert!(check(&f).unwrap_err().contains("unknown map 'nope'"));
+        let f = parse(r#"{"maps":{"3m":{"n_agents":3,"n_enemies":3,"n_actions":9,"obs_shape":31,"state_shape":48,"cases":[]}}}"#).unwrap();
+        assert!(check(&f).unwrap_err().contains("differ"));
+    }
+}

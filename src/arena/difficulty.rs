@@ -1,0 +1,186 @@
+//! The opponent's ten difficulty levels, as data.
+//!
+//! SC2's built-in AI levels barely change micro (SMAC's maintainers saw no difference
+//! between 7 and 10), so a curriculum over them has no lever. Ours change behaviour for
+//! real. Level 7, the test level, plays like the opponent on SMAC's maps (attack-move
+//! toward the agents, acquire the nearest attacker, keep it, no coordinated focus fire,
+//! no kiting), so results at 7 stay comparable with SMAC's. Weaker play goes to 1-6
+//! (slower reactions, random target choice, attention lapses), stronger play and the
+//! cheats to 8-10 (focus fire by threat, global vision, kiting, stat bonuses).
+
+use serde::Serialize;
+use std::fmt;
+
+/// A validated difficulty level, 1..=10.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+pub struct Difficulty(u8);
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DifficultyError(pub i64);
+
+impl fmt::Display for DifficultyError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "difficulty {} is out of range: levels are 1 (VeryEasy) to 10 (CheatInsane), 7 is SMAC's default",
+            self.0
+        )
+    }
+}
+
+impl std::error::Error for DifficultyError {}
+
+impl Difficulty {
+    pub const MIN: Difficulty = Difficulty(1);
+    pub const MAX: Difficulty = Difficulty(10);
+    /// SMAC's default and the project's fixed test level.
+    pub const TEST: Difficulty = Difficulty(7);
+
+    pub fn new(level: i64) -> Result<Difficulty, DifficultyError> {
+        if (1..=10).contains(&level) {
+            Ok(Difficulty(level as u8))
+        } else {
+            Err(DifficultyError(level))
+        }
+    }
+
+    pub fn level(self) -> u8 {
+        self.0
+    }
+
+    pub fn all() -> impl Iterator<Item = Difficulty> {
+        (1..=10).map(Difficulty)
+    }
+
+    pub fn profile(self) -> &'static LevelProfile {
+        &LEVELS[self.0 as usize - 1]
+    }
+
+    /// SC2's names for the API difficulty levels.
+    pub fn name(self) -> &'static str {
+        self.profile().name
+    }
+}
+
+impl fmt::Display for Difficulty {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+impl std::str::FromStr for Difficulty {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let v: i64 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("difficulty '{s}' is not a number between 1 and 10"))?;
+        Difficulty::new(v).map_err(|e| e.to_string())
+    }
+}
+
+/// How an enemy unit picks a target among the agents it can engage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum TargetRule {
+    /// Uniformly random among candidates (spreads damage: weak).
+    Random,
+    /// The nearest candidate, kept until it dies or escapes (SMAC's attack-move).
+    Nearest,
+    /// The team picks one target for everyone who can reach it: healers first, then the
+    /// highest damage per remaining hit point, then the lowest health.
+    FocusThreat,
+}
+
+/// What one level does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LevelProfile {
+    pub level: u8,
+    pub name: &'static str,
+    /// Steps a unit waits, after the start or after its target dies, before it engages
+    /// again.
+    pub reaction_delay: u32,
+    pub target_rule: TargetRule,
+    /// Probability per step that a unit lapses (holds still, does not fire).
+    pub lapse: f64,
+    /// Ranged units step back while their weapon reloads, and badly hurt units retreat
+    /// behind healthy friends.
+    pub kite: bool,
+    /// The opponent knows where every agent is (marches on the nearest, not the spawn).
+    pub global_vision: bool,
+    /// Multiplier on the opponent's health, shields and damage ("resources").
+    pub stat_bonus: f32,
+    pub summary: &'static str,
+}
+
+const fn level(
+    level: u8,
+    name: &'static str,
+    reaction_delay: u32,
+    target_rule: TargetRule,
+    lapse: f64,
+    kite: bool,
+    global_vision: bool,
+    stat_bonus: f32,
+    summary: &'static str,
+) -> LevelProfile {
+    LevelProfile {
+        level,
+        name,
+        reaction_delay,
+        target_rule,
+        lapse,
+        kite,
+        global_vision,
+        stat_bonus,
+        summary,
+    }
+}
+
+use TargetRule::*;
+
+#[rustfmt::skip]
+pub static LEVELS: [LevelProfile; 10] = [
+    level(1, "VeryEasy", 4, Random, 0.30, false, false, 1.0, "slow to react, random targets, often idle"),
+    level(2, "Easy", 3, Random, 0.20, false, false, 1.0, "slow, random targets, sometimes idle"),
+    level(3, "Medium", 3, Random, 0.10, false, false, 1.0, "random targets, occasional lapses"),
+    level(4, "MediumHard", 2, Random, 0.05, false, false, 1.0, "random targets, quicker"),
+    level(5, "Hard", 2, Nearest, 0.0, false, false, 1.0, "attack-move to nearest, 2-step reactions"),
+    level(6, "Harder", 1, Nearest, 0.0, false, false, 1.0, "attack-move to nearest, 1-step reactions"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, FocusThreat, 0.0, false, true, 1.0, "global vision, coordinated focus fire by threat"),
+    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, true, 1.1, "focus fire, kiting and retreat, +10% stats"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, true, 1.25, "focus fire, kiting and retreat, +25% stats"),
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn range_is_checked() {
+        assert!(Difficulty::new(0).is_err());
+        assert!(Difficulty::new(11).is_err());
+        assert_eq!(Difficulty::new(7).unwrap(), Difficulty::TEST);
+        assert!("11".parse::<Difficulty>().unwrap_err().contains("out of range"));
+        assert!("x".parse::<Difficulty>().is_err());
+    }
+
+    #[test]
+    fn names_follow_sc2() {
+        let names: Vec<_> = Difficulty::all().map(|d| d.name()).collect();
+        assert_eq!(names[0], "VeryEasy");
+        assert_eq!(names[6], "VeryHard");
+        assert_eq!(names[9], "CheatInsane");
+        for (i, p) in LEVELS.iter().enumerate() {
+            assert_eq!(p.level as usize, i + 1);
+        }
+    }
+
+    #[test]
+    fn level_seven_is_smac_like() {
+        let p = Difficulty::TEST.profile();
+        assert_eq!(p.target_rule, TargetRule::Nearest);
+        assert_eq!((p.reaction_delay, p.lapse, p.kite, p.global_vision), (0, 0.0, false, false));
+        assert_eq!(p.stat_bonus, 1.0);
+    }
+}

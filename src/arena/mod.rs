@@ -1,0 +1,20 @@
+//! The arena: a StarCraft-free, SMAC-compatible micromanagement simulator.
+//!
+//! Pure and deterministic: no tensors, threads or I/O. `maps` and `units` are data,
+//! `features` is SMAC's featurisation as a pure function, `sim` is the environment,
+//! `opponent` and `difficulty` the scripted enemy and its ten levels, `policy` the
+//! scripted agents used for calibration.
+
+pub mod calibrate;
+pub mod conformance;
+pub mod difficulty;
+pub mod features;
+pub mod maps;
+pub mod opponent;
+pub mod policy;
+pub mod sim;
+pub mod units;
+
+pub use difficulty::Difficulty;
+pub use maps::{MapSpec, map_by_name};
+pub use sim::{ActionError, Env, EnvConfig, EnvInfo, StepResult};

@@ -1,0 +1,1065 @@
+//! The battle simulator: SMAC's environment interface over our own combat rules.
+//!
+//! One agent step is SMAC's 8 game loops, simulated as 4 ticks of 2 loops. Within a tick
+//! all units decide, all shots land at once (so draws are possible), then units move and
+//! ground units are pushed apart. Everything random (spawn jitter, weapon jitter, the
+//! opponent's choices) draws from one seeded ChaCha stream, so a seed and an action
+//! sequence give bit-identical trajectories.
+
+use super::difficulty::{Difficulty, LevelProfile};
+use super::features::{
+    FeatureFlags, FeatureLayout, Features, Geometry, MOVE_AMOUNT, N_ACTIONS_NO_ATTACK, UnitView,
+    featurise,
+};
+use super::maps::MapSpec;
+use super::opponent::Opponent;
+use super::units::{Splash, UnitKind, UnitStats, apply_hits, hit_damage};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+pub const LOOPS_PER_STEP: u32 = 8;
+pub const TICKS_PER_STEP: u32 = 4;
+pub const LOOPS_PER_TICK: f32 = (LOOPS_PER_STEP / TICKS_PER_STEP) as f32;
+/// Shields regenerate 2 per second after 10 s without damage (SMAClite's values).
+const SHIELD_REGEN_DELAY: f32 = 10.0 * 22.4;
+const SHIELD_REGEN: f32 = 2.0 / 22.4;
+/// Weapon jitter in loops added to every reload, so identical starts diverge (SMAX does
+/// the same with U(-1/16, 2/16) s).
+const RELOAD_JITTER: f32 = 2.0;
+const SPAWN_JITTER: f32 = 0.3;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Team {
+    Ally,
+    Enemy,
+}
+
+/// A unit's standing order. Indices are global unit indices (allies first).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Order {
+    /// Stop: stand, do not fire (agents are passive in SMAC).
+    Idle,
+    Move { x: f32, y: f32 },
+    Attack { target: usize },
+    /// Walk to the point, engaging what comes in range on the way.
+    AttackMove { x: f32, y: f32 },
+    Heal { target: usize },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Unit {
+    pub kind: UnitKind,
+    pub team: Team,
+    pub x: f32,
+    pub y: f32,
+    pub health: f32,
+    pub health_max: f32,
+    pub shield: f32,
+    pub shield_max: f32,
+    /// Weapon cooldown in game loops.
+    pub cooldown: f32,
+    pub energy: f32,
+    pub damage_scale: f32,
+    pub order: Order,
+    /// Current engagement of an attack-moving unit.
+    pub target: Option<usize>,
+    /// Steps to wait before acquiring a new target (the opponent's reaction delay).
+    pub wait: u32,
+    /// Who hit this unit last (enemies retaliate at any range).
+    pub last_attacker: Option<usize>,
+    shield_idle: f32,
+}
+
+impl Unit {
+    pub fn alive(&self) -> bool {
+        self.health > 0.0
+    }
+    pub fn stats(&self) -> &'static UnitStats {
+        self.kind.stats()
+    }
+    pub fn view(&self) -> UnitView {
+        UnitView {
+            kind: self.kind,
+            x: self.x,
+            y: self.y,
+            health: self.health,
+            health_max: self.health_max,
+            shield: self.shield,
+            cooldown: self.cooldown,
+            energy: self.energy,
+        }
+    }
+}
+
+/// What happened in a step, for telemetry (attack lines, beams, deaths, splash).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Event {
+    Attack { from: usize, to: usize },
+    Heal { from: usize, to: usize },
+    Death { unit: usize },
+    Splash { from: usize, x: f32, y: f32, radius: f32 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StartPositions {
+    /// The map's fixed spawns (SMAC).
+    #[default]
+    Fixed,
+    /// SMACv2: allies in the centre, enemies in 1-4 groups on the diagonals.
+    Surrounded,
+    /// SMACv2: allies uniform on the left half, enemies mirrored.
+    Reflect,
+    /// SMACv2's default: surrounded or reflect with probability 1/2 each.
+    SurroundedAndReflect,
+}
+
+/// Environment options. Defaults are SMAC's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnvConfig {
+    pub start_positions: StartPositions,
+    pub features: FeatureFlags,
+    pub reward_only_positive: bool,
+    pub reward_sparse: bool,
+    pub reward_death_value: f32,
+    pub reward_win: f32,
+    pub reward_defeat: f32,
+    pub reward_negative_scale: f32,
+    pub reward_scale: bool,
+    pub reward_scale_rate: f32,
+    /// Override the map's episode limit (the paper's episode-limit ablation).
+    pub episode_limit: Option<u32>,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            start_positions: StartPositions::Fixed,
+            features: FeatureFlags::default(),
+            reward_only_positive: true,
+            reward_sparse: false,
+            reward_death_value: 10.0,
+            reward_win: 200.0,
+            reward_defeat: 0.0,
+            reward_negative_scale: 0.5,
+            reward_scale: true,
+            reward_scale_rate: 20.0,
+            episode_limit: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct StepResult {
+    pub reward: f32,
+    /// The battle ended (win, loss or draw).
+    pub terminated: bool,
+    /// The episode hit its limit without a result: not a termination for bootstrapping.
+    pub truncated: bool,
+    pub battle_won: bool,
+    pub dead_allies: usize,
+    pub dead_enemies: usize,
+    pub episode_step: u32,
+}
+
+impl StepResult {
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ActionError {
+    Unavailable { agent: usize, action: usize, step: u32 },
+    WrongCount { expected: usize, got: usize },
+    EpisodeOver { step: u32 },
+}
+
+impl fmt::Display for ActionError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ActionError::Unavailable { agent, action, step } => write!(
+                f,
+                "agent {agent} chose action {action} at step {step}, which is not available (check avail_actions)"
+            ),
+            ActionError::WrongCount { expected, got } => {
+                write!(f, "expected {expected} actions (one per agent), got {got}")
+            }
+            ActionError::EpisodeOver { step } => {
+                write!(f, "the episode ended at step {step}; call reset() first")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ActionError {}
+
+/// SMAC's `get_env_info`, plus unit types for viewers.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EnvInfo {
+    pub map: String,
+    pub n_agents: usize,
+    pub n_enemies: usize,
+    pub n_actions: usize,
+    pub obs_shape: usize,
+    pub state_shape: usize,
+    pub episode_limit: u32,
+    pub ally_types: Vec<UnitKind>,
+    pub enemy_types: Vec<UnitKind>,
+}
+
+pub struct Env {
+    map: MapSpec,
+    cfg: EnvConfig,
+    layout: FeatureLayout,
+    geom: Geometry,
+    difficulty: Difficulty,
+    rng: ChaCha8Rng,
+    units: Vec<Unit>,
+    na: usize,
+    episode_step: u32,
+    episode_limit: u32,
+    last_actions: Vec<usize>,
+    features: Features,
+    views: Vec<UnitView>,
+    dead_counted: Vec<bool>,
+    prev_hp: Vec<f32>,
+    max_reward: Option<f32>,
+    over: bool,
+    events: Vec<Event>,
+    shots: Vec<(usize, usize)>,
+    moves: Vec<(f32, f32)>,
+    /// The agents' starting centre: where level <= 7 opponents attack-move to.
+    ally_home: (f32, f32),
+    enemy_home: (f32, f32),
+    opponent: Opponent,
+}
+
+impl Env {
+    pub fn new(map: MapSpec, cfg: EnvConfig) -> Env {
+        let layout = FeatureLayout::new(&map, cfg.features);
+        let geom = Geometry::for_map(&map);
+        let features = Features::new(&layout);
+        let n = map.n_agents() + map.n_enemies();
+        let na = map.n_agents();
+        let episode_limit = cfg.episode_limit.unwrap_or(map.episode_limit);
+        let mut env = Env {
+            layout,
+            geom,
+            difficulty: Difficulty::TEST,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            units: Vec::with_capacity(n),
+            na,
+            episode_step: 0,
+            episode_limit,
+            last_actions: vec![0; na],
+            features,
+            views: Vec::with_capacity(n),
+            dead_counted: vec![false; n],
+            prev_hp: vec![0.0; n],
+            max_reward: None,
+            over: false,
+            events: Vec::with_capacity(4 * n),
+            shots: Vec::with_capacity(n),
+            moves: vec![(0.0, 0.0); n],
+            ally_home: map.spawn.ally,
+            enemy_home: map.spawn.enemy,
+            opponent: Opponent::new(na),
+            map,
+            cfg,
+        };
+        env.layout.episode_limit = episode_limit;
+        env.reset(0);
+        env
+    }
+
+    pub fn map(&self) -> &MapSpec {
+        &self.map
+    }
+    pub fn layout(&self) -> &FeatureLayout {
+        &self.layout
+    }
+    pub fn geometry(&self) -> &Geometry {
+        &self.geom
+    }
+    pub fn difficulty(&self) -> Difficulty {
+        self.difficulty
+    }
+    /// Takes effect at the next `reset` (stat bonuses are applied at spawn).
+    pub fn set_difficulty(&mut self, d: Difficulty) {
+        self.difficulty = d;
+    }
+    pub fn units(&self) -> &[Unit] {
+        &self.units
+    }
+    pub fn n_agents(&self) -> usize {
+        self.na
+    }
+    pub fn episode_step(&self) -> u32 {
+        self.episode_step
+    }
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+    pub fn last_actions(&self) -> &[usize] {
+        &self.last_actions
+    }
+    pub fn ally_home(&self) -> (f32, f32) {
+        self.ally_home
+    }
+
+    pub fn info(&self) -> EnvInfo {
+        EnvInfo {
+            map: self.map.name.clone(),
+            n_agents: self.layout.n_agents,
+            n_enemies: self.layout.n_enemies,
+            n_actions: self.layout.n_actions,
+            obs_shape: self.layout.obs_size,
+            state_shape: self.layout.state_size,
+            episode_limit: self.episode_limit,
+            ally_types: self.units[..self.na].iter().map(|u| u.kind).collect(),
+            enemy_types: self.units[self.na..].iter().map(|u| u.kind).collect(),
+        }
+    }
+
+    /// All agents' observations, flat (n_agents x obs_shape).
+    pub fn obs(&self) -> &[f32] {
+        &self.features.obs
+    }
+    pub fn agent_obs(&self, agent: usize) -> &[f32] {
+        self.features.agent_obs(&self.layout, agent)
+    }
+    pub fn state(&self) -> &[f32] {
+        &self.features.state
+    }
+    /// All agents' available actions, flat (n_agents x n_actions), 0/1.
+    pub fn avail_actions(&self) -> &[u8] {
+        &self.features.avail
+    }
+    pub fn agent_avail(&self, agent: usize) -> &[u8] {
+        self.features.agent_avail(&self.layout, agent)
+    }
+
+    /// Start a new episode. The same seed gives the same episode.
+    pub fn reset(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.episode_step = 0;
+        self.over = false;
+        self.events.clear();
+        self.last_actions.iter_mut().for_each(|a| *a = 0);
+        let (allies, enemies) = self.draw_teams();
+        let profile = *self.difficulty.profile();
+        self.spawn(&allies, &enemies, &profile);
+        if self.max_reward.is_none() {
+            // SMAC computes the normaliser once, from the first episode's enemies, at
+            // nominal stats, so a perfect episode returns reward_scale_rate at every level.
+            let hp: f32 = enemies.iter().map(|k| k.stats().health + k.stats().shield).sum();
+            self.max_reward = Some(
+                self.cfg.reward_death_value * enemies.len() as f32 + self.cfg.reward_win + hp,
+            );
+        }
+        for (i, u) in self.units.iter().enumerate() {
+            self.dead_counted[i] = false;
+            self.prev_hp[i] = (u.health + u.shield) / u.damage_scale_inv();
+        }
+        self.refresh_features();
+    }
+
+    fn draw_teams(&mut self) -> (Vec<UnitKind>, Vec<UnitKind>) {
+        if !self.map.generated {
+            return (self.map.allies.clone(), self.map.enemies.clone());
+        }
+        let race = self.map.ally_race;
+        let pool = race.smacv2_pool();
+        let total: f64 = pool.iter().map(|p| p.1).sum();
+        let exception = |k: UnitKind| matches!(k, UnitKind::Medivac | UnitKind::Baneling);
+        let draw = |rng: &mut ChaCha8Rng| {
+            let mut r = rng.random::<f64>() * total;
+            for (k, w) in pool {
+                if r < w {
+                    return k;
+                }
+                r -= w;
+            }
+            pool[0].0
+        };
+        let (n, m) = (self.map.n_agents(), self.map.n_enemies());
+        let mut allies: Vec<UnitKind>;
+        loop {
+            allies = (0..n).map(|_| draw(&mut self.rng)).collect();
+            if !allies.iter().all(|&k| exception(k)) {
+                break;
+            }
+        }
+        // SMACv2: the enemy team copies the allies, extra enemies are drawn separately.
+        let mut enemies: Vec<UnitKind> = allies.iter().copied().take(m).collect();
+        while enemies.len() < m {
+            enemies.push(draw(&mut self.rng));
+        }
+        let mt = self.map.map_type;
+        allies.sort_by_key(|&k| mt.ally_type_id(k));
+        enemies.sort_by_key(|&k| mt.enemy_type_id(k));
+        (allies, enemies)
+    }
+
+    fn spawn(&mut self, allies: &[UnitKind], enemies: &[UnitKind], profile: &LevelProfile) {
+        self.units.clear();
+        let mode = match self.cfg.start_positions {
+            StartPositions::SurroundedAndReflect => {
+                if self.rng.random::<f64>() > 0.5 {
+                    StartPositions::Surrounded
+                } else {
+                    StartPositions::Reflect
+                }
+            }
+            m => m,
+        };
+        let (ax, ay, ex, ey) = match mode {
+            StartPositions::Fixed | StartPositions::SurroundedAndReflect => {
+                let a = formation(allies, self.map.spawn.ally, 1.0);
+                let e = formation(enemies, self.map.spawn.enemy, -1.0);
+                (a.0, a.1, e.0, e.1)
+            }
+            StartPositions::Reflect => self.reflect_positions(allies.len(), enemies.len()),
+            StartPositions::Surrounded => self.surrounded_positions(allies.len(), enemies.len()),
+        };
+        for (i, &k) in allies.iter().enumerate() {
+            let (x, y) = self.jitter(ax[i], ay[i]);
+            self.units.push(new_unit(k, Team::Ally, x, y, 1.0));
+        }
+        for (i, &k) in enemies.iter().enumerate() {
+            let (x, y) = self.jitter(ex[i], ey[i]);
+            let mut u = new_unit(k, Team::Enemy, x, y, profile.stat_bonus);
+            u.wait = profile.reaction_delay;
+            self.units.push(u);
+        }
+        let centre = |us: &[Unit]| {
+            let n = us.len().max(1) as f32;
+            (us.iter().map(|u| u.x).sum::<f32>() / n, us.iter().map(|u| u.y).sum::<f32>() / n)
+        };
+        self.ally_home = centre(&self.units[..self.na]);
+        self.enemy_home = centre(&self.units[self.na..]);
+        let home = self.ally_home;
+        for u in &mut self.units[self.na..] {
+            u.order = Order::AttackMove { x: home.0, y: home.1 };
+        }
+    }
+
+    fn jitter(&mut self, x: f32, y: f32) -> (f32, f32) {
+        let dx = self.rng.random_range(-SPAWN_JITTER..SPAWN_JITTER);
+        let dy = self.rng.random_range(-SPAWN_JITTER..SPAWN_JITTER);
+        let m = 0.5;
+        (
+            (x + dx).clamp(m, self.map.map_x - m),
+            (y + dy).clamp(m, self.map.map_y - m),
+        )
+    }
+
+    fn reflect_positions(&mut self, n: usize, m: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (mx, my) = (self.map.map_x, self.map.map_y);
+        let ax: Vec<f32> = (0..n).map(|_| self.rng.random_range(0.0..mx / 2.0 - 1.0)).collect();
+        let ay: Vec<f32> = (0..n).map(|_| self.rng.random_range(0.0..my)).collect();
+        let mut ex: Vec<f32> = ax.iter().take(m).map(|x| mx - x).collect();
+        let mut ey: Vec<f32> = ay.iter().take(m).copied().collect();
+        while ex.len() < m {
+            ex.push(self.rng.random_range(mx / 2.0..mx));
+            ey.push(self.rng.random_range(0.0..my));
+        }
+        (ax, ay, ex, ey)
+    }
+
+    fn surrounded_positions(&mut self, n: usize, m: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (mx, my) = (self.map.map_x, self.map.map_y);
+        let (cx, cy) = (mx / 2.0, my / 2.0);
+        let a = formation(&vec![UnitKind::Marine; n], (cx, cy), 1.0);
+        // 1-4 groups on distinct diagonals, each at t (centre +- 2) + (1 - t) corner.
+        let groups = self.rng.random_range(1..=4usize);
+        let mut diagonals = [0usize, 1, 2, 3];
+        for i in (1..4).rev() {
+            let j = self.rng.random_range(0..=i);
+            diagonals.swap(i, j);
+        }
+        let corners = [(0.0, 0.0, -2.0, -2.0), (mx, 0.0, 2.0, -2.0), (0.0, my, -2.0, 2.0), (mx, my, 2.0, 2.0)];
+        let mut anchors = Vec::with_capacity(groups);
+        for &d in &diagonals[..groups] {
+            let (kx, ky, ox, oy) = corners[d];
+            let t: f32 = self.rng.random_range(0.0..1.0);
+            anchors.push((t * (cx + ox) + (1.0 - t) * kx, t * (cy + oy) + (1.0 - t) * ky));
+        }
+        let (mut ex, mut ey) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        for i in 0..m {
+            let g = anchors[i % groups];
+            let slot = (i / groups) as f32;
+            ex.push((g.0 + 0.8 * (slot % 3.0 - 1.0)).clamp(0.5, mx - 0.5));
+            ey.push((g.1 + 0.8 * (slot / 3.0).floor()).clamp(0.5, my - 0.5));
+        }
+        (a.0, a.1, ex, ey)
+    }
+
+    /// Apply one joint action (one action id per agent) for 8 game loops.
+    pub fn step(&mut self, actions: &[usize]) -> Result<StepResult, ActionError> {
+        if self.over {
+            return Err(ActionError::EpisodeOver { step: self.episode_step });
+        }
+        if actions.len() != self.na {
+            return Err(ActionError::WrongCount { expected: self.na, got: actions.len() });
+        }
+        let nact = self.layout.n_actions;
+        for (agent, &action) in actions.iter().enumerate() {
+            if action >= nact || self.features.avail[agent * nact + action] == 0 {
+                return Err(ActionError::Unavailable { agent, action, step: self.episode_step });
+            }
+        }
+        self.events.clear();
+        for (agent, &action) in actions.iter().enumerate() {
+            self.apply_agent_action(agent, action);
+        }
+        self.last_actions.copy_from_slice(actions);
+        let profile = *self.difficulty.profile();
+        self.opponent.decide(&profile, &mut self.units, self.na, self.ally_home, self.enemy_home, &mut self.rng);
+        for _ in 0..TICKS_PER_STEP {
+            self.tick(&profile);
+        }
+        self.episode_step += 1;
+        let result = self.finish_step();
+        self.refresh_features();
+        Ok(result)
+    }
+
+    fn apply_agent_action(&mut self, agent: usize, action: usize) {
+        let u = &mut self.units[agent];
+        if !u.alive() {
+            return;
+        }
+        let heals = u.kind == UnitKind::Medivac && self.map.map_type.medivac_heals();
+        u.order = match action {
+            0 | 1 => Order::Idle,
+            2 => Order::Move { x: u.x, y: u.y + MOVE_AMOUNT },
+            3 => Order::Move { x: u.x, y: u.y - MOVE_AMOUNT },
+            4 => Order::Move { x: u.x + MOVE_AMOUNT, y: u.y },
+            5 => Order::Move { x: u.x - MOVE_AMOUNT, y: u.y },
+            a if heals => Order::Heal { target: a - N_ACTIONS_NO_ATTACK },
+            a => Order::Attack { target: self.na + a - N_ACTIONS_NO_ATTACK },
+        };
+    }
+
+    fn tick(&mut self, profile: &LevelProfile) {
+        let n = self.units.len();
+        self.shots.clear();
+        // 1. Regeneration and reloads.
+        for u in self.units.iter_mut().filter(|u| u.alive()) {
+            let s = u.stats();
+            u.cooldown = (u.cooldown - LOOPS_PER_TICK).max(0.0);
+            if s.regen > 0.0 {
+                u.health = (u.health + s.regen * LOOPS_PER_TICK).min(u.health_max);
+            }
+            if u.shield_max > 0.0 {
+                u.shield_idle += LOOPS_PER_TICK;
+                if u.shield_idle >= SHIELD_REGEN_DELAY {
+                    u.shield = (u.shield + SHIELD_REGEN * LOOPS_PER_TICK).min(u.shield_max);
+                }
+            }
+            if s.max_energy > 0.0 {
+                u.energy = (u.energy + s.energy_regen * LOOPS_PER_TICK).min(s.max_energy);
+            }
+        }
+        // 2. Decide: who fires, who heals, where everyone wants to go.
+        for i in 0..n {
+            self.moves[i] = (0.0, 0.0);
+            if !self.units[i].alive() {
+                continue;
+            }
+            self.decide_unit(i, profile);
+        }
+        // 3. Shots land simultaneously.
+        for k in 0..self.shots.len() {
+            let (from, to) = self.shots[k];
+            self.fire(from, to);
+        }
+        // 4. Movement, terrain and separation.
+        self.move_units();
+    }
+
+    fn team_range(&self, team: Team) -> std::ops::Range<usize> {
+        match team {
+            Team::Ally => 0..self.na,
+            Team::Enemy => self.na..self.units.len(),
+        }
+    }
+
+    fn decide_unit(&mut self, i: usize, profile: &LevelProfile) {
+        let u = self.units[i];
+        match u.order {
+            Order::Idle => {}
+            Order::Move { x, y } => {
+                let (dx, dy) = (x - u.x, y - u.y);
+                let d = (dx * dx + dy * dy).sqrt();
+                let step = u.stats().speed * LOOPS_PER_TICK;
+                if d <= step.max(1e-4) {
+                    self.moves[i] = (dx, dy);
+                    self.units[i].order = Order::Idle;
+                } else {
+                    self.moves[i] = (dx / d * step, dy / d * step);
+                }
+            }
+            Order::Attack { target } => {
+                if self.units[target].alive() {
+                    self.engage(i, target);
+                } else if u.team == Team::Enemy {
+                    // An enemy whose target died goes back to attack-moving.
+                    let (x, y) = self.ally_home;
+                    self.units[i].order = Order::AttackMove { x, y };
+                    self.units[i].target = None;
+                    self.units[i].wait = profile.reaction_delay;
+                } else {
+                    self.units[i].order = Order::Idle;
+                }
+            }
+            Order::AttackMove { x, y } => {
+                let keep = u.target.filter(|&t| self.keeps_target(i, t));
+                if keep.is_none() && u.target.is_some() {
+                    self.units[i].target = None;
+                    self.units[i].wait = self.units[i].wait.max(profile.reaction_delay);
+                }
+                let target = match keep {
+                    Some(t) => Some(t),
+                    None if self.units[i].wait == 0 => {
+                        let t = self.acquire(i, profile);
+                        self.units[i].target = t;
+                        t
+                    }
+                    None => None,
+                };
+                match target {
+                    Some(t) => self.engage(i, t),
+                    None => {
+                        let (dx, dy) = (x - u.x, y - u.y);
+                        let d = (dx * dx + dy * dy).sqrt();
+                        let step = u.stats().speed * LOOPS_PER_TICK;
+                        if d > 0.5 {
+                            self.moves[i] = (dx / d * step, dy / d * step);
+                        }
+                    }
+                }
+            }
+            Order::Heal { target } => self.heal(i, target),
+        }
+    }
+
+    /// An attack-moving unit keeps its target while it lives and stays within the leash,
+    /// or while it keeps shooting at the unit.
+    fn keeps_target(&self, i: usize, t: usize) -> bool {
+        let (u, v) = (&self.units[i], &self.units[t]);
+        if !v.alive() {
+            return false;
+        }
+        if u.last_attacker == Some(t) {
+            return true;
+        }
+        let leash = acquire_range(u.stats(), v.stats()) + 2.0;
+        dist2(u, v) <= leash * leash
+    }
+
+    fn acquire(&mut self, i: usize, profile: &LevelProfile) -> Option<usize> {
+        let u = self.units[i];
+        let range = self.team_range(match u.team {
+            Team::Ally => Team::Enemy,
+            Team::Enemy => Team::Ally,
+        });
+        let mut best: Option<(usize, f32)> = None;
+        let mut count = 0u32;
+        for t in range {
+            let v = &self.units[t];
+            if !v.alive() || (v.stats().air && !u.kind.hits_air()) {
+                continue;
+            }
+            let d2 = dist2(&u, v);
+            let r = acquire_range(u.stats(), v.stats());
+            if d2 > r * r && u.last_attacker != Some(t) {
+                continue;
+            }
+            count += 1;
+            match profile.target_rule {
+                super::difficulty::TargetRule::Random => {
+                    // Reservoir sampling: uniform over candidates in one pass.
+                    if self.rng.random_range(0..count) == 0 {
+                        best = Some((t, d2));
+                    }
+                }
+                _ => {
+                    if best.is_none_or(|(_, bd)| d2 < bd) {
+                        best = Some((t, d2));
+                    }
+                }
+            }
+        }
+        best.map(|b| b.0)
+    }
+
+    /// Move toward `target` or fire at it if in range and reloaded.
+    fn engage(&mut self, i: usize, target: usize) {
+        let (u, v) = (self.units[i], self.units[target]);
+        let s = u.stats();
+        if s.damage <= 0.0 {
+            return;
+        }
+        if v.stats().air && !u.kind.hits_air() {
+            // Ground-only weapons cannot hit air units: stand.
+            return;
+        }
+        let reach = s.range + s.radius + v.stats().radius;
+        let (dx, dy) = (v.x - u.x, v.y - u.y);
+        let d = (dx * dx + dy * dy).sqrt();
+        if d <= reach {
+            if u.cooldown <= 0.0 {
+                self.shots.push((i, target));
+            }
+        } else if s.speed > 0.0 {
+            let step = (s.speed * LOOPS_PER_TICK).min(d - reach + 1e-3);
+            self.moves[i] = (dx / d * step, dy / d * step);
+        }
+    }
+
+    fn heal(&mut self, i: usize, target: usize) {
+        let (u, v) = (self.units[i], self.units[target]);
+        if !v.alive() || v.health >= v.health_max || !v.stats().attributes.biological {
+            self.units[i].order = Order::Idle;
+            return;
+        }
+        let s = u.stats();
+        let reach = s.range + s.radius + v.stats().radius;
+        let (dx, dy) = (v.x - u.x, v.y - u.y);
+        let d = (dx * dx + dy * dy).sqrt();
+        if d <= reach {
+            let amount = (s.heal_rate * LOOPS_PER_TICK)
+                .min(v.health_max - v.health)
+                .min(u.energy / s.heal_energy_per_hp);
+            if amount > 0.0 {
+                self.units[target].health += amount;
+                self.units[i].energy -= amount * s.heal_energy_per_hp;
+                self.events.push(Event::Heal { from: i, to: target });
+            }
+        } else {
+            let step = (s.speed * LOOPS_PER_TICK).min(d - reach + 1e-3);
+            self.moves[i] = (dx / d * step, dy / d * step);
+        }
+    }
+
+    fn fire(&mut self, from: usize, to: usize) {
+        let a = self.units[from];
+        let s = a.stats();
+        let jitter = self.rng.random_range(0.0..RELOAD_JITTER);
+        self.units[from].cooldown = s.cooldown + jitter;
+        self.events.push(Event::Attack { from, to });
+        match s.splash {
+            Splash::None => self.hit(from, to, s.attacks),
+            Splash::Line { length, width } => {
+                self.hit(from, to, s.attacks);
+                let t = self.units[to];
+                let (dx, dy) = (t.x - a.x, t.y - a.y);
+                let d = dx.hypot(dy).max(1e-6);
+                let (ux, uy) = (dx / d, dy / d);
+                let foes = self.team_range(self.units[to].team);
+                for k in foes {
+                    let v = self.units[k];
+                    if k == to || !v.alive() || v.stats().air {
+                        continue;
+                    }
+                    let (wx, wy) = (v.x - t.x, v.y - t.y);
+                    let along = (wx * -uy + wy * ux).abs();
+                    let across = (wx * ux + wy * uy).abs();
+                    let r = v.stats().radius;
+                    if along <= length / 2.0 + r && across <= width / 2.0 + r {
+                        self.hit(from, k, s.attacks);
+                    }
+                }
+                self.events.push(Event::Splash { from, x: t.x, y: t.y, radius: length / 2.0 });
+            }
+            Splash::Explode { radius } => {
+                let foes = self.team_range(self.units[to].team);
+                for k in foes {
+                    let v = self.units[k];
+                    if !v.alive() || v.stats().air {
+                        continue;
+                    }
+                    let r = radius + v.stats().radius;
+                    if dist2(&a, &v) <= r * r {
+                        self.hit(from, k, s.attacks);
+                    }
+                }
+                self.units[from].health = 0.0;
+                self.events.push(Event::Splash { from, x: a.x, y: a.y, radius });
+                self.events.push(Event::Death { unit: from });
+            }
+        }
+    }
+
+    fn hit(&mut self, from: usize, to: usize, hits: u8) {
+        let a = self.units[from];
+        let per_hit = hit_damage(a.stats(), self.units[to].stats(), a.damage_scale);
+        let v = &mut self.units[to];
+        if !v.alive() {
+            return;
+        }
+        let (s, h) = apply_hits(v.shield, v.health, v.stats().armor, per_hit, hits);
+        v.shield = s;
+        v.health = h;
+        v.shield_idle = 0.0;
+        v.last_attacker = Some(from);
+        if h <= 0.0 {
+            v.shield = 0.0;
+            self.events.push(Event::Death { unit: to });
+        }
+    }
+
+    fn move_units(&mut self) {
+        let n = self.units.len();
+        for i in 0..n {
+            let (mx, my) = self.moves[i];
+            if mx == 0.0 && my == 0.0 {
+                continue;
+            }
+            let u = self.units[i];
+            let s = u.stats();
+            let cliff = u.kind == UnitKind::Colossus;
+            let (nx, ny) = (u.x + mx, u.y + my);
+            let g = &self.geom;
+            let (x, y) = if g.passable(nx, ny, cliff, s.air) {
+                (nx, ny)
+            } else if g.passable(nx, u.y, cliff, s.air) && mx.abs() > 1e-6 {
+                (nx, u.y)
+            } else if g.passable(u.x, ny, cliff, s.air) && my.abs() > 1e-6 {
+                (u.x, ny)
+            } else {
+                // Blocked head-on by terrain: slide along it toward the nearer open end.
+                let step = mx.hypot(my);
+                let up = g.passable(u.x, u.y + step, cliff, s.air);
+                let down = g.passable(u.x, u.y - step, cliff, s.air);
+                let dir = if u.y >= self.map.map_y / 2.0 { 1.0 } else { -1.0 };
+                match (up, down) {
+                    (true, true) => (u.x, u.y + dir * step),
+                    (true, false) => (u.x, u.y + step),
+                    (false, true) => (u.x, u.y - step),
+                    _ => (u.x, u.y),
+                }
+            };
+            let v = &mut self.units[i];
+            v.x = x.clamp(0.0, self.map.map_x);
+            v.y = y.clamp(0.0, self.map.map_y);
+        }
+        // Push overlapping ground units apart (structures do not move).
+        for i in 0..n {
+            let ui = self.units[i];
+            if !ui.alive() || ui.stats().air {
+                continue;
+            }
+            for j in i + 1..n {
+                let uj = self.units[j];
+                if !uj.alive() || uj.stats().air {
+                    continue;
+                }
+                let min = ui.stats().radius + uj.stats().radius;
+                let (dx, dy) = (uj.x - ui.x, uj.y - ui.y);
+                let d2 = dx * dx + dy * dy;
+                if d2 >= min * min {
+                    continue;
+                }
+                let d = d2.sqrt();
+                let (nx, ny) = if d > 1e-6 { (dx / d, dy / d) } else { (1.0, 0.0) };
+                let overlap = min - d;
+                let (wi, wj) = match (ui.stats().speed == 0.0, uj.stats().speed == 0.0) {
+                    (true, true) => (0.0, 0.0),
+                    (true, false) => (0.0, 1.0),
+                    (false, true) => (1.0, 0.0),
+                    _ => (0.5, 0.5),
+                };
+                self.push(i, -nx * overlap * wi, -ny * overlap * wi);
+                self.push(j, nx * overlap * wj, ny * overlap * wj);
+            }
+        }
+    }
+
+    fn push(&mut self, i: usize, dx: f32, dy: f32) {
+        let u = self.units[i];
+        let (x, y) = (
+            (u.x + dx).clamp(0.0, self.map.map_x),
+            (u.y + dy).clamp(0.0, self.map.map_y),
+        );
+        if self.geom.passable(x, y, u.kind == UnitKind::Colossus, false) {
+            self.units[i].x = x;
+            self.units[i].y = y;
+        }
+    }
+
+    /// SMAC's `reward_battle` and end-of-episode checks.
+    fn finish_step(&mut self) -> StepResult {
+        let cfg = &self.cfg;
+        let (mut delta_enemy, mut delta_deaths, mut delta_ally) = (0.0f32, 0.0f32, 0.0f32);
+        for (i, u) in self.units.iter().enumerate() {
+            if self.dead_counted[i] {
+                continue;
+            }
+            let now = (u.health + u.shield) / u.damage_scale_inv();
+            let prev = self.prev_hp[i];
+            let ally = i < self.na;
+            if !u.alive() {
+                self.dead_counted[i] = true;
+                if ally {
+                    if !cfg.reward_only_positive {
+                        delta_deaths -= cfg.reward_death_value * cfg.reward_negative_scale;
+                    }
+                    delta_ally += prev * cfg.reward_negative_scale;
+                } else {
+                    delta_deaths += cfg.reward_death_value;
+                    delta_enemy += prev;
+                }
+            } else if ally {
+                delta_ally += cfg.reward_negative_scale * (prev - now);
+            } else {
+                delta_enemy += prev - now;
+            }
+            self.prev_hp[i] = now;
+        }
+        let mut reward = if cfg.reward_sparse {
+            0.0
+        } else if cfg.reward_only_positive {
+            (delta_enemy + delta_deaths).abs()
+        } else {
+            delta_enemy + delta_deaths - delta_ally
+        };
+        let medivac_rule = self.map.map_type.medivac_heals();
+        let allies = &self.units[..self.na];
+        let enemies = &self.units[self.na..];
+        let allies_alive = allies.iter().filter(|u| u.alive()).count();
+        let enemies_alive = enemies.iter().filter(|u| u.alive()).count();
+        let allies_fighting = allies
+            .iter()
+            .filter(|u| u.alive() && u.kind != UnitKind::Medivac)
+            .count();
+        let only_enemy_medivac = medivac_rule
+            && enemies_alive == 1
+            && enemies.iter().any(|u| u.alive() && u.kind == UnitKind::Medivac);
+        let lost = (allies_alive == 0 && enemies_alive > 0) || (medivac_rule && allies_fighting == 0);
+        let won = !lost && ((allies_alive > 0 && enemies_alive == 0) || only_enemy_medivac);
+        let draw = allies_alive == 0 && enemies_alive == 0;
+        let mut result = StepResult {
+            dead_allies: self.na - allies_alive,
+            dead_enemies: enemies.len() - enemies_alive,
+            episode_step: self.episode_step,
+            ..StepResult::default()
+        };
+        if won || lost || draw {
+            result.terminated = true;
+            if won {
+                result.battle_won = true;
+                reward = if cfg.reward_sparse { 1.0 } else { reward + cfg.reward_win };
+            } else if lost {
+                reward = if cfg.reward_sparse { -1.0 } else { reward + cfg.reward_defeat };
+            }
+        } else if self.episode_step >= self.episode_limit {
+            result.truncated = true;
+        }
+        if cfg.reward_scale && !cfg.reward_sparse {
+            reward /= self.max_reward.unwrap_or(1.0) / cfg.reward_scale_rate;
+        }
+        result.reward = reward;
+        self.over = result.done();
+        result
+    }
+
+    fn refresh_features(&mut self) {
+        self.views.clear();
+        self.views.extend(self.units.iter().map(Unit::view));
+        let (allies, enemies) = self.views.split_at(self.na);
+        featurise(
+            &self.layout,
+            &self.geom,
+            allies,
+            enemies,
+            &self.last_actions,
+            self.episode_step,
+            &mut self.features,
+        );
+    }
+
+    /// Whether the episode is over (a further `step` is an error).
+    pub fn is_over(&self) -> bool {
+        self.over
+    }
+}
+
+impl Unit {
+    /// Health and shields count toward the reward at nominal scale: a buffed opponent's
+    /// extra hit points are divided out, so a perfect episode returns the same at every
+    /// level.
+    fn damage_scale_inv(&self) -> f32 {
+        if self.team == Team::Enemy { self.damage_scale } else { 1.0 }
+    }
+}
+
+fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -> Unit {
+    let s = kind.stats();
+    Unit {
+        kind,
+        team,
+        x,
+        y,
+        health: s.health * bonus,
+        health_max: s.health * bonus,
+        shield: s.shield * bonus,
+        shield_max: s.shield * bonus,
+        cooldown: 0.0,
+        energy: s.start_energy,
+        damage_scale: bonus,
+        order: Order::Idle,
+        target: None,
+        wait: 0,
+        last_attacker: None,
+        shield_idle: 0.0,
+    }
+}
+
+/// SMAClite's acquisition radius: 5 plus the target's radius (centre distance), or the
+/// weapon's reach if longer.
+pub fn acquire_range(s: &UnitStats, target: &UnitStats) -> f32 {
+    5.0f32.max(s.range + s.radius) + target.radius
+}
+
+pub fn dist2(a: &Unit, b: &Unit) -> f32 {
+    let (dx, dy) = (a.x - b.x, a.y - b.y);
+    dx * dx + dy * dy
+}
+
+/// A team's starting formation around `centre`, front facing `facing` (+1 east, -1 west):
+/// melee in front, ranged behind, support at the back; columns along y.
+fn formation(kinds: &[UnitKind], centre: (f32, f32), facing: f32) -> (Vec<f32>, Vec<f32>) {
+    let rank = |k: UnitKind| {
+        let s = k.stats();
+        if s.heal_rate > 0.0 {
+            2
+        } else if s.range < 1.0 {
+            0
+        } else {
+            1
+        }
+    };
+    let n = kinds.len();
+    let per_col = ((n as f32 * 1.5).sqrt().ceil() as usize).clamp(1, 12);
+    let spacing = kinds.iter().map(|k| k.stats().radius).fold(0.0f32, f32::max) * 2.0 + 0.3;
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&i| rank(kinds[i]));
+    let cols = n.div_ceil(per_col);
+    let (mut xs, mut ys) = (vec![0.0; n], vec![0.0; n]);
+    for (slot, &i) in order.iter().enumerate() {
+        let (col, row) = (slot / per_col, slot % per_col);
+        let in_col = (n - col * per_col).min(per_col);
+        let x = centre.0 + facing * spacing * ((cols as f32 - 1.0) / 2.0 - col as f32);
+        let y = centre.1 + spacing * (row as f32 - (in_col as f32 - 1.0) / 2.0);
+        xs[i] = x;
+        ys[i] = y;
+    }
+    (xs, ys)
+}
