@@ -77,7 +77,9 @@ pub fn run_level(
                 ScriptedPolicy::Heuristic => heuristic.act(&env, &mut actions),
                 ScriptedPolicy::Random => random_actions(&env, &mut rng, &mut actions),
             }
-            let r = env.step(&actions).expect("scripted policies only pick available actions");
+            let r = env
+                .step(&actions)
+                .expect("scripted policies only pick available actions");
             ret += r.reward as f64;
             if r.done() {
                 wins += usize::from(r.battle_won);

@@ -113,14 +113,29 @@ pub fn parse(text: &str) -> Result<VectorFile, String> {
 
 /// Check every case of every map in the file.
 pub fn check(file: &VectorFile) -> Result<Vec<MapReport>, String> {
-    file.maps.iter().map(|(name, m)| check_map(name, m)).collect()
+    file.maps
+        .iter()
+        .map(|(name, m)| check_map(name, m))
+        .collect()
 }
 
 fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
     let spec = map_by_name(name).map_err(|e| e.to_string())?;
     let layout = FeatureLayout::new(&spec, FeatureFlags::default());
-    let ours = (layout.n_agents, layout.n_enemies, layout.n_actions, layout.obs_size, layout.state_size);
-    let theirs = (vm.n_agents, vm.n_enemies, vm.n_actions, vm.obs_shape, vm.state_shape);
+    let ours = (
+        layout.n_agents,
+        layout.n_enemies,
+        layout.n_actions,
+        layout.obs_size,
+        layout.state_size,
+    );
+    let theirs = (
+        vm.n_agents,
+        vm.n_enemies,
+        vm.n_actions,
+        vm.obs_shape,
+        vm.state_shape,
+    );
     if ours != theirs {
         return Err(format!(
             "map {name}: the file's (agents, enemies, actions, obs, state) {theirs:?} differ from the arena's {ours:?}"
@@ -143,26 +158,40 @@ fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
         if case.enemies.len() != layout.n_enemies {
             return Err(shape_err("enemies"));
         }
-        if case.obs.len() != layout.n_agents || case.obs.iter().any(|o| o.len() != layout.obs_size) {
+        if case.obs.len() != layout.n_agents || case.obs.iter().any(|o| o.len() != layout.obs_size)
+        {
             return Err(shape_err("obs"));
         }
         if case.state.len() != layout.state_size {
             return Err(shape_err("state"));
         }
         if case.avail_actions.len() != layout.n_agents
-            || case.avail_actions.iter().any(|a| a.len() != layout.n_actions)
+            || case
+                .avail_actions
+                .iter()
+                .any(|a| a.len() != layout.n_actions)
         {
             return Err(shape_err("avail_actions"));
         }
         if let Some(&bad) = case.last_action.iter().find(|&&a| a >= layout.n_actions) {
-            return Err(format!("map {name} case {ci}: last action {bad} is out of range"));
+            return Err(format!(
+                "map {name} case {ci}: last action {bad} is out of range"
+            ));
         }
         let allies: Vec<UnitView> = case.allies.iter().map(view).collect::<Result<_, _>>()?;
         let enemies: Vec<UnitView> = case.enemies.iter().map(view).collect::<Result<_, _>>()?;
         let mut geom = Geometry::new(case.map_x as f32, case.map_y as f32, &[]);
         geom.playable_w = case.playable_w as f32;
         geom.playable_h = case.playable_h as f32;
-        featurise(&layout, &geom, &allies, &enemies, &case.last_action, case.episode_step, &mut out);
+        featurise(
+            &layout,
+            &geom,
+            &allies,
+            &enemies,
+            &case.last_action,
+            case.episode_step,
+            &mut out,
+        );
         let mut note = |m: Mismatch| {
             if report.first_mismatch.is_none() {
                 report.first_mismatch = Some(m);

@@ -112,6 +112,8 @@ pub struct LevelProfile {
     pub summary: &'static str,
 }
 
+// One row of the ladder table below; positional so the table reads as a table.
+#[allow(clippy::too_many_arguments)]
 const fn level(
     level: u8,
     name: &'static str,
@@ -161,7 +163,11 @@ mod tests {
         assert!(Difficulty::new(0).is_err());
         assert!(Difficulty::new(11).is_err());
         assert_eq!(Difficulty::new(7).unwrap(), Difficulty::TEST);
-        assert!("11".parse::<Difficulty>().unwrap_err().contains("out of range"));
+        assert!(
+            "11".parse::<Difficulty>()
+                .unwrap_err()
+                .contains("out of range")
+        );
         assert!("x".parse::<Difficulty>().is_err());
     }
 
@@ -180,7 +186,10 @@ mod tests {
     fn level_seven_is_smac_like() {
         let p = Difficulty::TEST.profile();
         assert_eq!(p.target_rule, TargetRule::Nearest);
-        assert_eq!((p.reaction_delay, p.lapse, p.kite, p.global_vision), (0, 0.0, false, false));
+        assert_eq!(
+            (p.reaction_delay, p.lapse, p.kite, p.global_vision),
+            (0, 0.0, false, false)
+        );
         assert_eq!(p.stat_bonus, 1.0);
     }
 }

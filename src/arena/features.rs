@@ -187,7 +187,11 @@ impl FeatureLayout {
         let state_enemy_feats = 3 + se + utb;
         let state_size = n_agents * state_ally_feats
             + n_enemies * state_enemy_feats
-            + if flags.state_last_action { n_agents * n_actions } else { 0 }
+            + if flags.state_last_action {
+                n_agents * n_actions
+            } else {
+                0
+            }
             + usize::from(flags.state_timestep_number);
         FeatureLayout {
             n_agents,
@@ -220,18 +224,30 @@ impl FeatureLayout {
         if i < enemy_end {
             let j = i - self.move_feats;
             let f = j % self.enemy_feats;
-            return format!("enemy {} {}", j / self.enemy_feats, self.unit_feat_name(f, false));
+            return format!(
+                "enemy {} {}",
+                j / self.enemy_feats,
+                self.unit_feat_name(f, false)
+            );
         }
         if i < ally_end {
             let j = i - enemy_end;
             let f = j % self.ally_feats;
-            return format!("ally slot {} {}", j / self.ally_feats, self.unit_feat_name(f, true));
+            return format!(
+                "ally slot {} {}",
+                j / self.ally_feats,
+                self.unit_feat_name(f, true)
+            );
         }
         format!("own[{}]", i - ally_end)
     }
 
     fn unit_feat_name(&self, f: usize, ally: bool) -> String {
-        let shield = if ally { self.shield_bits_ally } else { self.shield_bits_enemy };
+        let shield = if ally {
+            self.shield_bits_ally
+        } else {
+            self.shield_bits_enemy
+        };
         match f {
             0 => if ally { "visible" } else { "attackable" }.into(),
             1 => "distance".into(),
@@ -252,7 +268,11 @@ impl FeatureLayout {
             let names = ["health", "cooldown/energy", "x", "y"];
             let (a, f) = (i / self.state_ally_feats, i % self.state_ally_feats);
             let name = names.get(f).map(|s| s.to_string()).unwrap_or_else(|| {
-                if f == 4 && self.shield_bits_ally == 1 { "shield".into() } else { "type".into() }
+                if f == 4 && self.shield_bits_ally == 1 {
+                    "shield".into()
+                } else {
+                    "type".into()
+                }
             });
             return format!("ally {a} {name}");
         }
@@ -261,13 +281,21 @@ impl FeatureLayout {
             let j = i - allies_end;
             let (e, f) = (j / self.state_enemy_feats, j % self.state_enemy_feats);
             let name = names.get(f).map(|s| s.to_string()).unwrap_or_else(|| {
-                if f == 3 && self.shield_bits_enemy == 1 { "shield".into() } else { "type".into() }
+                if f == 3 && self.shield_bits_enemy == 1 {
+                    "shield".into()
+                } else {
+                    "type".into()
+                }
             });
             return format!("enemy {e} {name}");
         }
         let j = i - enemies_end;
         if self.flags.state_last_action && j < self.n_agents * self.n_actions {
-            return format!("last_action agent {} action {}", j / self.n_actions, j % self.n_actions);
+            return format!(
+                "last_action agent {} action {}",
+                j / self.n_actions,
+                j % self.n_actions
+            );
         }
         "timestep".into()
     }
@@ -334,7 +362,15 @@ pub fn featurise(
     avail_actions(layout, geom, allies, enemies, out);
     observations(layout, allies, enemies, episode_step, out);
     write_obs_last_actions(layout, allies, last_actions, out);
-    state(layout, geom, allies, enemies, last_actions, episode_step, &mut out.state);
+    state(
+        layout,
+        geom,
+        allies,
+        enemies,
+        last_actions,
+        episode_step,
+        &mut out.state,
+    );
 }
 
 fn avail_actions(
@@ -420,8 +456,14 @@ fn observations(
             }
         }
         base += layout.n_enemies * layout.enemy_feats;
-        for (slot, (t, v)) in allies.iter().enumerate().filter(|(t, _)| *t != a).enumerate() {
-            let f = &mut obs[base + slot * layout.ally_feats..base + (slot + 1) * layout.ally_feats];
+        for (slot, (t, v)) in allies
+            .iter()
+            .enumerate()
+            .filter(|(t, _)| *t != a)
+            .enumerate()
+        {
+            let f =
+                &mut obs[base + slot * layout.ally_feats..base + (slot + 1) * layout.ally_feats];
             let d = dist[t];
             if d < SIGHT_RANGE && v.alive() {
                 f[0] = 1.0;
@@ -477,7 +519,8 @@ fn write_obs_last_actions(
         }
         let obs = &mut out.obs[a * size..(a + 1) * size];
         for (slot, t) in (0..na).filter(|t| *t != a).enumerate() {
-            let f = &mut obs[base + slot * layout.ally_feats..base + (slot + 1) * layout.ally_feats];
+            let f =
+                &mut obs[base + slot * layout.ally_feats..base + (slot + 1) * layout.ally_feats];
             if f[0] == 1.0 {
                 f[off + last_actions[t]] = 1.0;
             }
@@ -631,6 +674,9 @@ mod tests {
         assert_eq!(f.agent_avail(&l, 1), &[0, 1, 1, 1, 1, 1, 1, 1, 0]);
         let o = f.agent_obs(&l, 1);
         assert_eq!(&o[4..9], &[1.0, 4.0 / 9.0, 4.0 / 9.0, 0.0, 1.0]);
-        assert!(o[14..19].iter().all(|&v| v == 0.0), "enemy 2 is out of sight");
+        assert!(
+            o[14..19].iter().all(|&v| v == 0.0),
+            "enemy 2 is out of sight"
+        );
     }
 }

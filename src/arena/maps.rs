@@ -295,8 +295,22 @@ const ROWS: &[Row] = &[
 
 /// The maps of the CL-MARL paper's results table.
 pub const PAPER_MAPS: &[&str] = &[
-    "3m", "5m", "8m", "2s3z", "1c3s5z", "3s5z", "5s10z", "7s7z", "5m_vs_6m", "8m_vs_9m",
-    "3s_vs_5z", "2c_vs_64zg", "bane_vs_bane", "1c3s8z_vs_1c3s9z", "MMM2", "3s5z_vs_3s6z",
+    "3m",
+    "5m",
+    "8m",
+    "2s3z",
+    "1c3s5z",
+    "3s5z",
+    "5s10z",
+    "7s7z",
+    "5m_vs_6m",
+    "8m_vs_9m",
+    "3s_vs_5z",
+    "2c_vs_64zg",
+    "bane_vs_bane",
+    "1c3s8z_vs_1c3s9z",
+    "MMM2",
+    "3s5z_vs_3s6z",
     "27m_vs_30m",
 ];
 
@@ -455,7 +469,10 @@ mod tests {
             assert_eq!(&m.name, name);
         }
         for name in ["5m", "5s10z", "7s7z", "1c3s8z_vs_1c3s9z"] {
-            assert!(!map_by_name(name).unwrap().in_smac, "{name} is not a SMAC map");
+            assert!(
+                !map_by_name(name).unwrap().in_smac,
+                "{name} is not a SMAC map"
+            );
         }
     }
 

@@ -47,12 +47,18 @@ impl Opponent {
             self.focus(p, units, na, enemy_home);
             return;
         }
-        for u in units[na..].iter_mut().filter(|u| u.alive() && u.kind != UnitKind::Medivac) {
+        for u in units[na..]
+            .iter_mut()
+            .filter(|u| u.alive() && u.kind != UnitKind::Medivac)
+        {
             u.wait = u.wait.saturating_sub(1);
             u.order = if p.lapse > 0.0 && rng.random::<f64>() < p.lapse {
                 Order::Idle
             } else {
-                Order::AttackMove { x: ally_home.0, y: ally_home.1 }
+                Order::AttackMove {
+                    x: ally_home.0,
+                    y: ally_home.1,
+                }
             };
         }
     }
@@ -93,12 +99,14 @@ impl Opponent {
                 let threat = &units[nearest];
                 let d = dist2(&u, threat).sqrt();
                 let hurt = u.health / u.health_max < RETREAT_HEALTH;
-                let healthy_friend = units[na..]
-                    .iter()
-                    .any(|f| f.alive() && f.kind != UnitKind::Medivac && f.health / f.health_max > 0.6);
+                let healthy_friend = units[na..].iter().any(|f| {
+                    f.alive() && f.kind != UnitKind::Medivac && f.health / f.health_max > 0.6
+                });
                 let threat_reach = threat.stats().range + threat.stats().radius + s.radius + 0.5;
                 let reloading = u.cooldown > LOOPS_PER_STEP as f32 && s.range >= 4.0;
-                if (hurt && healthy_friend && d < threat_reach + 2.0) || (reloading && d < threat_reach) {
+                if (hurt && healthy_friend && d < threat_reach + 2.0)
+                    || (reloading && d < threat_reach)
+                {
                     let (dx, dy) = (u.x - threat.x, u.y - threat.y);
                     let (hx, hy) = (enemy_home.0 - u.x, enemy_home.1 - u.y);
                     // Away from the threat, biased toward home so units do not pin
@@ -130,7 +138,7 @@ impl Opponent {
 }
 
 fn can_target(u: &Unit, v: &Unit) -> bool {
-    v.alive() && !(v.stats().air && !u.kind.hits_air())
+    v.alive() && (!v.stats().air || u.kind.hits_air())
 }
 
 /// Enemy Medivacs heal the most hurt biological friend nearby, else follow the nearest

@@ -52,7 +52,9 @@ impl HeuristicPolicy {
                     Box::new((0..na).filter(|&t| valid(t)))
                 } else {
                     Box::new((0..units.len() - na).filter(|&t| {
-                        valid(t) && !(u.kind == UnitKind::Marauder && units[na + t].kind == UnitKind::Medivac)
+                        valid(t)
+                            && !(u.kind == UnitKind::Marauder
+                                && units[na + t].kind == UnitKind::Medivac)
                     }))
                 };
                 let off = if healer { 0 } else { na };

@@ -41,11 +41,21 @@ pub enum Team {
 pub enum Order {
     /// Stop: stand, do not fire (agents are passive in SMAC).
     Idle,
-    Move { x: f32, y: f32 },
-    Attack { target: usize },
+    Move {
+        x: f32,
+        y: f32,
+    },
+    Attack {
+        target: usize,
+    },
     /// Walk to the point, engaging what comes in range on the way.
-    AttackMove { x: f32, y: f32 },
-    Heal { target: usize },
+    AttackMove {
+        x: f32,
+        y: f32,
+    },
+    Heal {
+        target: usize,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -96,10 +106,23 @@ impl Unit {
 /// What happened in a step, for telemetry (attack lines, beams, deaths, splash).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub enum Event {
-    Attack { from: usize, to: usize },
-    Heal { from: usize, to: usize },
-    Death { unit: usize },
-    Splash { from: usize, x: f32, y: f32, radius: f32 },
+    Attack {
+        from: usize,
+        to: usize,
+    },
+    Heal {
+        from: usize,
+        to: usize,
+    },
+    Death {
+        unit: usize,
+    },
+    Splash {
+        from: usize,
+        x: f32,
+        y: f32,
+        radius: f32,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -173,15 +196,28 @@ impl StepResult {
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ActionError {
-    Unavailable { agent: usize, action: usize, step: u32 },
-    WrongCount { expected: usize, got: usize },
-    EpisodeOver { step: u32 },
+    Unavailable {
+        agent: usize,
+        action: usize,
+        step: u32,
+    },
+    WrongCount {
+        expected: usize,
+        got: usize,
+    },
+    EpisodeOver {
+        step: u32,
+    },
 }
 
 impl fmt::Display for ActionError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            ActionError::Unavailable { agent, action, step } => write!(
+            ActionError::Unavailable {
+                agent,
+                action,
+                step,
+            } => write!(
                 f,
                 "agent {agent} chose action {action} at step {step}, which is not available (check avail_actions)"
             ),
@@ -356,10 +392,12 @@ impl Env {
         if self.max_reward.is_none() {
             // SMAC computes the normaliser once, from the first episode's enemies, at
             // nominal stats, so a perfect episode returns reward_scale_rate at every level.
-            let hp: f32 = enemies.iter().map(|k| k.stats().health + k.stats().shield).sum();
-            self.max_reward = Some(
-                self.cfg.reward_death_value * enemies.len() as f32 + self.cfg.reward_win + hp,
-            );
+            let hp: f32 = enemies
+                .iter()
+                .map(|k| k.stats().health + k.stats().shield)
+                .sum();
+            self.max_reward =
+                Some(self.cfg.reward_death_value * enemies.len() as f32 + self.cfg.reward_win + hp);
         }
         for (i, u) in self.units.iter().enumerate() {
             self.dead_counted[i] = false;
@@ -438,13 +476,19 @@ impl Env {
         }
         let centre = |us: &[Unit]| {
             let n = us.len().max(1) as f32;
-            (us.iter().map(|u| u.x).sum::<f32>() / n, us.iter().map(|u| u.y).sum::<f32>() / n)
+            (
+                us.iter().map(|u| u.x).sum::<f32>() / n,
+                us.iter().map(|u| u.y).sum::<f32>() / n,
+            )
         };
         self.ally_home = centre(&self.units[..self.na]);
         self.enemy_home = centre(&self.units[self.na..]);
         let home = self.ally_home;
         for u in &mut self.units[self.na..] {
-            u.order = Order::AttackMove { x: home.0, y: home.1 };
+            u.order = Order::AttackMove {
+                x: home.0,
+                y: home.1,
+            };
         }
     }
 
@@ -458,9 +502,15 @@ impl Env {
         )
     }
 
-    fn reflect_positions(&mut self, n: usize, m: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    fn reflect_positions(
+        &mut self,
+        n: usize,
+        m: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let (mx, my) = (self.map.map_x, self.map.map_y);
-        let ax: Vec<f32> = (0..n).map(|_| self.rng.random_range(0.0..mx / 2.0 - 1.0)).collect();
+        let ax: Vec<f32> = (0..n)
+            .map(|_| self.rng.random_range(0.0..mx / 2.0 - 1.0))
+            .collect();
         let ay: Vec<f32> = (0..n).map(|_| self.rng.random_range(0.0..my)).collect();
         let mut ex: Vec<f32> = ax.iter().take(m).map(|x| mx - x).collect();
         let mut ey: Vec<f32> = ay.iter().take(m).copied().collect();
@@ -471,7 +521,11 @@ impl Env {
         (ax, ay, ex, ey)
     }
 
-    fn surrounded_positions(&mut self, n: usize, m: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    fn surrounded_positions(
+        &mut self,
+        n: usize,
+        m: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let (mx, my) = (self.map.map_x, self.map.map_y);
         let (cx, cy) = (mx / 2.0, my / 2.0);
         let a = formation(&vec![UnitKind::Marine; n], (cx, cy), 1.0);
@@ -482,12 +536,20 @@ impl Env {
             let j = self.rng.random_range(0..=i);
             diagonals.swap(i, j);
         }
-        let corners = [(0.0, 0.0, -2.0, -2.0), (mx, 0.0, 2.0, -2.0), (0.0, my, -2.0, 2.0), (mx, my, 2.0, 2.0)];
+        let corners = [
+            (0.0, 0.0, -2.0, -2.0),
+            (mx, 0.0, 2.0, -2.0),
+            (0.0, my, -2.0, 2.0),
+            (mx, my, 2.0, 2.0),
+        ];
         let mut anchors = Vec::with_capacity(groups);
         for &d in &diagonals[..groups] {
             let (kx, ky, ox, oy) = corners[d];
             let t: f32 = self.rng.random_range(0.0..1.0);
-            anchors.push((t * (cx + ox) + (1.0 - t) * kx, t * (cy + oy) + (1.0 - t) * ky));
+            anchors.push((
+                t * (cx + ox) + (1.0 - t) * kx,
+                t * (cy + oy) + (1.0 - t) * ky,
+            ));
         }
         let (mut ex, mut ey) = (Vec::with_capacity(m), Vec::with_capacity(m));
         for i in 0..m {
@@ -502,15 +564,24 @@ impl Env {
     /// Apply one joint action (one action id per agent) for 8 game loops.
     pub fn step(&mut self, actions: &[usize]) -> Result<StepResult, ActionError> {
         if self.over {
-            return Err(ActionError::EpisodeOver { step: self.episode_step });
+            return Err(ActionError::EpisodeOver {
+                step: self.episode_step,
+            });
         }
         if actions.len() != self.na {
-            return Err(ActionError::WrongCount { expected: self.na, got: actions.len() });
+            return Err(ActionError::WrongCount {
+                expected: self.na,
+                got: actions.len(),
+            });
         }
         let nact = self.layout.n_actions;
         for (agent, &action) in actions.iter().enumerate() {
             if action >= nact || self.features.avail[agent * nact + action] == 0 {
-                return Err(ActionError::Unavailable { agent, action, step: self.episode_step });
+                return Err(ActionError::Unavailable {
+                    agent,
+                    action,
+                    step: self.episode_step,
+                });
             }
         }
         self.events.clear();
@@ -519,7 +590,14 @@ impl Env {
         }
         self.last_actions.copy_from_slice(actions);
         let profile = *self.difficulty.profile();
-        self.opponent.decide(&profile, &mut self.units, self.na, self.ally_home, self.enemy_home, &mut self.rng);
+        self.opponent.decide(
+            &profile,
+            &mut self.units,
+            self.na,
+            self.ally_home,
+            self.enemy_home,
+            &mut self.rng,
+        );
         for _ in 0..TICKS_PER_STEP {
             self.tick(&profile);
         }
@@ -537,12 +615,28 @@ impl Env {
         let heals = u.kind == UnitKind::Medivac && self.map.map_type.medivac_heals();
         u.order = match action {
             0 | 1 => Order::Idle,
-            2 => Order::Move { x: u.x, y: u.y + MOVE_AMOUNT },
-            3 => Order::Move { x: u.x, y: u.y - MOVE_AMOUNT },
-            4 => Order::Move { x: u.x + MOVE_AMOUNT, y: u.y },
-            5 => Order::Move { x: u.x - MOVE_AMOUNT, y: u.y },
-            a if heals => Order::Heal { target: a - N_ACTIONS_NO_ATTACK },
-            a => Order::Attack { target: self.na + a - N_ACTIONS_NO_ATTACK },
+            2 => Order::Move {
+                x: u.x,
+                y: u.y + MOVE_AMOUNT,
+            },
+            3 => Order::Move {
+                x: u.x,
+                y: u.y - MOVE_AMOUNT,
+            },
+            4 => Order::Move {
+                x: u.x + MOVE_AMOUNT,
+                y: u.y,
+            },
+            5 => Order::Move {
+                x: u.x - MOVE_AMOUNT,
+                y: u.y,
+            },
+            a if heals => Order::Heal {
+                target: a - N_ACTIONS_NO_ATTACK,
+            },
+            a => Order::Attack {
+                target: self.na + a - N_ACTIONS_NO_ATTACK,
+            },
         };
     }
 
@@ -740,7 +834,10 @@ impl Env {
             if amount > 0.0 {
                 self.units[target].health += amount;
                 self.units[i].energy -= amount * s.heal_energy_per_hp;
-                self.events.push(Event::Heal { from: i, to: target });
+                self.events.push(Event::Heal {
+                    from: i,
+                    to: target,
+                });
             }
         } else {
             let step = (s.speed * LOOPS_PER_TICK).min(d - reach + 1e-3);
@@ -776,7 +873,12 @@ impl Env {
                         self.hit(from, k, s.attacks);
                     }
                 }
-                self.events.push(Event::Splash { from, x: t.x, y: t.y, radius: length / 2.0 });
+                self.events.push(Event::Splash {
+                    from,
+                    x: t.x,
+                    y: t.y,
+                    radius: length / 2.0,
+                });
             }
             Splash::Explode { radius } => {
                 let foes = self.team_range(self.units[to].team);
@@ -791,7 +893,12 @@ impl Env {
                     }
                 }
                 self.units[from].health = 0.0;
-                self.events.push(Event::Splash { from, x: a.x, y: a.y, radius });
+                self.events.push(Event::Splash {
+                    from,
+                    x: a.x,
+                    y: a.y,
+                    radius,
+                });
                 self.events.push(Event::Death { unit: from });
             }
         }
@@ -838,7 +945,11 @@ impl Env {
                 let step = mx.hypot(my);
                 let up = g.passable(u.x, u.y + step, cliff, s.air);
                 let down = g.passable(u.x, u.y - step, cliff, s.air);
-                let dir = if u.y >= self.map.map_y / 2.0 { 1.0 } else { -1.0 };
+                let dir = if u.y >= self.map.map_y / 2.0 {
+                    1.0
+                } else {
+                    -1.0
+                };
                 match (up, down) {
                     (true, true) => (u.x, u.y + dir * step),
                     (true, false) => (u.x, u.y + step),
@@ -868,7 +979,11 @@ impl Env {
                     continue;
                 }
                 let d = d2.sqrt();
-                let (nx, ny) = if d > 1e-6 { (dx / d, dy / d) } else { (1.0, 0.0) };
+                let (nx, ny) = if d > 1e-6 {
+                    (dx / d, dy / d)
+                } else {
+                    (1.0, 0.0)
+                };
                 let overlap = min - d;
                 let (wi, wj) = match (ui.stats().speed == 0.0, uj.stats().speed == 0.0) {
                     (true, true) => (0.0, 0.0),
@@ -888,7 +1003,10 @@ impl Env {
             (u.x + dx).clamp(0.0, self.map.map_x),
             (u.y + dy).clamp(0.0, self.map.map_y),
         );
-        if self.geom.passable(x, y, u.kind == UnitKind::Colossus, false) {
+        if self
+            .geom
+            .passable(x, y, u.kind == UnitKind::Colossus, false)
+        {
             self.units[i].x = x;
             self.units[i].y = y;
         }
@@ -941,8 +1059,11 @@ impl Env {
             .count();
         let only_enemy_medivac = medivac_rule
             && enemies_alive == 1
-            && enemies.iter().any(|u| u.alive() && u.kind == UnitKind::Medivac);
-        let lost = (allies_alive == 0 && enemies_alive > 0) || (medivac_rule && allies_fighting == 0);
+            && enemies
+                .iter()
+                .any(|u| u.alive() && u.kind == UnitKind::Medivac);
+        let lost =
+            (allies_alive == 0 && enemies_alive > 0) || (medivac_rule && allies_fighting == 0);
         let won = !lost && ((allies_alive > 0 && enemies_alive == 0) || only_enemy_medivac);
         let draw = allies_alive == 0 && enemies_alive == 0;
         let mut result = StepResult {
@@ -955,9 +1076,17 @@ impl Env {
             result.terminated = true;
             if won {
                 result.battle_won = true;
-                reward = if cfg.reward_sparse { 1.0 } else { reward + cfg.reward_win };
+                reward = if cfg.reward_sparse {
+                    1.0
+                } else {
+                    reward + cfg.reward_win
+                };
             } else if lost {
-                reward = if cfg.reward_sparse { -1.0 } else { reward + cfg.reward_defeat };
+                reward = if cfg.reward_sparse {
+                    -1.0
+                } else {
+                    reward + cfg.reward_defeat
+                };
             }
         } else if self.episode_step >= self.episode_limit {
             result.truncated = true;
@@ -996,7 +1125,11 @@ impl Unit {
     /// extra hit points are divided out, so a perfect episode returns the same at every
     /// level.
     fn damage_scale_inv(&self) -> f32 {
-        if self.team == Team::Enemy { self.damage_scale } else { 1.0 }
+        if self.team == Team::Enemy {
+            self.damage_scale
+        } else {
+            1.0
+        }
     }
 }
 
@@ -1048,7 +1181,12 @@ fn formation(kinds: &[UnitKind], centre: (f32, f32), facing: f32) -> (Vec<f32>, 
     };
     let n = kinds.len();
     let per_col = ((n as f32 * 1.5).sqrt().ceil() as usize).clamp(1, 12);
-    let spacing = kinds.iter().map(|k| k.stats().radius).fold(0.0f32, f32::max) * 2.0 + 0.3;
+    let spacing = kinds
+        .iter()
+        .map(|k| k.stats().radius)
+        .fold(0.0f32, f32::max)
+        * 2.0
+        + 0.3;
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by_key(|&i| rank(kinds[i]));
     let cols = n.div_ceil(per_col);

@@ -66,7 +66,10 @@ impl UnitKind {
 
     /// Whether the unit's weapon can hit air units (the Medivac is the only air unit).
     pub fn hits_air(self) -> bool {
-        matches!(self, UnitKind::Marine | UnitKind::Stalker | UnitKind::Hydralisk)
+        matches!(
+            self,
+            UnitKind::Marine | UnitKind::Stalker | UnitKind::Hydralisk
+        )
     }
 }
 
@@ -98,10 +101,15 @@ pub enum Splash {
     None,
     /// Baneling: the attacker dies and damages every opposing ground unit whose centre is
     /// within `radius` (+ the victim's radius) of the attacker.
-    Explode { radius: f32 },
+    Explode {
+        radius: f32,
+    },
     /// Colossus: a line `length` long and `width` wide, centred on the target and
     /// perpendicular to the shooter-target line.
-    Line { length: f32, width: f32 },
+    Line {
+        length: f32,
+        width: f32,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

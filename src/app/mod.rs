@@ -1,0 +1,45 @@
+//! The CLI front and the dashboard. egui stays in this module.
+
+mod arena_cmds;
+mod bench;
+pub mod cli;
+mod info;
+
+use clap::Parser;
+use cli::{BenchWhat, Cli, Command};
+use std::process::ExitCode;
+
+/// Entry point of the `clmarl` binary.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let threads = crate::train::torch_env::Threads {
+        intra_op: cli.threads,
+        inter_op: cli.interop_threads,
+    };
+    match cli.command {
+        Command::Info { json } => info::run(threads, json),
+        Command::Maps { json } => arena_cmds::maps(json),
+        Command::Calibrate(args) => arena_cmds::calibrate(&args),
+        Command::Conformance { file, json } => arena_cmds::conformance(&file, json),
+        Command::Bench { what } => match what {
+            BenchWhat::Arena(args) => bench::arena(&args),
+        },
+        Command::Train(_) => {
+            println!(
+                "clmarl train: the training loop is not implemented yet (placeholder until the learner issue lands)."
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

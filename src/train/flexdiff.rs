@@ -1,0 +1,671 @@
+//! FlexDiff, the paper's difficulty scheduler, as a pure function.
+//!
+//! `FlexDiff::step` takes the configuration, the scheduler state (window, momentum,
+//! difficulty, last switch) and one evaluation cycle's (win rate, normalised return) and
+//! returns the new state with every statistic of `shared/spec/flexdiff.md`. No tensors,
+//! threads or I/O, so every number is unit-tested by hand.
+//!
+//! Project decisions where the paper is silent or ambiguous (documented in
+//! `docs/flexdiff.md`):
+//! - returns enter normalised to [0, 1] (divide SMAC's return by 20);
+//! - with fewer than N pairs no switch is allowed; the second difference needs 3;
+//! - momentum keeps updating during a cooldown (the authors' code froze it);
+//! - while the difficulty is pinned the statistics and the would-be decision are still
+//!   computed at the pinned level, and on release the scheduler continues from the pinned
+//!   level with its window intact (the window was measured there).
+
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// What the momentum integrates each cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MomentumInput {
+    /// The paper: tanh(beta_w + 0.5 d2r), beta_w the OLS slope per cycle.
+    Slope,
+    /// The `calibrated` preset: tanh(beta_w (n - 1) + 0.5 d2r), the fitted change of the
+    /// win rate across the window, so the term has a win-rate scale at any N.
+    WindowChange,
+}
+
+/// How the momentum gates a promotion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PromoteGate {
+    /// The paper: m > L_toler (sustained improvement).
+    Rising,
+    /// The `calibrated` preset: m > -L_toler (mastered and not declining).
+    NotFalling,
+}
+
+/// The stability test S.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StabilityRule {
+    /// sigma_w < stab_w and sigma_r < stab_r_frac * mu_r (the paper's table, the code).
+    Limits,
+    /// The paper's equation: sigma_w < L_toler and sigma_r < R_toler.
+    Equation,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "cycles")]
+pub enum AfterSwitch {
+    /// Clear the window: the next decision needs N fresh cycles at the new level.
+    ClearWindow,
+    /// Keep the window and block switches for this many evaluation cycles, counted on the
+    /// global evaluation index.
+    Cooldown(u64),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlexDiffConfig {
+    pub window: usize,
+    pub gamma_m: f64,
+    pub zeta: f64,
+    pub l_toler: f64,
+    pub r_toler: f64,
+    pub tau_h_anchor: f64,
+    pub tau_h_scale: f64,
+    pub tau_l_anchor: f64,
+    pub tau_l_scale: f64,
+    pub phi_max: f64,
+    pub phi_min: f64,
+    pub stab_w: f64,
+    pub stab_r_frac: f64,
+    pub stability: StabilityRule,
+    pub momentum_input: MomentumInput,
+    pub promote_gate: PromoteGate,
+    pub after_switch: AfterSwitch,
+    pub d_min: u8,
+    pub d_start: u8,
+    pub d_max: u8,
+}
+
+impl Default for FlexDiffConfig {
+    fn default() -> Self {
+        FlexDiffConfig::paper()
+    }
+}
+
+impl FlexDiffConfig {
+    /// The paper's reading (spec table, left column).
+    pub fn paper() -> Self {
+        FlexDiffConfig {
+            window: 20,
+            gamma_m: 0.9,
+            zeta: 0.10,
+            l_toler: 0.2,
+            r_toler: 0.05,
+            tau_h_anchor: 0.5,
+            tau_h_scale: 0.02,
+            tau_l_anchor: 0.5,
+            tau_l_scale: 0.02,
+            phi_max: 0.75,
+            phi_min: 0.25,
+            stab_w: 0.08,
+            stab_r_frac: 0.1,
+            stability: StabilityRule::Limits,
+            momentum_input: MomentumInput::Slope,
+            promote_gate: PromoteGate::Rising,
+            after_switch: AfterSwitch::ClearWindow,
+            d_min: 1,
+            d_start: 5,
+            d_max: 10,
+        }
+    }
+
+    /// What the authors' public code does (spec table, right column), with the global
+    /// cooldown index fixed.
+    pub fn reference_code() -> Self {
+        FlexDiffConfig {
+            window: 5,
+            gamma_m: 0.8,
+            tau_h_scale: 0.03,
+            tau_l_anchor: 0.4,
+            phi_max: 0.8,
+            phi_min: 0.3,
+            after_switch: AfterSwitch::Cooldown(35),
+            d_max: 7,
+            ..FlexDiffConfig::paper()
+        }
+    }
+
+    /// The project's own preset (see `docs/flexdiff.md`): the paper's thresholds and
+    /// stability test, a 10-cycle window, momentum on the fitted change across the window,
+    /// and promotion from a mastered level that is not declining.
+    pub fn calibrated() -> Self {
+        FlexDiffConfig {
+            window: 10,
+            gamma_m: 0.8,
+            momentum_input: MomentumInput::WindowChange,
+            promote_gate: PromoteGate::NotFalling,
+            ..FlexDiffConfig::paper()
+        }
+    }
+
+    pub fn preset(name: &str) -> Result<Self, String> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "reference-code" => Ok(Self::reference_code()),
+            "calibrated" => Ok(Self::calibrated()),
+            other => Err(format!(
+                "unknown FlexDiff preset '{other}': use paper, reference-code or calibrated"
+            )),
+        }
+    }
+
+    /// Reject configurations the rule cannot run with.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.window < 3 {
+            return Err(format!(
+                "FlexDiff window N = {} is too short: it needs at least 3 cycles (the second difference uses 3)",
+                self.window
+            ));
+        }
+        for (name, d) in [
+            ("d_min", self.d_min),
+            ("d_start", self.d_start),
+            ("d_max", self.d_max),
+        ] {
+            if !(1..=10).contains(&d) {
+                return Err(format!("FlexDiff {name} = {d} is outside the levels 1..10"));
+            }
+        }
+        if !(self.d_min <= self.d_start && self.d_start <= self.d_max) {
+            return Err(format!(
+                "FlexDiff needs d_min <= d_start <= d_max, got {} <= {} <= {}",
+                self.d_min, self.d_start, self.d_max
+            ));
+        }
+        if !(0.0..1.0).contains(&self.gamma_m) {
+            return Err(format!(
+                "FlexDiff gamma_m = {} must be in [0, 1)",
+                self.gamma_m
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn tau_h(&self, d: u8) -> f64 {
+        self.phi_max
+            .min(self.tau_h_anchor + self.tau_h_scale * d as f64)
+    }
+
+    pub fn tau_l(&self, d: u8) -> f64 {
+        self.phi_min
+            .max(self.tau_l_anchor - self.tau_l_scale * d as f64)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlexDiffState {
+    /// The last N (win rate, normalised return) pairs, oldest first.
+    pub window: VecDeque<(f64, f64)>,
+    pub momentum: f64,
+    pub difficulty: u8,
+    /// Global evaluation index of the last switch.
+    pub last_switch: Option<u64>,
+    /// A user's pin: the level the arena plays while the scheduler only reports.
+    pub pinned: Option<u8>,
+}
+
+impl FlexDiffState {
+    pub fn new(cfg: &FlexDiffConfig) -> Self {
+        FlexDiffState {
+            window: VecDeque::with_capacity(cfg.window + 1),
+            momentum: 0.0,
+            difficulty: cfg.d_start,
+            last_switch: None,
+            pinned: None,
+        }
+    }
+
+    /// The level the arena plays now.
+    pub fn effective_difficulty(&self) -> u8 {
+        self.pinned.unwrap_or(self.difficulty)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Regime {
+    Improving,
+    Stationary,
+    Degrading,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Decision {
+    Promote,
+    Demote,
+    Hold,
+    /// The window has fewer than N cycles.
+    WindowFilling,
+    /// A switch was due but the cooldown blocks it.
+    BlockedByCooldown,
+    /// A promotion at d_max or a demotion at d_min: nothing changes.
+    AtLimit,
+    /// The difficulty is pinned; `would` in the report says what the rule wanted.
+    Pinned,
+}
+
+/// Everything one scheduler step computed (what the dashboard and recordings plot).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlexDiffReport {
+    pub eval_index: u64,
+    pub difficulty_before: u8,
+    pub difficulty: u8,
+    pub win_rate: f64,
+    pub norm_return: f64,
+    pub window_len: usize,
+    pub mu_w: f64,
+    pub sigma_w: f64,
+    pub mu_r: f64,
+    pub sigma_r: f64,
+    pub beta_w: f64,
+    pub regime: Regime,
+    /// None until three returns are in the window.
+    pub d2r: Option<f64>,
+    pub momentum: f64,
+    pub tau_h: f64,
+    pub tau_l: f64,
+    pub stable: bool,
+    pub decision: Decision,
+    /// What the rule wanted before limits, cooldown and pins.
+    pub would: Decision,
+    pub reason: String,
+}
+
+/// Mean and population standard deviation.
+pub fn mean_std(xs: impl ExactSizeIterator<Item = f64> + Clone) -> (f64, f64) {
+    let n = xs.len();
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let mean = xs.clone().sum::<f64>() / n as f64;
+    let var = xs.map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+    (mean, var.sqrt())
+}
+
+/// Closed-form OLS slope of ys over x = 0..n-1 (0 for fewer than two points).
+pub fn ols_slope(ys: impl ExactSizeIterator<Item = f64>) -> f64 {
+    let n = ys.len();
+    if n < 2 {
+        return 0.0;
+    }
+    let (mut sx, mut sy, mut sxy, mut sxx) = (0.0, 0.0, 0.0, 0.0);
+    for (i, y) in ys.enumerate() {
+        let x = i as f64;
+        sx += x;
+        sy += y;
+        sxy += x * y;
+        sxx += x * x;
+    }
+    let nf = n as f64;
+    (nf * sxy - sx * sy) / (nf * sxx - sx * sx)
+}
+
+/// r_t - 2 r_{t-1} + r_{t-2} over the last three returns of the window.
+pub fn second_difference(window: &VecDeque<(f64, f64)>) -> Option<f64> {
+    let n = window.len();
+    (n >= 3).then(|| window[n - 1].1 - 2.0 * window[n - 2].1 + window[n - 3].1)
+}
+
+/// One scheduler step after evaluation cycle `eval_index` (global, 0-based).
+pub fn step(
+    cfg: &FlexDiffConfig,
+    state: &FlexDiffState,
+    eval_index: u64,
+    win_rate: f64,
+    norm_return: f64,
+) -> (FlexDiffState, FlexDiffReport) {
+    let mut s = state.clone();
+    s.window.push_back((win_rate, norm_return));
+    while s.window.len() > cfg.window {
+        s.window.pop_front();
+    }
+    let n = s.window.len();
+    let (mu_w, sigma_w) = mean_std(s.window.iter().map(|p| p.0));
+    let (mu_r, sigma_r) = mean_std(s.window.iter().map(|p| p.1));
+    let beta_w = ols_slope(s.window.iter().map(|p| p.0));
+    let regime = if beta_w > cfg.zeta {
+        Regime::Improving
+    } else if beta_w < -cfg.zeta {
+        Regime::Degrading
+    } else {
+        Regime::Stationary
+    };
+    let d2r = second_difference(&s.window);
+    let trend = match cfg.momentum_input {
+        MomentumInput::Slope => beta_w,
+        MomentumInput::WindowChange => beta_w * (n.max(1) - 1) as f64,
+    };
+    s.momentum =
+        cfg.gamma_m * s.momentum + (1.0 - cfg.gamma_m) * (trend + 0.5 * d2r.unwrap_or(0.0)).tanh();
+    let m = s.momentum;
+    let d = s.effective_difficulty();
+    let (tau_h, tau_l) = (cfg.tau_h(d), cfg.tau_l(d));
+    let stable = match cfg.stability {
+        StabilityRule::Limits => sigma_w < cfg.stab_w && sigma_r < cfg.stab_r_frac * mu_r,
+        StabilityRule::Equation => sigma_w < cfg.l_toler && sigma_r < cfg.r_toler,
+    };
+    let gate_up = match cfg.promote_gate {
+        PromoteGate::Rising => m > cfg.l_toler,
+        PromoteGate::NotFalling => m > -cfg.l_toler,
+    };
+    let full = n >= cfg.window;
+    let promote = mu_w > tau_h && stable && gate_up;
+    let demote = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
+    let (would, mut reason) = if !full {
+        (
+            Decision::WindowFilling,
+            format!("window {n}/{}", cfg.window),
+        )
+    } else if promote {
+        (
+            Decision::Promote,
+            format!("mu_w {mu_w:.3} > tau_h {tau_h:.3}, stable, m {m:.3} passes the gate"),
+        )
+    } else if demote {
+        let why = if mu_w < tau_l {
+            format!("mu_w {mu_w:.3} < tau_l {tau_l:.3}")
+        } else {
+            format!("d2r {:.3} < -R_toler", d2r.unwrap_or(0.0))
+        };
+        (
+            Decision::Demote,
+            format!("{why} and m {m:.3} < -{}", cfg.l_toler),
+        )
+    } else {
+        let mut why = vec![];
+        if mu_w <= tau_h {
+            why.push(format!("mu_w {mu_w:.3} <= tau_h {tau_h:.3}"));
+        }
+        if !stable {
+            why.push(format!("unstable (sigma_w {sigma_w:.3})"));
+        }
+        if !gate_up {
+            why.push(format!("m {m:.3} below the promotion gate"));
+        }
+        (Decision::Hold, why.join(", "))
+    };
+    let before = d;
+    let decision = match would {
+        Decision::Promote | Decision::Demote => {
+            let cooling = match cfg.after_switch {
+                AfterSwitch::Cooldown(c) => s.last_switch.is_some_and(|l| eval_index < l + c),
+                AfterSwitch::ClearWindow => false,
+            };
+            let target = if would == Decision::Promote {
+                d + 1
+            } else {
+                d.saturating_sub(1)
+            };
+            if s.pinned.is_some() {
+                reason = format!("pinned at {d}; would {would:?}: {reason}");
+                Decision::Pinned
+            } else if cooling {
+                reason = format!(
+                    "cooldown since evaluation {}: {reason}",
+                    s.last_switch.unwrap_or(0)
+                );
+                Decision::BlockedByCooldown
+            } else if target > cfg.d_max || target < cfg.d_min {
+                reason = format!("already at the limit {d}: {reason}");
+                Decision::AtLimit
+            } else {
+                s.difficulty = target;
+                s.last_switch = Some(eval_index);
+                if cfg.after_switch == AfterSwitch::ClearWindow {
+                    s.window.clear();
+                }
+                would
+            }
+        }
+        other if s.pinned.is_some() => {
+            reason = format!("pinned at {d}; would {other:?}: {reason}");
+            Decision::Pinned
+        }
+        other => other,
+    };
+    let report = FlexDiffReport {
+        eval_index,
+        difficulty_before: before,
+        difficulty: s.effective_difficulty(),
+        win_rate,
+        norm_return,
+        window_len: n,
+        mu_w,
+        sigma_w,
+        mu_r,
+        sigma_r,
+        beta_w,
+        regime,
+        d2r,
+        momentum: m,
+        tau_h,
+        tau_l,
+        stable,
+        decision,
+        would,
+        reason,
+    };
+    (s, report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64) {
+        assert!((a - b).abs() < 1e-12, "{a} != {b}");
+    }
+
+    #[test]
+    fn statistics_by_hand() {
+        let (m, s) = mean_std([0.2, 0.4, 0.6].into_iter());
+        close(m, 0.4);
+        // population variance ((0.04 + 0 + 0.04) / 3)
+        close(s, (0.08f64 / 3.0).sqrt());
+        // y = 1 + 2x exactly: slope 2.
+        close(ols_slope([1.0, 3.0, 5.0, 7.0].into_iter()), 2.0);
+        // x = 0..4, w = [0.1, 0.3, 0.2, 0.5, 0.4]: Sx=10, Sw=1.5, Sxw=3.8, Sxx=30
+        // slope = (5*3.8 - 10*1.5) / (5*30 - 100) = 4/50 = 0.08
+        close(ols_slope([0.1, 0.3, 0.2, 0.5, 0.4].into_iter()), 0.08);
+        close(ols_slope([0.7].into_iter()), 0.0);
+        let w: VecDeque<(f64, f64)> = [(0.0, 0.5), (0.0, 0.2), (0.0, 0.6)].into_iter().collect();
+        close(second_difference(&w).unwrap(), 0.6 - 0.4 + 0.5);
+        assert!(second_difference(&w.iter().copied().take(2).collect()).is_none());
+    }
+
+    #[test]
+    fn thresholds_at_several_levels() {
+        let p = FlexDiffConfig::paper();
+        close(p.tau_h(5), 0.6);
+        close(p.tau_h(10), 0.7);
+        close(p.tau_l(5), 0.4);
+        close(p.tau_l(10), 0.3);
+        let r = FlexDiffConfig::reference_code();
+        close(r.tau_h(5), 0.65);
+        close(r.tau_h(7), 0.71);
+        close(r.tau_h(10), 0.8);
+        close(r.tau_l(5), 0.3);
+        close(r.tau_l(2), 0.36);
+    }
+
+    #[test]
+    fn momentum_is_the_ema_of_tanh() {
+        let cfg = FlexDiffConfig {
+            window: 3,
+            ..FlexDiffConfig::paper()
+        };
+        let st = FlexDiffState::new(&cfg);
+        let (st, r1) = step(&cfg, &st, 0, 0.2, 0.1);
+        // one point: slope 0, no d2r: m = 0.9*0 + 0.1*tanh(0)
+        close(r1.momentum, 0.0);
+        let (st, r2) = step(&cfg, &st, 1, 0.4, 0.3);
+        // slope over [0.2, 0.4] = 0.2
+        close(r2.beta_w, 0.2);
+        close(r2.momentum, 0.1 * 0.2f64.tanh());
+        let (_, r3) = step(&cfg, &st, 2, 0.9, 0.2);
+        // slope over [0.2,0.4,0.9] = (3*2.2 - 3*1.5)/(3*5 - 9) = 0.35; d2r = 0.2-0.6+0.1
+        close(r3.beta_w, 0.35);
+        close(r3.d2r.unwrap(), -0.3);
+        let m2 = 0.1 * 0.2f64.tanh();
+        close(r3.momentum, 0.9 * m2 + 0.1 * (0.35f64 - 0.15).tanh());
+        assert_eq!(r3.regime, Regime::Improving);
+    }
+
+    fn cfg3() -> FlexDiffConfig {
+        // Window 3 and gamma_m 0 (m = tanh of this cycle's input), so every branch is
+        // reachable with numbers checked by hand.
+        FlexDiffConfig {
+            window: 3,
+            gamma_m: 0.0,
+            l_toler: 0.1,
+            ..FlexDiffConfig::paper()
+        }
+    }
+
+    fn with_window(cfg: &FlexDiffConfig, pairs: &[(f64, f64)]) -> FlexDiffState {
+        FlexDiffState {
+            window: pairs.iter().copied().collect(),
+            ..FlexDiffState::new(cfg)
+        }
+    }
+
+    /// Window w [0.78, 0.80, 0.82], r [0.8, 0.7, 0.8]: mu_w 0.8, sigma_w 0.0163,
+    /// sigma_r 0.0471 < 0.1 * 0.7667; beta_w 0.02, d2r 0.2, m = tanh(0.02 + 0.1) = 0.1194.
+    const RISING: [(f64, f64); 2] = [(0.78, 0.8), (0.80, 0.7)];
+
+    #[test]
+    fn hold_when_the_slope_alone_is_too_weak() {
+        let cfg = cfg3();
+        let st = with_window(&cfg, &[(0.78, 0.8), (0.80, 0.8)]);
+        let (_, r) = step(&cfg, &st, 2, 0.82, 0.8);
+        // Same wins, flat returns: m = tanh(0.02) = 0.019997 < 0.1.
+        close(r.momentum, 0.02f64.tanh());
+        assert!(r.stable && r.mu_w > r.tau_h);
+        assert_eq!(r.decision, Decision::Hold, "{}", r.reason);
+    }
+
+    #[test]
+    fn promotion_clears_the_window() {
+        let cfg = cfg3();
+        let (st, r) = step(&cfg, &with_window(&cfg, &RISING), 6, 0.82, 0.8);
+        close(r.mu_w, 0.8);
+        close(r.beta_w, 0.02);
+        close(r.d2r.unwrap(), 0.2);
+        close(r.momentum, 0.12f64.tanh());
+        assert!(r.stable);
+        assert_eq!(r.decision, Decision::Promote, "{}", r.reason);
+        assert_eq!((r.difficulty_before, r.difficulty), (5, 6));
+        assert!(st.window.is_empty(), "the paper preset clears the window");
+        assert_eq!(st.last_switch, Some(6));
+    }
+
+    #[test]
+    fn promotion_at_d_max_is_a_reported_no_op() {
+        let cfg = FlexDiffConfig {
+            d_start: 10,
+            ..cfg3()
+        };
+        // tau_h(10) = min(0.75, 0.7) = 0.7 < mu_w 0.8.
+        let (st, r) = step(&cfg, &with_window(&cfg, &RISING), 0, 0.82, 0.8);
+        assert_eq!(r.would, Decision::Promote);
+        assert_eq!(r.decision, Decision::AtLimit);
+        assert_eq!(st.difficulty, 10);
+    }
+
+    #[test]
+    fn demotion_cooldown_on_the_global_index() {
+        // Wins flat at 0.1 (mu_w < tau_l), returns zig-zag 0.2/0.6: d2r alternates -0.8
+        // and +0.8, so m = tanh(-0.4) = -0.38 (demote) or +0.38 (hold).
+        let cfg = FlexDiffConfig {
+            after_switch: AfterSwitch::Cooldown(4),
+            ..cfg3()
+        };
+        let st = with_window(&cfg, &[(0.1, 0.2), (0.1, 0.6)]);
+        let (st, r) = step(&cfg, &st, 10, 0.1, 0.2);
+        close(r.d2r.unwrap(), -0.8);
+        assert_eq!(r.decision, Decision::Demote, "{}", r.reason);
+        assert_eq!(st.difficulty, 4);
+        assert_eq!(st.window.len(), 3, "a cooldown keeps the window");
+        let (st, r) = step(&cfg, &st, 11, 0.1, 0.6);
+        assert_eq!(r.decision, Decision::Hold);
+        let (st, r) = step(&cfg, &st, 12, 0.1, 0.2);
+        assert_eq!(r.would, Decision::Demote);
+        assert_eq!(r.decision, Decision::BlockedByCooldown, "12 < 10 + 4");
+        let (st, _) = step(&cfg, &st, 13, 0.1, 0.6);
+        close(st.momentum, 0.4f64.tanh());
+        let (st, r) = step(&cfg, &st, 14, 0.1, 0.2);
+        assert_eq!(r.decision, Decision::Demote, "the cooldown ends at 10 + 4");
+        assert_eq!(st.difficulty, 3);
+    }
+
+    #[test]
+    fn demotion_at_d_min_is_a_reported_no_op() {
+        let cfg = FlexDiffConfig {
+            d_start: 1,
+            ..cfg3()
+        };
+        let st = with_window(&cfg, &[(0.1, 0.2), (0.1, 0.6)]);
+        let (st, r) = step(&cfg, &st, 0, 0.1, 0.2);
+        assert_eq!(r.would, Decision::Demote);
+        assert_eq!(r.decision, Decision::AtLimit);
+        assert_eq!(st.difficulty, 1);
+    }
+
+    #[test]
+    fn pin_reports_would_be_decision_and_release_keeps_window() {
+        let cfg = cfg3();
+        let st = FlexDiffState {
+            pinned: Some(3),
+            ..with_window(&cfg, &RISING)
+        };
+        let (mut st, r) = step(&cfg, &st, 0, 0.82, 0.8);
+        assert_eq!(r.decision, Decision::Pinned);
+        assert_eq!(r.would, Decision::Promote);
+        assert_eq!(r.difficulty, 3);
+        // Thresholds are those of the pinned level: tau_h(3) = 0.56.
+        close(r.tau_h, 0.56);
+        st.pinned = None;
+        assert_eq!(st.window.len(), 3);
+    }
+
+    #[test]
+    fn window_must_fill_before_switching() {
+        let cfg = FlexDiffConfig::paper();
+        let mut st = FlexDiffState::new(&cfg);
+        for i in 0..19 {
+            let (s, r) = step(&cfg, &st, i, 1.0, 1.0);
+            assert_eq!(r.decision, Decision::WindowFilling);
+            st = s;
+        }
+    }
+
+    #[test]
+    fn bad_configs_are_rejected() {
+        let short = FlexDiffConfig {
+            window: 2,
+            ..FlexDiffConfig::paper()
+        };
+        assert!(short.validate().unwrap_err().contains("at least 3"));
+        let bad = FlexDiffConfig {
+            d_max: 11,
+            ..FlexDiffConfig::paper()
+        };
+        assert!(bad.validate().is_err());
+        assert!(
+            FlexDiffConfig::preset("nope")
+                .unwrap_err()
+                .contains("unknown FlexDiff preset")
+        );
+        for p in ["paper", "reference-code", "calibrated"] {
+            FlexDiffConfig::preset(p).unwrap().validate().unwrap();
+        }
+    }
+}

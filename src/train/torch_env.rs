@@ -1,0 +1,58 @@
+//! libtorch set-up: thread counts and what the linked build offers.
+
+use serde::Serialize;
+
+/// The libtorch version the build linked (read from the wheel by build.rs).
+pub const LIBTORCH_VERSION: &str = env!("CLMARL_LIBTORCH_VERSION");
+
+/// Thread settings. One intra-op and one inter-op thread is the default: on this
+/// 2-core machine libtorch's defaults made a QMIX step ~20x slower.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Threads {
+    pub intra_op: i32,
+    pub inter_op: i32,
+}
+
+impl Default for Threads {
+    fn default() -> Self {
+        Threads {
+            intra_op: 1,
+            inter_op: 1,
+        }
+    }
+}
+
+/// Apply thread settings. libtorch allows setting inter-op threads only once per
+/// process, before any parallel work, so later calls keep the first value.
+pub fn configure(threads: Threads) -> Threads {
+    static INTEROP: std::sync::Once = std::sync::Once::new();
+    tch::set_num_threads(threads.intra_op);
+    INTEROP.call_once(|| tch::set_num_interop_threads(threads.inter_op));
+    current()
+}
+
+pub fn current() -> Threads {
+    Threads {
+        intra_op: tch::get_num_threads(),
+        inter_op: tch::get_num_interop_threads(),
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TorchInfo {
+    pub libtorch_version: &'static str,
+    pub threads: Threads,
+    pub cuda_available: bool,
+    pub cuda_devices: i64,
+    pub mkldnn: bool,
+}
+
+pub fn info() -> TorchInfo {
+    TorchInfo {
+        libtorch_version: LIBTORCH_VERSION,
+        threads: current(),
+        cuda_available: tch::Cuda::is_available(),
+        cuda_devices: tch::Cuda::device_count(),
+        mkldnn: tch::utils::has_mkldnn(),
+    }
+}

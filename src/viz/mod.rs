@@ -1,0 +1,8 @@
+//! Rerun logging and recordings. Rerun calls stay in this module.
+
+pub mod read;
+
+/// The Rerun SDK version this build uses.
+pub fn rerun_version() -> String {
+    rerun::external::re_build_info::CrateVersion::LOCAL.to_string()
+}

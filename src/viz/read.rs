@@ -1,0 +1,130 @@
+//! Reading `.rrd` recordings back with Rerun's own decoder.
+//!
+//! Decoding stops at the first message that does not decode, so a file whose writer was
+//! killed mid-write still yields its complete prefix (and says that it was cut).
+
+use anyhow::{Context, Result, bail};
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+use rerun::{Component, ComponentIdentifier, StoreKind};
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::sync::Arc;
+
+/// The decoded data chunks of one recording file.
+pub struct Recording {
+    /// Data chunks of the recording store (blueprint chunks are kept apart).
+    pub chunks: Vec<Arc<Chunk>>,
+    pub blueprint_chunks: Vec<Arc<Chunk>>,
+    /// Application ids seen in the file.
+    pub application_ids: BTreeSet<String>,
+    /// Set when the file ended in the middle of a message (a killed writer).
+    pub truncated: Option<String>,
+}
+
+impl Recording {
+    /// Decode a file. A missing file, or one that is not an `.rrd`, is an error that says
+    /// so; a cut-off file decodes up to the cut.
+    pub fn open(path: impl AsRef<Path>) -> Result<Recording> {
+        let path = path.as_ref();
+        let file = std::fs::File::open(path)
+            .with_context(|| format!("cannot open recording {}", path.display()))?;
+        let reader = std::io::BufReader::new(file);
+        let mut rec = Recording {
+            chunks: vec![],
+            blueprint_chunks: vec![],
+            application_ids: BTreeSet::new(),
+            truncated: None,
+        };
+        let mut messages = 0usize;
+        for msg in DecoderApp::decode_lazy(reader) {
+            let msg = match msg {
+                Ok(m) => m,
+                Err(e) => {
+                    if messages == 0 {
+                        bail!(
+                            "{} is not a readable Rerun recording (.rrd): {e}",
+                            path.display()
+                        );
+                    }
+                    rec.truncated = Some(e.to_string());
+                    break;
+                }
+            };
+            messages += 1;
+            match msg {
+                LogMsg::SetStoreInfo(info) => {
+                    rec.application_ids
+                        .insert(info.info.store_id.application_id().to_string());
+                }
+                LogMsg::ArrowMsg(store_id, arrow) => {
+                    let chunk =
+                        Arc::new(Chunk::from_arrow_msg(&arrow).with_context(|| {
+                            format!("{}: a chunk does not decode", path.display())
+                        })?);
+                    match store_id.kind() {
+                        StoreKind::Recording => rec.chunks.push(chunk),
+                        StoreKind::Blueprint => rec.blueprint_chunks.push(chunk),
+                    }
+                }
+                LogMsg::BlueprintActivationCommand(_) => {}
+            }
+        }
+        if messages == 0 {
+            bail!("{} is empty: not a Rerun recording", path.display());
+        }
+        Ok(rec)
+    }
+
+    /// Every entity path with data, sorted.
+    pub fn entity_paths(&self) -> BTreeSet<String> {
+        self.chunks
+            .iter()
+            .map(|c| c.entity_path().to_string())
+            .collect()
+    }
+
+    /// Every timeline name used by the data.
+    pub fn timelines(&self) -> BTreeSet<String> {
+        self.chunks
+            .iter()
+            .flat_map(|c| c.timelines().keys().map(|t| t.to_string()))
+            .collect()
+    }
+
+    /// (time on `timeline`, values) for every row of `entity` that has `component`,
+    /// sorted by time. Static rows report time `i64::MIN`.
+    pub fn component_rows<C: Component>(
+        &self,
+        entity: &str,
+        timeline: &str,
+        component: ComponentIdentifier,
+    ) -> Vec<(i64, Vec<C>)> {
+        let Ok(tl) = rerun::TimelineName::try_new(timeline) else {
+            return vec![];
+        };
+        let mut rows = vec![];
+        for chunk in self
+            .chunks
+            .iter()
+            .filter(|c| c.entity_path().to_string() == entity)
+        {
+            let times = chunk.iter_component_indices(tl, component);
+            let values = chunk.iter_component::<C>(component);
+            for ((t, _), v) in times.zip(values) {
+                rows.push((t.as_i64(), v.to_vec()));
+            }
+        }
+        rows.sort_by_key(|r| r.0);
+        rows
+    }
+
+    /// Number of rows logged to `entity` (over all its chunks).
+    pub fn row_count(&self, entity: &str) -> usize {
+        self.chunks
+            .iter()
+            .filter(|c| c.entity_path().to_string() == entity)
+            .map(|c| c.num_rows())
+            .sum()
+    }
+}

@@ -1,0 +1,288 @@
+//! The arena's contract: SMAC's shapes, reward, episode ends, determinism, errors, and a
+//! difficulty ladder that really gets harder.
+
+use clmarl::arena::calibrate::{ScriptedPolicy, non_increasing_within_noise, run_level};
+use clmarl::arena::policy::{HeuristicPolicy, random_actions};
+use clmarl::arena::sim::{Event, StartPositions};
+use clmarl::arena::{ActionError, Difficulty, Env, EnvConfig, map_by_name};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn env(name: &str) -> Env {
+    Env::new(map_by_name(name).unwrap(), EnvConfig::default())
+}
+
+#[test]
+fn env_info_has_smac_shapes() {
+    let table = [
+        ("3m", 30, 48, 9),
+        ("8m", 80, 168, 14),
+        ("2s3z", 80, 120, 11),
+        ("5m_vs_6m", 55, 98, 12),
+        ("MMM2", 176, 322, 18),
+        ("3s5z_vs_3s6z", 136, 230, 15),
+        ("27m_vs_30m", 285, 1170, 36),
+    ];
+    for (name, obs, state, nact) in table {
+        let e = env(name);
+        let i = e.info();
+        assert_eq!(
+            (i.obs_shape, i.state_shape, i.n_actions),
+            (obs, state, nact),
+            "{name}"
+        );
+        assert_eq!(e.obs().len(), i.n_agents * obs);
+        assert_eq!(e.state().len(), state);
+        assert_eq!(e.avail_actions().len(), i.n_agents * nact);
+    }
+}
+
+/// Play one episode with the heuristic; return (rewards, final step result).
+fn play(e: &mut Env, seed: u64) -> (Vec<f32>, clmarl::arena::StepResult, Vec<f32>) {
+    e.reset(seed);
+    let mut h = HeuristicPolicy::new(e.n_agents());
+    let mut actions = vec![0; e.n_agents()];
+    let mut rewards = vec![];
+    let mut trace = vec![];
+    loop {
+        h.act(e, &mut actions);
+        let r = e.step(&actions).unwrap();
+        rewards.push(r.reward);
+        trace.extend_from_slice(e.state());
+        trace.extend_from_slice(e.obs());
+        if r.done() {
+            return (rewards, r, trace);
+        }
+    }
+}
+
+#[test]
+fn same_seed_same_actions_give_identical_trajectories() {
+    for name in ["3m", "MMM2", "2s3z", "protoss_5_vs_5"] {
+        let (mut a, mut b) = (env(name), env(name));
+        let (ra, _, ta) = play(&mut a, 42);
+        let (rb, _, tb) = play(&mut b, 42);
+        assert_eq!(ra, rb, "{name}");
+        assert!(
+            ta.iter().zip(&tb).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{name}"
+        );
+        let (rc, _, _) = play(&mut a, 43);
+        assert_ne!(ra, rc, "different seeds should differ on {name}");
+    }
+}
+
+#[test]
+fn a_won_episode_returns_twenty_and_terminates() {
+    let mut e = env("3m");
+    e.set_difficulty(Difficulty::new(1).unwrap());
+    let mut won = 0;
+    for seed in 0..20 {
+        let (rewards, last, _) = play(&mut e, seed);
+        let total: f32 = rewards.iter().sum();
+        if last.battle_won {
+            won += 1;
+            assert!(last.terminated && !last.truncated);
+            // Every enemy hit point, 10 per kill and 200 for the win, scaled to 20.
+            assert!((total - 20.0).abs() < 1e-3, "won with return {total}");
+        } else {
+            assert!(total < 20.0);
+        }
+        assert!(rewards.iter().all(|&r| r >= 0.0), "reward_only_positive");
+    }
+    assert!(
+        won >= 15,
+        "the heuristic should beat level 1 on 3m, won {won}/20"
+    );
+}
+
+#[test]
+fn the_episode_limit_truncates_without_terminating() {
+    let cfg = EnvConfig {
+        episode_limit: Some(3),
+        ..EnvConfig::default()
+    };
+    let mut e = Env::new(map_by_name("3m").unwrap(), cfg);
+    let stop = vec![1; 3];
+    for step in 1..=3 {
+        let r = e.step(&stop).unwrap();
+        assert_eq!(r.episode_step, step);
+        assert_eq!(r.truncated, step == 3);
+        assert!(!r.terminated && !r.battle_won);
+    }
+    assert_eq!(
+        e.step(&stop).unwrap_err(),
+        ActionError::EpisodeOver { step: 3 }
+    );
+}
+
+#[test]
+fn unavailable_actions_are_errors_naming_agent_action_step() {
+    let mut e = env("3m");
+    // At the start every enemy is 14 units away: attacking enemy 0 is unavailable.
+    let err = e.step(&[1, 6, 1]).unwrap_err();
+    assert_eq!(
+        err,
+        ActionError::Unavailable {
+            agent: 1,
+            action: 6,
+            step: 0
+        }
+    );
+    let text = err.to_string();
+    assert!(text.contains("agent 1") && text.contains("action 6") && text.contains("step 0"));
+    // No-op is only for the dead.
+    assert!(matches!(
+        e.step(&[0, 1, 1]),
+        Err(ActionError::Unavailable { action: 0, .. })
+    ));
+    assert!(matches!(
+        e.step(&[1, 1]),
+        Err(ActionError::WrongCount {
+            expected: 3,
+            got: 2
+        })
+    ));
+}
+
+#[test]
+fn dead_agents_can_only_noop_and_observe_zeros() {
+    let mut e = env("3m");
+    e.set_difficulty(Difficulty::MAX);
+    e.reset(3);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut actions = vec![0; 3];
+    let mut saw_dead = false;
+    loop {
+        random_actions(&e, &mut rng, &mut actions);
+        let r = e.step(&actions).unwrap();
+        for a in 0..3 {
+            if !e.units()[a].alive() {
+                saw_dead = true;
+                assert_eq!(e.agent_avail(a), &[1, 0, 0, 0, 0, 0, 0, 0, 0]);
+                assert!(e.agent_obs(a).iter().all(|&v| v == 0.0));
+            }
+        }
+        if r.done() {
+            break;
+        }
+    }
+    assert!(saw_dead, "random agents die against level 10");
+}
+
+#[test]
+fn stat_bonuses_apply_at_nine_and_ten() {
+    let mut e = env("3m");
+    for (level, hp) in [(7, 45.0), (9, 45.0 * 1.1), (10, 45.0 * 1.25)] {
+        e.set_difficulty(Difficulty::new(level).unwrap());
+        e.reset(0);
+        let enemy = &e.units()[3];
+        assert!((enemy.health_max - hp).abs() < 1e-4, "level {level}");
+        assert_eq!(e.units()[0].health_max, 45.0, "agents are never buffed");
+    }
+}
+
+#[test]
+fn medivacs_heal_and_splash_happens() {
+    let mut e = env("MMM2");
+    e.set_difficulty(Difficulty::new(1).unwrap());
+    let mut heals = 0;
+    e.reset(1);
+    let mut h = HeuristicPolicy::new(e.n_agents());
+    let mut actions = vec![0; e.n_agents()];
+    loop {
+        h.act(&e, &mut actions);
+        let r = e.step(&actions).unwrap();
+        heals += e
+            .events()
+            .iter()
+            .filter(|ev| matches!(ev, Event::Heal { from: 9, .. }))
+            .count();
+        if r.done() {
+            break;
+        }
+    }
+    assert!(heals > 0, "the agents' Medivac (agent 9) heals");
+    let mut e = env("2c_vs_64zg");
+    e.reset(0);
+    let mut h = HeuristicPolicy::new(2);
+    let mut actions = vec![0; 2];
+    let mut splashes = 0;
+    for _ in 0..60 {
+        h.act(&e, &mut actions);
+        let r = e.step(&actions).unwrap();
+        splashes += e
+            .events()
+            .iter()
+            .filter(|ev| matches!(ev, Event::Splash { .. }))
+            .count();
+        if r.done() {
+            break;
+        }
+    }
+    assert!(splashes > 0, "colossi splash");
+}
+
+#[test]
+fn smacv2_generated_teams_and_random_starts() {
+    let cfg = EnvConfig {
+        start_positions: StartPositions::SurroundedAndReflect,
+        ..EnvConfig::default()
+    };
+    let mut e = Env::new(map_by_name("protoss_10_vs_11").unwrap(), cfg);
+    let mut teams = std::collections::BTreeSet::new();
+    let mut starts = std::collections::BTreeSet::new();
+    for seed in 0..30 {
+        e.reset(seed);
+        let info = e.info();
+        assert_eq!(
+            (info.n_agents, info.n_enemies, info.n_actions),
+            (10, 11, 17)
+        );
+        teams.insert(format!("{:?}", info.ally_types));
+        starts.insert((e.units()[0].x * 10.0) as i32);
+        // The enemy team copies the allies' types (plus one extra draw).
+        for kind in &info.ally_types {
+            let count =
+                |v: &[clmarl::arena::units::UnitKind]| v.iter().filter(|k| *k == kind).count();
+            assert!(count(&info.enemy_types) >= count(&info.ally_types));
+        }
+    }
+    assert!(teams.len() > 5, "unit types are drawn per episode");
+    assert!(starts.len() > 10, "start positions are random");
+}
+
+#[test]
+fn difficulty_ladder_is_monotone_on_two_maps() {
+    for name in ["3m", "2s3z"] {
+        let map = map_by_name(name).unwrap();
+        let results: Vec<_> = Difficulty::all()
+            .map(|d| {
+                run_level(
+                    &map,
+                    &EnvConfig::default(),
+                    d,
+                    ScriptedPolicy::Heuristic,
+                    400,
+                    7,
+                )
+            })
+            .collect();
+        let rates: Vec<f64> = results.iter().map(|r| r.win_rate).collect();
+        non_increasing_within_noise(&results, 2.5)
+            .unwrap_or_else(|e| panic!("{name}: {e} {rates:?}"));
+        assert!(rates[0] >= 0.8, "{name}: level 1 win rate {}", rates[0]);
+        assert!(rates[9] <= 0.2, "{name}: level 10 win rate {}", rates[9]);
+        // A real spread, not noise around one value.
+        assert!(rates[0] - rates[9] >= 0.6, "{name}: {rates:?}");
+        let random = run_level(
+            &map,
+            &EnvConfig::default(),
+            Difficulty::TEST,
+            ScriptedPolicy::Random,
+            100,
+            7,
+        );
+        assert!(random.win_rate < results[6].win_rate.max(0.01));
+    }
+}

@@ -1,0 +1,55 @@
+//! The arena's featurisation equals SMAC's own on the shared ground-truth vectors.
+
+use clmarl::arena::conformance::{check, parse};
+use std::path::PathBuf;
+use std::process::Command;
+
+fn vectors() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/vectors/smac_featurisation.json")
+}
+
+#[test]
+fn every_map_in_the_shared_vectors_matches_exactly() {
+    let text =
+        std::fs::read_to_string(vectors()).expect("shared/ beside the clone holds the vectors");
+    let file = parse(&text).unwrap();
+    let reports = check(&file).unwrap();
+    let maps: Vec<_> = reports.iter().map(|r| r.map.as_str()).collect();
+    assert_eq!(maps, ["2s3z", "3m", "3s_vs_5z", "8m", "MMM2"]);
+    for r in &reports {
+        assert_eq!(r.cases, 12);
+        assert!(r.passed(), "{}: {:?}", r.map, r.first_mismatch);
+        assert!(r.max_obs_diff < 1e-5 && r.max_state_diff < 1e-5);
+        assert_eq!(r.avail_mismatches, 0);
+    }
+}
+
+#[test]
+fn the_cli_exits_nonzero_on_a_mismatch_and_names_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(vectors()).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // Corrupt one feature: 3m, case 0, agent 1, obs index 18 = 4 + 2 * 5 + 4 (enemy 2's
+    // health, 0.134444 in the file).
+    json["maps"]["3m"]["cases"][0]["obs"][1][18] = serde_json::json!(0.5);
+    let path = dir.path().join("bad.json");
+    std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(["conformance", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("enemy 2 health"), "{stdout}");
+    let ok = Command::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(["conformance", vectors().to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(ok.status.success());
+    std::fs::write(dir.path().join("m.json"), "{").unwrap();
+    let bad = Command::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(["conformance", dir.path().join("m.json").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("malformed conformance file"));
+}
