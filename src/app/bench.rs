@@ -73,3 +73,123 @@ pub fn arena(args: &BenchArenaArgs) -> anyhow::Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(Serialize)]
+struct LearnerFigure {
+    map: String,
+    variant: String,
+    batch: usize,
+    episode_len: usize,
+    ms_per_train_step: f64,
+    acting_us_per_env_step: f64,
+}
+
+/// A buffer of full-length episodes with random features (shapes are what matter).
+pub fn synthetic_buffer(
+    map: &str,
+    episodes: usize,
+) -> anyhow::Result<(crate::train::buffer::ReplayBuffer, crate::arena::EnvInfo)> {
+    use crate::train::buffer::{Dims, Episode, ReplayBuffer};
+    use rand::Rng;
+    let env = Env::new(map_by_name(map)?, EnvConfig::default());
+    let info = env.info();
+    let d = Dims {
+        n_agents: info.n_agents,
+        n_actions: info.n_actions,
+        obs: info.obs_shape,
+        state: info.state_shape,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut buf = ReplayBuffer::new(d, episodes);
+    let len = info.episode_limit as usize;
+    for _ in 0..episodes {
+        let mut e = Episode::new(&d, len);
+        for s in 0..=len {
+            let obs: Vec<f32> = (0..d.n_agents * d.obs)
+                .map(|_| rng.random::<f32>())
+                .collect();
+            let st: Vec<f32> = (0..d.state).map(|_| rng.random::<f32>()).collect();
+            let av: Vec<u8> = (0..d.n_agents * d.n_actions)
+                .map(|i| u8::from(i % d.n_actions != 0))
+                .collect();
+            e.push_obs(&obs, &st, &av);
+            if s < len {
+                let acts: Vec<usize> = (0..d.n_agents)
+                    .map(|_| rng.random_range(1..d.n_actions))
+                    .collect();
+                e.push_transition(&acts, rng.random::<f32>(), false);
+            }
+        }
+        buf.insert(e);
+    }
+    Ok((buf, info))
+}
+
+fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<LearnerFigure> {
+    use crate::train::config::TrainConfig;
+    use crate::train::learner::Learner;
+    use crate::train::runner::Actor;
+    let mut cfg = TrainConfig::pymarl();
+    cfg.apply_method(variant)?;
+    let (buf, info) = synthetic_buffer(map, 64)?;
+    let mut learner = Learner::new(&cfg, buf.dims, tch::Device::Cpu);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut batches = vec![];
+    for _ in 0..steps + 2 {
+        batches.push(buf.batch(&buf.sample_indices(32, &mut rng)));
+    }
+    for b in &batches[..2] {
+        learner.train(b)?;
+    }
+    let start = Instant::now();
+    for b in &batches[2..] {
+        learner.train(b)?;
+    }
+    let ms = start.elapsed().as_secs_f64() * 1000.0 / steps as f64;
+    // Acting: one forward of the agent network per env step for all agents.
+    let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
+    let mut actor = Actor::new(buf.dims, cfg.rnn_hidden_dim);
+    let n = 2000;
+    let start = Instant::now();
+    for i in 0..n {
+        if i % 50 == 0 {
+            env.reset(i as u64);
+            actor.reset();
+        }
+        actor.act(&learner.agent, &env, 0.0, i % 50 == 0, &mut rng);
+    }
+    let acting = start.elapsed().as_secs_f64() * 1e6 / n as f64;
+    Ok(LearnerFigure {
+        map: map.to_string(),
+        variant: variant.to_string(),
+        batch: 32,
+        episode_len: info.episode_limit as usize,
+        ms_per_train_step: ms,
+        acting_us_per_env_step: acting,
+    })
+}
+
+pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> {
+    let maps: Vec<String> = if args.maps.is_empty() {
+        ["3m", "5m_vs_6m", "MMM2"].map(String::from).to_vec()
+    } else {
+        args.maps.clone()
+    };
+    let mut figs = vec![];
+    for m in &maps {
+        for v in &args.methods {
+            let f = bench_learner_map(m, v, args.steps)?;
+            if !args.json {
+                println!(
+                    "{:<10} {:<12} batch 32 x {:>3} steps: {:7.2} ms/train step, acting {:6.1} us/env step",
+                    f.map, f.variant, f.episode_len, f.ms_per_train_step, f.acting_us_per_env_step
+                );
+            }
+            figs.push(f);
+        }
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&figs)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -48,6 +48,8 @@ pub enum Command {
     },
     /// Train agents (CL-MARL, QMIX, VDN, IQL).
     Train(TrainArgs),
+    /// Evaluate a saved model greedily.
+    Eval(EvalArgs),
 }
 
 #[derive(Debug, Args)]
@@ -67,6 +69,23 @@ pub struct CalibrateArgs {
 pub enum BenchWhat {
     /// Env steps per second with obs, state and available actions every step.
     Arena(BenchArenaArgs),
+    /// Milliseconds per QMIX (and CGRPA) training step and acting latency.
+    Learner(BenchLearnerArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLearnerArgs {
+    /// Map shapes (default: 3m, 5m_vs_6m, MMM2).
+    #[arg(long, value_delimiter = ',')]
+    pub maps: Vec<String>,
+    /// Methods to time on the same batches.
+    #[arg(long, value_delimiter = ',', default_value = "qmix,qmix+cgrpa")]
+    pub methods: Vec<String>,
+    /// Timed training steps per map and method.
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -83,14 +102,54 @@ pub struct BenchArenaArgs {
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    #[arg(long, default_value = "3m")]
-    pub map: String,
-    #[arg(long, default_value = "cl-marl")]
-    pub method: String,
+    /// Map name (`clmarl maps` lists them).
+    #[arg(long)]
+    pub map: Option<String>,
+    /// qmix, vdn, iql, qmix+flexdiff, qmix+cgrpa, cl-marl, cl-marl-ref.
+    #[arg(long)]
+    pub method: Option<String>,
+    /// Total env steps (t_max).
     #[arg(long)]
     pub steps: Option<u64>,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Hyperparameter preset: pymarl (default) or pymarl2.
+    #[arg(long, default_value = "pymarl")]
+    pub preset: String,
+    /// A TOML config file (pymarl's names); fields not in it keep the preset's values.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override any config field, e.g. --set lr=0.001 --set flexdiff.window=15.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Run directory (default runs/MAP/METHOD/seedS-TIMESTAMP).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in this directory from its latest checkpoint.
+    #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "set", "run_dir"])]
+    pub resume: Option<PathBuf>,
+    /// Pin the training difficulty (1..10) from the start.
+    #[arg(long)]
+    pub pin_difficulty: Option<u8>,
+    /// Never open the dashboard.
     #[arg(long)]
     pub headless: bool,
+    /// No per-cycle lines or progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A checkpoint directory (RUN/checkpoints/cycle_N) or a run directory (its latest).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    #[arg(long, default_value_t = 7)]
+    pub difficulty: u8,
+    #[arg(long, default_value_t = 32)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
 }

@@ -2,8 +2,13 @@
 
 mod arena_cmds;
 mod bench;
+/// Helpers the tests and benchmarks share (synthetic full-length batches).
+pub mod bench_support {
+    pub use super::bench::synthetic_buffer;
+}
 pub mod cli;
 mod info;
+mod train_cmd;
 
 use clap::Parser;
 use cli::{BenchWhat, Cli, Command};
@@ -27,6 +32,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         intra_op: cli.threads,
         inter_op: cli.interop_threads,
     };
+    crate::train::torch_env::configure(threads);
     match cli.command {
         Command::Info { json } => info::run(threads, json),
         Command::Maps { json } => arena_cmds::maps(json),
@@ -34,12 +40,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Conformance { file, json } => arena_cmds::conformance(&file, json),
         Command::Bench { what } => match what {
             BenchWhat::Arena(args) => bench::arena(&args),
+            BenchWhat::Learner(args) => bench::learner(&args),
         },
-        Command::Train(_) => {
-            println!(
-                "clmarl train: the training loop is not implemented yet (placeholder until the learner issue lands)."
-            );
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Train(args) => train_cmd::train(&args, threads),
+        Command::Eval(args) => train_cmd::eval(&args, threads),
     }
 }

@@ -1,4 +1,16 @@
 //! Learners, FlexDiff, CGRPA and the training loop. Tensors stay in this module.
 
+pub mod buffer;
+pub mod cgrpa;
+pub mod checkpoint;
+pub mod config;
 pub mod flexdiff;
+pub mod learner;
+pub mod metrics;
+pub mod nets;
+pub mod optim;
+pub mod runner;
+pub mod schedule;
+pub mod telemetry;
 pub mod torch_env;
+pub mod trainer;

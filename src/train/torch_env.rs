@@ -26,9 +26,19 @@ impl Default for Threads {
 /// process, before any parallel work, so later calls keep the first value.
 pub fn configure(threads: Threads) -> Threads {
     static INTEROP: std::sync::Once = std::sync::Once::new();
+    CONFIGURED.store(true, std::sync::atomic::Ordering::SeqCst);
     tch::set_num_threads(threads.intra_op);
     INTEROP.call_once(|| tch::set_num_interop_threads(threads.inter_op));
     current()
+}
+
+static CONFIGURED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Apply the defaults unless the process already chose its thread settings.
+pub fn ensure_configured() {
+    if !CONFIGURED.load(std::sync::atomic::Ordering::SeqCst) {
+        configure(Threads::default());
+    }
 }
 
 pub fn current() -> Threads {

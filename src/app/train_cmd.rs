@@ -1,0 +1,146 @@
+//! `clmarl train` and `clmarl eval`.
+
+use super::cli::{EvalArgs, TrainArgs};
+use crate::train::checkpoint;
+use crate::train::config::TrainConfig;
+use crate::train::torch_env::{self, Threads};
+use crate::train::trainer::{RunOptions, Trainer};
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// The resolved config of `clmarl train` (preset, method, file, --set, flags).
+pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
+    let mut cfg = TrainConfig::preset(&args.preset)?;
+    cfg.apply_method(args.method.as_deref().unwrap_or("cl-marl"))?;
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        cfg.merge_toml(&text)
+            .with_context(|| format!("in {}", path.display()))?;
+    }
+    if let Some(m) = &args.map {
+        cfg.map = m.clone();
+    }
+    if let Some(s) = args.steps {
+        cfg.t_max = s;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    for s in &args.set {
+        cfg.set(s)?;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn default_run_dir(cfg: &TrainConfig) -> PathBuf {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    PathBuf::from("runs")
+        .join(&cfg.map)
+        .join(cfg.method.replace('+', "_"))
+        .join(format!("seed{}-{stamp}", cfg.seed))
+}
+
+pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
+    torch_env::configure(threads);
+    if let Some(d) = args.pin_difficulty {
+        crate::arena::Difficulty::new(d as i64)?;
+    }
+    let opts = RunOptions {
+        pin: args.pin_difficulty,
+        progress: !args.quiet,
+        ..RunOptions::default()
+    };
+    let mut trainer = match &args.resume {
+        Some(dir) => Trainer::resume(dir, opts)?,
+        None => {
+            let cfg = resolve_config(args)?;
+            let run_dir = args
+                .run_dir
+                .clone()
+                .unwrap_or_else(|| default_run_dir(&cfg));
+            Trainer::new(cfg, RunOptions { run_dir, ..opts })?
+        }
+    };
+    if !args.quiet {
+        eprintln!(
+            "training {} on {} for {} env steps (schedule {}), run directory {}",
+            trainer.cfg.method,
+            trainer.cfg.map,
+            trainer.cfg.t_max,
+            trainer.cfg.schedule,
+            trainer.opts.run_dir.display()
+        );
+    }
+    trainer.run()?;
+    let last = trainer.metrics().last().cloned();
+    if let Some(r) = last {
+        println!(
+            "done: {} env steps, test win rate at {} = {:.3}, return {:.2}; metrics in {}",
+            r.env_steps,
+            r.test_difficulty,
+            r.test_win_rate,
+            r.test_return,
+            trainer.opts.run_dir.join("metrics.jsonl").display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A checkpoint directory, or a run directory's latest checkpoint.
+fn checkpoint_dir(path: &Path) -> Result<(PathBuf, PathBuf)> {
+    if path.join(checkpoint::MODEL_FILE).exists() {
+        let run = path
+            .parent()
+            .and_then(Path::parent)
+            .context("a checkpoint directory lives in RUN/checkpoints/")?;
+        return Ok((run.to_path_buf(), path.to_path_buf()));
+    }
+    Ok((path.to_path_buf(), checkpoint::latest(path)?))
+}
+
+pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
+    torch_env::configure(threads);
+    crate::arena::Difficulty::new(args.difficulty as i64)?;
+    let (run, ckpt) = checkpoint_dir(&args.checkpoint)?;
+    let text = std::fs::read_to_string(run.join("config.toml"))
+        .with_context(|| format!("{} has no config.toml", run.display()))?;
+    let mut cfg = TrainConfig::pymarl();
+    cfg.merge_toml(&text)?;
+    cfg.seed = args.seed;
+    let scratch = tempfile_dir()?;
+    let mut t = Trainer::new(
+        cfg,
+        RunOptions {
+            run_dir: scratch.clone(),
+            ..RunOptions::default()
+        },
+    )?;
+    checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
+    let s = t.evaluate(args.difficulty, args.episodes, false)?;
+    let _ = std::fs::remove_dir_all(&scratch);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!(
+            "{}: {} greedy episodes at difficulty {}: win rate {:.3}, mean return {:.2}",
+            ckpt.display(),
+            s.episodes,
+            s.difficulty,
+            s.win_rate,
+            s.mean_return
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let p = std::env::temp_dir().join(format!("clmarl-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    Ok(p)
+}

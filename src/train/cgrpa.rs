@@ -1,0 +1,70 @@
+//! CGRPA configuration (the computation lives in the learner).
+//!
+//! Defaults: lambda = 0.5 is the paper's table; T = 1, alpha = 0.1, beta = 0.01 and
+//! pg_coef = 0 are the project's (the paper gives no numbers for them).
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CgrpaVariant {
+    /// The paper: mixer-based counterfactual baseline under a softmax policy, KL to the
+    /// group policy.
+    Paper,
+    /// The authors' code: A_i = Q_i(u_i) - mean_j Q_j(u_i) (masked here).
+    ReferenceCode,
+    /// Plain QMIX / VDN.
+    Off,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetArgmax {
+    Online,
+    Target,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CgrpaConfig {
+    pub variant: CgrpaVariant,
+    pub lambda: f64,
+    pub temperature: f64,
+    pub alpha: f64,
+    pub beta: f64,
+    pub pg_coef: f64,
+    pub detach_advantage: bool,
+    pub target_argmax: TargetArgmax,
+    pub kl_epsilon: f64,
+}
+
+impl Default for CgrpaConfig {
+    fn default() -> Self {
+        CgrpaConfig {
+            variant: CgrpaVariant::Off,
+            lambda: 0.5,
+            temperature: 1.0,
+            alpha: 0.1,
+            beta: 0.01,
+            pg_coef: 0.0,
+            detach_advantage: false,
+            target_argmax: TargetArgmax::Online,
+            kl_epsilon: 1e-8,
+        }
+    }
+}
+
+impl CgrpaConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.temperature <= 0.0 {
+            return Err(format!(
+                "cgrpa.temperature must be positive, got {}",
+                self.temperature
+            ));
+        }
+        if self.kl_epsilon <= 0.0 {
+            return Err("cgrpa.kl_epsilon must be positive".into());
+        }
+        Ok(())
+    }
+}

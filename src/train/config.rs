@@ -1,0 +1,317 @@
+//! Training configuration: pymarl's names where they exist, TOML on disk, every field
+//! overridable with `--set key=value`, the resolved config saved in the run directory.
+
+use crate::arena::sim::EnvConfig;
+use crate::train::cgrpa::CgrpaConfig;
+use crate::train::flexdiff::FlexDiffConfig;
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MixerKind {
+    Qmix,
+    Vdn,
+    /// Independent Q-learning: each agent's TD loss on its own utility.
+    None,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizerKind {
+    Rmsprop,
+    Adam,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub map: String,
+    /// The method's name (qmix, vdn, iql, qmix+flexdiff, cl-marl, ...), for the record.
+    pub method: String,
+    pub seed: u64,
+    /// Total environment steps (pymarl's t_max).
+    pub t_max: u64,
+    pub mixer: MixerKind,
+    pub rnn_hidden_dim: i64,
+    pub mixing_embed_dim: i64,
+    pub hypernet_layers: u32,
+    pub hypernet_embed: i64,
+    pub batch_size: usize,
+    pub buffer_size: usize,
+    pub lr: f64,
+    pub optimizer: OptimizerKind,
+    pub optim_alpha: f64,
+    pub optim_eps: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub weight_decay: f64,
+    pub gamma: f64,
+    pub grad_norm_clip: f64,
+    pub double_q: bool,
+    /// pymarl2's TD(lambda); None is one-step TD.
+    pub td_lambda: Option<f64>,
+    pub epsilon_start: f64,
+    pub epsilon_finish: f64,
+    pub epsilon_anneal_time: u64,
+    /// Hard target update every this many episodes.
+    pub target_update_interval: u64,
+    /// Gradient steps per collected episode.
+    pub train_steps_per_episode: usize,
+    /// Evaluate every this many env steps.
+    pub test_interval: u64,
+    pub test_nepisode: usize,
+    /// The fixed level of the headline numbers.
+    pub test_difficulty: u8,
+    /// `fixed:D`, `flexdiff`, `threshold`, `linear:A..B`.
+    pub schedule: String,
+    pub flexdiff: FlexDiffConfig,
+    pub cgrpa: CgrpaConfig,
+    /// Checkpoint every this many evaluation cycles (and at the end).
+    pub save_every_cycles: u64,
+    pub env: EnvConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig::pymarl()
+    }
+}
+
+impl TrainConfig {
+    /// pymarl's QMIX defaults (the paper trains with "identical hyperparameters").
+    pub fn pymarl() -> TrainConfig {
+        TrainConfig {
+            map: "3m".into(),
+            method: "qmix".into(),
+            seed: 0,
+            t_max: 2_050_000,
+            mixer: MixerKind::Qmix,
+            rnn_hidden_dim: 64,
+            mixing_embed_dim: 32,
+            hypernet_layers: 2,
+            hypernet_embed: 64,
+            batch_size: 32,
+            buffer_size: 5000,
+            lr: 5e-4,
+            optimizer: OptimizerKind::Rmsprop,
+            optim_alpha: 0.99,
+            optim_eps: 1e-5,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            weight_decay: 0.0,
+            gamma: 0.99,
+            grad_norm_clip: 10.0,
+            double_q: true,
+            td_lambda: None,
+            epsilon_start: 1.0,
+            epsilon_finish: 0.05,
+            epsilon_anneal_time: 50_000,
+            target_update_interval: 200,
+            train_steps_per_episode: 1,
+            test_interval: 10_000,
+            test_nepisode: 32,
+            test_difficulty: 7,
+            schedule: "fixed:7".into(),
+            flexdiff: FlexDiffConfig::calibrated(),
+            cgrpa: CgrpaConfig::default(),
+            save_every_cycles: 10,
+            env: EnvConfig::default(),
+        }
+    }
+
+    /// pymarl2's fine-tuned QMIX: Adam at 1e-3, TD(lambda = 0.6), longer exploration.
+    pub fn pymarl2() -> TrainConfig {
+        TrainConfig {
+            lr: 1e-3,
+            optimizer: OptimizerKind::Adam,
+            td_lambda: Some(0.6),
+            epsilon_anneal_time: 100_000,
+            ..TrainConfig::pymarl()
+        }
+    }
+
+    pub fn preset(name: &str) -> Result<TrainConfig> {
+        match name {
+            "pymarl" => Ok(TrainConfig::pymarl()),
+            "pymarl2" => Ok(TrainConfig::pymarl2()),
+            other => bail!("unknown preset '{other}': use pymarl or pymarl2"),
+        }
+    }
+
+    /// Apply a method name: mixer, schedule and CGRPA variant.
+    pub fn apply_method(&mut self, method: &str) -> Result<()> {
+        use crate::train::cgrpa::CgrpaVariant;
+        let (mixer, schedule, cgrpa) = match method {
+            "qmix" => (MixerKind::Qmix, "fixed:7", CgrpaVariant::Off),
+            "vdn" => (MixerKind::Vdn, "fixed:7", CgrpaVariant::Off),
+            "iql" => (MixerKind::None, "fixed:7", CgrpaVariant::Off),
+            "qmix+flexdiff" => (MixerKind::Qmix, "flexdiff", CgrpaVariant::Off),
+            "qmix+cgrpa" => (MixerKind::Qmix, "fixed:7", CgrpaVariant::Paper),
+            "cl-marl" => (MixerKind::Qmix, "flexdiff", CgrpaVariant::Paper),
+            "cl-marl-ref" => {
+                self.flexdiff = FlexDiffConfig::reference_code();
+                (MixerKind::Qmix, "flexdiff", CgrpaVariant::ReferenceCode)
+            }
+            other => bail!(
+                "unknown method '{other}': use qmix, vdn, iql, qmix+flexdiff, qmix+cgrpa, cl-marl or cl-marl-ref"
+            ),
+        };
+        self.method = method.to_string();
+        self.mixer = mixer;
+        self.schedule = schedule.to_string();
+        self.cgrpa.variant = cgrpa;
+        Ok(())
+    }
+
+    /// Load a TOML file over `self` (fields not in the file keep their values).
+    pub fn merge_toml(&mut self, text: &str) -> Result<()> {
+        let over: toml::Table = toml::from_str(text).context("malformed config file")?;
+        let mut base = toml::Table::try_from(&*self)?;
+        merge(&mut base, over);
+        *self = base.try_into().context("config file")?;
+        Ok(())
+    }
+
+    /// `--set key=value`, with dotted keys into sections (`flexdiff.window=15`). The value
+    /// is read as TOML (numbers, booleans, strings); a bare word is a string.
+    pub fn set(&mut self, assignment: &str) -> Result<()> {
+        let (key, value) = assignment
+            .split_once('=')
+            .with_context(|| format!("--set expects key=value, got '{assignment}'"))?;
+        let (key, value) = (key.trim(), value.trim());
+        let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        let mut base = toml::Table::try_from(&*self)?;
+        let mut table = &mut base;
+        let parts: Vec<&str> = key.split('.').collect();
+        for (i, part) in parts.iter().enumerate() {
+            if i + 1 == parts.len() {
+                if !table.contains_key(*part) && *part != "td_lambda" && *part != "episode_limit" {
+                    bail!("unknown config key '{key}'");
+                }
+                table.insert(part.to_string(), parsed.clone());
+            } else {
+                table = table
+                    .get_mut(*part)
+                    .and_then(|v| v.as_table_mut())
+                    .with_context(|| format!("unknown config section '{part}' in '{key}'"))?;
+            }
+        }
+        *self = base
+            .try_into()
+            .with_context(|| format!("--set {assignment}: wrong type for '{key}'"))?;
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> Result<String> {
+        Ok(toml::to_string_pretty(self)?)
+    }
+
+    /// Checks that need no arena or tensors; run before anything starts.
+    pub fn validate(&self) -> Result<()> {
+        crate::arena::map_by_name(&self.map)?;
+        crate::arena::Difficulty::new(self.test_difficulty as i64)?;
+        crate::train::schedule::Schedule::parse(&self.schedule, &self.flexdiff, 1)?;
+        if self.batch_size == 0 || self.buffer_size < self.batch_size {
+            bail!(
+                "buffer_size ({}) must be at least batch_size ({})",
+                self.buffer_size,
+                self.batch_size
+            );
+        }
+        if !(0.0..=1.0).contains(&self.epsilon_finish) || !(0.0..=1.0).contains(&self.epsilon_start)
+        {
+            bail!("epsilon_start and epsilon_finish must lie in [0, 1]");
+        }
+        if let Some(l) = self.td_lambda
+            && !(0.0..=1.0).contains(&l)
+        {
+            bail!("td_lambda must lie in [0, 1], got {l}");
+        }
+        if self.test_interval == 0 {
+            bail!("test_interval must be positive");
+        }
+        self.cgrpa.validate().map_err(anyhow::Error::msg)?;
+        Ok(())
+    }
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_overrides_fields_and_sections() {
+        let mut c = TrainConfig::pymarl();
+        c.set("lr=0.001").unwrap();
+        c.set("flexdiff.window=15").unwrap();
+        c.set("map=8m").unwrap();
+        c.set("double_q=false").unwrap();
+        c.set("td_lambda=0.6").unwrap();
+        assert_eq!(
+            (c.lr, c.flexdiff.window, c.map.as_str(), c.double_q),
+            (0.001, 15, "8m", false)
+        );
+        assert_eq!(c.td_lambda, Some(0.6));
+        assert!(
+            c.set("nope=1")
+                .unwrap_err()
+                .to_string()
+                .contains("unknown config key")
+        );
+        assert!(c.set("lr=fast").is_err());
+        assert!(c.set("lr").is_err());
+    }
+
+    #[test]
+    fn toml_round_trip_and_partial_files() {
+        let c = TrainConfig::pymarl2();
+        let text = c.to_toml().unwrap();
+        let mut d = TrainConfig::pymarl();
+        d.merge_toml(&text).unwrap();
+        assert_eq!(c, d);
+        let mut e = TrainConfig::pymarl();
+        e.merge_toml("batch_size = 16\n[flexdiff]\nwindow = 12\n")
+            .unwrap();
+        assert_eq!((e.batch_size, e.flexdiff.window, e.lr), (16, 12, 5e-4));
+        assert!(e.merge_toml("batch_size = [").is_err());
+        assert!(e.merge_toml("unknown_field = 1").is_err());
+    }
+
+    #[test]
+    fn validation_catches_bad_input() {
+        let mut c = TrainConfig::pymarl();
+        c.validate().unwrap();
+        c.map = "9z".into();
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("unknown map")
+        );
+        let mut c = TrainConfig::pymarl();
+        c.test_difficulty = 11;
+        assert!(c.validate().is_err());
+        let mut c = TrainConfig::pymarl();
+        c.schedule = "fixed:0".into();
+        assert!(c.validate().is_err());
+        let mut c = TrainConfig::pymarl();
+        assert!(c.apply_method("dqn").is_err());
+        c.apply_method("qmix+flexdiff").unwrap();
+        assert_eq!(c.schedule, "flexdiff");
+    }
+}

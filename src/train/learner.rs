@@ -1,0 +1,481 @@
+//! The Q-learner: QMIX / VDN / IQL with pymarl's loss, and CGRPA infused into the
+//! utilities (paper and reference-code variants).
+
+use crate::train::buffer::{Batch, Dims};
+use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
+use crate::train::config::{MixerKind, TrainConfig};
+use crate::train::nets::{AgentNet, Mixer};
+use crate::train::optim::{Optimizer, OptimizerSettings};
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+/// What one gradient step measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainStats {
+    pub loss: f64,
+    pub td_loss: f64,
+    pub grad_norm: f64,
+    pub td_error_abs: f64,
+    pub q_taken_mean: f64,
+    pub target_mean: f64,
+    /// CGRPA: mean and standard deviation of A_i over alive agents and valid steps.
+    pub adv_mean: f64,
+    pub adv_std: f64,
+    pub kl_mean: f64,
+    /// Share of the TD loss in the total loss (1 without CGRPA's KL term).
+    pub td_fraction: f64,
+}
+
+/// Tensors of one batch on the learner's device.
+pub struct BatchTensors {
+    pub inputs: Tensor,
+    pub state: Tensor,
+    pub avail: Tensor,
+    pub actions: Tensor,
+    pub reward: Tensor,
+    pub terminated: Tensor,
+    pub filled: Tensor,
+}
+
+impl BatchTensors {
+    pub fn new(b: &Batch, d: &Dims, device: Device) -> BatchTensors {
+        let (bs, t, n) = (b.b as i64, b.t as i64, d.n_agents as i64);
+        let f = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).reshape(shape).to_device(device);
+        BatchTensors {
+            inputs: f(&b.inputs, &[bs, t + 1, n, d.agent_input() as i64]),
+            state: f(&b.state, &[bs, t + 1, d.state as i64]),
+            avail: f(&b.avail, &[bs, t + 1, n, d.n_actions as i64]),
+            actions: Tensor::from_slice(&b.actions)
+                .reshape([bs, t, n])
+                .to_device(device),
+            reward: f(&b.reward, &[bs, t]),
+            terminated: f(&b.terminated, &[bs, t]),
+            filled: f(&b.filled, &[bs, t]),
+        }
+    }
+}
+
+const NEG: f64 = -9_999_999.0;
+
+/// CGRPA's terms for one set of utilities. Shapes: q_all [N, n, A], avail [N, n, A],
+/// chosen [N, n], states [N, S], q_tot [N].
+pub struct CgrpaTerms {
+    /// A_i [N, n] (zero for dead agents).
+    pub advantage: Tensor,
+    /// KL(pi_i || pi_g) [N, n] (zero for dead agents).
+    pub kl: Tensor,
+    /// log pi_i [N, n, A] (paper variant).
+    pub log_pi: Option<Tensor>,
+    pub alive: Tensor,
+}
+
+/// The paper's counterfactual group-relative advantage. All agents and actions at once:
+/// the mixer's hypernetwork runs once per state and scores the n x |A| counterfactual
+/// joint utilities as one batched matmul.
+pub fn cgrpa_paper(
+    cfg: &CgrpaConfig,
+    mixer: &Mixer,
+    q_all: &Tensor,
+    avail: &Tensor,
+    chosen: &Tensor,
+    states: &Tensor,
+    q_tot: &Tensor,
+) -> CgrpaTerms {
+    let s = q_all.size();
+    let (nb, n, na) = (s[0], s[1], s[2]);
+    let alive = avail.select(2, 1); // stop is available to every living unit
+    let logits = (q_all / cfg.temperature).masked_fill(&avail.eq(0.0), NEG);
+    let log_pi = logits.log_softmax(-1, Kind::Float);
+    let pi = log_pi.exp();
+    // Counterfactual utilities: variant (i, a) replaces q_i by Q_i(a).
+    let eye = Tensor::eye(n, (Kind::Float, q_all.device()));
+    let keep = eye.ones_like().g_sub(&eye).view([1, n, 1, n]);
+    let put = eye.view([1, n, 1, n]);
+    let cf = chosen.view([nb, 1, 1, n]) * keep + q_all.view([nb, n, na, 1]) * put;
+    let f_cf = mixer
+        .forward(&cf.reshape([nb, n * na, n]), states)
+        .view([nb, n, na]);
+    let baseline = (&pi * f_cf).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+    // Group policy over alive agents, renormalised on each agent's available actions.
+    let alive_w = alive.unsqueeze(-1);
+    let count = alive
+        .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
+        .clamp_min(1.0);
+    let pi_g = (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count;
+    let pi_g_i = pi_g.unsqueeze(1) * avail;
+    let norm = pi_g_i
+        .sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
+        .clamp_min(cfg.kl_epsilon);
+    let log_pi_g = (pi_g_i / norm + cfg.kl_epsilon).log();
+    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist(
+        [-1i64].as_slice(),
+        false,
+        Kind::Float,
+    ) * &alive;
+    let advantage = (q_tot.unsqueeze(-1) - baseline - &kl * cfg.alpha) * &alive;
+    CgrpaTerms {
+        advantage,
+        kl,
+        log_pi: Some(log_pi),
+        alive,
+    }
+}
+
+/// The authors' code: A_i = Q_i(u_i) - mean_j Q_j(u_i), the mean over alive agents j for
+/// which action u_i is available (the authors' code averages over all agents).
+pub fn cgrpa_reference(
+    q_all: &Tensor,
+    avail: &Tensor,
+    actions: &Tensor,
+    chosen: &Tensor,
+) -> CgrpaTerms {
+    let s = q_all.size();
+    let (nb, n) = (s[0], s[1]);
+    let alive = avail.select(2, 1);
+    // others[N, i, j] = Q_j(u_i)
+    let idx = actions.view([nb, 1, n]).expand([nb, n, n], false);
+    let others = q_all.gather(2, &idx, false); // [N, j, i]
+    let ok = avail.gather(2, &idx, false) * alive.view([nb, n, 1]);
+    let mean = (&others * &ok).sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+        / ok.sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+            .clamp_min(1.0);
+    let advantage = (chosen - mean) * &alive;
+    CgrpaTerms {
+        kl: advantage.zeros_like(),
+        advantage,
+        log_pi: None,
+        alive,
+    }
+}
+
+pub struct Learner {
+    pub dims: Dims,
+    pub device: Device,
+    mixer_kind: MixerKind,
+    gamma: f64,
+    double_q: bool,
+    td_lambda: Option<f64>,
+    grad_clip: f64,
+    cgrpa: CgrpaConfig,
+    pub agent_vs: VarStore,
+    pub agent: AgentNet,
+    pub mixer_vs: VarStore,
+    pub mixer: Mixer,
+    pub target_agent_vs: VarStore,
+    target_agent: AgentNet,
+    pub target_mixer_vs: VarStore,
+    target_mixer: Mixer,
+    pub optimizer: Optimizer,
+}
+
+fn build(cfg: &TrainConfig, d: &Dims, device: Device) -> (VarStore, AgentNet, VarStore, Mixer) {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x1417);
+    let agent_vs = VarStore::new(device);
+    let agent = AgentNet::new(
+        &agent_vs.root(),
+        d.agent_input() as i64,
+        cfg.rnn_hidden_dim,
+        d.n_actions as i64,
+        &mut rng,
+    );
+    let mixer_vs = VarStore::new(device);
+    let mixer = Mixer::new(
+        cfg.mixer,
+        &mixer_vs.root(),
+        d.state as i64,
+        d.n_agents as i64,
+        cfg.mixing_embed_dim,
+        cfg.hypernet_layers,
+        cfg.hypernet_embed,
+        &mut rng,
+    );
+    (agent_vs, agent, mixer_vs, mixer)
+}
+
+impl Learner {
+    pub fn new(cfg: &TrainConfig, dims: Dims, device: Device) -> Learner {
+        let (agent_vs, agent, mixer_vs, mixer) = build(cfg, &dims, device);
+        let (mut target_agent_vs, target_agent, mut target_mixer_vs, target_mixer) =
+            build(cfg, &dims, device);
+        target_agent_vs.copy(&agent_vs).expect("same architecture");
+        target_mixer_vs.copy(&mixer_vs).expect("same architecture");
+        let mut params = agent_vs.trainable_variables();
+        params.extend(mixer_vs.trainable_variables());
+        let optimizer = Optimizer::new(
+            OptimizerSettings {
+                kind: cfg.optimizer,
+                lr: cfg.lr,
+                alpha: cfg.optim_alpha,
+                eps: cfg.optim_eps,
+                beta1: cfg.adam_beta1,
+                beta2: cfg.adam_beta2,
+                weight_decay: cfg.weight_decay,
+            },
+            params,
+        );
+        Learner {
+            dims,
+            device,
+            mixer_kind: cfg.mixer,
+            gamma: cfg.gamma,
+            double_q: cfg.double_q,
+            td_lambda: cfg.td_lambda,
+            grad_clip: cfg.grad_norm_clip,
+            cgrpa: cfg.cgrpa.clone(),
+            agent_vs,
+            agent,
+            mixer_vs,
+            mixer,
+            target_agent_vs,
+            target_agent,
+            target_mixer_vs,
+            target_mixer,
+            optimizer,
+        }
+    }
+
+    /// Hard copy of the online networks into the targets.
+    pub fn update_targets(&mut self) {
+        self.target_agent_vs
+            .copy(&self.agent_vs)
+            .expect("same architecture");
+        self.target_mixer_vs
+            .copy(&self.mixer_vs)
+            .expect("same architecture");
+    }
+
+    /// Mix per-step utilities [B, T, n] with states [B, T, S] into [B, T].
+    fn mix(mixer: &Mixer, qs: &Tensor, states: &Tensor) -> Tensor {
+        let s = qs.size();
+        let (b, t, n) = (s[0], s[1], s[2]);
+        let st = states.reshape([b * t, -1]);
+        mixer.forward(&qs.reshape([b * t, 1, n]), &st).view([b, t])
+    }
+
+    /// The loss of a batch and its statistics (no gradient step).
+    pub fn loss(&self, bt: &BatchTensors) -> (Tensor, TrainStats) {
+        let size = bt.reward.size();
+        let (b, t) = (size[0], size[1]);
+        let (n, na) = (self.dims.n_agents as i64, self.dims.n_actions as i64);
+        let mac_out = self.agent.forward_seq(&bt.inputs); // [B, T+1, n, A]
+        let q_now = mac_out.narrow(1, 0, t);
+        let avail_now = bt.avail.narrow(1, 0, t);
+        let avail_next = bt.avail.narrow(1, 1, t);
+        let chosen = q_now
+            .gather(3, &bt.actions.unsqueeze(3), false)
+            .squeeze_dim(3); // [B, T, n]
+        let states_now = bt.state.narrow(1, 0, t);
+        let states_next = bt.state.narrow(1, 1, t);
+        let mut mask = bt.filled.shallow_clone();
+        if t > 1 {
+            let tail = mask.narrow(1, 1, t - 1) * (1.0 - bt.terminated.narrow(1, 0, t - 1));
+            mask = Tensor::cat(&[mask.narrow(1, 0, 1), tail], 1);
+        }
+        let nb = b * t;
+        let flat = |x: &Tensor, last: i64| x.reshape([nb, n, last]);
+        let use_cgrpa =
+            self.cgrpa.variant != CgrpaVariant::Off && self.mixer_kind != MixerKind::None;
+        let lambda = self.cgrpa.lambda;
+
+        // Online side.
+        let mut stats = TrainStats::default();
+        let (q_tot, cg) = if self.mixer_kind == MixerKind::None {
+            (chosen.shallow_clone(), None)
+        } else {
+            let plain = Self::mix(&self.mixer, &chosen, &states_now);
+            if use_cgrpa {
+                let terms = match self.cgrpa.variant {
+                    CgrpaVariant::Paper => cgrpa_paper(
+                        &self.cgrpa,
+                        &self.mixer,
+                        &flat(&q_now, na),
+                        &flat(&avail_now, na),
+                        &chosen.reshape([nb, n]),
+                        &states_now.reshape([nb, -1]),
+                        &plain.reshape([nb]),
+                    ),
+                    _ => cgrpa_reference(
+                        &flat(&q_now, na),
+                        &flat(&avail_now, na),
+                        &bt.actions.reshape([nb, n]),
+                        &chosen.reshape([nb, n]),
+                    ),
+                };
+                let adv = if self.cgrpa.detach_advantage {
+                    terms.advantage.detach()
+                } else {
+                    terms.advantage.shallow_clone()
+                };
+                let tilde = &chosen + adv.view([b, t, n]) * lambda;
+                (Self::mix(&self.mixer, &tilde, &states_now), Some(terms))
+            } else {
+                (plain, None)
+            }
+        };
+
+        // Target side (no gradients).
+        let target = tch::no_grad(|| {
+            let target_out = self.target_agent.forward_seq(&bt.inputs);
+            let tq_next = target_out
+                .narrow(1, 1, t)
+                .masked_fill(&avail_next.eq(0.0), NEG);
+            let argmax_source = if self.double_q
+                && !(use_cgrpa && self.cgrpa.target_argmax == TargetArgmax::Target)
+            {
+                mac_out
+                    .detach()
+                    .narrow(1, 1, t)
+                    .masked_fill(&avail_next.eq(0.0), NEG)
+            } else {
+                tq_next.shallow_clone()
+            };
+            let best = argmax_source.argmax(3, true);
+            let tmax = tq_next.gather(3, &best, false).squeeze_dim(3); // [B, T, n]
+            if self.mixer_kind == MixerKind::None {
+                return tmax;
+            }
+            let mut utilities = tmax.shallow_clone();
+            if use_cgrpa && self.cgrpa.variant == CgrpaVariant::Paper {
+                let plain_next = Self::mix(&self.target_mixer, &tmax, &states_next);
+                let terms = cgrpa_paper(
+                    &self.cgrpa,
+                    &self.target_mixer,
+                    &flat(&target_out.narrow(1, 1, t), na),
+                    &flat(&avail_next, na),
+                    &tmax.reshape([nb, n]),
+                    &states_next.reshape([nb, -1]),
+                    &plain_next.reshape([nb]),
+                );
+                utilities = &tmax + terms.advantage.view([b, t, n]) * lambda;
+            }
+            Self::mix(&self.target_mixer, &utilities, &states_next)
+        });
+
+        let (reward, term, m) = if self.mixer_kind == MixerKind::None {
+            (
+                bt.reward.unsqueeze(-1),
+                bt.terminated.unsqueeze(-1),
+                mask.unsqueeze(-1).expand([b, t, n], false),
+            )
+        } else {
+            (
+                bt.reward.shallow_clone(),
+                bt.terminated.shallow_clone(),
+                mask.shallow_clone(),
+            )
+        };
+        let y = match self.td_lambda {
+            None => &reward + (1.0 - &term) * &target * self.gamma,
+            Some(lam) => lambda_returns(&reward, &term, &bt.filled, &target, self.gamma, lam),
+        }
+        .detach();
+        let td = (&q_tot - &y) * &m;
+        let valid = m.sum(Kind::Float).clamp_min(1.0);
+        let td_loss = td.pow_tensor_scalar(2).sum(Kind::Float) / &valid;
+        let mut loss = td_loss.shallow_clone();
+        if let Some(terms) = &cg {
+            let steps = mask.reshape([nb, 1]);
+            let cells = (&terms.alive * &steps).sum(Kind::Float).clamp_min(1.0);
+            let kl_term =
+                (&terms.kl * &steps).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0);
+            if self.cgrpa.beta != 0.0 {
+                loss += &kl_term * self.cgrpa.beta;
+            }
+            if self.cgrpa.pg_coef != 0.0
+                && let Some(log_pi) = &terms.log_pi
+            {
+                let lp = log_pi
+                    .gather(2, &bt.actions.reshape([nb, n, 1]), false)
+                    .squeeze_dim(2);
+                let pg = -(terms.advantage.detach() * lp * &terms.alive * &steps).sum(Kind::Float)
+                    / &cells;
+                loss += pg * self.cgrpa.pg_coef;
+            }
+            let w = &terms.alive * &steps;
+            let adv_mean = (&terms.advantage * &w).sum(Kind::Float) / &cells;
+            let adv_var = ((&terms.advantage - &adv_mean).pow_tensor_scalar(2) * &w)
+                .sum(Kind::Float)
+                / &cells;
+            stats.adv_mean = adv_mean.double_value(&[]);
+            stats.adv_std = adv_var.sqrt().double_value(&[]);
+            stats.kl_mean = ((&terms.kl * &w).sum(Kind::Float) / &cells).double_value(&[]);
+        }
+        stats.td_loss = td_loss.double_value(&[]);
+        stats.loss = loss.double_value(&[]);
+        stats.td_fraction = if stats.loss.abs() > 0.0 {
+            stats.td_loss / stats.loss
+        } else {
+            1.0
+        };
+        stats.td_error_abs = (td.abs().sum(Kind::Float) / &valid).double_value(&[]);
+        stats.q_taken_mean = ((&q_tot * &m).sum(Kind::Float) / &valid).double_value(&[]);
+        stats.target_mean = ((&y * &m).sum(Kind::Float) / &valid).double_value(&[]);
+        (loss, stats)
+    }
+
+    /// One gradient step. A non-finite loss is an error and leaves the weights untouched.
+    pub fn train(&mut self, batch: &Batch) -> Result<TrainStats> {
+        let bt = BatchTensors::new(batch, &self.dims, self.device);
+        let (loss, mut stats) = self.loss(&bt);
+        if !stats.loss.is_finite() {
+            bail!(
+                "the loss is {} (not finite): stopping before the update",
+                stats.loss
+            );
+        }
+        self.optimizer.zero_grad();
+        loss.backward();
+        stats.grad_norm = self.optimizer.clip_grad_norm(self.grad_clip);
+        if !stats.grad_norm.is_finite() {
+            bail!(
+                "the gradient norm is {} (not finite): stopping before the update",
+                stats.grad_norm
+            );
+        }
+        self.optimizer.step();
+        Ok(stats)
+    }
+}
+
+/// TD(lambda) returns (pymarl2's build_td_lambda_targets, with the bootstrap taken at
+/// each episode's own last step): G_t = r_t + gamma (1 - term_t) ((1 - lambda) Q_{t+1} +
+/// lambda G_{t+1}), where G_{t+1} is replaced by Q_{t+1} past an episode's end.
+/// `target` is Q at t+1 for t = 0..T-1; all shapes [B, T] (or [B, T, n]).
+pub fn lambda_returns(
+    reward: &Tensor,
+    term: &Tensor,
+    filled: &Tensor,
+    target: &Tensor,
+    gamma: f64,
+    lambda: f64,
+) -> Tensor {
+    let t = reward.size()[1];
+    let filled = if reward.dim() == 3 && filled.dim() == 2 {
+        filled.unsqueeze(-1)
+    } else {
+        filled.shallow_clone()
+    };
+    let mut next: Option<Tensor> = None;
+    let mut out = Vec::with_capacity(t as usize);
+    for s in (0..t).rev() {
+        let q_next = target.select(1, s);
+        let g_next = match &next {
+            // Continue the return only where step s + 1 is real.
+            Some(g) => {
+                let real = filled.select(1, s + 1);
+                g * &real + &q_next * (1.0 - &real)
+            }
+            None => q_next.shallow_clone(),
+        };
+        let bootstrap: Tensor = q_next.g_mul_scalar(1.0 - lambda) + g_next.g_mul_scalar(lambda);
+        let g: Tensor = reward.select(1, s)
+            + term.select(1, s).ones_like().g_sub(&term.select(1, s)) * bootstrap * gamma;
+        out.push(g.shallow_clone());
+        next = Some(g);
+    }
+    out.reverse();
+    Tensor::stack(&out, 1)
+}

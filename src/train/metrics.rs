@@ -1,0 +1,231 @@
+//! Per-cycle metrics: one flat record per evaluation cycle, written to `metrics.jsonl`
+//! (one JSON object a line) and `metrics.csv` (the same columns). Field names are stable
+//! and documented in `docs/training.md`.
+
+use crate::train::flexdiff::FlexDiffReport;
+use crate::train::learner::TrainStats;
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CycleRecord {
+    pub cycle: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub updates: u64,
+    pub wall_time_s: f64,
+    pub steps_per_second: f64,
+    pub epsilon: f64,
+    /// The level training played during the cycle that ended here.
+    pub difficulty: u8,
+    pub test_difficulty: u8,
+    pub test_win_rate: f64,
+    pub test_return: f64,
+    /// Current-level evaluation (curricula only).
+    pub cur_win_rate: Option<f64>,
+    pub cur_return: Option<f64>,
+    pub cur_norm_return: Option<f64>,
+    pub train_episodes: u64,
+    pub train_win_rate: Option<f64>,
+    pub train_return: Option<f64>,
+    pub loss: Option<f64>,
+    pub td_loss: Option<f64>,
+    pub grad_norm: Option<f64>,
+    pub td_error_abs: Option<f64>,
+    pub q_taken_mean: Option<f64>,
+    pub target_mean: Option<f64>,
+    pub adv_mean: Option<f64>,
+    pub adv_std: Option<f64>,
+    pub kl_mean: Option<f64>,
+    pub td_fraction: Option<f64>,
+    /// The level from the next training episode on.
+    pub next_difficulty: u8,
+    pub pinned: Option<u8>,
+    pub fd_decision: Option<String>,
+    pub fd_would: Option<String>,
+    pub fd_reason: Option<String>,
+    pub fd_window_len: Option<usize>,
+    pub fd_mu_w: Option<f64>,
+    pub fd_sigma_w: Option<f64>,
+    pub fd_mu_r: Option<f64>,
+    pub fd_sigma_r: Option<f64>,
+    pub fd_beta_w: Option<f64>,
+    pub fd_regime: Option<String>,
+    pub fd_d2r: Option<f64>,
+    pub fd_momentum: Option<f64>,
+    pub fd_tau_h: Option<f64>,
+    pub fd_tau_l: Option<f64>,
+    pub fd_stable: Option<bool>,
+}
+
+impl CycleRecord {
+    pub fn set_flexdiff(&mut self, r: &FlexDiffReport) {
+        let name = |d: &dyn std::fmt::Debug| format!("{d:?}").to_lowercase();
+        self.fd_decision = Some(name(&r.decision));
+        self.fd_would = Some(name(&r.would));
+        self.fd_reason = Some(r.reason.clone());
+        self.fd_window_len = Some(r.window_len);
+        self.fd_mu_w = Some(r.mu_w);
+        self.fd_sigma_w = Some(r.sigma_w);
+        self.fd_mu_r = Some(r.mu_r);
+        self.fd_sigma_r = Some(r.sigma_r);
+        self.fd_beta_w = Some(r.beta_w);
+        self.fd_regime = Some(name(&r.regime));
+        self.fd_d2r = r.d2r;
+        self.fd_momentum = Some(r.momentum);
+        self.fd_tau_h = Some(r.tau_h);
+        self.fd_tau_l = Some(r.tau_l);
+        self.fd_stable = Some(r.stable);
+    }
+
+    pub fn set_train(&mut self, s: &StatsMean) {
+        if s.n == 0 {
+            return;
+        }
+        let m = s.mean();
+        self.loss = Some(m.loss);
+        self.td_loss = Some(m.td_loss);
+        self.grad_norm = Some(m.grad_norm);
+        self.td_error_abs = Some(m.td_error_abs);
+        self.q_taken_mean = Some(m.q_taken_mean);
+        self.target_mean = Some(m.target_mean);
+        self.adv_mean = Some(m.adv_mean);
+        self.adv_std = Some(m.adv_std);
+        self.kl_mean = Some(m.kl_mean);
+        self.td_fraction = Some(m.td_fraction);
+    }
+}
+
+/// Running mean of training statistics over a cycle.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StatsMean {
+    pub n: u64,
+    pub sum: TrainStats,
+}
+
+impl StatsMean {
+    pub fn add(&mut self, s: &TrainStats) {
+        self.n += 1;
+        let t = &mut self.sum;
+        t.loss += s.loss;
+        t.td_loss += s.td_loss;
+        t.grad_norm += s.grad_norm;
+        t.td_error_abs += s.td_error_abs;
+        t.q_taken_mean += s.q_taken_mean;
+        t.target_mean += s.target_mean;
+        t.adv_mean += s.adv_mean;
+        t.adv_std += s.adv_std;
+        t.kl_mean += s.kl_mean;
+        t.td_fraction += s.td_fraction;
+    }
+
+    pub fn mean(&self) -> TrainStats {
+        let n = self.n.max(1) as f64;
+        let s = &self.sum;
+        TrainStats {
+            loss: s.loss / n,
+            td_loss: s.td_loss / n,
+            grad_norm: s.grad_norm / n,
+            td_error_abs: s.td_error_abs / n,
+            q_taken_mean: s.q_taken_mean / n,
+            target_mean: s.target_mean / n,
+            adv_mean: s.adv_mean / n,
+            adv_std: s.adv_std / n,
+            kl_mean: s.kl_mean / n,
+            td_fraction: s.td_fraction / n,
+        }
+    }
+}
+
+/// Appends records to metrics.jsonl (flushed per line) and rewrites metrics.csv.
+pub struct MetricsWriter {
+    jsonl: PathBuf,
+    csv: PathBuf,
+    records: Vec<CycleRecord>,
+}
+
+impl MetricsWriter {
+    /// Open a run's metrics, keeping existing records up to `keep_until_cycle` (resume).
+    pub fn open(run_dir: &Path, keep_until_cycle: Option<u64>) -> Result<MetricsWriter> {
+        let jsonl = run_dir.join("metrics.jsonl");
+        let csv = run_dir.join("metrics.csv");
+        let mut records = if jsonl.exists() {
+            read_jsonl(&jsonl)?
+        } else {
+            vec![]
+        };
+        match keep_until_cycle {
+            Some(c) => records.retain(|r| r.cycle <= c),
+            None => records.clear(),
+        }
+        let w = MetricsWriter {
+            jsonl,
+            csv,
+            records,
+        };
+        w.rewrite()?;
+        Ok(w)
+    }
+
+    pub fn records(&self) -> &[CycleRecord] {
+        &self.records
+    }
+
+    pub fn append(&mut self, r: CycleRecord) -> Result<()> {
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.jsonl)?;
+        writeln!(f, "{}", serde_json::to_string(&r)?)?;
+        f.sync_data().ok();
+        self.records.push(r);
+        self.write_csv()
+    }
+
+    fn rewrite(&self) -> Result<()> {
+        let mut f = std::fs::File::create(&self.jsonl)?;
+        for r in &self.records {
+            writeln!(f, "{}", serde_json::to_string(r)?)?;
+        }
+        self.write_csv()
+    }
+
+    fn write_csv(&self) -> Result<()> {
+        let tmp = self.csv.with_extension("csv.tmp");
+        {
+            let mut w = csv::Writer::from_path(&tmp)?;
+            if self.records.is_empty() {
+                w.serialize(CycleRecord::default())?;
+            }
+            for r in &self.records {
+                w.serialize(r)?;
+            }
+            w.flush()?;
+        }
+        if self.records.is_empty() {
+            // Header only: drop the placeholder row.
+            let text = std::fs::read_to_string(&tmp)?;
+            std::fs::write(&tmp, text.lines().next().unwrap_or("").to_string() + "\n")?;
+        }
+        std::fs::rename(tmp, &self.csv)?;
+        Ok(())
+    }
+}
+
+/// Read a metrics.jsonl file (a torn last line from a killed run is skipped).
+pub fn read_jsonl(path: &Path) -> Result<Vec<CycleRecord>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut out = vec![];
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    for (i, line) in lines.iter().enumerate() {
+        match serde_json::from_str(line) {
+            Ok(r) => out.push(r),
+            Err(_) if i + 1 == lines.len() => break,
+            Err(e) => return Err(e).with_context(|| format!("{} line {}", path.display(), i + 1)),
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,306 @@
+//! The networks: pymarl's shared GRU agent and the QMIX / VDN mixers, with PyTorch's
+//! initialisation set explicitly (tch's defaults differ by a factor of sqrt(6)).
+
+use crate::train::config::MixerKind;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::nn::{self, Init, Module};
+use tch::{Kind, Tensor};
+
+/// Fill `t` with U(-bound, bound) drawn from our own seeded stream: libtorch's global
+/// generator is shared by every thread of the process, so initialising from it would
+/// make a run depend on what else the process is doing.
+pub fn fill_uniform(t: &mut Tensor, bound: f64, rng: &mut ChaCha8Rng) {
+    let n = t.numel();
+    let values: Vec<f32> = (0..n)
+        .map(|_| rng.random_range(-bound..bound) as f32)
+        .collect();
+    let src = Tensor::from_slice(&values).view(t.size().as_slice());
+    tch::no_grad(|| t.copy_(&src));
+}
+
+/// PyTorch's `nn.Linear` default: weights and bias U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+/// (kaiming_uniform with a = sqrt(5)).
+pub fn torch_linear(p: nn::Path, fan_in: i64, fan_out: i64, rng: &mut ChaCha8Rng) -> nn::Linear {
+    let b = 1.0 / (fan_in as f64).sqrt();
+    let zero = Init::Const(0.0);
+    let mut l = nn::linear(
+        p,
+        fan_in,
+        fan_out,
+        nn::LinearConfig {
+            ws_init: zero,
+            bs_init: Some(zero),
+            bias: true,
+        },
+    );
+    fill_uniform(&mut l.ws, b, rng);
+    if let Some(bs) = l.bs.as_mut() {
+        fill_uniform(bs, b, rng);
+    }
+    l
+}
+
+/// input (obs + last action one-hot + agent id one-hot) -> Linear 64 -> ReLU ->
+/// GRU cell 64 -> Linear n_actions. One network shared by all agents.
+#[derive(Debug)]
+pub struct AgentNet {
+    fc1: nn::Linear,
+    w_ih: Tensor,
+    w_hh: Tensor,
+    b_ih: Tensor,
+    b_hh: Tensor,
+    fc2: nn::Linear,
+    pub hidden: i64,
+    pub n_actions: i64,
+}
+
+impl AgentNet {
+    pub fn new(
+        p: &nn::Path,
+        input_dim: i64,
+        hidden: i64,
+        n_actions: i64,
+        rng: &mut ChaCha8Rng,
+    ) -> AgentNet {
+        // PyTorch's GRUCell: every weight and bias U(-1/sqrt(hidden), 1/sqrt(hidden)).
+        let b = 1.0 / (hidden as f64).sqrt();
+        let g = p / "rnn";
+        let fc1 = torch_linear(p / "fc1", input_dim, hidden, rng);
+        let mut var = |name: &str, shape: &[i64]| {
+            let mut t = g.var(name, shape, Init::Const(0.0));
+            fill_uniform(&mut t, b, rng);
+            t
+        };
+        let w_ih = var("weight_ih", &[3 * hidden, hidden]);
+        let w_hh = var("weight_hh", &[3 * hidden, hidden]);
+        let b_ih = var("bias_ih", &[3 * hidden]);
+        let b_hh = var("bias_hh", &[3 * hidden]);
+        AgentNet {
+            fc1,
+            w_ih,
+            w_hh,
+            b_ih,
+            b_hh,
+            fc2: torch_linear(p / "fc2", hidden, n_actions, rng),
+            hidden,
+            n_actions,
+        }
+    }
+
+    /// Whole sequences at once: inputs [B, T, n, in] -> Q [B, T, n, A]. The input layer
+    /// and the GRU's input projection run as one GEMM over all steps (libtorch's CPU GRU
+    /// precomputes them); only the recurrent part loops over time.
+    pub fn forward_seq(&self, inputs: &Tensor) -> Tensor {
+        let s = inputs.size();
+        let (b, t, n) = (s[0], s[1], s[2]);
+        let x = self.fc1.forward(inputs).relu();
+        let x = x.permute([1, 0, 2, 3]).reshape([t, b * n, self.hidden]);
+        let h0 = Tensor::zeros([1, b * n, self.hidden], (Kind::Float, inputs.device()));
+        let params = [&self.w_ih, &self.w_hh, &self.b_ih, &self.b_hh];
+        let (out, _) = x.gru(&h0, &params, true, 1, 0.0, true, false, false);
+        let q = self.fc2.forward(&out);
+        q.reshape([t, b, n, self.n_actions]).permute([1, 0, 2, 3])
+    }
+
+    /// One step for acting: inputs [N, in], h [N, hidden] -> (Q [N, A], h').
+    pub fn step(&self, inputs: &Tensor, h: &Tensor) -> (Tensor, Tensor) {
+        let x = self.fc1.forward(inputs).relu();
+        let h = x.gru_cell(
+            h,
+            &self.w_ih,
+            &self.w_hh,
+            Some(&self.b_ih),
+            Some(&self.b_hh),
+        );
+        (self.fc2.forward(&h), h)
+    }
+}
+
+/// QMIX's monotonic mixer with hypernetworks conditioned on the state.
+#[derive(Debug)]
+pub struct QMixer {
+    hyper_w1: nn::Sequential,
+    hyper_w_final: nn::Sequential,
+    hyper_b1: nn::Linear,
+    v1: nn::Linear,
+    v2: nn::Linear,
+    n_agents: i64,
+    embed: i64,
+}
+
+impl QMixer {
+    pub fn new(
+        p: &nn::Path,
+        state_dim: i64,
+        n_agents: i64,
+        embed: i64,
+        layers: u32,
+        hyper_embed: i64,
+        rng: &mut ChaCha8Rng,
+    ) -> QMixer {
+        let mut hyper = |name: &str, out: i64| {
+            let q = p / name;
+            if layers >= 2 {
+                nn::seq()
+                    .add(torch_linear(&q / "0", state_dim, hyper_embed, rng))
+                    .add_fn(|x| x.relu())
+                    .add(torch_linear(&q / "2", hyper_embed, out, rng))
+            } else {
+                nn::seq().add(torch_linear(&q / "0", state_dim, out, rng))
+            }
+        };
+        let hyper_w1 = hyper("hyper_w_1", embed * n_agents);
+        let hyper_w_final = hyper("hyper_w_final", embed);
+        QMixer {
+            hyper_w1,
+            hyper_w_final,
+            hyper_b1: torch_linear(p / "hyper_b_1", state_dim, embed, rng),
+            v1: torch_linear(p / "V" / "0", state_dim, embed, rng),
+            v2: torch_linear(p / "V" / "2", embed, 1, rng),
+            n_agents,
+            embed,
+        }
+    }
+
+    /// qs [N, K, n] (K variants of the agents' utilities sharing one state), states [N, S]
+    /// -> Q_tot [N, K]. The hypernetwork weights are computed once per state.
+    pub fn forward(&self, qs: &Tensor, states: &Tensor) -> Tensor {
+        let n = states.size()[0];
+        let w1 = self
+            .hyper_w1
+            .forward(states)
+            .abs()
+            .view([n, self.n_agents, self.embed]);
+        let b1 = self.hyper_b1.forward(states).view([n, 1, self.embed]);
+        let hidden = (qs.bmm(&w1) + b1).elu();
+        let w_final = self
+            .hyper_w_final
+            .forward(states)
+            .abs()
+            .view([n, self.embed, 1]);
+        let v = self
+            .v2
+            .forward(&self.v1.forward(states).relu())
+            .view([n, 1, 1]);
+        (hidden.bmm(&w_final) + v).squeeze_dim(-1)
+    }
+}
+
+#[derive(Debug)]
+pub enum Mixer {
+    Qmix(QMixer),
+    Vdn,
+    None,
+}
+
+impl Mixer {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        kind: MixerKind,
+        p: &nn::Path,
+        state_dim: i64,
+        n_agents: i64,
+        embed: i64,
+        layers: u32,
+        hyper_embed: i64,
+        rng: &mut ChaCha8Rng,
+    ) -> Mixer {
+        match kind {
+            MixerKind::Qmix => Mixer::Qmix(QMixer::new(
+                p,
+                state_dim,
+                n_agents,
+                embed,
+                layers,
+                hyper_embed,
+                rng,
+            )),
+            MixerKind::Vdn => Mixer::Vdn,
+            MixerKind::None => Mixer::None,
+        }
+    }
+
+    /// qs [N, K, n], states [N, S] -> [N, K]; `None` has no joint value (IQL) and is
+    /// handled by the learner.
+    pub fn forward(&self, qs: &Tensor, states: &Tensor) -> Tensor {
+        match self {
+            Mixer::Qmix(m) => m.forward(qs, states),
+            Mixer::Vdn => qs.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float),
+            Mixer::None => panic!("IQL has no mixer"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use tch::{Device, nn::VarStore};
+
+    fn rng() -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(0)
+    }
+
+    #[test]
+    fn init_bounds_follow_pytorch() {
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let agent = AgentNet::new(&vs.root(), 100, 64, 9, &mut rng());
+        let fc1_bound = 1.0 / 10.0;
+        let max = agent.fc1.ws.abs().max().double_value(&[]);
+        assert!(max <= fc1_bound && max > 0.9 * fc1_bound, "{max}");
+        let gru_max = agent.w_hh.abs().max().double_value(&[]);
+        assert!(gru_max <= 0.125 && gru_max > 0.11, "{gru_max}");
+    }
+
+    #[test]
+    fn sequence_forward_equals_stepping_cells() {
+        tch::manual_seed(1);
+        let vs = VarStore::new(Device::Cpu);
+        let agent = AgentNet::new(&vs.root(), 7, 16, 5, &mut rng());
+        let inputs = Tensor::randn([2, 4, 3, 7], (Kind::Float, Device::Cpu));
+        let q_seq = agent.forward_seq(&inputs);
+        assert_eq!(q_seq.size(), vec![2, 4, 3, 5]);
+        let mut h = Tensor::zeros([6, 16], (Kind::Float, Device::Cpu));
+        for t in 0..4 {
+            let x = inputs.select(1, t).reshape([6, 7]);
+            let (q, h2) = agent.step(&x, &h);
+            h = h2;
+            let diff = (q.reshape([2, 3, 5]) - q_seq.select(1, t))
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(diff < 1e-5, "t={t}: {diff}");
+        }
+    }
+
+    #[test]
+    fn qmix_is_monotone_and_batches_variants() {
+        tch::manual_seed(2);
+        let vs = VarStore::new(Device::Cpu);
+        let mixer = QMixer::new(&vs.root(), 6, 3, 8, 2, 16, &mut rng());
+        let states = Tensor::randn([4, 6], (Kind::Float, Device::Cpu));
+        let qs = Tensor::randn([4, 1, 3], (Kind::Float, Device::Cpu));
+        let base = mixer.forward(&qs, &states);
+        let bumped = mixer.forward(
+            &(&qs + Tensor::from_slice(&[0.0f32, 0.5, 0.0]).view([1, 1, 3])),
+            &states,
+        );
+        assert!(
+            bool::try_from((bumped - &base).ge(0.0).all()).unwrap(),
+            "dQtot/dQ_i >= 0"
+        );
+        // K variants at once equal K separate calls.
+        let variants = Tensor::randn([4, 5, 3], (Kind::Float, Device::Cpu));
+        let all = mixer.forward(&variants, &states);
+        for k in 0..5 {
+            let one = mixer.forward(&variants.narrow(1, k, 1), &states);
+            let d = (one.squeeze_dim(1) - all.select(1, k))
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(d < 1e-6);
+        }
+    }
+}

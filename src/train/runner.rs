@@ -1,0 +1,195 @@
+//! Acting: epsilon-greedy episodes for training and greedy episodes for evaluation.
+
+use crate::arena::{Env, StepResult};
+use crate::train::buffer::{Dims, Episode, write_agent_inputs};
+use crate::train::nets::AgentNet;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+/// pymarl's linear epsilon schedule over env steps.
+pub fn epsilon(start: f64, finish: f64, anneal: u64, t_env: u64) -> f64 {
+    if anneal == 0 {
+        return finish;
+    }
+    let f = (t_env as f64 / anneal as f64).min(1.0);
+    start * (1.0 - f) + finish * f
+}
+
+/// Pick actions: with probability epsilon a uniform available action, else the argmax
+/// of Q over available actions (first index on ties).
+pub fn select_actions(
+    q: &[f32],
+    avail: &[u8],
+    d: &Dims,
+    eps: f64,
+    rng: &mut impl Rng,
+    out: &mut [usize],
+) {
+    let na = d.n_actions;
+    for a in 0..d.n_agents {
+        let av = &avail[a * na..(a + 1) * na];
+        let qa = &q[a * na..(a + 1) * na];
+        out[a] = if eps > 0.0 && rng.random::<f64>() < eps {
+            let n = av.iter().filter(|&&v| v == 1).count();
+            let k = rng.random_range(0..n);
+            av.iter()
+                .enumerate()
+                .filter(|(_, v)| **v == 1)
+                .nth(k)
+                .map(|(i, _)| i)
+                .unwrap_or(0)
+        } else {
+            let mut best = (usize::MAX, f32::NEG_INFINITY);
+            for (i, (&v, &qv)) in av.iter().zip(qa).enumerate() {
+                if v == 1 && (best.0 == usize::MAX || qv > best.1) {
+                    best = (i, qv);
+                }
+            }
+            best.0
+        };
+    }
+}
+
+/// Per-episode hidden state and scratch for acting.
+pub struct Actor {
+    dims: Dims,
+    hidden: Tensor,
+    inputs: Vec<f32>,
+    last: Vec<u16>,
+    q: Vec<f32>,
+    pub actions: Vec<usize>,
+}
+
+impl Actor {
+    pub fn new(dims: Dims, hidden_dim: i64) -> Actor {
+        Actor {
+            dims,
+            hidden: Tensor::zeros(
+                [dims.n_agents as i64, hidden_dim],
+                (Kind::Float, Device::Cpu),
+            ),
+            inputs: vec![0.0; dims.n_agents * dims.agent_input()],
+            last: vec![0; dims.n_agents],
+            q: vec![0.0; dims.n_agents * dims.n_actions],
+            actions: vec![0; dims.n_agents],
+        }
+    }
+
+    pub fn reset(&mut self) {
+        let _ = self.hidden.zero_();
+        self.last.iter_mut().for_each(|a| *a = 0);
+    }
+
+    /// Choose actions for the env's current observation.
+    pub fn act(&mut self, net: &AgentNet, env: &Env, eps: f64, first: bool, rng: &mut impl Rng) {
+        let d = self.dims;
+        write_agent_inputs(
+            &d,
+            env.obs(),
+            (!first).then_some(&self.last[..]),
+            &mut self.inputs,
+        );
+        let (q, h) = tch::no_grad(|| {
+            let x =
+                Tensor::from_slice(&self.inputs).view([d.n_agents as i64, d.agent_input() as i64]);
+            net.step(&x, &self.hidden)
+        });
+        self.hidden = h;
+        q.view([-1])
+            .copy_data(&mut self.q, d.n_agents * d.n_actions);
+        select_actions(
+            &self.q,
+            env.avail_actions(),
+            &d,
+            eps,
+            rng,
+            &mut self.actions,
+        );
+        for (l, &a) in self.last.iter_mut().zip(&self.actions) {
+            *l = a as u16;
+        }
+    }
+}
+
+/// The outcome of one episode.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    pub steps: u32,
+    pub episode_return: f64,
+    pub won: bool,
+    pub dead_allies: usize,
+    pub dead_enemies: usize,
+}
+
+/// Run one episode (env already reset). Records it into `record` when given; calls
+/// `on_step` after every env step (telemetry).
+pub fn run_episode(
+    env: &mut Env,
+    net: &AgentNet,
+    actor: &mut Actor,
+    eps: f64,
+    rng: &mut impl Rng,
+    mut record: Option<&mut Episode>,
+    mut on_step: impl FnMut(&Env, &StepResult),
+) -> anyhow::Result<EpisodeOutcome> {
+    actor.reset();
+    let mut out = EpisodeOutcome::default();
+    let mut first = true;
+    loop {
+        if let Some(ep) = record.as_deref_mut() {
+            ep.push_obs(env.obs(), env.state(), env.avail_actions());
+        }
+        actor.act(net, env, eps, first, rng);
+        first = false;
+        let r = env.step(&actor.actions)?;
+        out.episode_return += r.reward as f64;
+        out.steps = r.episode_step;
+        on_step(env, &r);
+        if let Some(ep) = record.as_deref_mut() {
+            ep.push_transition(&actor.actions, r.reward, r.terminated);
+        }
+        if r.done() {
+            if let Some(ep) = record.as_deref_mut() {
+                ep.push_obs(env.obs(), env.state(), env.avail_actions());
+            }
+            out.won = r.battle_won;
+            out.dead_allies = r.dead_allies;
+            out.dead_enemies = r.dead_enemies;
+            return Ok(out);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn epsilon_anneals_linearly() {
+        assert_eq!(epsilon(1.0, 0.05, 50_000, 0), 1.0);
+        assert!((epsilon(1.0, 0.05, 50_000, 25_000) - 0.525).abs() < 1e-12);
+        assert_eq!(epsilon(1.0, 0.05, 50_000, 80_000), 0.05);
+    }
+
+    #[test]
+    fn greedy_respects_availability() {
+        let d = Dims {
+            n_agents: 2,
+            n_actions: 3,
+            obs: 1,
+            state: 1,
+        };
+        let q = [5.0, 1.0, 2.0, 0.0, 9.0, 3.0];
+        let avail = [0, 1, 1, 1, 0, 1];
+        let mut out = [0; 2];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        select_actions(&q, &avail, &d, 0.0, &mut rng, &mut out);
+        assert_eq!(out, [2, 2]);
+        for _ in 0..100 {
+            select_actions(&q, &avail, &d, 1.0, &mut rng, &mut out);
+            assert!(avail[out[0]] == 1 && avail[3 + out[1]] == 1);
+        }
+    }
+}

@@ -1,0 +1,197 @@
+//! Difficulty schedules: FlexDiff, and the baselines `fixed:D`, `threshold`, `linear:A..B`.
+
+use crate::train::flexdiff::{self, FlexDiffConfig, FlexDiffReport, FlexDiffState};
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Schedule {
+    Fixed(u8),
+    FlexDiff {
+        cfg: FlexDiffConfig,
+        state: FlexDiffState,
+    },
+    /// The authors' "fixed" mode: +1 whenever the cycle's win rate exceeds `threshold`.
+    Threshold {
+        threshold: f64,
+        d: u8,
+        d_max: u8,
+        pinned: Option<u8>,
+    },
+    /// A hand-made curriculum from `a` to `b`, evenly over `cycles` evaluations.
+    Linear {
+        a: u8,
+        b: u8,
+        cycles: u64,
+        index: u64,
+        pinned: Option<u8>,
+    },
+}
+
+/// What a schedule did after one evaluation cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScheduleStep {
+    pub difficulty_before: u8,
+    pub difficulty: u8,
+    pub flexdiff: Option<FlexDiffReport>,
+}
+
+fn level(s: &str, what: &str) -> Result<u8> {
+    let v: i64 = s
+        .trim()
+        .parse()
+        .map_err(|_| anyhow::anyhow!("{what}: '{s}' is not a level number"))?;
+    Ok(crate::arena::Difficulty::new(v)?.level())
+}
+
+impl Schedule {
+    /// Parse a schedule name. `flexdiff` uses `flexdiff_cfg`; `flexdiff:PRESET` a preset.
+    /// `cycles` is the run's planned number of evaluation cycles (for `linear`).
+    pub fn parse(spec: &str, flexdiff_cfg: &FlexDiffConfig, cycles: u64) -> Result<Schedule> {
+        let (name, arg) = spec.split_once(':').unwrap_or((spec, ""));
+        Ok(match name {
+            "fixed" => Schedule::Fixed(level(arg, "fixed:D")?),
+            "flexdiff" => {
+                let cfg = if arg.is_empty() {
+                    flexdiff_cfg.clone()
+                } else {
+                    FlexDiffConfig::preset(arg).map_err(anyhow::Error::msg)?
+                };
+                cfg.validate().map_err(anyhow::Error::msg)?;
+                Schedule::FlexDiff {
+                    state: FlexDiffState::new(&cfg),
+                    cfg,
+                }
+            }
+            "threshold" => Schedule::Threshold {
+                threshold: 0.75,
+                d: flexdiff_cfg.d_start,
+                d_max: flexdiff_cfg.d_max,
+                pinned: None,
+            },
+            "linear" => {
+                let (a, b) = arg.split_once("..").ok_or_else(|| {
+                    anyhow::anyhow!("linear schedule needs linear:A..B, got '{spec}'")
+                })?;
+                Schedule::Linear {
+                    a: level(a, "linear")?,
+                    b: level(b, "linear")?,
+                    cycles,
+                    index: 0,
+                    pinned: None,
+                }
+            }
+            other => bail!(
+                "unknown schedule '{other}': use fixed:D, flexdiff[:paper|reference-code|calibrated], threshold or linear:A..B"
+            ),
+        })
+    }
+
+    pub fn is_curriculum(&self) -> bool {
+        !matches!(self, Schedule::Fixed(_))
+    }
+
+    /// The level training plays now.
+    pub fn difficulty(&self) -> u8 {
+        match self {
+            Schedule::Fixed(d) => *d,
+            Schedule::FlexDiff { state, .. } => state.effective_difficulty(),
+            Schedule::Threshold { d, pinned, .. } => pinned.unwrap_or(*d),
+            Schedule::Linear {
+                a,
+                b,
+                cycles,
+                index,
+                pinned,
+            } => pinned.unwrap_or_else(|| {
+                let span = (*cycles).max(2) - 1;
+                let f = (*index).min(span) as f64 / span as f64;
+                (*a as f64 + (*b as f64 - *a as f64) * f).round() as u8
+            }),
+        }
+    }
+
+    /// Pin (Some) or release (None) the difficulty. Fixed schedules ignore a release.
+    pub fn pin(&mut self, level: Option<u8>) {
+        match self {
+            Schedule::Fixed(d) => {
+                if let Some(l) = level {
+                    *d = l;
+                }
+            }
+            Schedule::FlexDiff { state, .. } => state.pinned = level,
+            Schedule::Threshold { pinned, .. } | Schedule::Linear { pinned, .. } => *pinned = level,
+        }
+    }
+
+    pub fn pinned(&self) -> Option<u8> {
+        match self {
+            Schedule::Fixed(_) => None,
+            Schedule::FlexDiff { state, .. } => state.pinned,
+            Schedule::Threshold { pinned, .. } | Schedule::Linear { pinned, .. } => *pinned,
+        }
+    }
+
+    /// Feed one evaluation cycle at the current training level.
+    pub fn observe(&mut self, eval_index: u64, win_rate: f64, norm_return: f64) -> ScheduleStep {
+        let before = self.difficulty();
+        let mut report = None;
+        match self {
+            Schedule::Fixed(_) => {}
+            Schedule::FlexDiff { cfg, state } => {
+                let (s, r) = flexdiff::step(cfg, state, eval_index, win_rate, norm_return);
+                *state = s;
+                report = Some(r);
+            }
+            Schedule::Threshold {
+                threshold,
+                d,
+                d_max,
+                pinned,
+            } => {
+                if pinned.is_none() && win_rate > *threshold && *d < *d_max {
+                    *d += 1;
+                }
+            }
+            Schedule::Linear { index, .. } => *index += 1,
+        }
+        ScheduleStep {
+            difficulty_before: before,
+            difficulty: self.difficulty(),
+            flexdiff: report,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_and_behave() {
+        let fd = FlexDiffConfig::calibrated();
+        assert_eq!(Schedule::parse("fixed:7", &fd, 10).unwrap().difficulty(), 7);
+        assert!(Schedule::parse("fixed:11", &fd, 10).is_err());
+        assert!(Schedule::parse("linear:1", &fd, 10).is_err());
+        assert!(Schedule::parse("flexdiff:nope", &fd, 10).is_err());
+        assert!(Schedule::parse("curriculum", &fd, 10).is_err());
+        let mut lin = Schedule::parse("linear:1..10", &fd, 10).unwrap();
+        let mut seen = vec![lin.difficulty()];
+        for i in 0..9 {
+            seen.push(lin.observe(i, 0.0, 0.0).difficulty);
+        }
+        assert_eq!(seen, vec![1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
+        let mut th = Schedule::parse("threshold", &fd, 10).unwrap();
+        assert_eq!(th.difficulty(), 5);
+        assert_eq!(th.observe(0, 0.8, 0.5).difficulty, 6);
+        assert_eq!(th.observe(1, 0.7, 0.5).difficulty, 6);
+        th.pin(Some(2));
+        assert_eq!(th.observe(2, 0.9, 0.5).difficulty, 2);
+        th.pin(None);
+        assert_eq!(th.difficulty(), 6);
+        let mut f = Schedule::parse("flexdiff:paper", &fd, 10).unwrap();
+        assert_eq!(f.difficulty(), 5);
+        let step = f.observe(0, 1.0, 1.0);
+        assert_eq!(step.flexdiff.unwrap().window_len, 1);
+    }
+}

@@ -1,0 +1,70 @@
+//! What the training loop tells the outside world (plain data, no Rerun or egui types),
+//! and the commands it accepts between episodes.
+
+use crate::arena::{Env, StepResult};
+use crate::train::metrics::CycleRecord;
+use crate::train::runner::EpisodeOutcome;
+use serde::{Deserialize, Serialize};
+
+/// Dashboard commands; each takes effect at the next safe point (between episodes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Command {
+    Pause,
+    Resume,
+    /// While paused: run one training episode, then pause again.
+    StepEpisode,
+    /// Run until the next evaluation cycle has finished, then pause.
+    StepCycle,
+    Pin(u8),
+    Release,
+    /// Record the next training episode as a battle.
+    RecordBattle,
+    Checkpoint,
+    /// Checkpoint, flush and return.
+    Stop,
+}
+
+/// A difficulty switch, an override, a checkpoint, a stop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainEvent {
+    pub eval_index: u64,
+    pub env_steps: u64,
+    pub kind: String,
+    pub message: String,
+}
+
+/// One env step of a recorded battle.
+pub struct StepFrame<'a> {
+    pub env: &'a Env,
+    pub result: &'a StepResult,
+    pub episode: u64,
+    pub env_step: u64,
+    pub difficulty: u8,
+    /// "train" or "eval".
+    pub label: &'static str,
+}
+
+/// Receives telemetry from the training thread. Implementations must not block.
+pub trait Sink: Send {
+    fn on_cycle(&mut self, _rec: &CycleRecord) {}
+    fn on_event(&mut self, _ev: &TrainEvent) {}
+    fn on_episode(
+        &mut self,
+        _out: &EpisodeOutcome,
+        _t_env: u64,
+        _episodes: u64,
+        _difficulty: u8,
+        _epsilon: f64,
+    ) {
+    }
+    /// Whether to record the first test battle of evaluation cycle `cycle`.
+    fn wants_battle(&self, _cycle: u64) -> bool {
+        false
+    }
+    fn on_battle_step(&mut self, _frame: &StepFrame) {}
+    /// A command was applied; `paused` and `difficulty` are the state after it.
+    fn on_ack(&mut self, _cmd: &Command, _paused: bool, _difficulty: u8) {}
+    /// Called while paused, about every 50 ms.
+    fn on_idle(&mut self) {}
+    fn flush(&mut self) {}
+}

@@ -1,0 +1,669 @@
+//! The training loop: pymarl's episode runner and learner schedule, evaluation cycles at
+//! the fixed test level and the curriculum level, the difficulty schedule, checkpoints
+//! and resumption, and a command channel for the dashboard.
+
+use crate::arena::{Difficulty, Env, map_by_name};
+use crate::train::buffer::{Dims, Episode, ReplayBuffer};
+use crate::train::checkpoint;
+use crate::train::config::TrainConfig;
+use crate::train::learner::Learner;
+use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
+use crate::train::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
+use crate::train::schedule::Schedule;
+use crate::train::telemetry::{Command, Sink, StepFrame, TrainEvent};
+use anyhow::{Context, Result, bail};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use tch::Device;
+
+/// Counters and random state that a checkpoint restores.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainerState {
+    pub cycle: u64,
+    pub t_env: u64,
+    pub episodes: u64,
+    pub updates: u64,
+    pub last_target_update_episode: u64,
+    pub last_test_t: Option<u64>,
+    pub rng: ChaCha8Rng,
+    pub schedule: Schedule,
+    pub wall_time_s: f64,
+    pub optimizer_steps: i64,
+    pub stats: StatsMean,
+    pub cycle_episodes: u64,
+    pub cycle_wins: u64,
+    pub cycle_return: f64,
+}
+
+/// How a run is driven.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    pub run_dir: PathBuf,
+    /// Pin the difficulty from the start (`--pin-difficulty`).
+    pub pin: Option<u8>,
+    /// Print one line per cycle and show a progress bar on a terminal.
+    pub progress: bool,
+    /// Start paused (the dashboard's first frame).
+    pub start_paused: bool,
+}
+
+pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
+    let mut z = seed
+        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ index.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Summary of an evaluation at one level.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    pub difficulty: u8,
+    pub episodes: usize,
+    pub win_rate: f64,
+    pub mean_return: f64,
+    pub norm_return: f64,
+}
+
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub opts: RunOptions,
+    pub state: TrainerState,
+    pub learner: Learner,
+    pub buffer: ReplayBuffer,
+    env: Env,
+    eval_env: Env,
+    actor: Actor,
+    metrics: MetricsWriter,
+    sinks: Vec<Box<dyn Sink>>,
+    commands: Option<crossbeam::channel::Receiver<Command>>,
+    paused: bool,
+    step_episodes: u32,
+    step_cycle: bool,
+    record_next: bool,
+    stop_requested: bool,
+    started: Instant,
+    wall_offset: f64,
+    reward_scale_rate: f64,
+}
+
+impl Trainer {
+    /// A new run in `opts.run_dir` (created; an existing non-empty run is refused).
+    pub fn new(cfg: TrainConfig, opts: RunOptions) -> Result<Trainer> {
+        cfg.validate()?;
+        let dir = &opts.run_dir;
+        if dir.join("metrics.jsonl").exists() {
+            bail!(
+                "{} already holds a run: resume it with `clmarl train --resume {}` or choose another --run-dir",
+                dir.display(),
+                dir.display()
+            );
+        }
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+        std::fs::write(dir.join("config.toml"), cfg.to_toml()?)?;
+        let mut t = Self::build(cfg, opts, None)?;
+        if let Some(pin) = t.opts.pin {
+            t.pin(Some(pin))?;
+        }
+        Ok(t)
+    }
+
+    /// Continue the run in `run_dir` from its latest checkpoint.
+    pub fn resume(run_dir: &Path, mut opts: RunOptions) -> Result<Trainer> {
+        let text = std::fs::read_to_string(run_dir.join("config.toml")).with_context(|| {
+            format!(
+                "{} is not a clmarl run directory (no config.toml)",
+                run_dir.display()
+            )
+        })?;
+        let mut cfg = TrainConfig::pymarl();
+        cfg.merge_toml(&text)?;
+        cfg.validate()?;
+        let ckpt = checkpoint::latest(run_dir)?;
+        let state: TrainerState = serde_json::from_str(
+            &std::fs::read_to_string(ckpt.join(checkpoint::STATE_FILE))
+                .context("checkpoint state")?,
+        )?;
+        opts.run_dir = run_dir.to_path_buf();
+        let mut t = Self::build(cfg, opts, Some(state))?;
+        checkpoint::load_model(
+            &mut t.learner,
+            &ckpt.join(checkpoint::MODEL_FILE),
+            t.state.optimizer_steps,
+        )?;
+        let buf_path = ckpt.join(checkpoint::BUFFER_FILE);
+        if buf_path.exists() {
+            t.buffer = checkpoint::load_buffer(&buf_path)?;
+        }
+        t.event("resume", format!("resumed from {}", ckpt.display()))?;
+        Ok(t)
+    }
+
+    fn build(cfg: TrainConfig, opts: RunOptions, state: Option<TrainerState>) -> Result<Trainer> {
+        crate::train::torch_env::ensure_configured();
+        let map = map_by_name(&cfg.map)?;
+        let env = Env::new(map.clone(), cfg.env.clone());
+        let eval_env = Env::new(map, cfg.env.clone());
+        let info = env.info();
+        let dims = Dims {
+            n_agents: info.n_agents,
+            n_actions: info.n_actions,
+            obs: info.obs_shape,
+            state: info.state_shape,
+        };
+        let learner = Learner::new(&cfg, dims, Device::Cpu);
+        let cycles = cfg.t_max / cfg.test_interval + 1;
+        let resumed = state.is_some();
+        let state = match state {
+            Some(s) => s,
+            None => TrainerState {
+                cycle: 0,
+                t_env: 0,
+                episodes: 0,
+                updates: 0,
+                last_target_update_episode: 0,
+                last_test_t: None,
+                rng: ChaCha8Rng::seed_from_u64(mix_seed(cfg.seed, 7, 0)),
+                schedule: Schedule::parse(&cfg.schedule, &cfg.flexdiff, cycles)?,
+                wall_time_s: 0.0,
+                optimizer_steps: 0,
+                stats: StatsMean::default(),
+                cycle_episodes: 0,
+                cycle_wins: 0,
+                cycle_return: 0.0,
+            },
+        };
+        let keep = if resumed {
+            state.cycle.checked_sub(1)
+        } else {
+            None
+        };
+        let metrics = MetricsWriter::open(&opts.run_dir, keep)?;
+        let paused = opts.start_paused;
+        Ok(Trainer {
+            actor: Actor::new(dims, cfg.rnn_hidden_dim),
+            buffer: ReplayBuffer::new(dims, cfg.buffer_size),
+            reward_scale_rate: cfg.env.reward_scale_rate as f64,
+            wall_offset: state.wall_time_s,
+            cfg,
+            opts,
+            state,
+            learner,
+            env,
+            eval_env,
+            metrics,
+            sinks: vec![],
+            commands: None,
+            paused,
+            step_episodes: 0,
+            step_cycle: false,
+            record_next: false,
+            stop_requested: false,
+            started: Instant::now(),
+        })
+    }
+
+    pub fn add_sink(&mut self, sink: Box<dyn Sink>) {
+        self.sinks.push(sink);
+    }
+
+    pub fn set_commands(&mut self, rx: crossbeam::channel::Receiver<Command>) {
+        self.commands = Some(rx);
+    }
+
+    pub fn metrics(&self) -> &[CycleRecord] {
+        self.metrics.records()
+    }
+
+    pub fn env_info(&self) -> crate::arena::EnvInfo {
+        self.env.info()
+    }
+
+    fn wall(&self) -> f64 {
+        self.wall_offset + self.started.elapsed().as_secs_f64()
+    }
+
+    fn event(&mut self, kind: &str, message: String) -> Result<()> {
+        let ev = TrainEvent {
+            eval_index: self.state.cycle,
+            env_steps: self.state.t_env,
+            kind: kind.to_string(),
+            message,
+        };
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.opts.run_dir.join("events.jsonl"))?;
+        writeln!(f, "{}", serde_json::to_string(&ev)?)?;
+        if self.opts.progress {
+            eprintln!("[{}] {}", ev.kind, ev.message);
+        }
+        for s in &mut self.sinks {
+            s.on_event(&ev);
+        }
+        Ok(())
+    }
+
+    /// Pin (Some) or release (None) the training difficulty; effective from the next
+    /// training episode.
+    pub fn pin(&mut self, level: Option<u8>) -> Result<()> {
+        if let Some(l) = level {
+            Difficulty::new(l as i64)?;
+        }
+        self.state.schedule.pin(level);
+        match level {
+            Some(l) => self.event("override", format!("difficulty pinned to {l}")),
+            None => self.event(
+                "override",
+                format!(
+                    "pin released; schedule at {}",
+                    self.state.schedule.difficulty()
+                ),
+            ),
+        }
+    }
+
+    pub fn difficulty(&self) -> u8 {
+        self.state.schedule.difficulty()
+    }
+
+    pub fn is_paused(&self) -> bool {
+        self.paused
+    }
+
+    fn handle(&mut self, cmd: Command) -> Result<()> {
+        match cmd {
+            Command::Pause => self.paused = true,
+            Command::Resume => {
+                self.paused = false;
+                self.step_cycle = false;
+            }
+            Command::StepEpisode => self.step_episodes += 1,
+            Command::StepCycle => self.step_cycle = true,
+            Command::Pin(d) => self.pin(Some(d))?,
+            Command::Release => self.pin(None)?,
+            Command::RecordBattle => self.record_next = true,
+            Command::Checkpoint => {
+                let p = self.checkpoint()?;
+                self.event("checkpoint", format!("saved {}", p.display()))?;
+            }
+            Command::Stop => self.stop_requested = true,
+        }
+        for s in &mut self.sinks {
+            s.on_ack(&cmd, self.paused, self.state.schedule.difficulty());
+        }
+        Ok(())
+    }
+
+    /// Drain the command channel; while paused, wait for commands (not busy-looping).
+    fn poll_commands(&mut self) -> Result<()> {
+        loop {
+            let Some(rx) = self.commands.clone() else {
+                return Ok(());
+            };
+            let msg = if self.paused
+                && self.step_episodes == 0
+                && !self.step_cycle
+                && !self.stop_requested
+            {
+                match rx.recv_timeout(Duration::from_millis(50)) {
+                    Ok(m) => Some(m),
+                    Err(crossbeam::channel::RecvTimeoutError::Timeout) => {
+                        for s in &mut self.sinks {
+                            s.on_idle();
+                        }
+                        continue;
+                    }
+                    Err(crossbeam::channel::RecvTimeoutError::Disconnected) => {
+                        self.stop_requested = true;
+                        None
+                    }
+                }
+            } else {
+                rx.try_recv().ok()
+            };
+            match msg {
+                Some(m) => self.handle(m)?,
+                None => return Ok(()),
+            }
+        }
+    }
+
+    fn eval_due(&self) -> bool {
+        match self.state.last_test_t {
+            None => true,
+            Some(t) => self.state.t_env - t >= self.cfg.test_interval,
+        }
+    }
+
+    /// Run the whole schedule. Returns when t_max is reached or a Stop arrives.
+    pub fn run(&mut self) -> Result<()> {
+        let interrupted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        {
+            let flag = interrupted.clone();
+            // Ctrl-C stops cleanly (checkpoint, flush) instead of losing the run.
+            let _ =
+                ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
+        }
+        let bar = self.progress_bar();
+        while self.state.t_env < self.cfg.t_max {
+            self.poll_commands()?;
+            if interrupted.load(std::sync::atomic::Ordering::SeqCst) {
+                self.event("stop", "interrupted: checkpointing".into())?;
+                self.stop_requested = true;
+            }
+            if self.stop_requested {
+                break;
+            }
+            if self.eval_due() {
+                self.evaluate_cycle()?;
+                if let Some(b) = &bar {
+                    b.set_position(self.state.t_env);
+                }
+                if self.step_cycle {
+                    self.step_cycle = false;
+                    self.paused = true;
+                }
+                continue;
+            }
+            if self.paused && self.step_episodes == 0 && !self.step_cycle {
+                continue;
+            }
+            self.train_episode()?;
+            if self.step_episodes > 0 {
+                self.step_episodes -= 1;
+            }
+            if let Some(b) = &bar {
+                b.set_position(self.state.t_env);
+            }
+        }
+        if !self.stop_requested && self.state.last_test_t != Some(self.state.t_env) {
+            self.evaluate_cycle()?;
+        }
+        let p = self.checkpoint()?;
+        self.event(
+            "end",
+            format!(
+                "run ended at {} env steps; checkpoint {}",
+                self.state.t_env,
+                p.display()
+            ),
+        )?;
+        for s in &mut self.sinks {
+            s.flush();
+        }
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        Ok(())
+    }
+
+    fn progress_bar(&self) -> Option<indicatif::ProgressBar> {
+        use std::io::IsTerminal;
+        if !self.opts.progress || !std::io::stderr().is_terminal() {
+            return None;
+        }
+        let b = indicatif::ProgressBar::new(self.cfg.t_max);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} env steps  {per_sec}  ETA {eta}  {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b.set_position(self.state.t_env);
+        Some(b)
+    }
+
+    /// One epsilon-greedy training episode at the schedule's level, then the gradient
+    /// steps and the target update.
+    pub fn train_episode(&mut self) -> Result<EpisodeOutcome> {
+        let d = self.state.schedule.difficulty();
+        self.env.set_difficulty(Difficulty::new(d as i64)?);
+        self.env
+            .reset(mix_seed(self.cfg.seed, 0, self.state.episodes));
+        let eps = epsilon(
+            self.cfg.epsilon_start,
+            self.cfg.epsilon_finish,
+            self.cfg.epsilon_anneal_time,
+            self.state.t_env,
+        );
+        let mut ep = Episode::new(&self.buffer.dims, self.env.info().episode_limit as usize);
+        let record = std::mem::take(&mut self.record_next);
+        let sinks = &mut self.sinks;
+        let (episode, t_env) = (self.state.episodes, self.state.t_env);
+        let out = run_episode(
+            &mut self.env,
+            &self.learner.agent,
+            &mut self.actor,
+            eps,
+            &mut self.state.rng,
+            Some(&mut ep),
+            |env, r| {
+                if record {
+                    for s in sinks.iter_mut() {
+                        s.on_battle_step(&StepFrame {
+                            env,
+                            result: r,
+                            episode,
+                            env_step: t_env,
+                            difficulty: d,
+                            label: "train",
+                        });
+                    }
+                }
+            },
+        )?;
+        self.buffer.insert(ep);
+        self.state.t_env += out.steps as u64;
+        self.state.episodes += 1;
+        self.state.cycle_episodes += 1;
+        self.state.cycle_wins += u64::from(out.won);
+        self.state.cycle_return += out.episode_return;
+        if self.buffer.len() >= self.cfg.batch_size {
+            for _ in 0..self.cfg.train_steps_per_episode {
+                let idx = self
+                    .buffer
+                    .sample_indices(self.cfg.batch_size, &mut self.state.rng);
+                let batch = self.buffer.batch(&idx);
+                let stats = self.learner.train(&batch).map_err(|e| {
+                    let last = checkpoint::latest(&self.opts.run_dir)
+                        .map(|p| p.display().to_string())
+                        .unwrap_or_else(|_| "none yet".into());
+                    let _ = self.event("nan", format!("{e}; the last good checkpoint is {last}"));
+                    anyhow::anyhow!(
+                        "{e} at env step {} (update {}); the last good checkpoint is {last}; resume with a lower lr or grad_norm_clip",
+                        self.state.t_env,
+                        self.state.updates
+                    )
+                })?;
+                self.state.stats.add(&stats);
+                self.state.updates += 1;
+            }
+        }
+        if self.state.episodes - self.state.last_target_update_episode
+            >= self.cfg.target_update_interval
+        {
+            self.learner.update_targets();
+            self.state.last_target_update_episode = self.state.episodes;
+        }
+        for s in &mut self.sinks {
+            s.on_episode(&out, self.state.t_env, self.state.episodes, d, eps);
+        }
+        Ok(out)
+    }
+
+    /// Greedy evaluation at `level`, `n` episodes, seeds fixed per cycle and level.
+    pub fn evaluate(&mut self, level: u8, n: usize, record_first: bool) -> Result<EvalSummary> {
+        self.eval_env.set_difficulty(Difficulty::new(level as i64)?);
+        let (mut wins, mut ret) = (0usize, 0.0f64);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        for k in 0..n {
+            self.eval_env.reset(mix_seed(
+                self.cfg.seed,
+                1 + level as u64,
+                self.state.cycle * 1000 + k as u64,
+            ));
+            let record = record_first && k == 0;
+            let sinks = &mut self.sinks;
+            let (episode, t_env) = (self.state.episodes, self.state.t_env);
+            let out = run_episode(
+                &mut self.eval_env,
+                &self.learner.agent,
+                &mut self.actor,
+                0.0,
+                &mut rng,
+                None,
+                |env, r| {
+                    if record {
+                        for s in sinks.iter_mut() {
+                            s.on_battle_step(&StepFrame {
+                                env,
+                                result: r,
+                                episode,
+                                env_step: t_env,
+                                difficulty: level,
+                                label: "eval",
+                            });
+                        }
+                    }
+                },
+            )?;
+            wins += usize::from(out.won);
+            ret += out.episode_return;
+        }
+        let nf = n.max(1) as f64;
+        let mean_return = ret / nf;
+        Ok(EvalSummary {
+            difficulty: level,
+            episodes: n,
+            win_rate: wins as f64 / nf,
+            mean_return,
+            norm_return: (mean_return / self.reward_scale_rate).clamp(0.0, 1.0),
+        })
+    }
+
+    fn evaluate_cycle(&mut self) -> Result<()> {
+        let k = self.cfg.test_nepisode;
+        let record = self.sinks.iter().any(|s| s.wants_battle(self.state.cycle));
+        let test = self.evaluate(self.cfg.test_difficulty, k, record)?;
+        let level = self.state.schedule.difficulty();
+        let current = if self.state.schedule.is_curriculum() {
+            Some(self.evaluate(level, k, false)?)
+        } else {
+            None
+        };
+        let mut rec = CycleRecord {
+            cycle: self.state.cycle,
+            env_steps: self.state.t_env,
+            episodes: self.state.episodes,
+            updates: self.state.updates,
+            wall_time_s: self.wall(),
+            epsilon: epsilon(
+                self.cfg.epsilon_start,
+                self.cfg.epsilon_finish,
+                self.cfg.epsilon_anneal_time,
+                self.state.t_env,
+            ),
+            difficulty: level,
+            test_difficulty: self.cfg.test_difficulty,
+            test_win_rate: test.win_rate,
+            test_return: test.mean_return,
+            train_episodes: self.state.cycle_episodes,
+            pinned: self.state.schedule.pinned(),
+            ..CycleRecord::default()
+        };
+        rec.steps_per_second = rec.env_steps as f64 / rec.wall_time_s.max(1e-9);
+        if self.state.cycle_episodes > 0 {
+            rec.train_win_rate =
+                Some(self.state.cycle_wins as f64 / self.state.cycle_episodes as f64);
+            rec.train_return = Some(self.state.cycle_return / self.state.cycle_episodes as f64);
+        }
+        rec.set_train(&self.state.stats);
+        if let Some(c) = current {
+            rec.cur_win_rate = Some(c.win_rate);
+            rec.cur_return = Some(c.mean_return);
+            rec.cur_norm_return = Some(c.norm_return);
+            let step = self
+                .state
+                .schedule
+                .observe(self.state.cycle, c.win_rate, c.norm_return);
+            if let Some(r) = &step.flexdiff {
+                rec.set_flexdiff(r);
+            }
+            if step.difficulty != step.difficulty_before {
+                let why = step
+                    .flexdiff
+                    .as_ref()
+                    .map(|r| r.reason.clone())
+                    .unwrap_or_default();
+                self.event(
+                    "switch",
+                    format!(
+                        "difficulty {} -> {} {why}",
+                        step.difficulty_before, step.difficulty
+                    ),
+                )?;
+            }
+        }
+        rec.next_difficulty = self.state.schedule.difficulty();
+        if self.opts.progress {
+            eprintln!(
+                "cycle {:>3}  t_env {:>8}  ep {:>6}  d {:>2}  test@{} win {:.2} ret {:5.2}{}  eps {:.3}  loss {}  {:.0} steps/s",
+                rec.cycle,
+                rec.env_steps,
+                rec.episodes,
+                rec.difficulty,
+                rec.test_difficulty,
+                rec.test_win_rate,
+                rec.test_return,
+                rec.cur_win_rate
+                    .map(|w| format!("  cur win {w:.2}"))
+                    .unwrap_or_default(),
+                rec.epsilon,
+                rec.loss
+                    .map(|l| format!("{l:.4}"))
+                    .unwrap_or_else(|| "-".into()),
+                rec.steps_per_second
+            );
+        }
+        for s in &mut self.sinks {
+            s.on_cycle(&rec);
+        }
+        self.metrics.append(rec)?;
+        self.state.last_test_t = Some(self.state.t_env);
+        self.state.cycle += 1;
+        self.state.stats = StatsMean::default();
+        self.state.cycle_episodes = 0;
+        self.state.cycle_wins = 0;
+        self.state.cycle_return = 0.0;
+        if self.cfg.save_every_cycles > 0 && self.state.cycle.is_multiple_of(self.cfg.save_every_cycles) {
+            self.checkpoint()?;
+        }
+        Ok(())
+    }
+
+    /// Save a checkpoint of everything needed to continue exactly.
+    pub fn checkpoint(&mut self) -> Result<PathBuf> {
+        self.state.wall_time_s = self.wall();
+        self.state.optimizer_steps = self.learner.optimizer.steps;
+        let json = serde_json::to_string(&self.state)?;
+        let name = format!("cycle_{:06}", self.state.cycle);
+        let p = checkpoint::save(
+            &self.opts.run_dir,
+            &name,
+            &self.learner,
+            &json,
+            Some(&self.buffer),
+        )?;
+        for s in &mut self.sinks {
+            s.flush();
+        }
+        Ok(p)
+    }
+}

@@ -1,0 +1,253 @@
+//! The learner's mathematics: CGRPA's checks from the spec, TD(lambda), masks.
+
+use clmarl::train::cgrpa::{CgrpaConfig, CgrpaVariant};
+use clmarl::train::config::TrainConfig;
+use clmarl::train::learner::{BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns};
+use clmarl::train::nets::{Mixer, QMixer};
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+fn setup() {
+    clmarl::train::torch_env::ensure_configured();
+}
+
+fn mixer(seed: i64, state: i64, n: i64) -> (VarStore, Mixer) {
+    use rand::SeedableRng;
+    tch::manual_seed(seed);
+    let vs = VarStore::new(Device::Cpu);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed as u64);
+    let m = Mixer::Qmix(QMixer::new(&vs.root(), state, n, 8, 2, 16, &mut rng));
+    (vs, m)
+}
+
+fn max_abs(t: &Tensor) -> f64 {
+    t.abs().max().double_value(&[])
+}
+
+fn cfg() -> CgrpaConfig {
+    CgrpaConfig {
+        variant: CgrpaVariant::Paper,
+        ..CgrpaConfig::default()
+    }
+}
+
+#[test]
+fn identical_utilities_make_the_baseline_the_joint_value() {
+    setup();
+    let (_vs, m) = mixer(0, 5, 3);
+    let (nb, n, na) = (4, 3, 6);
+    // Each agent's utilities are equal across actions: Q_i(a) = c_i.
+    let c = Tensor::randn([nb, n, 1], (Kind::Float, Device::Cpu));
+    let q_all = c.expand([nb, n, na], false).contiguous();
+    let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
+    let chosen = c.squeeze_dim(-1);
+    let states = Tensor::randn([nb, 5], (Kind::Float, Device::Cpu));
+    let q_tot = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
+    let t = cgrpa_paper(&cfg(), &m, &q_all, &avail, &chosen, &states, &q_tot);
+    // B_i = f(q) so A_i = -alpha KL_i; the policies are uniform and identical: KL = 0.
+    let expected = &t.kl * -cfg().alpha;
+    assert!(max_abs(&(&t.advantage - expected)) < 1e-5);
+    assert!(max_abs(&t.kl) < 1e-6);
+}
+
+#[test]
+fn identical_policies_have_zero_kl_and_a_single_action_zero_advantage() {
+    setup();
+    let (_vs, m) = mixer(1, 4, 2);
+    let (nb, n, na) = (3, 2, 5);
+    let row = Tensor::randn([nb, 1, na], (Kind::Float, Device::Cpu));
+    let q_all = row.expand([nb, n, na], false).contiguous();
+    let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
+    let chosen = q_all.select(2, 1);
+    let states = Tensor::randn([nb, 4], (Kind::Float, Device::Cpu));
+    let q_tot = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
+    let t = cgrpa_paper(&cfg(), &m, &q_all, &avail, &chosen, &states, &q_tot);
+    assert!(max_abs(&t.kl) < 1e-5, "identical policies: KL = 0");
+    // Agent 0 has a single available action (stop), which it took.
+    let av = Tensor::zeros([nb, n, na], (Kind::Float, Device::Cpu));
+    let _ = av.select(1, 0).select(1, 1).fill_(1.0);
+    let _ = av.select(1, 1).fill_(1.0);
+    let q2 = Tensor::randn([nb, n, na], (Kind::Float, Device::Cpu));
+    let chosen2 = Tensor::stack(
+        &[q2.select(1, 0).select(1, 1), q2.select(1, 1).select(1, 3)],
+        1,
+    );
+    let q_tot2 = m.forward(&chosen2.unsqueeze(1), &states).squeeze_dim(1);
+    let t2 = cgrpa_paper(&cfg(), &m, &q2, &av, &chosen2, &states, &q_tot2);
+    let a0 = t2.advantage.select(1, 0);
+    let kl0 = t2.kl.select(1, 0);
+    assert!(
+        max_abs(&(a0 + kl0 * cfg().alpha)) < 1e-5,
+        "A_i = -alpha KL_i for a forced action"
+    );
+}
+
+#[test]
+fn batched_counterfactuals_equal_a_slow_loop() {
+    setup();
+    let (_vs, m) = mixer(2, 6, 3);
+    let (nb, n, na) = (5, 3, 4);
+    let q_all = Tensor::randn([nb, n, na], (Kind::Float, Device::Cpu));
+    let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
+    let _ = avail.select(1, 2).select(1, 3).fill_(0.0);
+    let chosen = q_all.select(2, 1);
+    let states = Tensor::randn([nb, 6], (Kind::Float, Device::Cpu));
+    let q_tot = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
+    let c = CgrpaConfig {
+        alpha: 0.0,
+        ..cfg()
+    };
+    let t = cgrpa_paper(&c, &m, &q_all, &avail, &chosen, &states, &q_tot);
+    let qa: Vec<f32> = Vec::try_from(q_all.reshape([-1])).unwrap();
+    let av: Vec<f32> = Vec::try_from(avail.reshape([-1])).unwrap();
+    let ch: Vec<f32> = Vec::try_from(chosen.reshape([-1])).unwrap();
+    let qt: Vec<f32> = Vec::try_from(&q_tot).unwrap();
+    let adv: Vec<f32> = Vec::try_from(t.advantage.reshape([-1])).unwrap();
+    for b in 0..nb as usize {
+        for i in 0..n as usize {
+            // pi_i: softmax over available actions.
+            let idx = |a: usize| (b * n as usize + i) * na as usize + a;
+            let logits: Vec<f64> = (0..na as usize)
+                .map(|a| {
+                    if av[idx(a)] > 0.0 {
+                        qa[idx(a)] as f64
+                    } else {
+                        f64::NEG_INFINITY
+                    }
+                })
+                .collect();
+            let mx = logits.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let z: f64 = logits.iter().map(|l| (l - mx).exp()).sum();
+            let mut baseline = 0.0;
+            for a in 0..na as usize {
+                let p = (logits[a] - mx).exp() / z;
+                let mut qs: Vec<f32> = (0..n as usize).map(|j| ch[b * n as usize + j]).collect();
+                qs[i] = qa[idx(a)];
+                let f = m
+                    .forward(
+                        &Tensor::from_slice(&qs).view([1, 1, n]),
+                        &states.narrow(0, b as i64, 1),
+                    )
+                    .double_value(&[0, 0]);
+                baseline += p * f;
+            }
+            let expected = qt[b] as f64 - baseline;
+            let got = adv[b * n as usize + i] as f64;
+            assert!(
+                (expected - got).abs() < 1e-4,
+                "b {b} i {i}: {expected} vs {got}"
+            );
+        }
+    }
+}
+
+#[test]
+fn reference_variant_is_the_cross_agent_mean_with_masks() {
+    setup();
+    // Q[N=1, n=3, A=3]; actions [2, 2, 0]; agent 2 is dead (only no-op available).
+    let q = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 0.5, 1.5, 3.0, 9.0, 9.0, 9.0]).view([1, 3, 3]);
+    let avail =
+        Tensor::from_slice(&[1.0f32, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0]).view([1, 3, 3]);
+    let actions = Tensor::from_slice(&[2i64, 2, 0]).view([1, 3]);
+    let chosen = Tensor::from_slice(&[2.0f32, 3.0, 9.0]).view([1, 3]);
+    let t = cgrpa_reference(&q, &avail, &actions, &chosen);
+    let a: Vec<f32> = Vec::try_from(t.advantage.reshape([-1])).unwrap();
+    // mean over alive agents 0, 1 of Q_j(2) = (2 + 3) / 2 = 2.5
+    assert_eq!(a, vec![-0.5, 0.5, 0.0]);
+}
+
+fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::buffer::Batch) {
+    let (buf, _) = clmarl::app::bench_support::synthetic_buffer(&cfg.map, 8).unwrap();
+    tch::manual_seed(5);
+    let learner = Learner::new(cfg, buf.dims, Device::Cpu);
+    let batch = buf.batch(&[0, 3, 5, 7]);
+    (learner, batch)
+}
+
+#[test]
+fn lambda_zero_cgrpa_equals_plain_qmix_bit_for_bit() {
+    setup();
+    let mut plain = TrainConfig::pymarl();
+    plain.apply_method("qmix").unwrap();
+    let mut cg = plain.clone();
+    cg.cgrpa = CgrpaConfig {
+        variant: CgrpaVariant::Paper,
+        lambda: 0.0,
+        beta: 0.0,
+        pg_coef: 0.0,
+        ..CgrpaConfig::default()
+    };
+    let (l1, batch) = batch_for(&plain);
+    let (l2, _) = batch_for(&cg);
+    let bt = BatchTensors::new(&batch, &l1.dims, Device::Cpu);
+    let (a, _) = l1.loss(&bt);
+    let (b, stats) = l2.loss(&bt);
+    assert_eq!(a.double_value(&[]).to_bits(), b.double_value(&[]).to_bits());
+    assert!(stats.kl_mean >= 0.0);
+    // With lambda = 0 alone the KL regulariser still adds beta * KL.
+    let mut cg2 = cg.clone();
+    cg2.cgrpa.beta = 0.01;
+    let (l3, _) = batch_for(&cg2);
+    let (c, _) = l3.loss(&bt);
+    assert!(c.double_value(&[]) > a.double_value(&[]));
+}
+
+#[test]
+fn gradients_are_finite_and_padding_gets_none() {
+    setup();
+    let mut cfg = TrainConfig::pymarl();
+    cfg.apply_method("qmix+cgrpa").unwrap();
+    let (mut learner, batch) = batch_for(&cfg);
+    let bt = BatchTensors::new(&batch, &learner.dims, Device::Cpu);
+    let inputs = bt.inputs.set_requires_grad(true);
+    let bt = BatchTensors {
+        inputs: inputs.shallow_clone(),
+        ..bt
+    };
+    let (loss, _) = learner.loss(&bt);
+    loss.backward();
+    let g = inputs.grad();
+    assert!(bool::try_from(g.isfinite().all()).unwrap());
+    let stats = learner.train(&batch).unwrap();
+    assert!(stats.grad_norm.is_finite() && stats.loss.is_finite());
+    // A batch with one real step and padding: the padded steps' inputs get zero gradient.
+    let (buf, _) = clmarl::app::bench_support::synthetic_buffer("3m", 1).unwrap();
+    let mut short = buf.batch(&[0]);
+    for v in short.filled.iter_mut().skip(1) {
+        *v = 0.0;
+    }
+    let bt = BatchTensors::new(&short, &learner.dims, Device::Cpu);
+    let inputs = bt.inputs.set_requires_grad(true);
+    let bt = BatchTensors {
+        inputs: inputs.shallow_clone(),
+        ..bt
+    };
+    let (loss, _) = learner.loss(&bt);
+    loss.backward();
+    // Step 0 and its bootstrap step 1 matter; steps >= 3 cannot.
+    let late = inputs.grad().narrow(1, 3, short.t as i64 - 2);
+    assert_eq!(max_abs(&late), 0.0);
+}
+
+#[test]
+fn td_lambda_by_hand() {
+    setup();
+    // One episode of 3 steps, rewards 1, 0, 2, terminated at the end; Q(s_{t+1}) = 4, 5, 6.
+    let r = Tensor::from_slice(&[1.0f32, 0.0, 2.0]).view([1, 3]);
+    let term = Tensor::from_slice(&[0.0f32, 0.0, 1.0]).view([1, 3]);
+    let filled = Tensor::ones([1, 3], (Kind::Float, Device::Cpu));
+    let q = Tensor::from_slice(&[4.0f32, 5.0, 6.0]).view([1, 3]);
+    let (g, l) = (0.9, 0.5);
+    let out: Vec<f32> =
+        Vec::try_from(lambda_returns(&r, &term, &filled, &q, g, l).reshape([-1])).unwrap();
+    let g2 = 2.0;
+    let g1 = 0.0 + g * ((1.0 - l) * 5.0 + l * g2);
+    let g0 = 1.0 + g * ((1.0 - l) * 4.0 + l * g1);
+    for (a, b) in out.iter().zip([g0, g1, g2]) {
+        assert!((*a as f64 - b).abs() < 1e-5, "{out:?}");
+    }
+    // lambda = 0 is one-step TD.
+    let one: Vec<f32> =
+        Vec::try_from(lambda_returns(&r, &term, &filled, &q, g, 0.0).reshape([-1])).unwrap();
+    assert_eq!(one, vec![1.0 + 0.9 * 4.0, 0.9 * 5.0, 2.0]);
+}

@@ -1,0 +1,260 @@
+//! The training loop end to end: determinism, kill-and-resume, NaN handling, learning,
+//! evaluation of a checkpoint, and the pinned difficulty reaching the arena.
+
+use clmarl::train::config::TrainConfig;
+use clmarl::train::metrics::{CycleRecord, read_jsonl};
+use clmarl::train::telemetry::{Command, Sink};
+use clmarl::train::trainer::{RunOptions, Trainer};
+use std::path::Path;
+use std::process::Command as Proc;
+use std::sync::{Arc, Mutex};
+
+fn small(method: &str, t_max: u64) -> TrainConfig {
+    let mut c = TrainConfig::pymarl();
+    c.apply_method(method).unwrap();
+    c.map = "3m".into();
+    c.seed = 11;
+    c.t_max = t_max;
+    c.test_interval = 500;
+    c.test_nepisode = 4;
+    c.batch_size = 8;
+    c.buffer_size = 200;
+    c.save_every_cycles = 1;
+    c.target_update_interval = 20;
+    c
+}
+
+fn run(cfg: TrainConfig, dir: &Path) -> Vec<CycleRecord> {
+    let mut t = Trainer::new(
+        cfg,
+        RunOptions {
+            run_dir: dir.to_path_buf(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    t.run().unwrap();
+    read_jsonl(&dir.join("metrics.jsonl")).unwrap()
+}
+
+/// Metrics without the wall-clock fields.
+fn comparable(rs: &[CycleRecord]) -> Vec<CycleRecord> {
+    rs.iter()
+        .map(|r| CycleRecord {
+            wall_time_s: 0.0,
+            steps_per_second: 0.0,
+            ..r.clone()
+        })
+        .collect()
+}
+
+#[test]
+fn two_runs_with_one_seed_are_identical() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let ra = run(small("qmix+flexdiff", 2000), a.path());
+    let rb = run(small("qmix+flexdiff", 2000), b.path());
+    assert!(ra.len() >= 4);
+    assert!(ra.iter().any(|r| r.loss.is_some()), "training happened");
+    assert_eq!(comparable(&ra), comparable(&rb));
+    assert!(
+        ra[1].fd_mu_w.is_some() && ra[1].cur_win_rate.is_some(),
+        "curriculum fields logged"
+    );
+    let csv = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), ra.len() + 1);
+    assert!(csv.lines().next().unwrap().contains("test_win_rate"));
+    let cfg = std::fs::read_to_string(a.path().join("config.toml")).unwrap();
+    assert!(cfg.contains("schedule = \"flexdiff\""));
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_uninterrupted_result() {
+    let exe = env!("CARGO_BIN_EXE_clmarl");
+    let full = tempfile::tempdir().unwrap();
+    let reference = run(small("qmix", 3000), full.path());
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let cfg_path = dir.path().join("cfg.toml");
+    std::fs::write(&cfg_path, small("qmix", 3000).to_toml().unwrap()).unwrap();
+    let mut child = Proc::new(exe)
+        .args([
+            "train",
+            "--quiet",
+            "--headless",
+            "--config",
+            cfg_path.to_str().unwrap(),
+            "--method",
+            "qmix",
+        ])
+        .args(["--run-dir", run_dir.to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    // Kill it (SIGKILL) once it has written its third checkpoint.
+    let latest = run_dir.join("checkpoints/latest");
+    let start = std::time::Instant::now();
+    loop {
+        let n = std::fs::read_to_string(&latest).unwrap_or_default();
+        if n.trim() >= "cycle_000003" || start.elapsed().as_secs() > 120 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    let _ = child.wait();
+    let killed = read_jsonl(&run_dir.join("metrics.jsonl")).unwrap();
+    assert!(
+        killed.len() < reference.len(),
+        "the child was killed before the end"
+    );
+    let out = Proc::new(exe)
+        .args(["train", "--quiet", "--resume", run_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let resumed = read_jsonl(&run_dir.join("metrics.jsonl")).unwrap();
+    assert_eq!(comparable(&resumed), comparable(&reference));
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    assert!(events.contains("\"resume\""));
+}
+
+#[test]
+fn a_non_finite_loss_stops_with_a_clear_error_and_keeps_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = small("qmix", 20_000);
+    cfg.lr = 1e30;
+    let mut t = Trainer::new(
+        cfg,
+        RunOptions {
+            run_dir: dir.path().to_path_buf(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let err = t.run().unwrap_err().to_string();
+    assert!(err.contains("not finite"), "{err}");
+    assert!(err.contains("last good checkpoint"), "{err}");
+    let latest = clmarl::train::checkpoint::latest(dir.path()).unwrap();
+    assert!(latest.join("model.safetensors").exists());
+}
+
+#[derive(Clone, Default)]
+struct Levels(Arc<Mutex<Vec<u8>>>);
+impl Sink for Levels {
+    fn on_episode(
+        &mut self,
+        _o: &clmarl::train::runner::EpisodeOutcome,
+        _t: u64,
+        _e: u64,
+        d: u8,
+        _eps: f64,
+    ) {
+        self.0.lock().unwrap().push(d);
+    }
+}
+
+#[test]
+fn pinned_difficulty_reaches_the_arena_from_the_next_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = small("qmix+flexdiff", 400);
+    let mut t = Trainer::new(
+        cfg,
+        RunOptions {
+            run_dir: dir.path().to_path_buf(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let levels = Levels::default();
+    t.add_sink(Box::new(levels.clone()));
+    let (tx, rx) = crossbeam::channel::unbounded();
+    t.set_commands(rx);
+    assert_eq!(t.difficulty(), 5, "FlexDiff starts at 5");
+    t.train_episode().unwrap();
+    tx.send(Command::Pin(3)).unwrap();
+    t.run().unwrap();
+    let seen = levels.0.lock().unwrap().clone();
+    assert_eq!(seen[0], 5);
+    assert!(seen[1..].iter().all(|&d| d == 3), "{seen:?}");
+    let recs = read_jsonl(&dir.path().join("metrics.jsonl")).unwrap();
+    assert_eq!(recs.last().unwrap().pinned, Some(3));
+    assert_eq!(recs.last().unwrap().fd_decision.as_deref(), Some("pinned"));
+}
+
+#[test]
+fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = TrainConfig::pymarl();
+    cfg.apply_method("qmix").unwrap();
+    cfg.seed = 3;
+    cfg.t_max = 25_000;
+    cfg.test_interval = 5_000;
+    cfg.test_nepisode = 16;
+    cfg.epsilon_anneal_time = 20_000;
+    let recs = run(cfg, dir.path());
+    let first = &recs[0];
+    let best = recs.iter().map(|r| r.test_return).fold(0.0, f64::max);
+    assert!(
+        first.test_return < 3.0,
+        "untrained return {}",
+        first.test_return
+    );
+    assert!(
+        best >= first.test_return + 4.0,
+        "no clear improvement: {:?}",
+        recs.iter().map(|r| r.test_return).collect::<Vec<_>>()
+    );
+    let out = Proc::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args([
+            "eval",
+            "--checkpoint",
+            dir.path().to_str().unwrap(),
+            "--episodes",
+            "8",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["episodes"], 8);
+    assert!(v["mean_return"].as_f64().unwrap() > first.test_return);
+}
+
+#[test]
+fn bad_input_is_refused_before_training() {
+    let exe = env!("CARGO_BIN_EXE_clmarl");
+    let cases: &[(&[&str], &str)] = &[
+        (&["train", "--map", "9x9", "--headless"], "unknown map"),
+        (
+            &["train", "--pin-difficulty", "11", "--headless"],
+            "out of range",
+        ),
+        (
+            &["train", "--method", "dqn", "--headless"],
+            "unknown method",
+        ),
+        (
+            &["train", "--set", "flexdiff.window=2", "--headless"],
+            "at least 3",
+        ),
+        (
+            &["train", "--set", "schedule=flexdiff:nope", "--headless"],
+            "unknown FlexDiff preset",
+        ),
+        (&["eval", "--checkpoint", "/nonexistent"], "no checkpoint"),
+    ];
+    for (args, needle) in cases {
+        let out = Proc::new(exe).args(*args).output().unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
