@@ -642,7 +642,9 @@ impl Trainer {
         self.state.cycle_episodes = 0;
         self.state.cycle_wins = 0;
         self.state.cycle_return = 0.0;
-        if self.cfg.save_every_cycles > 0 && self.state.cycle.is_multiple_of(self.cfg.save_every_cycles) {
+        if self.cfg.save_every_cycles > 0
+            && self.state.cycle.is_multiple_of(self.cfg.save_every_cycles)
+        {
             self.checkpoint()?;
         }
         Ok(())
