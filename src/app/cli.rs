@@ -47,9 +47,16 @@ pub enum Command {
         what: BenchWhat,
     },
     /// Train agents (CL-MARL, QMIX, VDN, IQL).
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Evaluate a saved model greedily.
     Eval(EvalArgs),
+    /// Open a recording: list its battles, and show it in the viewer where possible.
+    Replay(ReplayArgs),
+    /// Regenerate the sample recordings in recordings/.
+    RecordSamples {
+        #[arg(long, default_value = "recordings")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -134,9 +141,37 @@ pub struct TrainArgs {
     /// Never open the dashboard.
     #[arg(long)]
     pub headless: bool,
+    /// Record telemetry and battles to this .rrd file (default RUN_DIR/recording.rrd).
+    #[arg(long)]
+    pub rrd: Option<PathBuf>,
+    /// Do not write a recording file.
+    #[arg(long, conflicts_with = "rrd")]
+    pub no_rrd: bool,
+    /// Start a new recording file every N evaluation cycles.
+    #[arg(long)]
+    pub rrd_rollover: Option<u64>,
+    /// Which evaluation battles to record: none, every, every:K (every K-th cycle).
+    #[arg(long, default_value = "every:5")]
+    pub record_battles: String,
+    /// Stream live to a Rerun viewer that this run starts (needs a display).
+    #[arg(long)]
+    pub spawn_viewer: bool,
+    /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
+    #[arg(long)]
+    pub connect: Option<String>,
     /// No per-cycle lines or progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    pub file: PathBuf,
+    /// Only list the battles; never open a window.
+    #[arg(long)]
+    pub list: bool,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

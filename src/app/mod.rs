@@ -2,12 +2,14 @@
 
 mod arena_cmds;
 mod bench;
+pub mod dashboard;
 /// Helpers the tests and benchmarks share (synthetic full-length batches).
 pub mod bench_support {
     pub use super::bench::synthetic_buffer;
 }
 pub mod cli;
 mod info;
+mod replay_cmd;
 mod train_cmd;
 
 use clap::Parser;
@@ -44,5 +46,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         },
         Command::Train(args) => train_cmd::train(&args, threads),
         Command::Eval(args) => train_cmd::eval(&args, threads),
+        Command::Replay(args) => replay_cmd::replay(&args),
+        Command::RecordSamples { out } => replay_cmd::record_samples(&out),
     }
 }

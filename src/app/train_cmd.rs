@@ -67,6 +67,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             Trainer::new(cfg, RunOptions { run_dir, ..opts })?
         }
     };
+    let _viewer = attach_rerun(&mut trainer, args)?;
     if !args.quiet {
         eprintln!(
             "training {} on {} for {} env steps (schedule {}), run directory {}",
@@ -77,19 +78,98 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             trainer.opts.run_dir.display()
         );
     }
-    trainer.run()?;
-    let last = trainer.metrics().last().cloned();
-    if let Some(r) = last {
+    let last = if use_dashboard(args) {
+        let dir = trainer.opts.run_dir.clone();
+        super::dashboard::train_with_dashboard(trainer)?;
+        crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
+            .last()
+            .cloned()
+            .map(|r| (r, dir))
+    } else {
+        trainer.run()?;
+        trainer
+            .metrics()
+            .last()
+            .cloned()
+            .map(|r| (r, trainer.opts.run_dir.clone()))
+    };
+    if let Some((r, dir)) = last {
         println!(
             "done: {} env steps, test win rate at {} = {:.3}, return {:.2}; metrics in {}",
             r.env_steps,
             r.test_difficulty,
             r.test_win_rate,
             r.test_return,
-            trainer.opts.run_dir.join("metrics.jsonl").display()
+            dir.join("metrics.jsonl").display()
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The dashboard opens where a display exists, unless --headless.
+fn use_dashboard(args: &TrainArgs) -> bool {
+    !args.headless && crate::viz::viewer::has_display()
+}
+
+/// Add the Rerun sink: a file (default RUN_DIR/recording.rrd) and/or a live viewer.
+/// Returns the viewer process we started, if any (it is closed when dropped).
+fn attach_rerun(
+    trainer: &mut Trainer,
+    args: &TrainArgs,
+) -> Result<Option<crate::viz::viewer::ViewerProcess>> {
+    use crate::viz::sink::{BattleSelection, RerunSink};
+    use crate::viz::viewer::{ViewerProcess, connect, has_display};
+    let battles: BattleSelection = args.record_battles.parse().map_err(anyhow::Error::msg)?;
+    let rrd = if args.no_rrd {
+        None
+    } else {
+        Some(
+            args.rrd
+                .clone()
+                .unwrap_or_else(|| trainer.opts.run_dir.join("recording.rrd")),
+        )
+    };
+    let mut viewer = None;
+    if !args.headless && !has_display() && !args.quiet {
+        eprintln!(
+            "no display found (DISPLAY/WAYLAND_DISPLAY unset): running headless; telemetry goes to the .rrd file{}",
+            if args.no_rrd {
+                " (disabled by --no-rrd)"
+            } else {
+                ""
+            }
+        );
+    }
+    let want_viewer =
+        args.spawn_viewer || (use_dashboard(args) && crate::viz::viewer::find_viewer().is_some());
+    let live = if let Some(addr) = &args.connect {
+        Some(connect(addr)?)
+    } else if want_viewer {
+        if has_display() {
+            let v = ViewerProcess::spawn(9876, &[])?;
+            std::thread::sleep(std::time::Duration::from_millis(500));
+            let rec = v.connect()?;
+            viewer = Some(v);
+            Some(rec)
+        } else {
+            eprintln!(
+                "no display found (DISPLAY/WAYLAND_DISPLAY unset): not starting a viewer; recording to the .rrd file only"
+            );
+            None
+        }
+    } else {
+        None
+    };
+    if rrd.is_none() && live.is_none() {
+        return Ok(None);
+    }
+    let l_toler = trainer.cfg.flexdiff.l_toler;
+    let sink = RerunSink::new(rrd.as_deref(), args.rrd_rollover, live, battles, l_toler)?;
+    if let (Some(p), false) = (sink.file_path(), args.quiet) {
+        eprintln!("recording to {}", p.display());
+    }
+    trainer.add_sink(Box::new(sink));
+    Ok(viewer)
 }
 
 /// A checkpoint directory, or a run directory's latest checkpoint.

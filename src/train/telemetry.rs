@@ -24,6 +24,16 @@ pub enum Command {
     Stop,
 }
 
+/// The trainer's state right after a command took effect.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AckState {
+    pub paused: bool,
+    pub difficulty: u8,
+    pub t_env: u64,
+    pub episodes: u64,
+    pub epsilon: f64,
+}
+
 /// A difficulty switch, an override, a checkpoint, a stop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainEvent {
@@ -62,8 +72,13 @@ pub trait Sink: Send {
         false
     }
     fn on_battle_step(&mut self, _frame: &StepFrame) {}
-    /// A command was applied; `paused` and `difficulty` are the state after it.
-    fn on_ack(&mut self, _cmd: &Command, _paused: bool, _difficulty: u8) {}
+    /// Whether this sink wants every training step (a live minimap), not only recorded
+    /// battles.
+    fn live_frames(&self) -> bool {
+        false
+    }
+    /// A command was applied; the state after it.
+    fn on_ack(&mut self, _cmd: &Command, _state: &AckState) {}
     /// Called while paused, about every 50 ms.
     fn on_idle(&mut self) {}
     fn flush(&mut self) {}

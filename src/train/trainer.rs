@@ -10,7 +10,7 @@ use crate::train::learner::Learner;
 use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
 use crate::train::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
 use crate::train::schedule::Schedule;
-use crate::train::telemetry::{Command, Sink, StepFrame, TrainEvent};
+use crate::train::telemetry::{AckState, Command, Sink, StepFrame, TrainEvent};
 use anyhow::{Context, Result, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -295,8 +295,20 @@ impl Trainer {
             }
             Command::Stop => self.stop_requested = true,
         }
+        let ack = AckState {
+            paused: self.paused,
+            difficulty: self.state.schedule.difficulty(),
+            t_env: self.state.t_env,
+            episodes: self.state.episodes,
+            epsilon: epsilon(
+                self.cfg.epsilon_start,
+                self.cfg.epsilon_finish,
+                self.cfg.epsilon_anneal_time,
+                self.state.t_env,
+            ),
+        };
         for s in &mut self.sinks {
-            s.on_ack(&cmd, self.paused, self.state.schedule.difficulty());
+            s.on_ack(&cmd, &ack);
         }
         Ok(())
     }
@@ -437,6 +449,7 @@ impl Trainer {
         let record = std::mem::take(&mut self.record_next);
         let sinks = &mut self.sinks;
         let (episode, t_env) = (self.state.episodes, self.state.t_env);
+        let live = sinks.iter().any(|s| s.live_frames());
         let out = run_episode(
             &mut self.env,
             &self.learner.agent,
@@ -445,16 +458,17 @@ impl Trainer {
             &mut self.state.rng,
             Some(&mut ep),
             |env, r| {
-                if record {
-                    for s in sinks.iter_mut() {
-                        s.on_battle_step(&StepFrame {
-                            env,
-                            result: r,
-                            episode,
-                            env_step: t_env,
-                            difficulty: d,
-                            label: "train",
-                        });
+                if record || live {
+                    let frame = StepFrame {
+                        env,
+                        result: r,
+                        episode,
+                        env_step: t_env,
+                        difficulty: d,
+                        label: "train",
+                    };
+                    for s in sinks.iter_mut().filter(|s| record || s.live_frames()) {
+                        s.on_battle_step(&frame);
                     }
                 }
             },

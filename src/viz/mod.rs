@@ -1,6 +1,11 @@
 //! Rerun logging and recordings. Rerun calls stay in this module.
 
+pub mod battle;
+pub mod blueprint;
 pub mod read;
+pub mod replay;
+pub mod sink;
+pub mod viewer;
 
 /// The Rerun SDK version this build uses.
 pub fn rerun_version() -> String {

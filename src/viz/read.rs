@@ -18,7 +18,8 @@ pub struct Recording {
     pub blueprint_chunks: Vec<Arc<Chunk>>,
     /// Application ids seen in the file.
     pub application_ids: BTreeSet<String>,
-    /// Set when the file ended in the middle of a message (a killed writer).
+    /// Set when the file was not closed by its writer (killed, or still being written)
+    /// or ends in the middle of a message.
     pub truncated: Option<String>,
 }
 
@@ -37,7 +38,8 @@ impl Recording {
             truncated: None,
         };
         let mut messages = 0usize;
-        for msg in DecoderApp::decode_lazy(reader) {
+        let mut decoder = DecoderApp::decode_lazy(reader);
+        for msg in decoder.by_ref() {
             let msg = match msg {
                 Ok(m) => m,
                 Err(e) => {
@@ -72,6 +74,12 @@ impl Recording {
         }
         if messages == 0 {
             bail!("{} is empty: not a Rerun recording", path.display());
+        }
+        // A writer that closed its file wrote an end-of-stream footer; a killed one did not
+        // (everything it flushed is still here).
+        if rec.truncated.is_none() && decoder.rrd_manifests().map_or(true, |m| m.is_empty()) {
+            rec.truncated =
+                Some("no end-of-stream footer: the writer did not close the file".into());
         }
         Ok(rec)
     }

@@ -1,0 +1,511 @@
+//! The dashboard: our egui panel beside the Rerun viewer. It shows what Rerun does not
+//! (run status, FlexDiff's state and reason, compact live plots, a minimap) and drives
+//! the training thread with typed commands; its replay tab scrubs recorded battles on its
+//! own canvas, so replay works without the Rerun viewer.
+
+pub mod channel;
+mod draw;
+pub mod replay;
+
+use crate::train::metrics::CycleRecord;
+use crate::train::telemetry::Command;
+use channel::{MiniFrame, Status, UiMsg};
+use crossbeam::channel::{Receiver, Sender};
+use egui_plot::{HLine, Legend, Line, Plot, PlotPoints};
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// Facts about the run that do not change.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunInfo {
+    pub map: String,
+    pub method: String,
+    pub schedule: String,
+    pub t_max: u64,
+    pub test_difficulty: u8,
+    pub l_toler: f64,
+    pub run_dir: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tab {
+    Live,
+    Replay,
+}
+
+pub struct Dashboard {
+    pub info: Option<RunInfo>,
+    rx: Option<Receiver<UiMsg>>,
+    cmd: Option<Sender<Command>>,
+    pub status: Option<Status>,
+    pub cycles: Vec<CycleRecord>,
+    pub events: VecDeque<String>,
+    /// Confirmations of commands, newest last.
+    pub acks: Vec<(Command, bool, u8)>,
+    pub frame: Option<MiniFrame>,
+    pub paused: bool,
+    pub difficulty: Option<u8>,
+    pub finished: Option<Result<String, String>>,
+    pub tab: Tab,
+    pub replay: replay::ReplayTab,
+    started: Instant,
+    frames: u64,
+    fps_window: (Instant, u64),
+    pub fps: f32,
+}
+
+impl Dashboard {
+    /// A dashboard driving a training thread.
+    pub fn live(
+        info: RunInfo,
+        rx: Receiver<UiMsg>,
+        cmd: Sender<Command>,
+        paused: bool,
+    ) -> Dashboard {
+        Dashboard {
+            info: Some(info),
+            rx: Some(rx),
+            cmd: Some(cmd),
+            paused,
+            ..Dashboard::empty(Tab::Live)
+        }
+    }
+
+    /// A replay-only dashboard.
+    pub fn replay_only(tab: replay::ReplayTab) -> Dashboard {
+        Dashboard {
+            replay: tab,
+            ..Dashboard::empty(Tab::Replay)
+        }
+    }
+
+    fn empty(tab: Tab) -> Dashboard {
+        Dashboard {
+            info: None,
+            rx: None,
+            cmd: None,
+            status: None,
+            cycles: vec![],
+            events: VecDeque::new(),
+            acks: vec![],
+            frame: None,
+            paused: false,
+            difficulty: None,
+            finished: None,
+            tab,
+            replay: replay::ReplayTab::default(),
+            started: Instant::now(),
+            frames: 0,
+            fps_window: (Instant::now(), 0),
+            fps: 0.0,
+        }
+    }
+
+    /// Drain the channel (never blocks).
+    pub fn poll(&mut self) {
+        let Some(rx) = &self.rx else { return };
+        while let Ok(m) = rx.try_recv() {
+            match m {
+                UiMsg::Status(s) => {
+                    self.difficulty = Some(s.difficulty);
+                    self.status = Some(s);
+                }
+                UiMsg::Cycle(c) => {
+                    self.difficulty = Some(c.next_difficulty);
+                    self.cycles.push(*c);
+                }
+                UiMsg::Event(e) => {
+                    self.events.push_back(format!(
+                        "[{}] cycle {}: {}",
+                        e.kind, e.eval_index, e.message
+                    ));
+                    while self.events.len() > 200 {
+                        self.events.pop_front();
+                    }
+                }
+                UiMsg::Ack { cmd, state } => {
+                    self.paused = state.paused;
+                    self.difficulty = Some(state.difficulty);
+                    self.status = Some(Status {
+                        t_env: state.t_env,
+                        episodes: state.episodes,
+                        epsilon: state.epsilon,
+                        difficulty: state.difficulty,
+                    });
+                    self.acks.push((cmd, state.paused, state.difficulty));
+                }
+                UiMsg::Frame(f) => self.frame = Some(f),
+                UiMsg::Finished(r) => self.finished = Some(r),
+            }
+        }
+    }
+
+    pub fn send(&mut self, c: Command) {
+        let ok = self.cmd.as_ref().is_some_and(|tx| tx.try_send(c).is_ok());
+        if !ok {
+            self.events.push_back(format!(
+                "could not send {c:?}: the training thread is not listening"
+            ));
+        }
+    }
+
+    fn count_frame(&mut self) {
+        self.frames += 1;
+        let (t0, f0) = self.fps_window;
+        let dt = t0.elapsed().as_secs_f32();
+        if dt >= 1.0 {
+            self.fps = (self.frames - f0) as f32 / dt;
+            self.fps_window = (Instant::now(), self.frames);
+        }
+    }
+
+    /// The whole panel (used by the window and by the headless UI tests).
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        self.poll();
+        self.count_frame();
+        ui.horizontal(|ui| {
+            if self.info.is_some() {
+                ui.selectable_value(&mut self.tab, Tab::Live, "Live run");
+            }
+            ui.selectable_value(&mut self.tab, Tab::Replay, "Replay");
+            ui.separator();
+            ui.label(format!("{:.0} fps", self.fps));
+        });
+        ui.separator();
+        match self.tab {
+            Tab::Live => self.live_ui(ui),
+            Tab::Replay => self.replay.ui(ui),
+        }
+        ui.ctx()
+            .request_repaint_after(std::time::Duration::from_millis(50));
+    }
+
+    fn live_ui(&mut self, ui: &mut egui::Ui) {
+        egui::Panel::left("status")
+            .resizable(true)
+            .default_size(330.0)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| {
+                    self.status_ui(ui);
+                    ui.separator();
+                    self.controls_ui(ui);
+                    ui.separator();
+                    self.flexdiff_ui(ui);
+                    ui.separator();
+                    ui.heading("Events");
+                    for e in self.events.iter().rev().take(12) {
+                        ui.small(e);
+                    }
+                });
+            });
+        egui::CentralPanel::default().show(ui, |ui| {
+            self.plots_ui(ui);
+            ui.separator();
+            ui.label(egui::RichText::new("Current battle").strong());
+            draw::minimap(ui, self.frame.as_ref(), 220.0);
+        });
+    }
+
+    fn status_ui(&mut self, ui: &mut egui::Ui) {
+        let Some(info) = self.info.clone() else {
+            return;
+        };
+        ui.heading(format!("{} on {}", info.method, info.map));
+        let s = self.status.unwrap_or(Status {
+            t_env: 0,
+            episodes: 0,
+            epsilon: 1.0,
+            difficulty: 0,
+        });
+        let last = self.cycles.last();
+        let t_env = s.t_env.max(last.map_or(0, |c| c.env_steps));
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let sps = last.map_or(0.0, |c| c.steps_per_second);
+        let eta = if sps > 0.0 {
+            (info.t_max.saturating_sub(t_env)) as f64 / sps
+        } else {
+            f64::NAN
+        };
+        egui::Grid::new("status_grid")
+            .num_columns(2)
+            .show(ui, |ui| {
+                let mut row = |k: &str, v: String| {
+                    ui.label(k);
+                    ui.label(v);
+                    ui.end_row();
+                };
+                row(
+                    "state",
+                    match (&self.finished, self.paused) {
+                        (Some(Ok(_)), _) => "finished".into(),
+                        (Some(Err(e)), _) => format!("stopped: {e}"),
+                        (None, true) => "paused".into(),
+                        (None, false) => "training".into(),
+                    },
+                );
+                row("schedule", info.schedule.clone());
+                row("env steps", format!("{t_env} / {}", info.t_max));
+                row("episodes", s.episodes.to_string());
+                row("epsilon", format!("{:.3}", s.epsilon));
+                row(
+                    "difficulty",
+                    self.difficulty.map_or("-".into(), |d| d.to_string()),
+                );
+                row("steps/s", format!("{sps:.0}"));
+                row("elapsed", format!("{elapsed:.0} s"));
+                row(
+                    "ETA",
+                    if eta.is_finite() {
+                        format!("{eta:.0} s")
+                    } else {
+                        "-".into()
+                    },
+                );
+                if let Some(c) = last {
+                    row(
+                        &format!("test win @{}", c.test_difficulty),
+                        format!("{:.2}", c.test_win_rate),
+                    );
+                }
+                row("run dir", info.run_dir.clone());
+            });
+    }
+
+    fn controls_ui(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Controls");
+        let live = self.finished.is_none();
+        ui.add_enabled_ui(live, |ui| {
+            ui.horizontal(|ui| {
+                if self.paused {
+                    if ui.button("Resume").clicked() {
+                        self.send(Command::Resume);
+                    }
+                } else if ui.button("Pause").clicked() {
+                    self.send(Command::Pause);
+                }
+                if ui.button("Step episode").clicked() {
+                    self.send(Command::StepEpisode);
+                }
+                if ui.button("Step cycle").clicked() {
+                    self.send(Command::StepCycle);
+                }
+            });
+            ui.horizontal_wrapped(|ui| {
+                ui.label("Pin difficulty:");
+                for d in 1..=10u8 {
+                    if ui
+                        .small_button(format!("Pin {d}"))
+                        .on_hover_text(format!("Pin difficulty {d}"))
+                        .clicked()
+                    {
+                        self.send(Command::Pin(d));
+                    }
+                }
+            });
+            ui.horizontal(|ui| {
+                if ui.button("Release pin").clicked() {
+                    self.send(Command::Release);
+                }
+                if ui.button("Record battle").clicked() {
+                    self.send(Command::RecordBattle);
+                }
+                if ui.button("Checkpoint").clicked() {
+                    self.send(Command::Checkpoint);
+                }
+                if ui.button("Stop").clicked() {
+                    self.send(Command::Stop);
+                }
+            });
+        });
+        if let Some((cmd, paused, d)) = self.acks.last() {
+            ui.small(format!(
+                "confirmed: {cmd:?} (paused {paused}, difficulty {d})"
+            ));
+        }
+    }
+
+    fn flexdiff_ui(&self, ui: &mut egui::Ui) {
+        ui.heading("FlexDiff (last cycle)");
+        let Some(c) = self.cycles.iter().rev().find(|c| c.fd_decision.is_some()) else {
+            ui.label("no curriculum decision yet");
+            return;
+        };
+        let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
+        egui::Grid::new("fd_grid").num_columns(2).show(ui, |ui| {
+            let mut row = |k: &str, v: String| {
+                ui.label(k);
+                ui.label(v);
+                ui.end_row();
+            };
+            row("d_t", c.next_difficulty.to_string());
+            row(
+                "mu_w ± sigma_w",
+                format!("{} ± {}", f(c.fd_mu_w), f(c.fd_sigma_w)),
+            );
+            row(
+                "beta_w",
+                format!(
+                    "{} ({})",
+                    f(c.fd_beta_w),
+                    c.fd_regime.clone().unwrap_or_default()
+                ),
+            );
+            let l = self.info.as_ref().map_or(0.2, |i| i.l_toler);
+            row("m_t", format!("{} (gates ±{l})", f(c.fd_momentum)));
+            row(
+                "tau_l .. tau_h",
+                format!("{} .. {}", f(c.fd_tau_l), f(c.fd_tau_h)),
+            );
+            row(
+                "stable S",
+                c.fd_stable.map_or("-".into(), |s| s.to_string()),
+            );
+            row("decision", c.fd_decision.clone().unwrap_or_default());
+        });
+        ui.small(c.fd_reason.clone().unwrap_or_default());
+    }
+
+    fn plots_ui(&self, ui: &mut egui::Ui) {
+        let x = |c: &CycleRecord| c.env_steps as f64;
+        let series = |f: &dyn Fn(&CycleRecord) -> Option<f64>| -> PlotPoints<'static> {
+            self.cycles
+                .iter()
+                .filter_map(|c| f(c).map(|v| [x(c), v]))
+                .collect::<Vec<_>>()
+                .into()
+        };
+        let h = 120.0;
+        ui.label("win rate: window (current level) and test");
+        Plot::new("win")
+            .height(h)
+            .include_y(0.0)
+            .include_y(1.0)
+            .legend(Legend::default())
+            .show(ui, |p| {
+                p.line(Line::new("window mu_w", series(&|c| c.fd_mu_w)));
+                p.line(Line::new("current level", series(&|c| c.cur_win_rate)));
+                p.line(Line::new("test", series(&|c| Some(c.test_win_rate))));
+            });
+        let l = self.info.as_ref().map_or(0.2, |i| i.l_toler);
+        ui.label("momentum m_t and its gates");
+        Plot::new("momentum")
+            .height(h)
+            .legend(Legend::default())
+            .show(ui, |p| {
+                p.line(Line::new("m_t", series(&|c| c.fd_momentum)));
+                p.hline(HLine::new("+L_toler", l));
+                p.hline(HLine::new("-L_toler", -l));
+            });
+        ui.label("difficulty d_t");
+        Plot::new("difficulty")
+            .height(h * 0.8)
+            .include_y(1.0)
+            .include_y(10.0)
+            .show(ui, |p| {
+                p.line(Line::new(
+                    "d_t",
+                    series(&|c| Some(c.next_difficulty as f64)),
+                ));
+            });
+    }
+}
+
+/// Runs once when the window closes.
+pub type OnClose = Box<dyn FnOnce(&mut Dashboard)>;
+
+/// The native window around a dashboard.
+struct DashboardApp {
+    dash: Dashboard,
+    on_close: Option<OnClose>,
+}
+
+impl eframe::App for DashboardApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.dash.ui(ui);
+    }
+
+    fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {
+        if let Some(f) = self.on_close.take() {
+            f(&mut self.dash);
+        }
+    }
+}
+
+/// Open a window; `on_close` runs when it closes (stop the run, flush).
+pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> anyhow::Result<()> {
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([1150.0, 760.0])
+            .with_title(title),
+        ..Default::default()
+    };
+    eframe::run_native(
+        title,
+        options,
+        Box::new(|_cc| Ok(Box::new(DashboardApp { dash, on_close }))),
+    )
+    .map_err(|e| anyhow::anyhow!("the dashboard window failed: {e}"))
+}
+
+/// `clmarl replay` with a display: the Rerun viewer on the file (when installed) and our
+/// window with the replay tab.
+pub fn replay_window(
+    path: &std::path::Path,
+    battles: Vec<crate::viz::replay::ReplayBattle>,
+) -> anyhow::Result<()> {
+    let _viewer = match crate::viz::viewer::ViewerProcess::spawn(9877, &[path.to_path_buf()]) {
+        Ok(v) => Some(v),
+        Err(e) => {
+            eprintln!("{e:#}; scrubbing in the dashboard only");
+            None
+        }
+    };
+    let tab = replay::ReplayTab::with_battles(path, battles);
+    run_window("clmarl replay", Dashboard::replay_only(tab), None)
+}
+
+/// Train with the dashboard: the trainer runs on its own thread, the window on this one.
+/// Closing the window stops the run cleanly (checkpoint, flush) before returning.
+pub fn train_with_dashboard(mut trainer: crate::train::trainer::Trainer) -> anyhow::Result<()> {
+    let (sink, rx) = channel::ui_channel();
+    let finisher = sink.finisher();
+    let (cmd_tx, cmd_rx) = channel::command_channel();
+    trainer.add_sink(Box::new(sink));
+    trainer.set_commands(cmd_rx);
+    let info = RunInfo {
+        map: trainer.cfg.map.clone(),
+        method: trainer.cfg.method.clone(),
+        schedule: trainer.cfg.schedule.clone(),
+        t_max: trainer.cfg.t_max,
+        test_difficulty: trainer.cfg.test_difficulty,
+        l_toler: trainer.cfg.flexdiff.l_toler,
+        run_dir: trainer.opts.run_dir.display().to_string(),
+    };
+    let paused = trainer.is_paused();
+    let handle = std::thread::Builder::new()
+        .name("trainer".into())
+        .spawn(move || {
+            let r = trainer.run();
+            finisher.finished(
+                r.as_ref()
+                    .map(|_| "done".to_string())
+                    .map_err(|e| format!("{e:#}")),
+            );
+            r
+        })?;
+    let stop = cmd_tx.clone();
+    let dash = Dashboard::live(info, rx, cmd_tx, paused);
+    let window = run_window(
+        "clmarl — CL-MARL dashboard",
+        dash,
+        Some(Box::new(move |_d: &mut Dashboard| {
+            let _ = stop.send(Command::Stop);
+        })),
+    );
+    // Whether the window closed or failed to open, the run stops cleanly.
+    let trained = handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the training thread panicked"))?;
+    window?;
+    trained
+}

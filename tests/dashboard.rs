@@ -1,0 +1,173 @@
+//! The dashboard driving a real training loop, headless (egui_kittest, no GPU), and the
+//! replay tab scrubbing a shipped recording.
+
+use clmarl::app::dashboard::channel::{command_channel, ui_channel};
+use clmarl::app::dashboard::replay::ReplayTab;
+use clmarl::app::dashboard::{Dashboard, RunInfo};
+use clmarl::arena::policy::HeuristicPolicy;
+use clmarl::arena::{Difficulty, Env, EnvConfig, map_by_name};
+use clmarl::train::config::TrainConfig;
+use clmarl::train::telemetry::Command;
+use clmarl::train::trainer::{RunOptions, Trainer};
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use std::time::{Duration, Instant};
+
+fn wait(h: &mut Harness<'_, Dashboard>, what: &str, cond: impl Fn(&Dashboard) -> bool) {
+    let start = Instant::now();
+    while !cond(h.state()) {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {what}"
+        );
+        h.step();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn acked(d: &Dashboard, c: Command) -> bool {
+    d.acks.iter().any(|a| a.0 == c)
+}
+
+#[test]
+fn controls_reach_a_real_training_loop_and_are_confirmed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = TrainConfig::pymarl();
+    cfg.apply_method("qmix+flexdiff").unwrap();
+    cfg.t_max = 5_000_000;
+    cfg.test_interval = 100_000;
+    cfg.test_nepisode = 2;
+    cfg.batch_size = 4;
+    cfg.save_every_cycles = 0;
+    let mut trainer = Trainer::new(
+        cfg,
+        RunOptions {
+            run_dir: dir.path().to_path_buf(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let (sink, rx) = ui_channel();
+    let finisher = sink.finisher();
+    let (tx, crx) = command_channel();
+    trainer.add_sink(Box::new(sink));
+    trainer.set_commands(crx);
+    let info = RunInfo {
+        map: "3m".into(),
+        method: "qmix+flexdiff".into(),
+        schedule: "flexdiff".into(),
+        t_max: 5_000_000,
+        test_difficulty: 7,
+        l_toler: 0.2,
+        run_dir: dir.path().display().to_string(),
+    };
+    let handle = std::thread::spawn(move || {
+        let r = trainer.run();
+        finisher.finished(r.as_ref().map(|_| "done".into()).map_err(|e| e.to_string()));
+        r.unwrap();
+    });
+    let mut h = Harness::new_ui_state(
+        |ui, d: &mut Dashboard| d.ui(ui),
+        Dashboard::live(info, rx, tx, false),
+    );
+    wait(&mut h, "training to start", |d| {
+        d.status.is_some_and(|s| s.episodes >= 3)
+    });
+
+    h.get_by_label("Pause").click();
+    wait(&mut h, "the pause to be confirmed", |d| {
+        acked(d, Command::Pause) && d.paused
+    });
+    // Drain what was in flight, then nothing may advance.
+    std::thread::sleep(Duration::from_millis(300));
+    h.step();
+    let frozen = h.state().status.unwrap();
+    for _ in 0..30 {
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    assert_eq!(
+        h.state().status.unwrap().t_env,
+        frozen.t_env,
+        "paused: no env steps"
+    );
+    assert!(h.query_by_label("Resume").is_some());
+
+    h.get_by_label("Step episode").click();
+    wait(&mut h, "one stepped episode", |d| {
+        d.status.unwrap().episodes == frozen.episodes + 1
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    h.step();
+    assert_eq!(
+        h.state().status.unwrap().episodes,
+        frozen.episodes + 1,
+        "exactly one episode"
+    );
+
+    h.get_by_label("Pin 3").click();
+    wait(&mut h, "the pin", |d| {
+        acked(d, Command::Pin(3)) && d.difficulty == Some(3)
+    });
+    h.get_by_label("Resume").click();
+    wait(&mut h, "episodes at level 3", |d| {
+        acked(d, Command::Resume)
+            && d.status
+                .is_some_and(|s| s.difficulty == 3 && s.episodes > frozen.episodes + 2)
+    });
+
+    h.get_by_label("Release pin").click();
+    wait(&mut h, "the release", |d| acked(d, Command::Release));
+    assert_eq!(
+        h.state().difficulty,
+        Some(5),
+        "FlexDiff's own level comes back"
+    );
+
+    h.get_by_label("Stop").click();
+    wait(&mut h, "the run to stop", |d| d.finished.is_some());
+    assert_eq!(h.state().finished, Some(Ok("done".to_string())));
+    handle.join().unwrap();
+    let events = std::fs::read_to_string(dir.path().join("events.jsonl")).unwrap();
+    assert!(events.contains("difficulty pinned to 3") && events.contains("pin released"));
+    assert!(
+        clmarl::train::checkpoint::latest(dir.path()).is_ok(),
+        "stop checkpoints"
+    );
+}
+
+#[test]
+fn replay_tab_scrubs_to_a_known_position() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/3m_battle.rrd");
+    let tab = ReplayTab::open(&path);
+    assert!(tab.error.is_none(), "{:?}", tab.error);
+    assert_eq!(tab.battles.len(), 1);
+    let mut h = Harness::new_ui_state(
+        |ui, d: &mut Dashboard| d.ui(ui),
+        Dashboard::replay_only(tab),
+    );
+    h.step();
+    for _ in 0..5 {
+        h.get_by_label("Step ⏭").click();
+        h.step();
+    }
+    let frame = h.state().replay.current().unwrap().clone();
+    assert_eq!(h.state().replay.cursor, 5);
+    // The recording was made by `clmarl record-samples`: heuristic agents, level 7, seed 1.
+    let mut env = Env::new(map_by_name("3m").unwrap(), EnvConfig::default());
+    env.set_difficulty(Difficulty::new(7).unwrap());
+    env.reset(1);
+    let mut p = HeuristicPolicy::new(3);
+    let mut a = vec![0; 3];
+    for _ in 0..6 {
+        p.act(&env, &mut a);
+        env.step(&a).unwrap();
+    }
+    let ally0 = frame
+        .units
+        .iter()
+        .find(|u| u.team == clmarl::arena::sim::Team::Ally && u.index == 0)
+        .unwrap();
+    assert_eq!((ally0.x, ally0.y), (env.units()[0].x, env.units()[0].y));
+    assert!(h.query_by_label_contains("episode 0").is_some());
+}
