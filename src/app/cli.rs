@@ -52,6 +52,13 @@ pub enum Command {
     Eval(EvalArgs),
     /// Open a recording: list its battles, and show it in the viewer where possible.
     Replay(ReplayArgs),
+    /// Feed FlexDiff's presets synthetic evaluation streams and tabulate what they do.
+    FlexdiffStudy {
+        #[arg(long, default_value_t = 20)]
+        seeds: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Regenerate the sample recordings in recordings/.
     RecordSamples {
         #[arg(long, default_value = "recordings")]

@@ -48,5 +48,38 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => train_cmd::eval(&args, threads),
         Command::Replay(args) => replay_cmd::replay(&args),
         Command::RecordSamples { out } => replay_cmd::record_samples(&out),
+        Command::FlexdiffStudy { seeds, json } => {
+            let rows = crate::train::flexdiff_study::table(seeds);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print_study(&rows);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_study(rows: &[crate::train::flexdiff_study::StudyRow]) {
+    let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
+    println!(
+        "| preset | stream | cycles | promotions | demotions | first promotion (median cycle) | demotion delay after collapse | switches / 1000 cycles | max m_t | final d | reaches 7 at |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        println!(
+            "| {} | {:?} | {} | {:.2} | {:.2} | {} | {} | {:.2} | {:.3} | {:.1} | {} |",
+            r.preset,
+            r.stream,
+            r.cycles,
+            r.promotions_mean,
+            r.demotions_mean,
+            o(r.first_promotion_median),
+            o(r.demotion_delay_median),
+            r.switches_per_1000,
+            r.max_momentum,
+            r.final_difficulty_mean,
+            o(r.reach7_median)
+        );
     }
 }

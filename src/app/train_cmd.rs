@@ -146,11 +146,18 @@ fn attach_rerun(
         Some(connect(addr)?)
     } else if want_viewer {
         if has_display() {
-            let v = ViewerProcess::spawn(9876, &[])?;
-            std::thread::sleep(std::time::Duration::from_millis(500));
-            let rec = v.connect()?;
-            viewer = Some(v);
-            Some(rec)
+            let mut v = ViewerProcess::spawn(9876, &[])?;
+            std::thread::sleep(std::time::Duration::from_millis(800));
+            if v.is_running() {
+                let rec = v.connect()?;
+                viewer = Some(v);
+                Some(rec)
+            } else {
+                eprintln!(
+                    "the Rerun viewer exited at once (no GPU or OpenGL for it here?): continuing with the dashboard and the .rrd file"
+                );
+                None
+            }
         } else {
             eprintln!(
                 "no display found (DISPLAY/WAYLAND_DISPLAY unset): not starting a viewer; recording to the .rrd file only"

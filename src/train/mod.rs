@@ -5,6 +5,7 @@ pub mod cgrpa;
 pub mod checkpoint;
 pub mod config;
 pub mod flexdiff;
+pub mod flexdiff_study;
 pub mod learner;
 pub mod metrics;
 pub mod nets;

@@ -275,10 +275,15 @@ impl Sink for RerunSink {
     }
 
     fn flush(&mut self) {
-        for r in self.streams() {
-            if let Err(e) = r.flush_blocking() {
-                log::warn!("rerun flush failed: {e}");
-            }
+        // The file must be complete up to here (a killed run keeps it); a live viewer
+        // must never stall training, so its stream only gets a bounded flush.
+        if let Some((_, r)) = &self.file
+            && let Err(e) = r.flush_blocking()
+        {
+            log::warn!("rerun flush failed: {e}");
+        }
+        if let Some(r) = &self.live {
+            let _ = r.flush_with_timeout(std::time::Duration::from_millis(50));
         }
     }
 }

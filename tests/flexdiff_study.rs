@@ -1,0 +1,60 @@
+//! The measured answer to "does the paper's rule do what it claims?" (docs/flexdiff.md).
+
+use clmarl::train::flexdiff::FlexDiffConfig;
+use clmarl::train::flexdiff_study::{Stream, run, study};
+
+#[test]
+fn the_paper_preset_cannot_promote_from_the_win_rate_slope() {
+    // Mastered, rising, and a learner that improves: the momentum never reaches the
+    // promotion gate L_toler = 0.2, so the level never moves.
+    let paper = FlexDiffConfig::paper();
+    for s in [Stream::Plateau, Stream::Rise, Stream::ToyLearner] {
+        let row = study("paper", &paper, s, 20);
+        assert_eq!(row.promotions_mean, 0.0, "{s:?}");
+        assert!(
+            row.max_momentum < paper.l_toler / 2.0,
+            "{s:?}: max m {}",
+            row.max_momentum
+        );
+    }
+    // The bound behind it: a stable window (sigma_w < 0.08) over x = 0..19 has
+    // |beta_w| <= sigma_w / sigma_x = 0.08 / 5.77 = 0.0139, far below 0.2.
+    let sigma_x = ((20.0f64 * 20.0 - 1.0) / 12.0).sqrt();
+    assert!(0.08 / sigma_x < 0.014);
+    // Nor does it demote after a real collapse.
+    assert_eq!(
+        study("paper", &paper, Stream::Collapse, 20).demotions_mean,
+        0.0
+    );
+    let reference = FlexDiffConfig::reference_code();
+    assert_eq!(
+        study("reference-code", &reference, Stream::Plateau, 20).promotions_mean,
+        0.0
+    );
+}
+
+#[test]
+fn the_calibrated_preset_promotes_demotes_and_ignores_noise() {
+    let cal = FlexDiffConfig::calibrated();
+    let plateau = study("calibrated", &cal, Stream::Plateau, 20);
+    // First promotion once the window is full (N = 10 cycles, 0-based cycle 9).
+    assert!(plateau.first_promotion_median.unwrap() <= cal.window as f64);
+    let collapse = study("calibrated", &cal, Stream::Collapse, 20);
+    assert!(
+        collapse.demotion_delay_median.unwrap() <= 10.0,
+        "{collapse:?}"
+    );
+    let noise = study("calibrated", &cal, Stream::Noise, 40);
+    assert!(noise.switches_per_1000 <= 1.0, "{noise:?}");
+    let toy = study("calibrated", &cal, Stream::ToyLearner, 20);
+    assert!(
+        toy.reach7_median.is_some() && toy.demotions_mean < 1.0,
+        "{toy:?}"
+    );
+    // The learner's skill ends at 10.5: the curriculum follows it to the top levels.
+    assert!(toy.final_difficulty_mean >= 9.0, "{toy:?}");
+    // And it climbs gradually, not in one burst at the start.
+    let t = run(&cal, Stream::ToyLearner, 3);
+    let first = t.promotions[0];
+    assert!(first >= cal.window - 1 && t.promotions.windows(2).all(|w| w[1] - w[0] >= cal.window));
+}
