@@ -42,8 +42,9 @@ fn identical_utilities_make_the_baseline_the_joint_value() {
     let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
     let chosen = c.squeeze_dim(-1);
     let states = Tensor::randn([nb, 5], (Kind::Float, Device::Cpu));
-    let q_tot = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
-    let t = cgrpa_paper(&cfg(), &m, &q_all, &avail, &chosen, &states, &q_tot);
+    let (t, q_tot) = cgrpa_paper(&cfg(), &m.mixing(&states), &q_all, &avail, &chosen);
+    let direct = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
+    assert!(max_abs(&(q_tot - direct)) < 1e-6, "the batched plain value is f(q, s)");
     // B_i = f(q) so A_i = -alpha KL_i; the policies are uniform and identical: KL = 0.
     let expected = &t.kl * -cfg().alpha;
     assert!(max_abs(&(&t.advantage - expected)) < 1e-5);
@@ -60,8 +61,7 @@ fn identical_policies_have_zero_kl_and_a_single_action_zero_advantage() {
     let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
     let chosen = q_all.select(2, 1);
     let states = Tensor::randn([nb, 4], (Kind::Float, Device::Cpu));
-    let q_tot = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
-    let t = cgrpa_paper(&cfg(), &m, &q_all, &avail, &chosen, &states, &q_tot);
+    let (t, _) = cgrpa_paper(&cfg(), &m.mixing(&states), &q_all, &avail, &chosen);
     assert!(max_abs(&t.kl) < 1e-5, "identical policies: KL = 0");
     // Agent 0 has a single available action (stop), which it took.
     let av = Tensor::zeros([nb, n, na], (Kind::Float, Device::Cpu));
@@ -72,8 +72,7 @@ fn identical_policies_have_zero_kl_and_a_single_action_zero_advantage() {
         &[q2.select(1, 0).select(1, 1), q2.select(1, 1).select(1, 3)],
         1,
     );
-    let q_tot2 = m.forward(&chosen2.unsqueeze(1), &states).squeeze_dim(1);
-    let t2 = cgrpa_paper(&cfg(), &m, &q2, &av, &chosen2, &states, &q_tot2);
+    let (t2, _) = cgrpa_paper(&cfg(), &m.mixing(&states), &q2, &av, &chosen2);
     let a0 = t2.advantage.select(1, 0);
     let kl0 = t2.kl.select(1, 0);
     assert!(
@@ -92,12 +91,13 @@ fn batched_counterfactuals_equal_a_slow_loop() {
     let _ = avail.select(1, 2).select(1, 3).fill_(0.0);
     let chosen = q_all.select(2, 1);
     let states = Tensor::randn([nb, 6], (Kind::Float, Device::Cpu));
+    // f(q, s) from the plain mixer, independent of the batched code.
     let q_tot = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
     let c = CgrpaConfig {
         alpha: 0.0,
         ..cfg()
     };
-    let t = cgrpa_paper(&c, &m, &q_all, &avail, &chosen, &states, &q_tot);
+    let (t, _) = cgrpa_paper(&c, &m.mixing(&states), &q_all, &avail, &chosen);
     let qa: Vec<f32> = Vec::try_from(q_all.reshape([-1])).unwrap();
     let av: Vec<f32> = Vec::try_from(avail.reshape([-1])).unwrap();
     let ch: Vec<f32> = Vec::try_from(chosen.reshape([-1])).unwrap();

@@ -4,7 +4,7 @@
 use crate::train::buffer::{Batch, Dims};
 use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
-use crate::train::nets::{AgentNet, Mixer};
+use crate::train::nets::{AgentNet, Mixer, Mixing};
 use crate::train::optim::{Optimizer, OptimizerSettings};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -72,17 +72,17 @@ pub struct CgrpaTerms {
 }
 
 /// The paper's counterfactual group-relative advantage. All agents and actions at once:
-/// the mixer's hypernetwork runs once per state and scores the n x |A| counterfactual
-/// joint utilities as one batched matmul.
+/// the mixer's hypernetwork weights (`mixing`, computed once per state) score the plain
+/// joint utility and the n x |A| counterfactual ones in one batched matmul.
+/// Shapes: q_all [N, n, A], avail [N, n, A], chosen [N, n]. Returns the terms and the
+/// plain Q_tot = f(q, s) [N].
 pub fn cgrpa_paper(
     cfg: &CgrpaConfig,
-    mixer: &Mixer,
+    mixing: &Mixing,
     q_all: &Tensor,
     avail: &Tensor,
     chosen: &Tensor,
-    states: &Tensor,
-    q_tot: &Tensor,
-) -> CgrpaTerms {
+) -> (CgrpaTerms, Tensor) {
     let s = q_all.size();
     let (nb, n, na) = (s[0], s[1], s[2]);
     let alive = avail.select(2, 1); // stop is available to every living unit
@@ -94,33 +94,21 @@ pub fn cgrpa_paper(
     let keep = eye.ones_like().g_sub(&eye).view([1, n, 1, n]);
     let put = eye.view([1, n, 1, n]);
     let cf = chosen.view([nb, 1, 1, n]) * keep + q_all.view([nb, n, na, 1]) * put;
-    let f_cf = mixer
-        .forward(&cf.reshape([nb, n * na, n]), states)
-        .view([nb, n, na]);
+    let variants = Tensor::cat(&[chosen.view([nb, 1, n]), cf.reshape([nb, n * na, n])], 1);
+    let mixed = mixing.apply(&variants); // [N, 1 + n A]
+    let q_tot = mixed.select(1, 0);
+    let f_cf = mixed.narrow(1, 1, n * na).view([nb, n, na]);
     let baseline = (&pi * f_cf).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
     // Group policy over alive agents, renormalised on each agent's available actions.
     let alive_w = alive.unsqueeze(-1);
-    let count = alive
-        .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
-        .clamp_min(1.0);
+    let count = alive.sum_dim_intlist([1i64].as_slice(), true, Kind::Float).clamp_min(1.0);
     let pi_g = (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count;
     let pi_g_i = pi_g.unsqueeze(1) * avail;
-    let norm = pi_g_i
-        .sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
-        .clamp_min(cfg.kl_epsilon);
+    let norm = pi_g_i.sum_dim_intlist([-1i64].as_slice(), true, Kind::Float).clamp_min(cfg.kl_epsilon);
     let log_pi_g = (pi_g_i / norm + cfg.kl_epsilon).log();
-    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist(
-        [-1i64].as_slice(),
-        false,
-        Kind::Float,
-    ) * &alive;
+    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float) * &alive;
     let advantage = (q_tot.unsqueeze(-1) - baseline - &kl * cfg.alpha) * &alive;
-    CgrpaTerms {
-        advantage,
-        kl,
-        log_pi: Some(log_pi),
-        alive,
-    }
+    (CgrpaTerms { advantage, kl, log_pi: Some(log_pi), alive }, q_tot)
 }
 
 /// The authors' code: A_i = Q_i(u_i) - mean_j Q_j(u_i), the mean over alive agents j for
@@ -284,36 +272,24 @@ impl Learner {
         let mut stats = TrainStats::default();
         let (q_tot, cg) = if self.mixer_kind == MixerKind::None {
             (chosen.shallow_clone(), None)
+        } else if use_cgrpa {
+            let mixing = self.mixer.mixing(&states_now.reshape([nb, -1]));
+            let terms = match self.cgrpa.variant {
+                CgrpaVariant::Paper => {
+                    cgrpa_paper(&self.cgrpa, &mixing, &flat(&q_now, na), &flat(&avail_now, na), &chosen.reshape([nb, n])).0
+                }
+                _ => cgrpa_reference(
+                    &flat(&q_now, na),
+                    &flat(&avail_now, na),
+                    &bt.actions.reshape([nb, n]),
+                    &chosen.reshape([nb, n]),
+                ),
+            };
+            let adv = if self.cgrpa.detach_advantage { terms.advantage.detach() } else { terms.advantage.shallow_clone() };
+            let tilde = chosen.reshape([nb, n]) + adv * lambda;
+            (mixing.apply(&tilde.view([nb, 1, n])).view([b, t]), Some(terms))
         } else {
-            let plain = Self::mix(&self.mixer, &chosen, &states_now);
-            if use_cgrpa {
-                let terms = match self.cgrpa.variant {
-                    CgrpaVariant::Paper => cgrpa_paper(
-                        &self.cgrpa,
-                        &self.mixer,
-                        &flat(&q_now, na),
-                        &flat(&avail_now, na),
-                        &chosen.reshape([nb, n]),
-                        &states_now.reshape([nb, -1]),
-                        &plain.reshape([nb]),
-                    ),
-                    _ => cgrpa_reference(
-                        &flat(&q_now, na),
-                        &flat(&avail_now, na),
-                        &bt.actions.reshape([nb, n]),
-                        &chosen.reshape([nb, n]),
-                    ),
-                };
-                let adv = if self.cgrpa.detach_advantage {
-                    terms.advantage.detach()
-                } else {
-                    terms.advantage.shallow_clone()
-                };
-                let tilde = &chosen + adv.view([b, t, n]) * lambda;
-                (Self::mix(&self.mixer, &tilde, &states_now), Some(terms))
-            } else {
-                (plain, None)
-            }
+            (Self::mix(&self.mixer, &chosen, &states_now), None)
         };
 
         // Target side (no gradients).
@@ -337,21 +313,19 @@ impl Learner {
             if self.mixer_kind == MixerKind::None {
                 return tmax;
             }
-            let mut utilities = tmax.shallow_clone();
+            let mixing = self.target_mixer.mixing(&states_next.reshape([nb, -1]));
+            let mut utilities = tmax.reshape([nb, n]);
             if use_cgrpa && self.cgrpa.variant == CgrpaVariant::Paper {
-                let plain_next = Self::mix(&self.target_mixer, &tmax, &states_next);
-                let terms = cgrpa_paper(
+                let (terms, _) = cgrpa_paper(
                     &self.cgrpa,
-                    &self.target_mixer,
+                    &mixing,
                     &flat(&target_out.narrow(1, 1, t), na),
                     &flat(&avail_next, na),
-                    &tmax.reshape([nb, n]),
-                    &states_next.reshape([nb, -1]),
-                    &plain_next.reshape([nb]),
+                    &utilities,
                 );
-                utilities = &tmax + terms.advantage.view([b, t, n]) * lambda;
+                utilities = &utilities + terms.advantage * lambda;
             }
-            Self::mix(&self.target_mixer, &utilities, &states_next)
+            mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
         });
 
         let (reward, term, m) = if self.mixer_kind == MixerKind::None {

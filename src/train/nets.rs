@@ -163,27 +163,53 @@ impl QMixer {
         }
     }
 
-    /// qs [N, K, n] (K variants of the agents' utilities sharing one state), states [N, S]
-    /// -> Q_tot [N, K]. The hypernetwork weights are computed once per state.
-    pub fn forward(&self, qs: &Tensor, states: &Tensor) -> Tensor {
+    /// The state-conditioned mixing weights, computed once per state and reused for any
+    /// number of utility variants.
+    pub fn weights(&self, states: &Tensor) -> MixWeights {
         let n = states.size()[0];
-        let w1 = self
-            .hyper_w1
-            .forward(states)
-            .abs()
-            .view([n, self.n_agents, self.embed]);
+        let w1 = self.hyper_w1.forward(states).abs().view([n, self.n_agents, self.embed]);
         let b1 = self.hyper_b1.forward(states).view([n, 1, self.embed]);
-        let hidden = (qs.bmm(&w1) + b1).elu();
-        let w_final = self
-            .hyper_w_final
-            .forward(states)
-            .abs()
-            .view([n, self.embed, 1]);
-        let v = self
-            .v2
-            .forward(&self.v1.forward(states).relu())
-            .view([n, 1, 1]);
-        (hidden.bmm(&w_final) + v).squeeze_dim(-1)
+        let w_final = self.hyper_w_final.forward(states).abs().view([n, self.embed, 1]);
+        let v = self.v2.forward(&self.v1.forward(states).relu()).view([n, 1, 1]);
+        MixWeights { w1, b1, w_final, v }
+    }
+
+    /// qs [N, K, n] (K variants of the agents' utilities sharing one state), states [N, S]
+    /// -> Q_tot [N, K].
+    pub fn forward(&self, qs: &Tensor, states: &Tensor) -> Tensor {
+        self.weights(states).apply(qs)
+    }
+}
+
+/// QMIX's per-state weights: Q_tot = elu(q W1 + b1) w_final + V.
+#[derive(Debug)]
+pub struct MixWeights {
+    w1: Tensor,
+    b1: Tensor,
+    w_final: Tensor,
+    v: Tensor,
+}
+
+impl MixWeights {
+    /// qs [N, K, n] -> [N, K]: all K variants in two batched matmuls.
+    pub fn apply(&self, qs: &Tensor) -> Tensor {
+        let hidden = (qs.bmm(&self.w1) + &self.b1).elu();
+        (hidden.bmm(&self.w_final) + &self.v).squeeze_dim(-1)
+    }
+}
+
+/// A mixer with its per-state part evaluated: apply it to utility variants.
+pub enum Mixing {
+    Qmix(MixWeights),
+    Vdn,
+}
+
+impl Mixing {
+    pub fn apply(&self, qs: &Tensor) -> Tensor {
+        match self {
+            Mixing::Qmix(w) => w.apply(qs),
+            Mixing::Vdn => qs.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float),
+        }
     }
 }
 
@@ -218,6 +244,15 @@ impl Mixer {
             )),
             MixerKind::Vdn => Mixer::Vdn,
             MixerKind::None => Mixer::None,
+        }
+    }
+
+    /// Evaluate the state-conditioned part once (QMIX's hypernetworks).
+    pub fn mixing(&self, states: &Tensor) -> Mixing {
+        match self {
+            Mixer::Qmix(m) => Mixing::Qmix(m.weights(states)),
+            Mixer::Vdn => Mixing::Vdn,
+            Mixer::None => panic!("IQL has no mixer"),
         }
     }
 

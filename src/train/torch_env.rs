@@ -27,9 +27,25 @@ impl Default for Threads {
 pub fn configure(threads: Threads) -> Threads {
     static INTEROP: std::sync::Once = std::sync::Once::new();
     CONFIGURED.store(true, std::sync::atomic::Ordering::SeqCst);
+    keep_large_allocations();
     tch::set_num_threads(threads.intra_op);
     INTEROP.call_once(|| tch::set_num_interop_threads(threads.inter_op));
     current()
+}
+
+/// A training step allocates and frees tens of MB of temporaries; glibc returns those to
+/// the kernel (mmap/munmap) and the next step page-faults them back in. Keeping them in
+/// the heap cut the CGRPA step on MMM2 shapes by about a third here.
+fn keep_large_allocations() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // SAFETY: mallopt only tunes glibc's allocator; called once, before heavy use.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+            libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+        }
+    });
 }
 
 static CONFIGURED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
