@@ -44,7 +44,10 @@ fn identical_utilities_make_the_baseline_the_joint_value() {
     let states = Tensor::randn([nb, 5], (Kind::Float, Device::Cpu));
     let (t, q_tot) = cgrpa_paper(&cfg(), &m.mixing(&states), &q_all, &avail, &chosen);
     let direct = m.forward(&chosen.unsqueeze(1), &states).squeeze_dim(1);
-    assert!(max_abs(&(q_tot - direct)) < 1e-6, "the batched plain value is f(q, s)");
+    assert!(
+        max_abs(&(q_tot - direct)) < 1e-6,
+        "the batched plain value is f(q, s)"
+    );
     // B_i = f(q) so A_i = -alpha KL_i; the policies are uniform and identical: KL = 0.
     let expected = &t.kl * -cfg().alpha;
     assert!(max_abs(&(&t.advantage - expected)) < 1e-5);

@@ -193,3 +193,102 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(Serialize)]
+struct TelemetryFigure {
+    map: String,
+    cycles: usize,
+    recorded_battles: usize,
+    seconds_without: f64,
+    seconds_with: f64,
+    overhead_percent: f64,
+    bytes_total: u64,
+    bytes_per_battle: f64,
+    bytes_per_cycle_curriculum: f64,
+}
+
+/// The same short training run without and with a recording of one evaluation battle per
+/// cycle; the overhead is the wall-time difference. Bytes per battle are measured from a
+/// battles-only file, bytes per cycle from a curriculum-only file.
+fn bench_telemetry_map(map: &str, steps: u64) -> anyhow::Result<TelemetryFigure> {
+    use crate::train::config::TrainConfig;
+    use crate::train::trainer::{RunOptions, Trainer};
+    use crate::viz::sink::{BattleSelection, RerunSink};
+    let dir = std::env::temp_dir().join(format!("clmarl-bench-telemetry-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = || {
+        let mut c = TrainConfig::pymarl();
+        c.map = map.to_string();
+        c.seed = 1;
+        c.t_max = steps;
+        c.test_interval = steps / 10;
+        c.save_every_cycles = 0;
+        c
+    };
+    let run =
+        |name: &str, sink: Option<(BattleSelection, bool)>| -> anyhow::Result<(f64, usize, u64)> {
+            let mut t = Trainer::new(
+                cfg(),
+                RunOptions {
+                    run_dir: dir.join(name),
+                    ..RunOptions::default()
+                },
+            )?;
+            let path = dir.join(format!("{name}.rrd"));
+            if let Some((battles, _)) = sink {
+                t.add_sink(Box::new(RerunSink::new(
+                    Some(&path),
+                    None,
+                    None,
+                    battles,
+                    0.2,
+                )?));
+            }
+            let start = Instant::now();
+            t.run()?;
+            let secs = start.elapsed().as_secs_f64();
+            let cycles = t.metrics().len();
+            drop(t);
+            let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+            Ok((secs, cycles, bytes))
+        };
+    let (without, cycles, _) = run("plain", None)?;
+    let (with, _, bytes) = run("recorded", Some((BattleSelection::EveryKthCycle(1), true)))?;
+    let (_, _, curriculum_bytes) = run("curriculum", Some((BattleSelection::None, false)))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(TelemetryFigure {
+        map: map.to_string(),
+        cycles,
+        recorded_battles: cycles,
+        seconds_without: without,
+        seconds_with: with,
+        overhead_percent: 100.0 * (with - without) / without,
+        bytes_total: bytes,
+        bytes_per_battle: bytes.saturating_sub(curriculum_bytes) as f64 / cycles as f64,
+        bytes_per_cycle_curriculum: curriculum_bytes as f64 / cycles as f64,
+    })
+}
+
+pub fn telemetry(args: &super::cli::BenchTelemetryArgs) -> anyhow::Result<ExitCode> {
+    let mut figs = vec![];
+    for (m, steps) in [("3m", args.steps), ("MMM2", args.steps / 5)] {
+        let f = bench_telemetry_map(m, steps)?;
+        if !args.json {
+            println!(
+                "{:<6} {} cycles: {:.1} s without, {:.1} s with a battle per cycle ({:+.1}%); {:.0} bytes per battle, {:.0} bytes per cycle of curriculum",
+                f.map,
+                f.cycles,
+                f.seconds_without,
+                f.seconds_with,
+                f.overhead_percent,
+                f.bytes_per_battle,
+                f.bytes_per_cycle_curriculum
+            );
+        }
+        figs.push(f);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&figs)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -85,6 +85,17 @@ pub enum BenchWhat {
     Arena(BenchArenaArgs),
     /// Milliseconds per QMIX (and CGRPA) training step and acting latency.
     Learner(BenchLearnerArgs),
+    /// Wall-time cost of recording one evaluation battle per cycle, and file sizes.
+    Telemetry(BenchTelemetryArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTelemetryArgs {
+    /// Env steps of each 3m run (MMM2 runs a fifth as many); 10 evaluation cycles each.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

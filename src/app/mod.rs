@@ -43,6 +43,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bench { what } => match what {
             BenchWhat::Arena(args) => bench::arena(&args),
             BenchWhat::Learner(args) => bench::learner(&args),
+            BenchWhat::Telemetry(args) => bench::telemetry(&args),
         },
         Command::Train(args) => train_cmd::train(&args, threads),
         Command::Eval(args) => train_cmd::eval(&args, threads),

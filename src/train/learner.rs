@@ -101,14 +101,30 @@ pub fn cgrpa_paper(
     let baseline = (&pi * f_cf).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
     // Group policy over alive agents, renormalised on each agent's available actions.
     let alive_w = alive.unsqueeze(-1);
-    let count = alive.sum_dim_intlist([1i64].as_slice(), true, Kind::Float).clamp_min(1.0);
+    let count = alive
+        .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
+        .clamp_min(1.0);
     let pi_g = (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count;
     let pi_g_i = pi_g.unsqueeze(1) * avail;
-    let norm = pi_g_i.sum_dim_intlist([-1i64].as_slice(), true, Kind::Float).clamp_min(cfg.kl_epsilon);
+    let norm = pi_g_i
+        .sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
+        .clamp_min(cfg.kl_epsilon);
     let log_pi_g = (pi_g_i / norm + cfg.kl_epsilon).log();
-    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float) * &alive;
+    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist(
+        [-1i64].as_slice(),
+        false,
+        Kind::Float,
+    ) * &alive;
     let advantage = (q_tot.unsqueeze(-1) - baseline - &kl * cfg.alpha) * &alive;
-    (CgrpaTerms { advantage, kl, log_pi: Some(log_pi), alive }, q_tot)
+    (
+        CgrpaTerms {
+            advantage,
+            kl,
+            log_pi: Some(log_pi),
+            alive,
+        },
+        q_tot,
+    )
 }
 
 /// The authors' code: A_i = Q_i(u_i) - mean_j Q_j(u_i), the mean over alive agents j for
@@ -276,7 +292,14 @@ impl Learner {
             let mixing = self.mixer.mixing(&states_now.reshape([nb, -1]));
             let terms = match self.cgrpa.variant {
                 CgrpaVariant::Paper => {
-                    cgrpa_paper(&self.cgrpa, &mixing, &flat(&q_now, na), &flat(&avail_now, na), &chosen.reshape([nb, n])).0
+                    cgrpa_paper(
+                        &self.cgrpa,
+                        &mixing,
+                        &flat(&q_now, na),
+                        &flat(&avail_now, na),
+                        &chosen.reshape([nb, n]),
+                    )
+                    .0
                 }
                 _ => cgrpa_reference(
                     &flat(&q_now, na),
@@ -285,9 +308,16 @@ impl Learner {
                     &chosen.reshape([nb, n]),
                 ),
             };
-            let adv = if self.cgrpa.detach_advantage { terms.advantage.detach() } else { terms.advantage.shallow_clone() };
+            let adv = if self.cgrpa.detach_advantage {
+                terms.advantage.detach()
+            } else {
+                terms.advantage.shallow_clone()
+            };
             let tilde = chosen.reshape([nb, n]) + adv * lambda;
-            (mixing.apply(&tilde.view([nb, 1, n])).view([b, t]), Some(terms))
+            (
+                mixing.apply(&tilde.view([nb, 1, n])).view([b, t]),
+                Some(terms),
+            )
         } else {
             (Self::mix(&self.mixer, &chosen, &states_now), None)
         };

@@ -167,10 +167,21 @@ impl QMixer {
     /// number of utility variants.
     pub fn weights(&self, states: &Tensor) -> MixWeights {
         let n = states.size()[0];
-        let w1 = self.hyper_w1.forward(states).abs().view([n, self.n_agents, self.embed]);
+        let w1 = self
+            .hyper_w1
+            .forward(states)
+            .abs()
+            .view([n, self.n_agents, self.embed]);
         let b1 = self.hyper_b1.forward(states).view([n, 1, self.embed]);
-        let w_final = self.hyper_w_final.forward(states).abs().view([n, self.embed, 1]);
-        let v = self.v2.forward(&self.v1.forward(states).relu()).view([n, 1, 1]);
+        let w_final = self
+            .hyper_w_final
+            .forward(states)
+            .abs()
+            .view([n, self.embed, 1]);
+        let v = self
+            .v2
+            .forward(&self.v1.forward(states).relu())
+            .view([n, 1, 1]);
         MixWeights { w1, b1, w_final, v }
     }
 
