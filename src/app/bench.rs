@@ -9,6 +9,22 @@ use serde::Serialize;
 use std::process::ExitCode;
 use std::time::Instant;
 
+/// Print each figure as a line, or all of them as JSON.
+fn emit<T: Serialize>(
+    figures: &[T],
+    json: bool,
+    line: impl Fn(&T) -> String,
+) -> anyhow::Result<ExitCode> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(figures)?);
+    } else {
+        for f in figures {
+            println!("{}", line(f));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 #[derive(Serialize)]
 struct ArenaFigure {
     map: String,
@@ -57,21 +73,16 @@ pub fn arena(args: &BenchArenaArgs) -> anyhow::Result<ExitCode> {
     } else {
         args.maps.clone()
     };
-    let mut figures = vec![];
-    for m in &maps {
-        let f = bench_map(m, args.seconds)?;
-        if !args.json {
-            println!(
-                "{:<12} {:>12.0} env steps/s  ({} steps, {} episodes, {:.1} s)",
-                f.map, f.steps_per_second, f.steps, f.episodes, f.seconds
-            );
-        }
-        figures.push(f);
-    }
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&figures)?);
-    }
-    Ok(ExitCode::SUCCESS)
+    let figures = maps
+        .iter()
+        .map(|m| bench_map(m, args.seconds))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    emit(&figures, args.json, |f| {
+        format!(
+            "{:<12} {:>12.0} env steps/s  ({} steps, {} episodes, {:.1} s)",
+            f.map, f.steps_per_second, f.steps, f.episodes, f.seconds
+        )
+    })
 }
 
 #[derive(Serialize)]
@@ -178,20 +189,15 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     let mut figs = vec![];
     for m in &maps {
         for v in &args.methods {
-            let f = bench_learner_map(m, v, args.steps)?;
-            if !args.json {
-                println!(
-                    "{:<10} {:<12} batch 32 x {:>3} steps: {:7.2} ms/train step, acting {:6.1} us/env step",
-                    f.map, f.variant, f.episode_len, f.ms_per_train_step, f.acting_us_per_env_step
-                );
-            }
-            figs.push(f);
+            figs.push(bench_learner_map(m, v, args.steps)?);
         }
     }
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&figs)?);
-    }
-    Ok(ExitCode::SUCCESS)
+    emit(&figs, args.json, |f| {
+        format!(
+            "{:<10} {:<12} batch 32 x {:>3} steps: {:7.2} ms/train step, acting {:6.1} us/env step",
+            f.map, f.variant, f.episode_len, f.ms_per_train_step, f.acting_us_per_env_step
+        )
+    })
 }
 
 #[derive(Serialize)]
@@ -270,25 +276,20 @@ fn bench_telemetry_map(map: &str, steps: u64) -> anyhow::Result<TelemetryFigure>
 }
 
 pub fn telemetry(args: &super::cli::BenchTelemetryArgs) -> anyhow::Result<ExitCode> {
-    let mut figs = vec![];
-    for (m, steps) in [("3m", args.steps), ("MMM2", args.steps / 5)] {
-        let f = bench_telemetry_map(m, steps)?;
-        if !args.json {
-            println!(
-                "{:<6} {} cycles: {:.1} s without, {:.1} s with a battle per cycle ({:+.1}%); {:.0} bytes per battle, {:.0} bytes per cycle of curriculum",
-                f.map,
-                f.cycles,
-                f.seconds_without,
-                f.seconds_with,
-                f.overhead_percent,
-                f.bytes_per_battle,
-                f.bytes_per_cycle_curriculum
-            );
-        }
-        figs.push(f);
-    }
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&figs)?);
-    }
-    Ok(ExitCode::SUCCESS)
+    let figs = [("3m", args.steps), ("MMM2", args.steps / 5)]
+        .into_iter()
+        .map(|(m, steps)| bench_telemetry_map(m, steps))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    emit(&figs, args.json, |f| {
+        format!(
+            "{:<6} {} cycles: {:.1} s without, {:.1} s with a battle per cycle ({:+.1}%); {:.0} bytes per battle, {:.0} bytes per cycle of curriculum",
+            f.map,
+            f.cycles,
+            f.seconds_without,
+            f.seconds_with,
+            f.overhead_percent,
+            f.bytes_per_battle,
+            f.bytes_per_cycle_curriculum
+        )
+    })
 }
