@@ -224,3 +224,37 @@ fn a_killed_writer_leaves_a_readable_file_and_rollover_splits_files() {
         Err(e) => assert!(e.to_string().contains("empty"), "{e}"),
     }
 }
+
+#[test]
+fn current_level_selection_records_the_training_level_battles() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cur.rrd");
+    let mut t = Trainer::new(
+        tiny(),
+        RunOptions {
+            run_dir: dir.path().join("run"),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    t.add_sink(Box::new(
+        RerunSink::new(Some(&path), None, None, BattleSelection::CurrentLevel, 0.2).unwrap(),
+    ));
+    t.run().unwrap();
+    let levels: Vec<u8> = t.metrics().iter().map(|m| m.difficulty).collect();
+    drop(t);
+    let b = battles(&Recording::open(&path).unwrap());
+    assert_eq!(
+        b.iter().map(|x| x.difficulty).collect::<Vec<_>>(),
+        levels,
+        "one battle per cycle at its training level"
+    );
+    assert!(
+        levels.iter().all(|&d| d == 5),
+        "FlexDiff starts at 5, not the test level 7"
+    );
+    assert!(
+        "every:0".parse::<BattleSelection>().is_err()
+            && "current".parse::<BattleSelection>().is_ok()
+    );
+}

@@ -168,7 +168,8 @@ pub struct TrainArgs {
     /// Start a new recording file every N evaluation cycles.
     #[arg(long)]
     pub rrd_rollover: Option<u64>,
-    /// Which evaluation battles to record: none, every, every:K (every K-th cycle).
+    /// Which evaluation battles to record: none, every, every:K (the first test battle of
+    /// every K-th cycle), current (the first battle at the current training level).
     #[arg(long, default_value = "every:5")]
     pub record_battles: String,
     /// Stream live to a Rerun viewer that this run starts (needs a display).

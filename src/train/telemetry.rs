@@ -34,6 +34,15 @@ pub struct AckState {
     pub epsilon: f64,
 }
 
+/// Which evaluation battles a cycle plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BattleKind {
+    /// At the fixed test level.
+    Test,
+    /// At the current training level (curricula; a fixed schedule plays only the test).
+    Current,
+}
+
 /// A difficulty switch, an override, a checkpoint, a stop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainEvent {
@@ -67,8 +76,8 @@ pub trait Sink: Send {
         _epsilon: f64,
     ) {
     }
-    /// Whether to record the first test battle of evaluation cycle `cycle`.
-    fn wants_battle(&self, _cycle: u64) -> bool {
+    /// Whether to record the first battle of kind `kind` in evaluation cycle `cycle`.
+    fn wants_battle(&self, _cycle: u64, _kind: BattleKind) -> bool {
         false
     }
     fn on_battle_step(&mut self, _frame: &StepFrame) {}

@@ -10,7 +10,7 @@ use crate::train::learner::Learner;
 use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
 use crate::train::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
 use crate::train::schedule::Schedule;
-use crate::train::telemetry::{AckState, Command, Sink, StepFrame, TrainEvent};
+use crate::train::telemetry::{AckState, BattleKind, Command, Sink, StepFrame, TrainEvent};
 use anyhow::{Context, Result, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -564,11 +564,17 @@ impl Trainer {
 
     fn evaluate_cycle(&mut self) -> Result<()> {
         let k = self.cfg.test_nepisode;
-        let record = self.sinks.iter().any(|s| s.wants_battle(self.state.cycle));
-        let test = self.evaluate(self.cfg.test_difficulty, k, record)?;
+        let cycle = self.state.cycle;
+        let wants = |kind| self.sinks.iter().any(|s| s.wants_battle(cycle, kind));
+        let curriculum = self.state.schedule.is_curriculum();
+        let (record_test, record_current) = (
+            wants(BattleKind::Test) || (!curriculum && wants(BattleKind::Current)),
+            wants(BattleKind::Current),
+        );
+        let test = self.evaluate(self.cfg.test_difficulty, k, record_test)?;
         let level = self.state.schedule.difficulty();
-        let current = if self.state.schedule.is_curriculum() {
-            Some(self.evaluate(level, k, false)?)
+        let current = if curriculum {
+            Some(self.evaluate(level, k, record_current)?)
         } else {
             None
         };

@@ -3,7 +3,7 @@
 
 use crate::arena::sim::Team;
 use crate::train::metrics::CycleRecord;
-use crate::train::telemetry::{Sink, StepFrame, TrainEvent};
+use crate::train::telemetry::{BattleKind, Sink, StepFrame, TrainEvent};
 use crate::viz::battle::{self, ENV_STEP, EPISODE, GAME_STEP};
 use crate::viz::blueprint;
 use anyhow::{Context, Result};
@@ -17,6 +17,8 @@ pub const APP_ID: &str = "clmarl";
 pub enum BattleSelection {
     /// The first test episode of every k-th evaluation cycle.
     EveryKthCycle(u64),
+    /// The first episode of each cycle at the current training level.
+    CurrentLevel,
     None,
 }
 
@@ -26,6 +28,7 @@ impl std::str::FromStr for BattleSelection {
         match s {
             "none" => Ok(BattleSelection::None),
             "every" => Ok(BattleSelection::EveryKthCycle(1)),
+            "current" => Ok(BattleSelection::CurrentLevel),
             other => other
                 .strip_prefix("every:")
                 .and_then(|k| k.parse().ok())
@@ -233,10 +236,11 @@ impl Sink for RerunSink {
         });
     }
 
-    fn wants_battle(&self, cycle: u64) -> bool {
-        match self.battles {
-            BattleSelection::EveryKthCycle(k) => cycle.is_multiple_of(k),
-            BattleSelection::None => false,
+    fn wants_battle(&self, cycle: u64, kind: BattleKind) -> bool {
+        match (self.battles, kind) {
+            (BattleSelection::EveryKthCycle(k), BattleKind::Test) => cycle.is_multiple_of(k),
+            (BattleSelection::CurrentLevel, BattleKind::Current) => true,
+            _ => false,
         }
     }
 
