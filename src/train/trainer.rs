@@ -142,6 +142,9 @@ impl Trainer {
             t.buffer = checkpoint::load_buffer(&buf_path)?;
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
+        if let Some(pin) = t.opts.pin {
+            t.pin(Some(pin))?;
+        }
         Ok(t)
     }
 
