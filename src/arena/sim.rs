@@ -401,7 +401,7 @@ impl Env {
         }
         for (i, u) in self.units.iter().enumerate() {
             self.dead_counted[i] = false;
-            self.prev_hp[i] = (u.health + u.shield) / u.damage_scale_inv();
+            self.prev_hp[i] = (u.health + u.shield) / u.nominal_hp_divisor();
         }
         self.refresh_features();
     }
@@ -1020,7 +1020,7 @@ impl Env {
             if self.dead_counted[i] {
                 continue;
             }
-            let now = (u.health + u.shield) / u.damage_scale_inv();
+            let now = (u.health + u.shield) / u.nominal_hp_divisor();
             let prev = self.prev_hp[i];
             let ally = i < self.na;
             if !u.alive() {
@@ -1124,7 +1124,7 @@ impl Unit {
     /// Health and shields count toward the reward at nominal scale: a buffed opponent's
     /// extra hit points are divided out, so a perfect episode returns the same at every
     /// level.
-    fn damage_scale_inv(&self) -> f32 {
+    fn nominal_hp_divisor(&self) -> f32 {
         if self.team == Team::Enemy {
             self.damage_scale
         } else {
