@@ -24,31 +24,30 @@ fn tiny() -> TrainConfig {
     c
 }
 
+/// Train `tiny()` with a Rerun sink recording `battles` to `dir/NAME.rrd`; returns the
+/// file and the run's metrics.
+fn recorded_run(
+    dir: &std::path::Path,
+    name: &str,
+    battles: BattleSelection,
+) -> (std::path::PathBuf, Vec<clmarl::train::metrics::CycleRecord>) {
+    let path = dir.join(format!("{name}.rrd"));
+    let opts = RunOptions {
+        run_dir: dir.join(name),
+        ..Default::default()
+    };
+    let mut t = Trainer::new(tiny(), opts).unwrap();
+    t.add_sink(Box::new(
+        RerunSink::new(Some(&path), None, None, battles, 0.2).unwrap(),
+    ));
+    t.run().unwrap();
+    (path, t.metrics().to_vec())
+}
+
 #[test]
 fn a_training_recording_holds_battles_and_curriculum() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("run.rrd");
-    let mut t = Trainer::new(
-        tiny(),
-        RunOptions {
-            run_dir: dir.path().join("run"),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    t.add_sink(Box::new(
-        RerunSink::new(
-            Some(&path),
-            None,
-            None,
-            BattleSelection::EveryKthCycle(2),
-            0.2,
-        )
-        .unwrap(),
-    ));
-    t.run().unwrap();
-    let metrics = t.metrics().to_vec();
-    drop(t);
+    let (path, metrics) = recorded_run(dir.path(), "run", BattleSelection::EveryKthCycle(2));
     let rec = Recording::open(&path).unwrap();
     assert!(rec.truncated.is_none(), "{:?}", rec.truncated);
     let paths = rec.entity_paths();
@@ -228,21 +227,8 @@ fn a_killed_writer_leaves_a_readable_file_and_rollover_splits_files() {
 #[test]
 fn current_level_selection_records_the_training_level_battles() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("cur.rrd");
-    let mut t = Trainer::new(
-        tiny(),
-        RunOptions {
-            run_dir: dir.path().join("run"),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    t.add_sink(Box::new(
-        RerunSink::new(Some(&path), None, None, BattleSelection::CurrentLevel, 0.2).unwrap(),
-    ));
-    t.run().unwrap();
-    let levels: Vec<u8> = t.metrics().iter().map(|m| m.difficulty).collect();
-    drop(t);
+    let (path, metrics) = recorded_run(dir.path(), "cur", BattleSelection::CurrentLevel);
+    let levels: Vec<u8> = metrics.iter().map(|m| m.difficulty).collect();
     let b = battles(&Recording::open(&path).unwrap());
     assert_eq!(
         b.iter().map(|x| x.difficulty).collect::<Vec<_>>(),
