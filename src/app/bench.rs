@@ -104,12 +104,7 @@ pub fn synthetic_buffer(
     use rand::Rng;
     let env = Env::new(map_by_name(map)?, EnvConfig::default());
     let info = env.info();
-    let d = Dims {
-        n_agents: info.n_agents,
-        n_actions: info.n_actions,
-        obs: info.obs_shape,
-        state: info.state_shape,
-    };
+    let d = Dims::from_info(&info);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let mut buf = ReplayBuffer::new(d, episodes);
     let len = info.episode_limit as usize;

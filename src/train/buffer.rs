@@ -19,6 +19,16 @@ pub struct Dims {
 }
 
 impl Dims {
+    /// The shapes of an arena environment.
+    pub fn from_info(info: &crate::arena::EnvInfo) -> Dims {
+        Dims {
+            n_agents: info.n_agents,
+            n_actions: info.n_actions,
+            obs: info.obs_shape,
+            state: info.state_shape,
+        }
+    }
+
     /// Agent network input: obs + last action one-hot + agent id one-hot.
     pub fn agent_input(&self) -> usize {
         self.obs + self.n_actions + self.n_agents

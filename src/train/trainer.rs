@@ -47,8 +47,6 @@ pub struct RunOptions {
     pub pin: Option<u8>,
     /// Print one line per cycle and show a progress bar on a terminal.
     pub progress: bool,
-    /// Start paused (the dashboard's first frame).
-    pub start_paused: bool,
 }
 
 pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
@@ -154,12 +152,7 @@ impl Trainer {
         let env = Env::new(map.clone(), cfg.env.clone());
         let eval_env = Env::new(map, cfg.env.clone());
         let info = env.info();
-        let dims = Dims {
-            n_agents: info.n_agents,
-            n_actions: info.n_actions,
-            obs: info.obs_shape,
-            state: info.state_shape,
-        };
+        let dims = Dims::from_info(&info);
         let learner = Learner::new(&cfg, dims, Device::Cpu);
         let cycles = cfg.t_max / cfg.test_interval + 1;
         let resumed = state.is_some();
@@ -188,7 +181,6 @@ impl Trainer {
             None
         };
         let metrics = MetricsWriter::open(&opts.run_dir, keep)?;
-        let paused = opts.start_paused;
         Ok(Trainer {
             actor: Actor::new(dims, cfg.rnn_hidden_dim),
             buffer: ReplayBuffer::new(dims, cfg.buffer_size),
@@ -203,7 +195,7 @@ impl Trainer {
             metrics,
             sinks: vec![],
             commands: None,
-            paused,
+            paused: false,
             step_episodes: 0,
             step_cycle: false,
             record_next: false,
@@ -226,6 +218,16 @@ impl Trainer {
 
     pub fn env_info(&self) -> crate::arena::EnvInfo {
         self.env.info()
+    }
+
+    /// Exploration rate at the current env step.
+    fn epsilon_now(&self) -> f64 {
+        epsilon(
+            self.cfg.epsilon_start,
+            self.cfg.epsilon_finish,
+            self.cfg.epsilon_anneal_time,
+            self.state.t_env,
+        )
     }
 
     fn wall(&self) -> f64 {
@@ -303,12 +305,7 @@ impl Trainer {
             difficulty: self.state.schedule.difficulty(),
             t_env: self.state.t_env,
             episodes: self.state.episodes,
-            epsilon: epsilon(
-                self.cfg.epsilon_start,
-                self.cfg.epsilon_finish,
-                self.cfg.epsilon_anneal_time,
-                self.state.t_env,
-            ),
+            epsilon: self.epsilon_now(),
         };
         for s in &mut self.sinks {
             s.on_ack(&cmd, &ack);
@@ -442,12 +439,7 @@ impl Trainer {
         self.env.set_difficulty(Difficulty::new(d as i64)?);
         self.env
             .reset(mix_seed(self.cfg.seed, 0, self.state.episodes));
-        let eps = epsilon(
-            self.cfg.epsilon_start,
-            self.cfg.epsilon_finish,
-            self.cfg.epsilon_anneal_time,
-            self.state.t_env,
-        );
+        let eps = self.epsilon_now();
         let mut ep = Episode::new(&self.buffer.dims, self.env.info().episode_limit as usize);
         let record = std::mem::take(&mut self.record_next);
         let sinks = &mut self.sinks;
@@ -587,12 +579,7 @@ impl Trainer {
             episodes: self.state.episodes,
             updates: self.state.updates,
             wall_time_s: self.wall(),
-            epsilon: epsilon(
-                self.cfg.epsilon_start,
-                self.cfg.epsilon_finish,
-                self.cfg.epsilon_anneal_time,
-                self.state.t_env,
-            ),
+            epsilon: self.epsilon_now(),
             difficulty: level,
             test_difficulty: self.cfg.test_difficulty,
             test_win_rate: test.win_rate,
