@@ -195,13 +195,8 @@ fn lambda_zero_cgrpa_equals_plain_qmix_bit_for_bit() {
     assert!(c.double_value(&[]) > a.double_value(&[]));
 }
 
-#[test]
-fn gradients_are_finite_and_padding_gets_none() {
-    setup();
-    let mut cfg = TrainConfig::pymarl();
-    cfg.apply_method("qmix+cgrpa").unwrap();
-    let (mut learner, batch) = batch_for(&cfg);
-    let bt = BatchTensors::new(&batch, &learner.dims, Device::Cpu);
+/// The gradient of the learner's loss with respect to the batch's agent inputs.
+fn input_grad(learner: &Learner, bt: BatchTensors) -> Tensor {
     let inputs = bt.inputs.set_requires_grad(true);
     let bt = BatchTensors {
         inputs: inputs.shallow_clone(),
@@ -209,7 +204,17 @@ fn gradients_are_finite_and_padding_gets_none() {
     };
     let (loss, _) = learner.loss(&bt);
     loss.backward();
-    let g = inputs.grad();
+    inputs.grad()
+}
+
+#[test]
+fn gradients_are_finite_and_padding_gets_none() {
+    setup();
+    let mut cfg = TrainConfig::pymarl();
+    cfg.apply_method("qmix+cgrpa").unwrap();
+    let (mut learner, batch) = batch_for(&cfg);
+    let bt = BatchTensors::new(&batch, &learner.dims, Device::Cpu);
+    let g = input_grad(&learner, bt);
     assert!(bool::try_from(g.isfinite().all()).unwrap());
     let stats = learner.train(&batch).unwrap();
     assert!(stats.grad_norm.is_finite() && stats.loss.is_finite());
@@ -220,15 +225,9 @@ fn gradients_are_finite_and_padding_gets_none() {
         *v = 0.0;
     }
     let bt = BatchTensors::new(&short, &learner.dims, Device::Cpu);
-    let inputs = bt.inputs.set_requires_grad(true);
-    let bt = BatchTensors {
-        inputs: inputs.shallow_clone(),
-        ..bt
-    };
-    let (loss, _) = learner.loss(&bt);
-    loss.backward();
+    let g_short = input_grad(&learner, bt);
     // Step 0 and its bootstrap step 1 matter; steps >= 3 cannot.
-    let late = inputs.grad().narrow(1, 3, short.t as i64 - 2);
+    let late = g_short.narrow(1, 3, short.t as i64 - 2);
     assert_eq!(max_abs(&late), 0.0);
 }
 

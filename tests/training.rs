@@ -24,15 +24,19 @@ fn small(method: &str, t_max: u64) -> TrainConfig {
     c
 }
 
-fn run(cfg: TrainConfig, dir: &Path) -> Vec<CycleRecord> {
-    let mut t = Trainer::new(
+fn trainer(cfg: TrainConfig, dir: &Path) -> Trainer {
+    Trainer::new(
         cfg,
         RunOptions {
             run_dir: dir.to_path_buf(),
             ..Default::default()
         },
     )
-    .unwrap();
+    .unwrap()
+}
+
+fn run(cfg: TrainConfig, dir: &Path) -> Vec<CycleRecord> {
+    let mut t = trainer(cfg, dir);
     t.run().unwrap();
     read_jsonl(&dir.join("metrics.jsonl")).unwrap()
 }
@@ -126,14 +130,7 @@ fn a_non_finite_loss_stops_with_a_clear_error_and_keeps_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = small("qmix", 20_000);
     cfg.lr = 1e30;
-    let mut t = Trainer::new(
-        cfg,
-        RunOptions {
-            run_dir: dir.path().to_path_buf(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut t = trainer(cfg, dir.path());
     let err = t.run().unwrap_err().to_string();
     assert!(err.contains("not finite"), "{err}");
     assert!(err.contains("last good checkpoint"), "{err}");
@@ -160,14 +157,7 @@ impl Sink for Levels {
 fn pinned_difficulty_reaches_the_arena_from_the_next_episode() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = small("qmix+flexdiff", 400);
-    let mut t = Trainer::new(
-        cfg,
-        RunOptions {
-            run_dir: dir.path().to_path_buf(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut t = trainer(cfg, dir.path());
     let levels = Levels::default();
     t.add_sink(Box::new(levels.clone()));
     let (tx, rx) = crossbeam::channel::unbounded();
