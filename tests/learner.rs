@@ -144,6 +144,62 @@ fn batched_counterfactuals_equal_a_slow_loop() {
     }
 }
 
+/// The fused counterfactual kernel (values and the first-order surrogate's gradients)
+/// against autograd through the materialised n x |A| variants, for QMIX and VDN.
+#[test]
+fn fused_counterfactual_baseline_matches_the_batched_variants_and_their_gradients() {
+    setup();
+    let (vs, m) = mixer(4, 6, 3);
+    let (nb, n, na) = (7, 3, 5);
+    let states = Tensor::randn([nb, 6], (Kind::Float, Device::Cpu));
+    let q_all = Tensor::randn([nb, n, na], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
+    let _ = avail.select(1, 1).select(1, 4).fill_(0.0);
+    let pi = q_all
+        .masked_fill(&avail.eq(0.0), -1e7)
+        .softmax(-1, Kind::Float);
+    let chosen = q_all.select(2, 2);
+    // A fixed random upstream gradient, so that every element's derivative counts.
+    let upstream = Tensor::randn([nb, n], (Kind::Float, Device::Cpu));
+    let grads = |fused: bool| -> (Tensor, Vec<Tensor>) {
+        let mixing = m.mixing(&states);
+        let clmarl::train::nets::Mixing::Qmix(w) = &mixing else {
+            unreachable!()
+        };
+        let b = if fused {
+            w.counterfactual_baseline(&chosen, &q_all, &pi)
+        } else {
+            w.counterfactual_baseline_batched(&chosen, &q_all, &pi)
+        };
+        let mut params: Vec<Tensor> = vs.trainable_variables();
+        params.push(q_all.shallow_clone());
+        let g = Tensor::run_backward(&[(&b * &upstream).sum(Kind::Float)], &params, true, false);
+        (b.detach(), g)
+    };
+    let (b_fused, g_fused) = grads(true);
+    let (b_ref, g_ref) = grads(false);
+    assert!(max_abs(&(&b_fused - &b_ref)) < 1e-5, "values");
+    assert_eq!(g_fused.len(), g_ref.len());
+    for (gf, gr) in g_fused.iter().zip(&g_ref) {
+        let scale = max_abs(gr).max(1e-3);
+        assert!(
+            max_abs(&(gf - gr)) / scale < 1e-4,
+            "gradients differ: {} vs {}",
+            max_abs(gf),
+            max_abs(gr)
+        );
+    }
+    // The q_all gradient is not trivially zero.
+    assert!(max_abs(g_ref.last().unwrap()) > 1e-3);
+    // VDN: B_i = sum_j q_j + E_pi[Q_i] - q_i.
+    let vdn = clmarl::train::nets::Mixing::Vdn;
+    let b = vdn.counterfactual_baseline(&chosen, &q_all, &pi);
+    let slow = chosen.sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
+        + (&pi * &q_all).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
+        - &chosen;
+    assert!(max_abs(&(b - slow)) < 1e-6);
+}
+
 #[test]
 fn reference_variant_is_the_cross_agent_mean_with_masks() {
     setup();

@@ -85,7 +85,7 @@ pub fn arena(args: &BenchArenaArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
-#[derive(Serialize)]
+#[derive(Debug, Serialize, serde::Deserialize)]
 struct LearnerFigure {
     map: String,
     variant: String,
@@ -93,6 +93,30 @@ struct LearnerFigure {
     episode_len: usize,
     ms_per_train_step: f64,
     acting_us_per_env_step: f64,
+    /// Peak resident memory of the whole process (libtorch, buffer, networks), MB.
+    peak_rss_mb: f64,
+    /// Peak growth of resident memory during the training steps over what the process
+    /// held before the first one: what a training step itself needs, MB.
+    step_peak_mb: f64,
+}
+
+/// (VmRSS, VmHWM) in kB from the text of `/proc/self/status`.
+pub fn parse_proc_status(text: &str) -> Option<(u64, u64)> {
+    let field = |name: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|rest| rest.split_whitespace().next())
+            .and_then(|v| v.parse::<u64>().ok())
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}
+
+fn memory_kb() -> (u64, u64) {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .as_deref()
+        .and_then(parse_proc_status)
+        .unwrap_or((0, 0))
 }
 
 /// A buffer of full-length episodes with random features (shapes are what matter).
@@ -144,6 +168,9 @@ fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<L
     for _ in 0..steps + 2 {
         batches.push(buf.batch(&buf.sample_indices(32, &mut rng)));
     }
+    // glibc keeps freed memory in the heap (torch_env's mallopt), so the high-water
+    // mark after the steps minus the resident size before them is the step's peak.
+    let (rss_before, _) = memory_kb();
     for b in &batches[..2] {
         learner.train(b)?;
     }
@@ -152,6 +179,7 @@ fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<L
         learner.train(b)?;
     }
     let ms = start.elapsed().as_secs_f64() * 1000.0 / steps as f64;
+    let (_, hwm) = memory_kb();
     // Acting: one forward of the agent network per env step for all agents.
     let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
     let mut actor = Actor::new(buf.dims, cfg.rnn_hidden_dim);
@@ -172,6 +200,8 @@ fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<L
         episode_len: info.episode_limit as usize,
         ms_per_train_step: ms,
         acting_us_per_env_step: acting,
+        peak_rss_mb: hwm as f64 / 1024.0,
+        step_peak_mb: hwm.saturating_sub(rss_before) as f64 / 1024.0,
     })
 }
 
@@ -184,15 +214,77 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     let mut figs = vec![];
     for m in &maps {
         for v in &args.methods {
-            figs.push(bench_learner_map(m, v, args.steps)?);
+            figs.push(if args.in_process {
+                bench_learner_map(m, v, args.steps)?
+            } else {
+                learner_in_child(m, v, args)?
+            });
         }
+    }
+    if args.in_process && !args.json {
+        eprintln!("(in one process: the memory figures of later rows include earlier ones)");
     }
     emit(&figs, args.json, |f| {
         format!(
-            "{:<10} {:<12} batch 32 x {:>3} steps: {:7.2} ms/train step, acting {:6.1} us/env step",
-            f.map, f.variant, f.episode_len, f.ms_per_train_step, f.acting_us_per_env_step
+            "{:<10} {:<12} batch 32 x {:>3} steps: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:6.1} us/env step",
+            f.map,
+            f.variant,
+            f.episode_len,
+            f.ms_per_train_step,
+            f.step_peak_mb,
+            f.peak_rss_mb,
+            f.acting_us_per_env_step
         )
-    })
+    })?;
+    // Ratios against the first method on each map (the "CGRPA / QMIX").
+    if !args.json && args.methods.len() > 1 {
+        for m in &maps {
+            let rows: Vec<&LearnerFigure> = figs.iter().filter(|f| &f.map == m).collect();
+            if let Some((base, rest)) = rows.split_first() {
+                for f in rest {
+                    println!(
+                        "{:<10} {} / {}: time {:.2}x, step memory {:.2}x, process peak {:.2}x",
+                        m,
+                        f.variant,
+                        base.variant,
+                        f.ms_per_train_step / base.ms_per_train_step,
+                        f.step_peak_mb / base.step_peak_mb.max(1e-9),
+                        f.peak_rss_mb / base.peak_rss_mb.max(1e-9)
+                    );
+                }
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One (map, method) figure from a fresh process of our own binary, so that its
+/// memory high-water mark is its own.
+fn learner_in_child(
+    map: &str,
+    method: &str,
+    args: &super::cli::BenchLearnerArgs,
+) -> anyhow::Result<LearnerFigure> {
+    use anyhow::Context;
+    let exe = std::env::current_exe().context("finding our own executable")?;
+    let threads = crate::train::torch_env::current();
+    let out = std::process::Command::new(exe)
+        .args(["--threads", &threads.intra_op.to_string()])
+        .args(["--interop-threads", &threads.inter_op.to_string()])
+        .args(["bench", "learner", "--in-process", "--json", "--maps", map])
+        .args(["--methods", method, "--steps", &args.steps.to_string()])
+        .output()
+        .context("running the benchmark in a child process")?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "the benchmark of {map} / {method} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let mut figs: Vec<LearnerFigure> =
+        serde_json::from_slice(&out.stdout).context("reading the child benchmark's JSON")?;
+    figs.pop()
+        .with_context(|| format!("the benchmark of {map} / {method} printed no figure"))
 }
 
 #[derive(Serialize)]
@@ -287,4 +379,16 @@ pub fn telemetry(args: &super::cli::BenchTelemetryArgs) -> anyhow::Result<ExitCo
             f.bytes_per_cycle_curriculum
         )
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_proc_status;
+
+    #[test]
+    fn reads_resident_and_peak_memory() {
+        let text = "Name:\tclmarl\nVmPeak:\t 900 kB\nVmHWM:\t  4096 kB\nVmRSS:\t  2048 kB\n";
+        assert_eq!(parse_proc_status(text), Some((2048, 4096)));
+        assert_eq!(parse_proc_status("Name: x\n"), None);
+    }
 }

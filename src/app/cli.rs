@@ -111,6 +111,10 @@ pub struct BenchLearnerArgs {
     pub steps: usize,
     #[arg(long)]
     pub json: bool,
+    /// Run every figure in this process (by default each runs in a child process, so
+    /// that its peak memory is its own).
+    #[arg(long)]
+    pub in_process: bool,
 }
 
 #[derive(Debug, Args)]

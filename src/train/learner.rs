@@ -73,7 +73,8 @@ pub struct CgrpaTerms {
 
 /// The paper's counterfactual group-relative advantage. All agents and actions at once:
 /// the mixer's hypernetwork weights (`mixing`, computed once per state) score the plain
-/// joint utility and the n x |A| counterfactual ones in one batched matmul.
+/// joint utility and the n x |A| counterfactual ones (`Mixing::counterfactual_baseline`,
+/// a fused kernel on the CPU).
 /// Shapes: q_all [N, n, A], avail [N, n, A], chosen [N, n]. Returns the terms and the
 /// plain Q_tot = f(q, s) [N].
 pub fn cgrpa_paper(
@@ -84,21 +85,19 @@ pub fn cgrpa_paper(
     chosen: &Tensor,
 ) -> (CgrpaTerms, Tensor) {
     let s = q_all.size();
-    let (nb, n, na) = (s[0], s[1], s[2]);
+    let (nb, n) = (s[0], s[1]);
     let alive = avail.select(2, 1); // stop is available to every living unit
-    let logits = (q_all / cfg.temperature).masked_fill(&avail.eq(0.0), NEG);
+    let scaled = if cfg.temperature == 1.0 {
+        q_all.shallow_clone()
+    } else {
+        q_all / cfg.temperature
+    };
+    let logits = scaled.masked_fill(&avail.eq(0.0), NEG);
     let log_pi = logits.log_softmax(-1, Kind::Float);
     let pi = log_pi.exp();
     // Counterfactual utilities: variant (i, a) replaces q_i by Q_i(a).
-    let eye = Tensor::eye(n, (Kind::Float, q_all.device()));
-    let keep = eye.ones_like().g_sub(&eye).view([1, n, 1, n]);
-    let put = eye.view([1, n, 1, n]);
-    let cf = chosen.view([nb, 1, 1, n]) * keep + q_all.view([nb, n, na, 1]) * put;
-    let variants = Tensor::cat(&[chosen.view([nb, 1, n]), cf.reshape([nb, n * na, n])], 1);
-    let mixed = mixing.apply(&variants); // [N, 1 + n A]
-    let q_tot = mixed.select(1, 0);
-    let f_cf = mixed.narrow(1, 1, n * na).view([nb, n, na]);
-    let baseline = (&pi * f_cf).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+    let q_tot = mixing.apply(&chosen.view([nb, 1, n])).view([nb]);
+    let baseline = mixing.counterfactual_baseline(chosen, q_all, &pi);
     // Group policy over alive agents, renormalised on each agent's available actions.
     let alive_w = alive.unsqueeze(-1);
     let count = alive
@@ -398,14 +397,18 @@ impl Learner {
                     / &cells;
                 loss += pg * self.cgrpa.pg_coef;
             }
-            let w = &terms.alive * &steps;
-            let adv_mean = (&terms.advantage * &w).sum(Kind::Float) / &cells;
-            let adv_var = ((&terms.advantage - &adv_mean).pow_tensor_scalar(2) * &w)
-                .sum(Kind::Float)
-                / &cells;
-            stats.adv_mean = adv_mean.double_value(&[]);
-            stats.adv_std = adv_var.sqrt().double_value(&[]);
-            stats.kl_mean = ((&terms.kl * &w).sum(Kind::Float) / &cells).double_value(&[]);
+            // Statistics only: no autograd bookkeeping.
+            tch::no_grad(|| {
+                let w = &terms.alive * &steps;
+                let adv = terms.advantage.detach();
+                let adv_mean = (&adv * &w).sum(Kind::Float) / &cells;
+                let adv_var =
+                    ((&adv - &adv_mean).pow_tensor_scalar(2) * &w).sum(Kind::Float) / &cells;
+                stats.adv_mean = adv_mean.double_value(&[]);
+                stats.adv_std = adv_var.sqrt().double_value(&[]);
+                stats.kl_mean =
+                    ((terms.kl.detach() * &w).sum(Kind::Float) / &cells).double_value(&[]);
+            });
         }
         stats.td_loss = td_loss.double_value(&[]);
         stats.loss = loss.double_value(&[]);
@@ -414,9 +417,12 @@ impl Learner {
         } else {
             1.0
         };
-        stats.td_error_abs = (td.abs().sum(Kind::Float) / &valid).double_value(&[]);
-        stats.q_taken_mean = ((&q_tot * &m).sum(Kind::Float) / &valid).double_value(&[]);
-        stats.target_mean = ((&y * &m).sum(Kind::Float) / &valid).double_value(&[]);
+        tch::no_grad(|| {
+            let (td, q_tot) = (td.detach(), q_tot.detach());
+            stats.td_error_abs = (td.abs().sum(Kind::Float) / &valid).double_value(&[]);
+            stats.q_taken_mean = ((&q_tot * &m).sum(Kind::Float) / &valid).double_value(&[]);
+            stats.target_mean = ((&y * &m).sum(Kind::Float) / &valid).double_value(&[]);
+        });
         (loss, stats)
     }
 

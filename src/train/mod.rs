@@ -4,6 +4,7 @@ pub mod buffer;
 pub mod cgrpa;
 pub mod checkpoint;
 pub mod config;
+pub mod counterfactual;
 pub mod flexdiff;
 pub mod flexdiff_study;
 pub mod learner;

@@ -202,10 +202,116 @@ pub struct MixWeights {
 }
 
 impl MixWeights {
-    /// qs [N, K, n] -> [N, K]: all K variants in two batched matmuls.
+    /// qs [N, K, n] -> [N, K]. One variant (the learner's plain joint value) is a
+    /// broadcast product and a sum: libtorch runs a [N] batch of [1 x n] x [n x E]
+    /// matmuls as N tiny GEMM calls, which made the mixer a large part of a QMIX step.
     pub fn apply(&self, qs: &Tensor) -> Tensor {
+        let s = qs.size();
+        let (nb, k) = (s[0], s[1]);
+        if k == 1 {
+            let embed = self.w1.size()[2];
+            let hidden = ((qs.view([nb, -1, 1]) * &self.w1).sum_dim_intlist(
+                [1i64].as_slice(),
+                false,
+                Kind::Float,
+            ) + self.b1.view([nb, embed]))
+            .elu();
+            let out = (hidden * self.w_final.view([nb, embed])).sum_dim_intlist(
+                [1i64].as_slice(),
+                true,
+                Kind::Float,
+            ) + self.v.view([nb, 1]);
+            return out;
+        }
         let hidden = (qs.bmm(&self.w1) + &self.b1).elu();
         (hidden.bmm(&self.w_final) + &self.v).squeeze_dim(-1)
+    }
+
+    /// CGRPA's counterfactual baseline B_i = sum_a pi_i(a) f(q with q_i := Q_i(a), s)
+    /// for all agents at once. chosen [N, n], q_all and pi [N, n, A] -> [N, n].
+    ///
+    /// On the CPU the fused kernel (`counterfactual`) computes B and its first
+    /// derivatives without materialising the n x |A| variants; the autograd graph is the
+    /// first-order surrogate B0 + sum_x J_x (x - stop_grad(x)), whose value is B0 and
+    /// whose gradient is exactly the chain rule through B. Elsewhere the variants are
+    /// batched through `apply`.
+    pub fn counterfactual_baseline(&self, chosen: &Tensor, q_all: &Tensor, pi: &Tensor) -> Tensor {
+        if q_all.device() != tch::Device::Cpu {
+            return self.counterfactual_baseline_batched(chosen, q_all, pi);
+        }
+        use crate::train::counterfactual::{CfInputs, CfShape, counterfactual_baseline};
+        let s = q_all.size();
+        let (nb, n, na) = (s[0], s[1], s[2]);
+        let embed = self.w1.size()[2];
+        let c = (chosen.view([nb, n, 1]) * &self.w1).sum_dim_intlist(
+            [1i64].as_slice(),
+            false,
+            Kind::Float,
+        ) + self.b1.view([nb, embed]);
+        let u = &self.w1;
+        let d = q_all - chosen.view([nb, n, 1]);
+        let w = self.w_final.view([nb, embed]);
+        let data = |t: &Tensor| -> Vec<f32> {
+            Vec::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor")
+        };
+        let (cv, uv, dv, pv, wv) = (data(&c), data(u), data(&d), data(pi), data(&w));
+        let need_grad = [&c, u, &d, pi, &w].iter().any(|t| t.requires_grad());
+        let shape = CfShape {
+            rows: nb as usize,
+            agents: n as usize,
+            actions: na as usize,
+            embed: embed as usize,
+        };
+        let inputs = CfInputs {
+            c: &cv,
+            u: &uv,
+            d: &dv,
+            pi: &pv,
+            w: &wv,
+        };
+        let out = counterfactual_baseline(shape, &inputs, need_grad);
+        let tensor = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).view(shape);
+        let value = self.v.view([nb, 1])
+            * pi.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
+            + tensor(&out.baseline, &[nb, n]);
+        let Some(j) = out.jacobians else {
+            return value;
+        };
+        // Zero-valued terms that carry d B / d x into the graph.
+        let delta = |x: &Tensor| x - x.detach();
+        let contract = |jac: &[f32], last: i64, dx: Tensor| {
+            (tensor(jac, &[nb, n, last]) * dx).sum_dim_intlist(
+                [-1i64].as_slice(),
+                false,
+                Kind::Float,
+            )
+        };
+        value
+            + contract(&j.dc, embed, delta(&c).view([nb, 1, embed]))
+            + contract(&j.du, embed, delta(u))
+            + contract(&j.dw, embed, delta(&w).view([nb, 1, embed]))
+            + contract(&j.dd, na, delta(&d))
+            + contract(&j.dpi, na, delta(pi))
+    }
+
+    /// The same baseline with the n x |A| variants as tensors: one batched `apply`.
+    /// The reference for the fused kernel and the path off the CPU.
+    pub fn counterfactual_baseline_batched(
+        &self,
+        chosen: &Tensor,
+        q_all: &Tensor,
+        pi: &Tensor,
+    ) -> Tensor {
+        let s = q_all.size();
+        let (nb, n, na) = (s[0], s[1], s[2]);
+        let eye = Tensor::eye(n, (Kind::Float, q_all.device()));
+        let keep = eye.ones_like().g_sub(&eye).view([1, n, 1, n]);
+        let put = eye.view([1, n, 1, n]);
+        let variants = chosen.view([nb, 1, 1, n]) * keep + q_all.view([nb, n, na, 1]) * put;
+        let f_cf = self
+            .apply(&variants.reshape([nb, n * na, n]))
+            .view([nb, n, na]);
+        (pi * f_cf).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
     }
 }
 
@@ -220,6 +326,20 @@ impl Mixing {
         match self {
             Mixing::Qmix(w) => w.apply(qs),
             Mixing::Vdn => qs.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float),
+        }
+    }
+
+    /// B_i = sum_a pi_i(a) f(q with q_i := Q_i(a)): chosen [N, n], q_all and pi
+    /// [N, n, A] -> [N, n]. VDN's f is a sum, so B_i = sum_j q_j + E_pi[Q_i] - q_i.
+    pub fn counterfactual_baseline(&self, chosen: &Tensor, q_all: &Tensor, pi: &Tensor) -> Tensor {
+        match self {
+            Mixing::Qmix(w) => w.counterfactual_baseline(chosen, q_all, pi),
+            Mixing::Vdn => {
+                let sum = |t: &Tensor, dim: i64, keep: bool| {
+                    t.sum_dim_intlist([dim].as_slice(), keep, Kind::Float)
+                };
+                sum(chosen, -1, true) + sum(&(pi * q_all), -1, false) - chosen
+            }
         }
     }
 }
