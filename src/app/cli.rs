@@ -59,6 +59,10 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run an experiment file: maps x methods x grid x seeds as independent processes.
+    Sweep(crate::app::sweep::SweepArgs),
+    /// Aggregate run directories over seeds: markdown table, CSVs, PNG and SVG figures.
+    Report(crate::app::report::ReportArgs),
     /// Regenerate the sample recordings in recordings/.
     RecordSamples {
         #[arg(long, default_value = "recordings")]

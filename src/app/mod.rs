@@ -10,6 +10,8 @@ pub mod bench_support {
 pub mod cli;
 mod info;
 mod replay_cmd;
+pub mod report;
+pub mod sweep;
 mod train_cmd;
 
 use clap::Parser;
@@ -49,6 +51,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => train_cmd::eval(&args, threads),
         Command::Replay(args) => replay_cmd::replay(&args),
         Command::RecordSamples { out } => replay_cmd::record_samples(&out),
+        Command::Sweep(args) => sweep::sweep(&args),
+        Command::Report(args) => report::report(&args),
         Command::FlexdiffStudy { seeds, json } => {
             let rows = crate::train::flexdiff_study::table(seeds);
             if json {

@@ -234,6 +234,9 @@ impl TrainConfig {
         if self.test_interval == 0 {
             bail!("test_interval must be positive");
         }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            bail!("lr must be a positive number, got {}", self.lr);
+        }
         self.cgrpa.validate().map_err(anyhow::Error::msg)?;
         Ok(())
     }

@@ -1,0 +1,352 @@
+//! Aggregates over seeds: the paper's and pymarl's ways of summarising runs (pure:
+//! plain data in, plain data out).
+//!
+//! - Curves of the test win rate at the fixed test level over env steps: mean with the
+//!   paper's 85% confidence band (Student t over seeds) and median with 25-75%.
+//! - Per run: final win rate, best, TOP-20 (mean of the 20 best evaluations, the
+//!   paper's normalised win rate), env steps to reach its best, returns, levels.
+
+use serde::Serialize;
+
+/// One evaluation cycle of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Point {
+    pub cycle: u64,
+    pub env_steps: u64,
+    pub test_win_rate: f64,
+    pub test_return: f64,
+    /// Level trained during the cycle.
+    pub difficulty: f64,
+}
+
+/// A run: what it is and its evaluations in order.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSeries {
+    pub map: String,
+    pub method: String,
+    /// The sweep's grid point (`base` without one).
+    pub variant: String,
+    pub seed: u64,
+    pub points: Vec<Point>,
+}
+
+impl RunSeries {
+    /// What runs are grouped by: method, and the grid point where there is one.
+    pub fn label(&self) -> String {
+        if self.variant == "base" {
+            self.method.clone()
+        } else {
+            format!("{} [{}]", self.method, self.variant)
+        }
+    }
+}
+
+/// Per-run figures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RunFigures {
+    pub final_win_rate: f64,
+    pub best_win_rate: f64,
+    /// Mean of the 20 best evaluations (of all of them when a run has fewer).
+    pub top20: f64,
+    /// Env steps of the first evaluation that reached the run's best.
+    pub steps_to_peak: u64,
+    pub final_return: f64,
+    pub mean_difficulty: f64,
+    pub final_difficulty: f64,
+    pub env_steps: u64,
+    pub evaluations: usize,
+}
+
+pub fn run_figures(points: &[Point]) -> Option<RunFigures> {
+    let last = points.last()?;
+    let best = points
+        .iter()
+        .map(|p| p.test_win_rate)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut sorted: Vec<f64> = points.iter().map(|p| p.test_win_rate).collect();
+    sorted.sort_by(|a, b| b.total_cmp(a));
+    let top: Vec<f64> = sorted.into_iter().take(20).collect();
+    let peak = points
+        .iter()
+        .find(|p| p.test_win_rate == best)
+        .map_or(0, |p| p.env_steps);
+    Some(RunFigures {
+        final_win_rate: last.test_win_rate,
+        best_win_rate: best,
+        top20: mean(&top),
+        steps_to_peak: peak,
+        final_return: last.test_return,
+        mean_difficulty: mean(&points.iter().map(|p| p.difficulty).collect::<Vec<_>>()),
+        final_difficulty: last.difficulty,
+        env_steps: last.env_steps,
+        evaluations: points.len(),
+    })
+}
+
+pub fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// Sample standard deviation (n - 1); 0 for a single value.
+pub fn std_dev(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let m = mean(v);
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
+/// Quantile with linear interpolation between order statistics (numpy's default).
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
+}
+
+/// Student's t quantile at 0.925 (a two-sided 85% interval) for `df` degrees of
+/// freedom; computed numerically for df 1..=30, the normal value beyond.
+pub fn t_0925(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        4.1653, 2.2819, 1.9243, 1.7782, 1.6994, 1.6502, 1.6166, 1.5922, 1.5737, 1.5592, 1.5476,
+        1.5380, 1.5299, 1.5231, 1.5172, 1.5121, 1.5077, 1.5037, 1.5002, 1.4970, 1.4942, 1.4916,
+        1.4893, 1.4871, 1.4852, 1.4834, 1.4817, 1.4801, 1.4787, 1.4774,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => T[df - 1],
+        _ => 1.4395,
+    }
+}
+
+/// The across-seed summary of one evaluation cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CurvePoint {
+    pub cycle: u64,
+    /// Mean env steps of the runs at this cycle.
+    pub env_steps: f64,
+    pub seeds: usize,
+    pub mean: f64,
+    /// Half-width of the 85% confidence interval of the mean (0 with one seed).
+    pub ci85: f64,
+    pub median: f64,
+    pub q25: f64,
+    pub q75: f64,
+    pub mean_return: f64,
+    pub mean_difficulty: f64,
+}
+
+/// One group of runs (map, label) summarised.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroupSummary {
+    pub map: String,
+    pub label: String,
+    pub method: String,
+    pub variant: String,
+    pub seeds: Vec<u64>,
+    pub runs: Vec<RunFigures>,
+    pub curve: Vec<CurvePoint>,
+}
+
+fn stat<F: Fn(&RunFigures) -> f64>(runs: &[RunFigures], f: F) -> Vec<f64> {
+    runs.iter().map(f).collect()
+}
+
+impl GroupSummary {
+    pub fn median_of<F: Fn(&RunFigures) -> f64>(&self, f: F) -> f64 {
+        quantile(&stat(&self.runs, f), 0.5)
+    }
+    pub fn mean_of<F: Fn(&RunFigures) -> f64>(&self, f: F) -> f64 {
+        mean(&stat(&self.runs, f))
+    }
+}
+
+/// Curve over cycles: at each cycle, the seeds that reached it.
+pub fn curve(runs: &[&RunSeries]) -> Vec<CurvePoint> {
+    let max_cycle = runs
+        .iter()
+        .filter_map(|r| r.points.iter().map(|p| p.cycle).max())
+        .max();
+    let Some(max_cycle) = max_cycle else {
+        return vec![];
+    };
+    let mut out = vec![];
+    for cycle in 0..=max_cycle {
+        let at: Vec<&Point> = runs
+            .iter()
+            .filter_map(|r| r.points.iter().find(|p| p.cycle == cycle))
+            .collect();
+        if at.is_empty() {
+            continue;
+        }
+        let w: Vec<f64> = at.iter().map(|p| p.test_win_rate).collect();
+        let n = w.len();
+        out.push(CurvePoint {
+            cycle,
+            env_steps: mean(&at.iter().map(|p| p.env_steps as f64).collect::<Vec<_>>()),
+            seeds: n,
+            mean: mean(&w),
+            ci85: if n > 1 {
+                t_0925(n - 1) * std_dev(&w) / (n as f64).sqrt()
+            } else {
+                0.0
+            },
+            median: quantile(&w, 0.5),
+            q25: quantile(&w, 0.25),
+            q75: quantile(&w, 0.75),
+            mean_return: mean(&at.iter().map(|p| p.test_return).collect::<Vec<_>>()),
+            mean_difficulty: mean(&at.iter().map(|p| p.difficulty).collect::<Vec<_>>()),
+        });
+    }
+    out
+}
+
+/// Group runs by (map, label), in first-seen order, and summarise each group.
+pub fn summarise(runs: &[RunSeries]) -> Vec<GroupSummary> {
+    let mut keys: Vec<(String, String)> = vec![];
+    for r in runs {
+        let k = (r.map.clone(), r.label());
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    keys.into_iter()
+        .map(|(map, label)| {
+            let mut members: Vec<&RunSeries> = runs
+                .iter()
+                .filter(|r| r.map == map && r.label() == label)
+                .collect();
+            members.sort_by_key(|r| r.seed);
+            GroupSummary {
+                method: members[0].method.clone(),
+                variant: members[0].variant.clone(),
+                seeds: members.iter().map(|r| r.seed).collect(),
+                runs: members
+                    .iter()
+                    .filter_map(|r| run_figures(&r.points))
+                    .collect(),
+                curve: curve(&members),
+                map,
+                label,
+            }
+        })
+        .collect()
+}
+
+/// Median env steps to the peak of `b` over that of `a` on one map: how many times
+/// faster `a` reaches its best evaluation than `b` (the paper's "1.28x faster").
+pub fn peak_speedup(groups: &[GroupSummary], map: &str, a: &str, b: &str) -> Option<f64> {
+    let find = |l: &str| groups.iter().find(|g| g.map == map && g.label == l);
+    let (ga, gb) = (find(a)?, find(b)?);
+    let sa = ga.median_of(|r| r.steps_to_peak as f64);
+    let sb = gb.median_of(|r| r.steps_to_peak as f64);
+    (sa > 0.0).then_some(sb / sa)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(method: &str, seed: u64, wins: &[f64]) -> RunSeries {
+        RunSeries {
+            map: "3m".into(),
+            method: method.into(),
+            variant: "base".into(),
+            seed,
+            points: wins
+                .iter()
+                .enumerate()
+                .map(|(i, &w)| Point {
+                    cycle: i as u64,
+                    env_steps: i as u64 * 10_000 + seed,
+                    test_win_rate: w,
+                    test_return: 10.0 * w,
+                    difficulty: 5.0 + i as f64,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn run_figures_by_hand() {
+        let r = run("qmix", 1, &[0.1, 0.5, 0.9, 0.7]);
+        let f = run_figures(&r.points).unwrap();
+        assert_eq!(f.final_win_rate, 0.7);
+        assert_eq!(f.best_win_rate, 0.9);
+        assert_eq!(f.steps_to_peak, 20_001);
+        // Fewer than 20 evaluations: TOP-20 is the mean of all of them.
+        assert!((f.top20 - 0.55).abs() < 1e-12);
+        assert_eq!(f.final_difficulty, 8.0);
+        assert!((f.mean_difficulty - 6.5).abs() < 1e-12);
+        // 25 evaluations: the 5 worst are left out.
+        let wins: Vec<f64> = (0..25).map(|i| i as f64 / 24.0).collect();
+        let f = run_figures(&run("qmix", 1, &wins).points).unwrap();
+        let want = (5..25).map(|i| i as f64 / 24.0).sum::<f64>() / 20.0;
+        assert!((f.top20 - want).abs() < 1e-12);
+        assert!(run_figures(&[]).is_none());
+    }
+
+    #[test]
+    fn curve_statistics_by_hand() {
+        let runs = [
+            run("qmix", 1, &[0.0, 0.2]),
+            run("qmix", 2, &[0.0, 0.4]),
+            run("qmix", 3, &[0.0, 0.9, 1.0]),
+        ];
+        let refs: Vec<&RunSeries> = runs.iter().collect();
+        let c = curve(&refs);
+        assert_eq!(c.len(), 3);
+        let p = c[1];
+        assert_eq!(p.seeds, 3);
+        assert!((p.mean - 0.5).abs() < 1e-12);
+        // sd of (0.2, 0.4, 0.9) = sqrt(((0.3)^2 + (0.1)^2 + (0.4)^2) / 2) = sqrt(0.13)
+        let half = 2.2819 * 0.13f64.sqrt() / 3f64.sqrt();
+        assert!((p.ci85 - half).abs() < 1e-9, "{}", p.ci85);
+        assert!((p.median - 0.4).abs() < 1e-12);
+        assert!((p.q25 - 0.3).abs() < 1e-12);
+        assert!((p.q75 - 0.65).abs() < 1e-12);
+        // Only seed 3 reached cycle 2.
+        assert_eq!(c[2].seeds, 1);
+        assert_eq!(c[2].ci85, 0.0);
+        assert_eq!(c[0].env_steps, 2.0);
+    }
+
+    #[test]
+    fn groups_and_the_peak_speed_up() {
+        let runs = vec![
+            run("cl-marl", 1, &[0.1, 0.9, 0.8]),
+            run("qmix", 1, &[0.1, 0.2, 0.9]),
+            run("cl-marl", 2, &[0.1, 1.0, 0.9]),
+            run("qmix", 2, &[0.1, 0.3, 0.95]),
+        ];
+        let g = summarise(&runs);
+        assert_eq!(g.len(), 2);
+        assert_eq!(g[0].label, "cl-marl");
+        assert_eq!(g[0].seeds, vec![1, 2]);
+        assert!((g[0].median_of(|r| r.final_win_rate) - 0.85).abs() < 1e-12);
+        // cl-marl peaks at ~10k steps, qmix at ~20k: cl-marl is 2x faster to its peak.
+        let s = peak_speedup(&g, "3m", "cl-marl", "qmix").unwrap();
+        assert!((s - 20_001.5 / 10_001.5).abs() < 1e-9, "{s}");
+        assert!(peak_speedup(&g, "8m", "cl-marl", "qmix").is_none());
+        let mut v = run("cl-marl", 3, &[0.5]);
+        v.variant = "cgrpa.lambda=0".into();
+        assert_eq!(v.label(), "cl-marl [cgrpa.lambda=0]");
+    }
+
+    #[test]
+    fn quantiles_and_t() {
+        assert_eq!(quantile(&[3.0, 1.0, 2.0], 0.5), 2.0);
+        assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0], 0.25), 1.75);
+        assert!(quantile(&[], 0.5).is_nan());
+        assert_eq!(t_0925(1), 4.1653);
+        assert_eq!(t_0925(100), 1.4395);
+        assert_eq!(std_dev(&[1.0]), 0.0);
+    }
+}

@@ -1,0 +1,367 @@
+//! `clmarl report RUN_DIR...`: aggregate runs over seeds into a markdown table, CSVs
+//! and PNG/SVG figures.
+
+pub mod aggregate;
+pub mod plots;
+
+use aggregate::{GroupSummary, Point, RunSeries};
+use anyhow::{Context, Result, bail};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// Run directories, or directories to search for them (a sweep's output).
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Where report.md, aggregates.csv, curves.csv and the figures go.
+    #[arg(long, default_value = "report")]
+    pub out: PathBuf,
+    /// Pairs A,B (labels as in the table) whose env steps to peak are compared:
+    /// "A reaches its peak Nx faster than B". Repeatable.
+    #[arg(long)]
+    pub compare: Vec<String>,
+    /// A title for report.md.
+    #[arg(long)]
+    pub title: Option<String>,
+}
+
+/// Run directories under `path` (itself if it is one); checkpoints and logs are not
+/// searched.
+pub fn find_run_dirs(path: &Path) -> Vec<PathBuf> {
+    if path.join("metrics.jsonl").is_file() && path.join("config.toml").is_file() {
+        return vec![path.to_path_buf()];
+    }
+    let Ok(entries) = std::fs::read_dir(path) else {
+        return vec![];
+    };
+    let mut dirs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .filter(|p| {
+            let name = p.file_name().map(|n| n.to_string_lossy().to_string());
+            !matches!(name.as_deref(), Some("checkpoints" | "logs"))
+                && !name.is_some_and(|n| n.contains(".incomplete-"))
+        })
+        .collect();
+    dirs.sort();
+    dirs.iter().flat_map(|d| find_run_dirs(d)).collect()
+}
+
+/// One run from its directory: map, method and seed from `config.toml`, the grid point
+/// from a sweep's layout (MAP/METHOD/VARIANT/seedS), the evaluations from
+/// `metrics.jsonl`.
+pub fn load_run(dir: &Path) -> Result<RunSeries> {
+    let cfg_path = dir.join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path)
+        .with_context(|| format!("cannot read {}", cfg_path.display()))?;
+    let cfg: toml::Table = toml::from_str(&text)
+        .with_context(|| format!("{} is not valid TOML", cfg_path.display()))?;
+    let field = |k: &str| {
+        cfg.get(k)
+            .with_context(|| format!("{} has no '{k}'", cfg_path.display()))
+    };
+    let map = field("map")?.as_str().unwrap_or_default().to_string();
+    let method = field("method")?.as_str().unwrap_or_default().to_string();
+    let seed = field("seed")?.as_integer().unwrap_or_default() as u64;
+    let parts: Vec<String> = dir
+        .components()
+        .rev()
+        .take(4)
+        .map(|c| c.as_os_str().to_string_lossy().to_string())
+        .collect();
+    let variant = if parts.len() == 4
+        && parts[0] == format!("seed{seed}")
+        && parts[2] == method
+        && parts[3] == map
+    {
+        parts[1].clone()
+    } else {
+        "base".to_string()
+    };
+    let rows = crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))
+        .with_context(|| format!("cannot read the metrics of {}", dir.display()))?;
+    let points = rows
+        .iter()
+        .map(|r| Point {
+            cycle: r.cycle,
+            env_steps: r.env_steps,
+            test_win_rate: r.test_win_rate,
+            test_return: r.test_return,
+            difficulty: r.difficulty as f64,
+        })
+        .collect();
+    Ok(RunSeries {
+        map,
+        method,
+        variant,
+        seed,
+        points,
+    })
+}
+
+fn slug(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// The markdown report: one table per map, the speed-up lines, the figures.
+pub fn markdown(
+    title: &str,
+    groups: &[GroupSummary],
+    speedups: &[String],
+    figures: &[(String, String)],
+) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# {title}\n");
+    let _ = writeln!(
+        s,
+        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); d: training level (mean over the run, final).\n"
+    );
+    let mut maps: Vec<&str> = vec![];
+    for g in groups {
+        if !maps.contains(&g.map.as_str()) {
+            maps.push(&g.map);
+        }
+    }
+    for map in maps {
+        let _ = writeln!(s, "## {map}\n");
+        let _ = writeln!(
+            s,
+            "| method | seeds | env steps | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | final return (mean) | d mean / final |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+        for g in groups.iter().filter(|g| g.map == map) {
+            let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.0}k | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {:.2} | {:.1} / {:.1} |",
+                g.label,
+                g.seeds
+                    .iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(","),
+                g.median_of(|r| r.env_steps as f64) / 1000.0,
+                aggregate::mean(&finals),
+                aggregate::std_dev(&finals),
+                g.median_of(|r| r.final_win_rate),
+                g.median_of(|r| r.best_win_rate),
+                g.median_of(|r| r.top20),
+                g.median_of(|r| r.steps_to_peak as f64) / 1000.0,
+                g.mean_of(|r| r.final_return),
+                g.mean_of(|r| r.mean_difficulty),
+                g.mean_of(|r| r.final_difficulty),
+            );
+        }
+        for (m, file) in figures.iter().filter(|(m, _)| m == map) {
+            let _ = writeln!(s, "\n![{m}]({file})");
+        }
+        s.push('\n');
+    }
+    if !speedups.is_empty() {
+        let _ = writeln!(s, "## Env steps to the peak\n");
+        for l in speedups {
+            let _ = writeln!(s, "- {l}");
+        }
+    }
+    s
+}
+
+fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
+    let mut agg = csv::Writer::from_path(out.join("aggregates.csv"))?;
+    agg.write_record([
+        "map",
+        "label",
+        "method",
+        "variant",
+        "seeds",
+        "final_mean",
+        "final_sd",
+        "final_median",
+        "best_median",
+        "top20_mean",
+        "top20_median",
+        "steps_to_peak_median",
+        "final_return_mean",
+        "mean_difficulty",
+        "final_difficulty",
+    ])?;
+    for g in groups {
+        let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
+        agg.write_record([
+            g.map.clone(),
+            g.label.clone(),
+            g.method.clone(),
+            g.variant.clone(),
+            g.seeds.len().to_string(),
+            format!("{:.4}", aggregate::mean(&finals)),
+            format!("{:.4}", aggregate::std_dev(&finals)),
+            format!("{:.4}", g.median_of(|r| r.final_win_rate)),
+            format!("{:.4}", g.median_of(|r| r.best_win_rate)),
+            format!("{:.4}", g.mean_of(|r| r.top20)),
+            format!("{:.4}", g.median_of(|r| r.top20)),
+            format!("{:.0}", g.median_of(|r| r.steps_to_peak as f64)),
+            format!("{:.4}", g.mean_of(|r| r.final_return)),
+            format!("{:.3}", g.mean_of(|r| r.mean_difficulty)),
+            format!("{:.3}", g.mean_of(|r| r.final_difficulty)),
+        ])?;
+    }
+    agg.flush()?;
+    let mut cur = csv::Writer::from_path(out.join("curves.csv"))?;
+    cur.write_record([
+        "map",
+        "label",
+        "cycle",
+        "env_steps",
+        "seeds",
+        "mean",
+        "ci85",
+        "median",
+        "q25",
+        "q75",
+        "mean_return",
+        "mean_difficulty",
+    ])?;
+    for g in groups {
+        for p in &g.curve {
+            cur.write_record([
+                g.map.clone(),
+                g.label.clone(),
+                p.cycle.to_string(),
+                format!("{:.0}", p.env_steps),
+                p.seeds.to_string(),
+                format!("{:.4}", p.mean),
+                format!("{:.4}", p.ci85),
+                format!("{:.4}", p.median),
+                format!("{:.4}", p.q25),
+                format!("{:.4}", p.q75),
+                format!("{:.4}", p.mean_return),
+                format!("{:.3}", p.mean_difficulty),
+            ])?;
+        }
+    }
+    cur.flush()?;
+    Ok(())
+}
+
+pub fn report(args: &ReportArgs) -> Result<ExitCode> {
+    let mut dirs = vec![];
+    for p in &args.runs {
+        if !p.exists() {
+            bail!("{} does not exist", p.display());
+        }
+        let found = find_run_dirs(p);
+        if found.is_empty() {
+            bail!(
+                "{} holds no run directory (a directory with config.toml and metrics.jsonl)",
+                p.display()
+            );
+        }
+        dirs.extend(found);
+    }
+    let mut runs = vec![];
+    for d in &dirs {
+        match load_run(d) {
+            Ok(r) if r.points.is_empty() => {
+                eprintln!("skipping {}: no evaluations yet", d.display())
+            }
+            Ok(r) => runs.push(r),
+            Err(e) => eprintln!("skipping {}: {e:#}", d.display()),
+        }
+    }
+    if runs.is_empty() {
+        bail!(
+            "none of the {} run directories has evaluations to report",
+            dirs.len()
+        );
+    }
+    let groups = aggregate::summarise(&runs);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut figures = vec![];
+    let mut maps: Vec<String> = vec![];
+    for g in &groups {
+        if !maps.contains(&g.map) {
+            maps.push(g.map.clone());
+        }
+    }
+    for map in &maps {
+        let members: Vec<&GroupSummary> = groups.iter().filter(|g| &g.map == map).collect();
+        let stem = format!("winrate_{}", slug(map));
+        plots::write_map_figure(&args.out, &stem, map, &members)?;
+        figures.push((map.clone(), format!("{stem}.png")));
+    }
+    let mut speedups = vec![];
+    for pair in &args.compare {
+        let Some((a, b)) = pair.split_once(',') else {
+            bail!("--compare expects A,B (two labels), got '{pair}'");
+        };
+        for map in &maps {
+            match aggregate::peak_speedup(&groups, map, a.trim(), b.trim()) {
+                Some(x) if x >= 1.0 => speedups.push(format!(
+                    "{map}: {a} reaches its peak {x:.2}x faster than {b} (median env steps to the best evaluation)"
+                )),
+                Some(x) => speedups.push(format!(
+                    "{map}: {a} needs {:.2}x the env steps of {b} to reach its peak (median env steps to the best evaluation)",
+                    1.0 / x
+                )),
+                None => speedups.push(format!("{map}: {a} vs {b}: not both present")),
+            }
+        }
+    }
+    let title = args.title.clone().unwrap_or_else(|| "clmarl report".into());
+    let md = markdown(&title, &groups, &speedups, &figures);
+    std::fs::write(args.out.join("report.md"), &md)?;
+    write_csvs(&args.out, &groups)?;
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(&groups)?,
+    )?;
+    println!("{md}");
+    eprintln!(
+        "report of {} runs in {} groups: {}",
+        runs.len(),
+        groups.len(),
+        args.out.join("report.md").display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sweep_layout_gives_the_variant_and_other_layouts_base() {
+        let tmp = tempfile::tempdir().unwrap();
+        let write = |dir: &Path, method: &str, seed: u64| {
+            std::fs::create_dir_all(dir).unwrap();
+            std::fs::write(
+                dir.join("config.toml"),
+                format!("map = \"3m\"\nmethod = \"{method}\"\nseed = {seed}\n"),
+            )
+            .unwrap();
+            std::fs::write(dir.join("metrics.jsonl"), "").unwrap();
+        };
+        let a = tmp.path().join("sw/3m/cl-marl/cgrpa.lambda=0/seed2");
+        write(&a, "cl-marl", 2);
+        let b = tmp.path().join("loose/run-1");
+        write(&b, "qmix", 1);
+        std::fs::create_dir_all(a.join("checkpoints/cycle_000001")).unwrap();
+        let found = find_run_dirs(tmp.path());
+        assert_eq!(found, vec![b.clone(), a.clone()]);
+        let ra = load_run(&a).unwrap();
+        assert_eq!((ra.variant.as_str(), ra.seed), ("cgrpa.lambda=0", 2));
+        assert_eq!(load_run(&b).unwrap().variant, "base");
+    }
+}

@@ -1,0 +1,440 @@
+//! `clmarl sweep EXPERIMENT.toml`: the runs of an experiment as independent
+//! `clmarl train` processes, `--jobs` at a time, each in its own run directory.
+//!
+//! Finished runs (an `end` event in their `events.jsonl`) are skipped, interrupted
+//! ones resume from their latest checkpoint, and a failed run is reported with its log
+//! without stopping the others. `--list` prints the plan as commands and `--index I`
+//! runs one entry, which is all a batch scheduler's job array needs (docs/results.md).
+
+pub mod plan;
+
+use anyhow::{Context, Result, bail};
+use plan::{Experiment, PlannedRun};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// The experiment file (see experiments/).
+    pub file: PathBuf,
+    /// Where the run directories go (default sweeps/NAME, or sweeps/NAME-full).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Runs at a time (default: one per core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Use the experiment's [full] budget (the paper's steps and seeds).
+    #[arg(long)]
+    pub full: bool,
+    /// Print the plan, one `INDEX RUN_ID COMMAND` line per run, and exit.
+    #[arg(long)]
+    pub list: bool,
+    /// Run only this entry of the plan (for a batch scheduler's job array).
+    #[arg(long)]
+    pub index: Option<usize>,
+    /// Show what would be run, skipped or resumed, and exit.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// Where a run directory stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunState {
+    Missing,
+    Finished,
+    /// Has a checkpoint to resume from.
+    Resumable,
+    /// Started but holds no checkpoint yet.
+    Incomplete,
+}
+
+/// Read a run directory's state from its files. A run is finished when an `end` event
+/// reached its `t_max` (an interrupted run also writes `end`, at fewer steps).
+pub fn run_state(dir: &Path) -> RunState {
+    if !dir.exists() {
+        return RunState::Missing;
+    }
+    let t_max = std::fs::read_to_string(dir.join("config.toml"))
+        .ok()
+        .and_then(|t| toml::from_str::<toml::Table>(&t).ok())
+        .and_then(|c| c.get("t_max").and_then(|v| v.as_integer()))
+        .map(|v| v as u64);
+    let ended = std::fs::read_to_string(dir.join("events.jsonl"))
+        .map(|text| {
+            text.lines().any(|l| {
+                serde_json::from_str::<serde_json::Value>(l).is_ok_and(|v| {
+                    v["kind"] == "end"
+                        && t_max.is_some_and(|t| v["env_steps"].as_u64().is_some_and(|s| s >= t))
+                })
+            })
+        })
+        .unwrap_or(false);
+    if ended {
+        RunState::Finished
+    } else if dir.join("checkpoints").join("latest").exists() {
+        RunState::Resumable
+    } else {
+        RunState::Incomplete
+    }
+}
+
+/// What happened to one run in this invocation.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    pub index: usize,
+    pub id: String,
+    /// finished, skipped (finished before), failed or interrupted.
+    pub status: &'static str,
+    pub exit_code: Option<i32>,
+    pub seconds: f64,
+    pub log: PathBuf,
+}
+
+/// Check every run's config before anything starts: an unknown map, method or key, or a
+/// bad value, is an error that names the run.
+fn validate(runs: &[PlannedRun]) -> Result<()> {
+    use crate::train::config::TrainConfig;
+    let mut seen = std::collections::BTreeSet::new();
+    for r in runs {
+        let key = (&r.map, &r.method, &r.preset, &r.sets);
+        if !seen.insert(key) {
+            continue;
+        }
+        let check = || -> Result<()> {
+            crate::arena::map_by_name(&r.map)?;
+            let mut cfg = TrainConfig::preset(&r.preset)?;
+            cfg.apply_method(&r.method)?;
+            cfg.map = r.map.clone();
+            for s in &r.sets {
+                cfg.set(s)?;
+            }
+            cfg.validate()
+        };
+        check().with_context(|| format!("run {} is not valid", r.id))?;
+    }
+    Ok(())
+}
+
+fn log_path(out: &Path, run: &PlannedRun) -> PathBuf {
+    out.join("logs")
+        .join(format!("{}.log", run.id.replace('/', "__")))
+}
+
+/// The command line (after our own executable) that starts or resumes a run.
+fn command_for(run: &PlannedRun, dir: &Path, state: RunState) -> Vec<String> {
+    let mut a = vec![
+        "--threads".into(),
+        "1".into(),
+        "--interop-threads".into(),
+        "1".into(),
+    ];
+    if state == RunState::Resumable {
+        a.extend(
+            [
+                "train",
+                "--resume",
+                &dir.to_string_lossy(),
+                "--headless",
+                "--quiet",
+            ]
+            .map(String::from),
+        );
+    } else {
+        a.extend(run.train_args(&dir.to_string_lossy()));
+    }
+    a
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
+    let text = std::fs::read_to_string(&args.file)
+        .with_context(|| format!("cannot read the experiment file {}", args.file.display()))?;
+    let exp = Experiment::parse(&text).with_context(|| format!("in {}", args.file.display()))?;
+    let runs = plan::plan(&exp, args.full)?;
+    validate(&runs)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("sweeps").join(if args.full {
+            format!("{}-full", exp.name)
+        } else {
+            exp.name.clone()
+        })
+    });
+    let exe = std::env::current_exe().context("finding our own executable")?;
+    if args.list {
+        for r in &runs {
+            let dir = out.join(&r.id);
+            let cmd = command_for(r, &dir, RunState::Missing);
+            println!(
+                "{}\t{}\t{} {}",
+                r.index,
+                r.id,
+                exe.display(),
+                shell_words(&cmd)
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let selected: Vec<PlannedRun> = match args.index {
+        Some(i) if i >= runs.len() => bail!(
+            "--index {i} is out of range: the plan of '{}' has {} runs (0..={})",
+            exp.name,
+            runs.len(),
+            runs.len() - 1
+        ),
+        Some(i) => vec![runs[i].clone()],
+        None => runs.clone(),
+    };
+    if args.dry_run {
+        for r in &selected {
+            println!(
+                "{:>4} {:<11?} {}",
+                r.index,
+                run_state(&out.join(&r.id)),
+                r.id
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    std::fs::create_dir_all(out.join("logs"))
+        .with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::write(out.join("experiment.toml"), &text)?;
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    eprintln!(
+        "sweep '{}': {} runs ({} selected), {} at a time, in {}",
+        exp.name,
+        runs.len(),
+        selected.len(),
+        jobs,
+        out.display()
+    );
+    let outcomes = execute(&exe, &out, selected, jobs)?;
+    let status_path = out.join(match args.index {
+        Some(i) => format!("status-{i}.json"),
+        None => "status.json".into(),
+    });
+    std::fs::write(&status_path, serde_json::to_string_pretty(&outcomes)?)?;
+    let count = |s: &str| outcomes.iter().filter(|o| o.status == s).count();
+    eprintln!(
+        "sweep '{}': {} finished now, {} finished before, {} interrupted, {} failed; status in {}",
+        exp.name,
+        count("finished"),
+        count("skipped"),
+        count("interrupted"),
+        count("failed"),
+        status_path.display()
+    );
+    for o in outcomes.iter().filter(|o| o.status == "failed") {
+        eprintln!(
+            "  failed: {} (exit {:?}), log {}",
+            o.id,
+            o.exit_code,
+            o.log.display()
+        );
+    }
+    if count("interrupted") > 0 {
+        eprintln!("  run the same command again to resume the interrupted runs");
+    }
+    Ok(if count("failed") > 0 || count("interrupted") > 0 {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn shell_words(args: &[String]) -> String {
+    args.iter()
+        .map(|a| {
+            if a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_./=:+,".contains(c))
+            {
+                a.clone()
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Run the selected runs on `jobs` worker threads, each waiting on one child process.
+/// Ctrl-C / SIGTERM stops launching and forwards SIGTERM to the children, which
+/// checkpoint and exit; the next invocation resumes them.
+fn execute(exe: &Path, out: &Path, selected: Vec<PlannedRun>, jobs: usize) -> Result<Vec<Outcome>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let children: Arc<Mutex<Vec<u32>>> = Arc::default();
+    {
+        let (stop, children) = (stop.clone(), children.clone());
+        let _ = ctrlc::set_handler(move || {
+            stop.store(true, Ordering::SeqCst);
+            for &pid in children.lock().expect("child list").iter() {
+                // SAFETY: kill(2) with a pid we started; at worst the process is gone.
+                unsafe {
+                    libc::kill(pid as i32, libc::SIGTERM);
+                }
+            }
+            eprintln!("sweep: stopping; the runs in progress checkpoint and exit");
+        });
+    }
+    let total = selected.len();
+    let (tx, rx) = crossbeam::channel::unbounded::<PlannedRun>();
+    for r in selected {
+        tx.send(r).expect("queue");
+    }
+    drop(tx);
+    let (done_tx, done_rx) = crossbeam::channel::unbounded::<Outcome>();
+    let mut outcomes = vec![];
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            let (rx, done_tx, stop, children) =
+                (rx.clone(), done_tx.clone(), stop.clone(), children.clone());
+            scope.spawn(move || {
+                while let Ok(run) = rx.recv() {
+                    if stop.load(Ordering::SeqCst) {
+                        let log = log_path(out, &run);
+                        let _ = done_tx.send(Outcome {
+                            index: run.index,
+                            id: run.id.clone(),
+                            status: "interrupted",
+                            exit_code: None,
+                            seconds: 0.0,
+                            log,
+                        });
+                        continue;
+                    }
+                    let _ = done_tx.send(run_one(exe, out, &run, &children));
+                }
+            });
+        }
+        drop(done_tx);
+        for (k, o) in done_rx.iter().enumerate() {
+            match o.status {
+                "failed" => eprintln!(
+                    "[{}/{total}] FAILED {} (exit {:?}) after {:.0} s; log {}:\n{}",
+                    k + 1,
+                    o.id,
+                    o.exit_code,
+                    o.seconds,
+                    o.log.display(),
+                    tail(&o.log, 12)
+                ),
+                s => eprintln!("[{}/{total}] {s} {} ({:.0} s)", k + 1, o.id, o.seconds),
+            }
+            outcomes.push(o);
+        }
+    });
+    outcomes.sort_by_key(|o| o.index);
+    Ok(outcomes)
+}
+
+fn run_one(exe: &Path, out: &Path, run: &PlannedRun, children: &Mutex<Vec<u32>>) -> Outcome {
+    let dir = out.join(&run.id);
+    let log = log_path(out, run);
+    let started = Instant::now();
+    let outcome = |status, exit_code| Outcome {
+        index: run.index,
+        id: run.id.clone(),
+        status,
+        exit_code,
+        seconds: started.elapsed().as_secs_f64(),
+        log: log.clone(),
+    };
+    let mut state = run_state(&dir);
+    if state == RunState::Finished {
+        return outcome("skipped", None);
+    }
+    if state == RunState::Incomplete {
+        // Started but never checkpointed: keep what it wrote, start again beside it.
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let aside = dir.with_file_name(format!(
+            "{}.incomplete-{stamp}",
+            dir.file_name()
+                .map_or("run".into(), |n| n.to_string_lossy())
+        ));
+        if std::fs::rename(&dir, &aside).is_err() {
+            return outcome("failed", None);
+        }
+        state = RunState::Missing;
+    }
+    let spawn = || -> std::io::Result<std::process::Child> {
+        if let Some(parent) = dir.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)?;
+        Command::new(exe)
+            .args(command_for(run, &dir, state))
+            .stdin(Stdio::null())
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .spawn()
+    };
+    let mut child = match spawn() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = std::fs::write(&log, format!("could not start the run: {e}\n"));
+            return outcome("failed", None);
+        }
+    };
+    children.lock().expect("child list").push(child.id());
+    let status = child.wait();
+    children
+        .lock()
+        .expect("child list")
+        .retain(|&p| p != child.id());
+    let code = status.as_ref().ok().and_then(|s| s.code());
+    match (status.map(|s| s.success()), run_state(&dir)) {
+        (Ok(true), RunState::Finished) => outcome("finished", code),
+        (Ok(true), _) => outcome("interrupted", code),
+        _ => outcome("failed", code),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_state_reads_the_run_directory() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("run");
+        assert_eq!(run_state(&dir), RunState::Missing);
+        std::fs::create_dir_all(dir.join("checkpoints")).unwrap();
+        std::fs::write(dir.join("config.toml"), "map = \"3m\"\nt_max = 1000\n").unwrap();
+        std::fs::write(dir.join("events.jsonl"), "{\"kind\":\"resume\"}\n").unwrap();
+        assert_eq!(run_state(&dir), RunState::Incomplete);
+        std::fs::write(dir.join("checkpoints/latest"), "cycle_000010").unwrap();
+        assert_eq!(run_state(&dir), RunState::Resumable);
+        // Interrupted: the run ends short of t_max.
+        let stopped =
+            "{\"kind\":\"stop\",\"env_steps\":400}\n{\"kind\":\"end\",\"env_steps\":400}\n";
+        std::fs::write(dir.join("events.jsonl"), stopped).unwrap();
+        assert_eq!(run_state(&dir), RunState::Resumable);
+        let done =
+            format!("{stopped}{{\"kind\":\"resume\"}}\n{{\"kind\":\"end\",\"env_steps\":1003}}\n");
+        std::fs::write(dir.join("events.jsonl"), done).unwrap();
+        assert_eq!(run_state(&dir), RunState::Finished);
+    }
+
+    #[test]
+    fn commands_quote_what_a_shell_would_split() {
+        let words = ["train", "--set", "a b", "it's"].map(String::from);
+        assert_eq!(shell_words(&words), "train --set 'a b' 'it'\\''s'");
+    }
+}

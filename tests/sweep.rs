@@ -1,0 +1,213 @@
+//! `clmarl sweep` and `clmarl report` end to end: a local job array (one process per
+//! `--index`, as a batch scheduler would launch them), skipping, resuming, a failing
+//! run that does not stop the others, and the report's files.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn clmarl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(args)
+        .output()
+        .expect("run clmarl")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+// Two methods x two learning rates, one seed; lr = 1e30 passes validation and blows the
+// weights up, so those runs stop on a non-finite loss: real failures.
+const EXPERIMENT: &str = r#"
+name = "tiny"
+maps = ["3m"]
+methods = ["qmix", "vdn"]
+seeds = [1]
+steps = 1500
+[set]
+test_interval = 500
+test_nepisode = 4
+batch_size = 4
+buffer_size = 32
+[grid]
+lr = [0.0005, 1e30]
+"#;
+
+#[test]
+fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let exp = tmp.path().join("tiny.toml");
+    std::fs::write(&exp, EXPERIMENT).unwrap();
+    let out = tmp.path().join("out");
+    let (exp_s, out_s) = (exp.to_str().unwrap(), out.to_str().unwrap());
+
+    let list = clmarl(&["sweep", exp_s, "--out", out_s, "--list"]);
+    assert!(list.status.success(), "{}", text(&list));
+    let lines: Vec<String> = String::from_utf8_lossy(&list.stdout)
+        .lines()
+        .map(String::from)
+        .collect();
+    assert_eq!(lines.len(), 4, "{lines:?}");
+    assert!(
+        lines[1].starts_with("1\t3m/qmix/lr=1e30/seed1\t"),
+        "{}",
+        lines[1]
+    );
+
+    // The array: each index in its own process, two at a time.
+    let mut codes = vec![];
+    for pair in [[0usize, 1], [2, 3]] {
+        let children: Vec<_> = pair
+            .iter()
+            .map(|i| {
+                Command::new(env!("CARGO_BIN_EXE_clmarl"))
+                    .args(["sweep", exp_s, "--out", out_s, "--index", &i.to_string()])
+                    .output()
+                    .expect("start")
+            })
+            .collect();
+        codes.extend(children.iter().map(|o| o.status.success()));
+    }
+    assert_eq!(codes, vec![true, false, true, false]);
+    let status: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("status-1.json")).unwrap()).unwrap();
+    assert_eq!(status[0]["status"], "failed");
+    let log = std::fs::read_to_string(status[0]["log"].as_str().unwrap()).unwrap();
+    assert!(
+        log.contains("not finite"),
+        "the failed run's log says why: {log}"
+    );
+
+    // An interrupted run (its end short of t_max) resumes; finished runs are skipped;
+    // the failures are retried, fail again, and are reported without stopping others.
+    let run0 = out.join("3m/qmix/lr=0.0005/seed1");
+    let events = std::fs::read_to_string(run0.join("events.jsonl")).unwrap();
+    let kept: Vec<&str> = events.lines().filter(|l| !l.contains("\"end\"")).collect();
+    std::fs::write(run0.join("events.jsonl"), kept.join("\n") + "\n").unwrap();
+    let again = clmarl(&["sweep", exp_s, "--out", out_s, "--jobs", "2"]);
+    let t = text(&again);
+    assert!(!again.status.success(), "{t}");
+    assert!(
+        t.contains("1 finished now, 1 finished before, 0 interrupted, 2 failed"),
+        "{t}"
+    );
+    assert!(t.contains("FAILED 3m/vdn/lr=1e30/seed1"), "{t}");
+    let events = std::fs::read_to_string(run0.join("events.jsonl")).unwrap();
+    assert!(
+        events.contains("\"resume\""),
+        "the run was resumed, not restarted"
+    );
+
+    let rep = tmp.path().join("report");
+    let r = clmarl(&[
+        "report",
+        out_s,
+        "--out",
+        rep.to_str().unwrap(),
+        "--compare",
+        "qmix [lr=0.0005],vdn [lr=0.0005]",
+    ]);
+    let t = text(&r);
+    assert!(r.status.success(), "{t}");
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(md.contains("| qmix [lr=0.0005] | 1 | 2k |"), "{md}");
+    assert!(md.contains("| vdn [lr=0.0005] | 1 |"), "{md}");
+    assert!(md.contains("3m: qmix [lr=0.0005] "), "{md}");
+    for f in [
+        "winrate_3m.png",
+        "winrate_3m.svg",
+        "aggregates.csv",
+        "curves.csv",
+    ] {
+        let len = std::fs::metadata(rep.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 100, "{f} was written ({len} bytes)");
+    }
+    let curves = std::fs::read_to_string(rep.join("curves.csv")).unwrap();
+    // Evaluations at 0, 500, 1000, 1500 env steps (about) for each of the groups.
+    assert!(
+        curves
+            .lines()
+            .filter(|l| l.starts_with("3m,vdn [lr=0.0005],"))
+            .count()
+            >= 3
+    );
+}
+
+#[test]
+fn bad_experiments_are_refused_before_anything_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let write = |name: &str, body: &str| {
+        let p = tmp.path().join(name);
+        std::fs::write(&p, body).unwrap();
+        p
+    };
+    let base = "name = 'x'\nmethods = ['qmix']\nseeds = [1]\nsteps = 100\n";
+    let cases = [
+        (write("map.toml", &format!("{base}maps = ['4m']")), "4m"),
+        (
+            write(
+                "key.toml",
+                &format!("{base}maps = ['3m']\n[set]\nbogus = 1"),
+            ),
+            "unknown config key 'bogus'",
+        ),
+        (
+            write(
+                "lr.toml",
+                &format!("{base}maps = ['3m']\n[grid]\nlr = [-1]"),
+            ),
+            "lr must be a positive number",
+        ),
+    ];
+    for (path, want) in cases {
+        let out = tmp.path().join("out");
+        let o = clmarl(&[
+            "sweep",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(!o.status.success());
+        assert!(text(&o).contains(want), "{}: {}", path.display(), text(&o));
+        assert!(!out.exists(), "nothing was started");
+    }
+    let o = clmarl(&["sweep", tmp.path().join("missing.toml").to_str().unwrap()]);
+    assert!(text(&o).contains("cannot read the experiment file"));
+    let ok = write("ok.toml", &format!("{base}maps = ['3m']"));
+    let o = clmarl(&["sweep", ok.to_str().unwrap(), "--index", "5", "--out", "x"]);
+    assert!(
+        text(&o).contains("--index 5 is out of range"),
+        "{}",
+        text(&o)
+    );
+}
+
+#[test]
+fn the_shipped_experiments_are_valid_at_both_budgets() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        for full in [false, true] {
+            let mut args = vec!["sweep", path.to_str().unwrap(), "--list"];
+            if full {
+                args.push("--full");
+            }
+            let o = clmarl(&args);
+            assert!(o.status.success(), "{}: {}", path.display(), text(&o));
+            assert!(!o.stdout.is_empty());
+        }
+        n += 1;
+    }
+    assert!(
+        n >= 6,
+        "the main comparison and the ablations ship ({n} files)"
+    );
+}
