@@ -251,6 +251,56 @@ fn lambda_zero_cgrpa_equals_plain_qmix_bit_for_bit() {
     assert!(c.double_value(&[]) > a.double_value(&[]));
 }
 
+/// Two threads on two halves of the batch take the same step as one thread on the whole
+/// batch (up to float rounding), for QMIX with CGRPA, VDN and IQL, and give the same
+/// result every time.
+#[test]
+fn a_split_batch_on_two_threads_takes_the_same_step() {
+    setup();
+    for method in ["qmix+cgrpa", "vdn", "iql"] {
+        let mut cfg = TrainConfig::pymarl();
+        cfg.apply_method(method).unwrap();
+        let params_after = |threads: usize| -> (Vec<f64>, clmarl::train::learner::TrainStats) {
+            let mut c = cfg.clone();
+            c.learner_threads = threads;
+            let (mut learner, batch) = batch_for(&c);
+            let stats = learner.train(&batch).unwrap();
+            let flat: Vec<f64> = learner
+                .agent_vs
+                .trainable_variables()
+                .iter()
+                .chain(learner.mixer_vs.trainable_variables().iter())
+                .flat_map(|p| Vec::<f32>::try_from(p.reshape([-1])).unwrap())
+                .map(f64::from)
+                .collect();
+            (flat, stats)
+        };
+        let (one, s1) = params_after(1);
+        let (two, s2) = params_after(2);
+        let (again, s3) = params_after(2);
+        assert_eq!(two, again, "{method}: two threads are deterministic");
+        assert_eq!(s2.loss.to_bits(), s3.loss.to_bits());
+        let moved = one
+            .iter()
+            .zip(&two)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(moved < 1e-6, "{method}: parameters differ by {moved}");
+        for (a, b, what) in [
+            (s1.loss, s2.loss, "loss"),
+            (s1.grad_norm, s2.grad_norm, "grad norm"),
+            (s1.td_error_abs, s2.td_error_abs, "td error"),
+            (s1.q_taken_mean, s2.q_taken_mean, "q taken"),
+            (s1.adv_std, s2.adv_std, "adv std"),
+        ] {
+            assert!(
+                (a - b).abs() <= 1e-5 * a.abs().max(1.0),
+                "{method} {what}: {a} vs {b}"
+            );
+        }
+    }
+}
+
 /// The gradient of the learner's loss with respect to the batch's agent inputs.
 fn input_grad(learner: &Learner, bt: BatchTensors) -> Tensor {
     let inputs = bt.inputs.set_requires_grad(true);

@@ -58,19 +58,28 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         lines[1]
     );
 
-    // The array: each index in its own process, two at a time.
+    // The array, as Slurm would launch it: the shipped script once per task index, each
+    // in its own process, two at a time.
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm-array.sh");
     let mut codes = vec![];
     for pair in [[0usize, 1], [2, 3]] {
         let children: Vec<_> = pair
             .iter()
             .map(|i| {
-                Command::new(env!("CARGO_BIN_EXE_clmarl"))
-                    .args(["sweep", exp_s, "--out", out_s, "--index", &i.to_string()])
-                    .output()
+                Command::new("bash")
+                    .arg(&script)
+                    .args([exp_s, out_s])
+                    .env("SLURM_ARRAY_TASK_ID", i.to_string())
+                    .env("CLMARL", env!("CARGO_BIN_EXE_clmarl"))
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
                     .expect("start")
             })
             .collect();
-        codes.extend(children.iter().map(|o| o.status.success()));
+        for c in children {
+            codes.push(c.wait_with_output().expect("wait").status.success());
+        }
     }
     assert_eq!(codes, vec![true, false, true, false]);
     let status: serde_json::Value =

@@ -183,6 +183,10 @@ pub struct TrainArgs {
     /// Stream live to a Rerun viewer that this run starts (needs a display).
     #[arg(long)]
     pub spawn_viewer: bool,
+    /// One window: the Rerun viewer in process with the dashboard beside it (needs a
+    /// build with `--features embedded-viewer`).
+    #[arg(long)]
+    pub embedded_viewer: bool,
     /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
     #[arg(long)]
     pub connect: Option<String>,

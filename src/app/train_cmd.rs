@@ -67,7 +67,8 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             Trainer::new(cfg, RunOptions { run_dir, ..opts })?
         }
     };
-    let _viewer = attach_rerun(&mut trainer, args)?;
+    let (embedded_stream, window) = embedded_window(args)?;
+    let _viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
     if !args.quiet {
         eprintln!(
             "training {} on {} for {} env steps (schedule {}), run directory {}",
@@ -80,7 +81,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     }
     let last = if use_dashboard(args) {
         let dir = trainer.opts.run_dir.clone();
-        super::dashboard::train_with_dashboard(trainer)?;
+        super::dashboard::train_with_dashboard(trainer, window)?;
         crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
             .last()
             .cloned()
@@ -106,6 +107,35 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `--embedded-viewer`: the in-process stream for the viewer and the window to open.
+#[cfg(feature = "embedded-viewer")]
+fn embedded_window(
+    args: &TrainArgs,
+) -> Result<(Option<rerun::RecordingStream>, super::dashboard::Window)> {
+    if !args.embedded_viewer {
+        return Ok((None, super::dashboard::Window::Own));
+    }
+    if !use_dashboard(args) {
+        anyhow::bail!(
+            "--embedded-viewer needs a display and no --headless (DISPLAY/WAYLAND_DISPLAY unset?)"
+        );
+    }
+    let (rec, rx) = super::dashboard::embedded::in_process_stream()?;
+    Ok((Some(rec), super::dashboard::Window::Embedded(rx)))
+}
+
+#[cfg(not(feature = "embedded-viewer"))]
+fn embedded_window(
+    args: &TrainArgs,
+) -> Result<(Option<rerun::RecordingStream>, super::dashboard::Window)> {
+    if args.embedded_viewer {
+        anyhow::bail!(
+            "this build has no embedded viewer: rebuild with `cargo build --release --features embedded-viewer` (needs libudev-dev), or drop --embedded-viewer to use the separate Rerun viewer"
+        );
+    }
+    Ok((None, super::dashboard::Window::Own))
+}
+
 /// The dashboard opens where a display exists, unless --headless.
 fn use_dashboard(args: &TrainArgs) -> bool {
     !args.headless && crate::viz::viewer::has_display()
@@ -116,6 +146,7 @@ fn use_dashboard(args: &TrainArgs) -> bool {
 fn attach_rerun(
     trainer: &mut Trainer,
     args: &TrainArgs,
+    embedded: Option<rerun::RecordingStream>,
 ) -> Result<Option<crate::viz::viewer::ViewerProcess>> {
     use crate::viz::sink::{BattleSelection, RerunSink};
     use crate::viz::viewer::{ViewerProcess, connect, has_display};
@@ -140,9 +171,12 @@ fn attach_rerun(
             }
         );
     }
-    let want_viewer =
-        args.spawn_viewer || (use_dashboard(args) && crate::viz::viewer::find_viewer().is_some());
-    let live = if let Some(addr) = &args.connect {
+    let want_viewer = embedded.is_none()
+        && (args.spawn_viewer
+            || (use_dashboard(args) && crate::viz::viewer::find_viewer().is_some()));
+    let live = if embedded.is_some() {
+        embedded
+    } else if let Some(addr) = &args.connect {
         Some(connect(addr)?)
     } else if want_viewer {
         if has_display() {

@@ -58,6 +58,9 @@ pub struct TrainConfig {
     pub target_update_interval: u64,
     /// Gradient steps per collected episode.
     pub train_steps_per_episode: usize,
+    /// Threads of a training step: 2 splits the batch in two halves computed at once
+    /// (the second core); 1 keeps it on one thread.
+    pub learner_threads: usize,
     /// Evaluate every this many env steps.
     pub test_interval: u64,
     pub test_nepisode: usize,
@@ -109,6 +112,7 @@ impl TrainConfig {
             epsilon_anneal_time: 50_000,
             target_update_interval: 200,
             train_steps_per_episode: 1,
+            learner_threads: 2,
             test_interval: 10_000,
             test_nepisode: 32,
             test_difficulty: 7,

@@ -57,6 +57,26 @@ impl BatchTensors {
     }
 }
 
+impl BatchTensors {
+    /// The first `k` episodes and the rest (views, no copies).
+    pub fn split(&self, k: i64) -> (BatchTensors, BatchTensors) {
+        let b = self.reward.size()[0];
+        let part = |start: i64, len: i64| {
+            let cut = |x: &Tensor| x.narrow(0, start, len);
+            BatchTensors {
+                inputs: cut(&self.inputs),
+                state: cut(&self.state),
+                avail: cut(&self.avail),
+                actions: cut(&self.actions),
+                reward: cut(&self.reward),
+                terminated: cut(&self.terminated),
+                filled: cut(&self.filled),
+            }
+        };
+        (part(0, k), part(k, b - k))
+    }
+}
+
 const NEG: f64 = -9_999_999.0;
 
 /// CGRPA's terms for one set of utilities. Shapes: q_all [N, n, A], avail [N, n, A],
@@ -162,6 +182,8 @@ pub struct Learner {
     td_lambda: Option<f64>,
     grad_clip: f64,
     cgrpa: CgrpaConfig,
+    /// 1: the whole batch on this thread; 2: two halves on two threads.
+    threads: usize,
     pub agent_vs: VarStore,
     pub agent: AgentNet,
     pub mixer_vs: VarStore,
@@ -228,6 +250,7 @@ impl Learner {
             td_lambda: cfg.td_lambda,
             grad_clip: cfg.grad_norm_clip,
             cgrpa: cfg.cgrpa.clone(),
+            threads: cfg.learner_threads.max(1),
             agent_vs,
             agent,
             mixer_vs,
@@ -250,194 +273,89 @@ impl Learner {
             .expect("same architecture");
     }
 
-    /// Mix per-step utilities [B, T, n] with states [B, T, S] into [B, T].
-    fn mix(mixer: &Mixer, qs: &Tensor, states: &Tensor) -> Tensor {
-        let s = qs.size();
-        let (b, t, n) = (s[0], s[1], s[2]);
-        let st = states.reshape([b * t, -1]);
-        mixer.forward(&qs.reshape([b * t, 1, n]), &st).view([b, t])
+    fn spec(&self) -> LossSpec {
+        LossSpec {
+            dims: self.dims,
+            mixer_kind: self.mixer_kind,
+            gamma: self.gamma,
+            double_q: self.double_q,
+            td_lambda: self.td_lambda,
+            cgrpa: self.cgrpa.clone(),
+        }
+    }
+
+    fn nets(&self) -> Nets<'_> {
+        Nets {
+            agent: &self.agent,
+            mixer: &self.mixer,
+            target_agent: &self.target_agent,
+            target_mixer: &self.target_mixer,
+        }
+    }
+
+    fn shared_nets(&self) -> SharedNets {
+        SharedNets {
+            agent: self.agent.share(),
+            mixer: self.mixer.share(),
+            target_agent: self.target_agent.share(),
+            target_mixer: self.target_mixer.share(),
+        }
     }
 
     /// The loss of a batch and its statistics (no gradient step).
     pub fn loss(&self, bt: &BatchTensors) -> (Tensor, TrainStats) {
-        let size = bt.reward.size();
-        let (b, t) = (size[0], size[1]);
-        let (n, na) = (self.dims.n_agents as i64, self.dims.n_actions as i64);
-        let mac_out = self.agent.forward_seq(&bt.inputs); // [B, T+1, n, A]
-        let q_now = mac_out.narrow(1, 0, t);
-        let avail_now = bt.avail.narrow(1, 0, t);
-        let avail_next = bt.avail.narrow(1, 1, t);
-        let chosen = q_now
-            .gather(3, &bt.actions.unsqueeze(3), false)
-            .squeeze_dim(3); // [B, T, n]
-        let states_now = bt.state.narrow(1, 0, t);
-        let states_next = bt.state.narrow(1, 1, t);
-        let mut mask = bt.filled.shallow_clone();
-        if t > 1 {
-            let tail = mask.narrow(1, 1, t - 1) * (1.0 - bt.terminated.narrow(1, 0, t - 1));
-            mask = Tensor::cat(&[mask.narrow(1, 0, 1), tail], 1);
-        }
-        let nb = b * t;
-        let flat = |x: &Tensor, last: i64| x.reshape([nb, n, last]);
-        let use_cgrpa =
-            self.cgrpa.variant != CgrpaVariant::Off && self.mixer_kind != MixerKind::None;
-        let lambda = self.cgrpa.lambda;
-
-        // Online side.
-        let mut stats = TrainStats::default();
-        let (q_tot, cg) = if self.mixer_kind == MixerKind::None {
-            (chosen.shallow_clone(), None)
-        } else if use_cgrpa {
-            let mixing = self.mixer.mixing(&states_now.reshape([nb, -1]));
-            let terms = match self.cgrpa.variant {
-                CgrpaVariant::Paper => {
-                    cgrpa_paper(
-                        &self.cgrpa,
-                        &mixing,
-                        &flat(&q_now, na),
-                        &flat(&avail_now, na),
-                        &chosen.reshape([nb, n]),
-                    )
-                    .0
-                }
-                _ => cgrpa_reference(
-                    &flat(&q_now, na),
-                    &flat(&avail_now, na),
-                    &bt.actions.reshape([nb, n]),
-                    &chosen.reshape([nb, n]),
-                ),
-            };
-            let adv = if self.cgrpa.detach_advantage {
-                terms.advantage.detach()
-            } else {
-                terms.advantage.shallow_clone()
-            };
-            let tilde = chosen.reshape([nb, n]) + adv * lambda;
-            (
-                mixing.apply(&tilde.view([nb, 1, n])).view([b, t]),
-                Some(terms),
-            )
-        } else {
-            (Self::mix(&self.mixer, &chosen, &states_now), None)
-        };
-
-        // Target side (no gradients).
-        let target = tch::no_grad(|| {
-            let target_out = self.target_agent.forward_seq(&bt.inputs);
-            let tq_next = target_out
-                .narrow(1, 1, t)
-                .masked_fill(&avail_next.eq(0.0), NEG);
-            let argmax_source = if self.double_q
-                && !(use_cgrpa && self.cgrpa.target_argmax == TargetArgmax::Target)
-            {
-                mac_out
-                    .detach()
-                    .narrow(1, 1, t)
-                    .masked_fill(&avail_next.eq(0.0), NEG)
-            } else {
-                tq_next.shallow_clone()
-            };
-            let best = argmax_source.argmax(3, true);
-            let tmax = tq_next.gather(3, &best, false).squeeze_dim(3); // [B, T, n]
-            if self.mixer_kind == MixerKind::None {
-                return tmax;
-            }
-            let mixing = self.target_mixer.mixing(&states_next.reshape([nb, -1]));
-            let mut utilities = tmax.reshape([nb, n]);
-            if use_cgrpa && self.cgrpa.variant == CgrpaVariant::Paper {
-                let (terms, _) = cgrpa_paper(
-                    &self.cgrpa,
-                    &mixing,
-                    &flat(&target_out.narrow(1, 1, t), na),
-                    &flat(&avail_next, na),
-                    &utilities,
-                );
-                utilities = &utilities + terms.advantage * lambda;
-            }
-            mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
-        });
-
-        let (reward, term, m) = if self.mixer_kind == MixerKind::None {
-            (
-                bt.reward.unsqueeze(-1),
-                bt.terminated.unsqueeze(-1),
-                mask.unsqueeze(-1).expand([b, t, n], false),
-            )
-        } else {
-            (
-                bt.reward.shallow_clone(),
-                bt.terminated.shallow_clone(),
-                mask.shallow_clone(),
-            )
-        };
-        let y = match self.td_lambda {
-            None => &reward + (1.0 - &term) * &target * self.gamma,
-            Some(lam) => lambda_returns(&reward, &term, &bt.filled, &target, self.gamma, lam),
-        }
-        .detach();
-        let td = (&q_tot - &y) * &m;
-        let valid = m.sum(Kind::Float).clamp_min(1.0);
-        let td_loss = td.pow_tensor_scalar(2).sum(Kind::Float) / &valid;
-        let mut loss = td_loss.shallow_clone();
-        if let Some(terms) = &cg {
-            let steps = mask.reshape([nb, 1]);
-            let cells = (&terms.alive * &steps).sum(Kind::Float).clamp_min(1.0);
-            let kl_term =
-                (&terms.kl * &steps).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0);
-            if self.cgrpa.beta != 0.0 {
-                loss += &kl_term * self.cgrpa.beta;
-            }
-            if self.cgrpa.pg_coef != 0.0
-                && let Some(log_pi) = &terms.log_pi
-            {
-                let lp = log_pi
-                    .gather(2, &bt.actions.reshape([nb, n, 1]), false)
-                    .squeeze_dim(2);
-                let pg = -(terms.advantage.detach() * lp * &terms.alive * &steps).sum(Kind::Float)
-                    / &cells;
-                loss += pg * self.cgrpa.pg_coef;
-            }
-            // Statistics only: no autograd bookkeeping.
-            tch::no_grad(|| {
-                let w = &terms.alive * &steps;
-                let adv = terms.advantage.detach();
-                let adv_mean = (&adv * &w).sum(Kind::Float) / &cells;
-                let adv_var =
-                    ((&adv - &adv_mean).pow_tensor_scalar(2) * &w).sum(Kind::Float) / &cells;
-                stats.adv_mean = adv_mean.double_value(&[]);
-                stats.adv_std = adv_var.sqrt().double_value(&[]);
-                stats.kl_mean =
-                    ((terms.kl.detach() * &w).sum(Kind::Float) / &cells).double_value(&[]);
-            });
-        }
-        stats.td_loss = td_loss.double_value(&[]);
-        stats.loss = loss.double_value(&[]);
-        stats.td_fraction = if stats.loss.abs() > 0.0 {
-            stats.td_loss / stats.loss
-        } else {
-            1.0
-        };
-        tch::no_grad(|| {
-            let (td, q_tot) = (td.detach(), q_tot.detach());
-            stats.td_error_abs = (td.abs().sum(Kind::Float) / &valid).double_value(&[]);
-            stats.q_taken_mean = ((&q_tot * &m).sum(Kind::Float) / &valid).double_value(&[]);
-            stats.target_mean = ((&y * &m).sum(Kind::Float) / &valid).double_value(&[]);
-        });
-        (loss, stats)
+        let norms = Norms::of(bt, self.mixer_kind);
+        let (loss, stats) = loss_on(&self.spec(), &self.nets(), bt, &norms);
+        (loss, stats.finish())
     }
 
-    /// One gradient step. A non-finite loss is an error and leaves the weights untouched.
+    /// One gradient step. A non-finite loss or gradient is an error and leaves the
+    /// weights untouched.
+    ///
+    /// With `learner_threads = 2` the batch is cut in two halves whose losses (each
+    /// normalised by the whole batch's counts) are built and backpropagated on two
+    /// threads at once; their gradients add into the same parameters, and since that
+    /// sum has two terms the result does not depend on which thread finishes first.
     pub fn train(&mut self, batch: &Batch) -> Result<TrainStats> {
         let bt = BatchTensors::new(batch, &self.dims, self.device);
-        let (loss, mut stats) = self.loss(&bt);
+        let norms = Norms::of(&bt, self.mixer_kind);
+        let spec = self.spec();
+        self.optimizer.zero_grad();
+        let b = bt.reward.size()[0];
+        let parts = if self.threads >= 2 && b >= 2 {
+            let (first, second) = bt.split(b / 2);
+            let shared = self.shared_nets();
+            let worker_spec = spec.clone();
+            let nets = self.nets();
+            std::thread::scope(|scope| {
+                let worker = scope.spawn(move || {
+                    let (loss, stats) = loss_on(&worker_spec, &shared.nets(), &second, &norms);
+                    if stats.loss.is_finite() {
+                        loss.backward();
+                    }
+                    stats
+                });
+                let (loss, stats) = loss_on(&spec, &nets, &first, &norms);
+                if stats.loss.is_finite() {
+                    loss.backward();
+                }
+                let other = worker.join().expect("the learner's second thread panicked");
+                stats + other
+            })
+        } else {
+            let (loss, stats) = loss_on(&spec, &self.nets(), &bt, &norms);
+            if stats.loss.is_finite() {
+                loss.backward();
+            }
+            stats
+        };
+        let mut stats = parts.finish();
         if !stats.loss.is_finite() {
             bail!(
                 "the loss is {} (not finite): stopping before the update",
                 stats.loss
             );
         }
-        self.optimizer.zero_grad();
-        loss.backward();
         stats.grad_norm = self.optimizer.clip_grad_norm(self.grad_clip);
         if !stats.grad_norm.is_finite() {
             bail!(
@@ -448,6 +366,304 @@ impl Learner {
         self.optimizer.step();
         Ok(stats)
     }
+}
+
+/// Mix per-step utilities [B, T, n] with states [B, T, S] into [B, T].
+fn mix(mixer: &Mixer, qs: &Tensor, states: &Tensor) -> Tensor {
+    let s = qs.size();
+    let (b, t, n) = (s[0], s[1], s[2]);
+    let st = states.reshape([b * t, -1]);
+    mixer.forward(&qs.reshape([b * t, 1, n]), &st).view([b, t])
+}
+
+/// The TD mask [B, T]: real steps, and not past a termination (pymarl's
+/// `mask[:, 1:] *= 1 - terminated[:, :-1]`).
+fn td_mask(bt: &BatchTensors) -> Tensor {
+    let t = bt.reward.size()[1];
+    let mask = bt.filled.shallow_clone();
+    if t > 1 {
+        let tail = mask.narrow(1, 1, t - 1) * (1.0 - bt.terminated.narrow(1, 0, t - 1));
+        Tensor::cat(&[mask.narrow(1, 0, 1), tail], 1)
+    } else {
+        mask
+    }
+}
+
+/// The whole batch's counts that normalise the loss terms (so a batch split in parts
+/// gives the same loss as the whole): valid TD cells, valid steps, alive-agent cells.
+#[derive(Debug, Clone, Copy)]
+pub struct Norms {
+    valid: f64,
+    steps: f64,
+    cells: f64,
+}
+
+impl Norms {
+    pub fn of(bt: &BatchTensors, mixer: MixerKind) -> Norms {
+        tch::no_grad(|| {
+            let mask = td_mask(bt);
+            let t = mask.size()[1];
+            let steps = mask.sum(Kind::Float).double_value(&[]);
+            let n = bt.avail.size()[2] as f64;
+            let alive = bt.avail.narrow(1, 0, t).select(3, 1);
+            let cells = (alive * mask.unsqueeze(-1))
+                .sum(Kind::Float)
+                .double_value(&[]);
+            let valid = if mixer == MixerKind::None {
+                steps * n
+            } else {
+                steps
+            };
+            Norms {
+                valid: valid.max(1.0),
+                steps: steps.max(1.0),
+                cells: cells.max(1.0),
+            }
+        })
+    }
+}
+
+/// What a loss needs besides the networks (plain data: it crosses threads).
+#[derive(Debug, Clone)]
+struct LossSpec {
+    dims: Dims,
+    mixer_kind: MixerKind,
+    gamma: f64,
+    double_q: bool,
+    td_lambda: Option<f64>,
+    cgrpa: CgrpaConfig,
+}
+
+/// The four networks of a loss.
+struct Nets<'a> {
+    agent: &'a AgentNet,
+    mixer: &'a Mixer,
+    target_agent: &'a AgentNet,
+    target_mixer: &'a Mixer,
+}
+
+/// Handles on the learner's networks (shared weights) that can move to a thread.
+struct SharedNets {
+    agent: AgentNet,
+    mixer: Mixer,
+    target_agent: AgentNet,
+    target_mixer: Mixer,
+}
+
+impl SharedNets {
+    fn nets(&self) -> Nets<'_> {
+        Nets {
+            agent: &self.agent,
+            mixer: &self.mixer,
+            target_agent: &self.target_agent,
+            target_mixer: &self.target_mixer,
+        }
+    }
+}
+
+/// Statistics that add up over the parts of a split batch.
+#[derive(Debug, Clone, Copy, Default)]
+struct PartStats {
+    loss: f64,
+    td_loss: f64,
+    td_error_abs: f64,
+    q_taken_mean: f64,
+    target_mean: f64,
+    adv_mean: f64,
+    adv_sq_mean: f64,
+    kl_mean: f64,
+}
+
+impl std::ops::Add for PartStats {
+    type Output = PartStats;
+    fn add(self, o: PartStats) -> PartStats {
+        PartStats {
+            loss: self.loss + o.loss,
+            td_loss: self.td_loss + o.td_loss,
+            td_error_abs: self.td_error_abs + o.td_error_abs,
+            q_taken_mean: self.q_taken_mean + o.q_taken_mean,
+            target_mean: self.target_mean + o.target_mean,
+            adv_mean: self.adv_mean + o.adv_mean,
+            adv_sq_mean: self.adv_sq_mean + o.adv_sq_mean,
+            kl_mean: self.kl_mean + o.kl_mean,
+        }
+    }
+}
+
+impl PartStats {
+    fn finish(self) -> TrainStats {
+        TrainStats {
+            loss: self.loss,
+            td_loss: self.td_loss,
+            grad_norm: 0.0,
+            td_error_abs: self.td_error_abs,
+            q_taken_mean: self.q_taken_mean,
+            target_mean: self.target_mean,
+            adv_mean: self.adv_mean,
+            adv_std: (self.adv_sq_mean - self.adv_mean * self.adv_mean)
+                .max(0.0)
+                .sqrt(),
+            kl_mean: self.kl_mean,
+            td_fraction: if self.loss.abs() > 0.0 {
+                self.td_loss / self.loss
+            } else {
+                1.0
+            },
+        }
+    }
+}
+
+/// The loss of (part of) a batch and its additive statistics, normalised by the whole
+/// batch's counts (`norms`) so that the parts of a split batch add up to the whole.
+fn loss_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> (Tensor, PartStats) {
+    let size = bt.reward.size();
+    let (b, t) = (size[0], size[1]);
+    let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
+    let mac_out = nets.agent.forward_seq(&bt.inputs); // [B, T+1, n, A]
+    let q_now = mac_out.narrow(1, 0, t);
+    let avail_now = bt.avail.narrow(1, 0, t);
+    let avail_next = bt.avail.narrow(1, 1, t);
+    let chosen = q_now
+        .gather(3, &bt.actions.unsqueeze(3), false)
+        .squeeze_dim(3); // [B, T, n]
+    let states_now = bt.state.narrow(1, 0, t);
+    let states_next = bt.state.narrow(1, 1, t);
+    let mask = td_mask(bt);
+    let nb = b * t;
+    let flat = |x: &Tensor, last: i64| x.reshape([nb, n, last]);
+    let use_cgrpa = spec.cgrpa.variant != CgrpaVariant::Off && spec.mixer_kind != MixerKind::None;
+    let lambda = spec.cgrpa.lambda;
+
+    // Online side.
+    let mut stats = PartStats::default();
+    let (q_tot, cg) = if spec.mixer_kind == MixerKind::None {
+        (chosen.shallow_clone(), None)
+    } else if use_cgrpa {
+        let mixing = nets.mixer.mixing(&states_now.reshape([nb, -1]));
+        let terms = match spec.cgrpa.variant {
+            CgrpaVariant::Paper => {
+                cgrpa_paper(
+                    &spec.cgrpa,
+                    &mixing,
+                    &flat(&q_now, na),
+                    &flat(&avail_now, na),
+                    &chosen.reshape([nb, n]),
+                )
+                .0
+            }
+            _ => cgrpa_reference(
+                &flat(&q_now, na),
+                &flat(&avail_now, na),
+                &bt.actions.reshape([nb, n]),
+                &chosen.reshape([nb, n]),
+            ),
+        };
+        let adv = if spec.cgrpa.detach_advantage {
+            terms.advantage.detach()
+        } else {
+            terms.advantage.shallow_clone()
+        };
+        let tilde = chosen.reshape([nb, n]) + adv * lambda;
+        (
+            mixing.apply(&tilde.view([nb, 1, n])).view([b, t]),
+            Some(terms),
+        )
+    } else {
+        (mix(&nets.mixer, &chosen, &states_now), None)
+    };
+
+    // Target side (no gradients).
+    let target = tch::no_grad(|| {
+        let target_out = nets.target_agent.forward_seq(&bt.inputs);
+        let tq_next = target_out
+            .narrow(1, 1, t)
+            .masked_fill(&avail_next.eq(0.0), NEG);
+        let argmax_source =
+            if spec.double_q && !(use_cgrpa && spec.cgrpa.target_argmax == TargetArgmax::Target) {
+                mac_out
+                    .detach()
+                    .narrow(1, 1, t)
+                    .masked_fill(&avail_next.eq(0.0), NEG)
+            } else {
+                tq_next.shallow_clone()
+            };
+        let best = argmax_source.argmax(3, true);
+        let tmax = tq_next.gather(3, &best, false).squeeze_dim(3); // [B, T, n]
+        if spec.mixer_kind == MixerKind::None {
+            return tmax;
+        }
+        let mixing = nets.target_mixer.mixing(&states_next.reshape([nb, -1]));
+        let mut utilities = tmax.reshape([nb, n]);
+        if use_cgrpa && spec.cgrpa.variant == CgrpaVariant::Paper {
+            let (terms, _) = cgrpa_paper(
+                &spec.cgrpa,
+                &mixing,
+                &flat(&target_out.narrow(1, 1, t), na),
+                &flat(&avail_next, na),
+                &utilities,
+            );
+            utilities = &utilities + terms.advantage * lambda;
+        }
+        mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
+    });
+
+    let (reward, term, m) = if spec.mixer_kind == MixerKind::None {
+        (
+            bt.reward.unsqueeze(-1),
+            bt.terminated.unsqueeze(-1),
+            mask.unsqueeze(-1).expand([b, t, n], false),
+        )
+    } else {
+        (
+            bt.reward.shallow_clone(),
+            bt.terminated.shallow_clone(),
+            mask.shallow_clone(),
+        )
+    };
+    let y = match spec.td_lambda {
+        None => &reward + (1.0 - &term) * &target * spec.gamma,
+        Some(lam) => lambda_returns(&reward, &term, &bt.filled, &target, spec.gamma, lam),
+    }
+    .detach();
+    let td = (&q_tot - &y) * &m;
+    let td_loss = td.pow_tensor_scalar(2).sum(Kind::Float) / norms.valid;
+    let mut loss = td_loss.shallow_clone();
+    if let Some(terms) = &cg {
+        let steps = mask.reshape([nb, 1]);
+        let kl_term = (&terms.kl * &steps).sum(Kind::Float) / norms.steps;
+        if spec.cgrpa.beta != 0.0 {
+            loss += &kl_term * spec.cgrpa.beta;
+        }
+        if spec.cgrpa.pg_coef != 0.0
+            && let Some(log_pi) = &terms.log_pi
+        {
+            let lp = log_pi
+                .gather(2, &bt.actions.reshape([nb, n, 1]), false)
+                .squeeze_dim(2);
+            let pg = -(terms.advantage.detach() * lp * &terms.alive * &steps).sum(Kind::Float)
+                / norms.cells;
+            loss += pg * spec.cgrpa.pg_coef;
+        }
+        // Statistics only: no autograd bookkeeping.
+        tch::no_grad(|| {
+            let w = &terms.alive * &steps;
+            let adv = terms.advantage.detach();
+            let mean_of = |x: &Tensor| (x * &w).sum(Kind::Float).double_value(&[]) / norms.cells;
+            stats.adv_mean = mean_of(&adv);
+            stats.adv_sq_mean = mean_of(&adv.pow_tensor_scalar(2));
+            stats.kl_mean = mean_of(&terms.kl.detach());
+        });
+    }
+    stats.td_loss = td_loss.double_value(&[]);
+    stats.loss = loss.double_value(&[]);
+    tch::no_grad(|| {
+        let (td, q_tot) = (td.detach(), q_tot.detach());
+        let mean_of = |x: &Tensor| x.sum(Kind::Float).double_value(&[]) / norms.valid;
+        stats.td_error_abs = mean_of(&td.abs());
+        stats.q_taken_mean = mean_of(&(&q_tot * &m));
+        stats.target_mean = mean_of(&(&y * &m));
+    });
+    (loss, stats)
 }
 
 /// TD(lambda) returns (pymarl2's build_td_lambda_targets, with the bootstrap taken at

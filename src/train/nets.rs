@@ -103,6 +103,21 @@ impl AgentNet {
         q.reshape([t, b, n, self.n_actions]).permute([1, 0, 2, 3])
     }
 
+    /// The same network sharing this one's weights (no copy): a handle that can be
+    /// moved to another thread (tch's tensors are Send, not Sync).
+    pub fn share(&self) -> AgentNet {
+        AgentNet {
+            fc1: share_linear(&self.fc1),
+            w_ih: self.w_ih.shallow_clone(),
+            w_hh: self.w_hh.shallow_clone(),
+            b_ih: self.b_ih.shallow_clone(),
+            b_hh: self.b_hh.shallow_clone(),
+            fc2: share_linear(&self.fc2),
+            hidden: self.hidden,
+            n_actions: self.n_actions,
+        }
+    }
+
     /// One step for acting: inputs [N, in], h [N, hidden] -> (Q [N, A], h').
     pub fn step(&self, inputs: &Tensor, h: &Tensor) -> (Tensor, Tensor) {
         let x = self.fc1.forward(inputs).relu();
@@ -117,11 +132,43 @@ impl AgentNet {
     }
 }
 
+/// A hypernetwork: Linear (state -> out), or Linear -> ReLU -> Linear with
+/// `hypernet_layers = 2` (parameter names as pymarl's nn.Sequential: `0`, `2`).
+#[derive(Debug)]
+struct Hyper {
+    first: nn::Linear,
+    second: Option<nn::Linear>,
+}
+
+impl Hyper {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        match &self.second {
+            Some(second) => second.forward(&self.first.forward(x).relu()),
+            None => self.first.forward(x),
+        }
+    }
+
+    fn share(&self) -> Hyper {
+        Hyper {
+            first: share_linear(&self.first),
+            second: self.second.as_ref().map(share_linear),
+        }
+    }
+}
+
+/// A Linear layer sharing this one's weights.
+fn share_linear(l: &nn::Linear) -> nn::Linear {
+    nn::Linear {
+        ws: l.ws.shallow_clone(),
+        bs: l.bs.as_ref().map(|b| b.shallow_clone()),
+    }
+}
+
 /// QMIX's monotonic mixer with hypernetworks conditioned on the state.
 #[derive(Debug)]
 pub struct QMixer {
-    hyper_w1: nn::Sequential,
-    hyper_w_final: nn::Sequential,
+    hyper_w1: Hyper,
+    hyper_w_final: Hyper,
     hyper_b1: nn::Linear,
     v1: nn::Linear,
     v2: nn::Linear,
@@ -142,12 +189,17 @@ impl QMixer {
         let mut hyper = |name: &str, out: i64| {
             let q = p / name;
             if layers >= 2 {
-                nn::seq()
-                    .add(torch_linear(&q / "0", state_dim, hyper_embed, rng))
-                    .add_fn(|x| x.relu())
-                    .add(torch_linear(&q / "2", hyper_embed, out, rng))
+                let first = torch_linear(&q / "0", state_dim, hyper_embed, rng);
+                let second = torch_linear(&q / "2", hyper_embed, out, rng);
+                Hyper {
+                    first,
+                    second: Some(second),
+                }
             } else {
-                nn::seq().add(torch_linear(&q / "0", state_dim, out, rng))
+                Hyper {
+                    first: torch_linear(&q / "0", state_dim, out, rng),
+                    second: None,
+                }
             }
         };
         let hyper_w1 = hyper("hyper_w_1", embed * n_agents);
@@ -160,6 +212,19 @@ impl QMixer {
             v2: torch_linear(p / "V" / "2", embed, 1, rng),
             n_agents,
             embed,
+        }
+    }
+
+    /// The same mixer sharing this one's weights (movable to another thread).
+    pub fn share(&self) -> QMixer {
+        QMixer {
+            hyper_w1: self.hyper_w1.share(),
+            hyper_w_final: self.hyper_w_final.share(),
+            hyper_b1: share_linear(&self.hyper_b1),
+            v1: share_linear(&self.v1),
+            v2: share_linear(&self.v2),
+            n_agents: self.n_agents,
+            embed: self.embed,
         }
     }
 
@@ -375,6 +440,15 @@ impl Mixer {
             )),
             MixerKind::Vdn => Mixer::Vdn,
             MixerKind::None => Mixer::None,
+        }
+    }
+
+    /// The same mixer sharing this one's weights (movable to another thread).
+    pub fn share(&self) -> Mixer {
+        match self {
+            Mixer::Qmix(m) => Mixer::Qmix(m.share()),
+            Mixer::Vdn => Mixer::Vdn,
+            Mixer::None => Mixer::None,
         }
     }
 

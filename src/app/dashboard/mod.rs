@@ -413,6 +413,18 @@ impl Dashboard {
 /// Runs once when the window closes.
 pub type OnClose = Box<dyn FnOnce(&mut Dashboard)>;
 
+#[cfg(feature = "embedded-viewer")]
+pub mod embedded;
+
+/// Which window a dashboard run opens.
+pub enum Window {
+    /// Our own window (the Rerun viewer, if any, is a separate process).
+    Own,
+    /// The Rerun viewer in process with our panel beside it.
+    #[cfg(feature = "embedded-viewer")]
+    Embedded(rerun::external::re_viewer::external::re_log_channel::LogReceiver),
+}
+
 /// The native window around a dashboard.
 struct DashboardApp {
     dash: Dashboard,
@@ -466,7 +478,10 @@ pub fn replay_window(
 
 /// Train with the dashboard: the trainer runs on its own thread, the window on this one.
 /// Closing the window stops the run cleanly (checkpoint, flush) before returning.
-pub fn train_with_dashboard(mut trainer: crate::train::trainer::Trainer) -> anyhow::Result<()> {
+pub fn train_with_dashboard(
+    mut trainer: crate::train::trainer::Trainer,
+    window: Window,
+) -> anyhow::Result<()> {
     let (sink, rx) = channel::ui_channel();
     let finisher = sink.finisher();
     let (cmd_tx, cmd_rx) = channel::command_channel();
@@ -495,13 +510,14 @@ pub fn train_with_dashboard(mut trainer: crate::train::trainer::Trainer) -> anyh
         })?;
     let stop = cmd_tx.clone();
     let dash = Dashboard::live(info, rx, cmd_tx, paused);
-    let window = run_window(
-        "clmarl — CL-MARL dashboard",
-        dash,
-        Some(Box::new(move |_d: &mut Dashboard| {
-            let _ = stop.send(Command::Stop);
-        })),
-    );
+    let on_close: OnClose = Box::new(move |_d: &mut Dashboard| {
+        let _ = stop.send(Command::Stop);
+    });
+    let window = match window {
+        Window::Own => run_window("clmarl — CL-MARL dashboard", dash, Some(on_close)),
+        #[cfg(feature = "embedded-viewer")]
+        Window::Embedded(rx) => embedded::run_embedded(dash, Some(on_close), rx),
+    };
     // Whether the window closed or failed to open, the run stops cleanly.
     let trained = handle
         .join()

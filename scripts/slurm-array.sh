@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# One run of an experiment per task of a Slurm job array (any batch scheduler that sets
+# an index works the same way: pass it to `clmarl sweep --index`).
+#
+#   N=$(clmarl sweep experiments/main.toml --list | wc -l)
+#   sbatch --array=0-$((N - 1)) scripts/slurm-array.sh experiments/main.toml sweeps/main
+#   clmarl report sweeps/main --out reports/main        # when the array is done
+#
+# Resubmitting the same array skips finished runs and resumes interrupted ones from
+# their checkpoints. Every run is its own process and run directory: no shared state.
+#SBATCH --job-name=clmarl
+#SBATCH --cpus-per-task=1
+#SBATCH --mem=4G
+#SBATCH --time=24:00:00
+#SBATCH --output=slurm-%A_%a.out
+set -euo pipefail
+experiment=${1:?usage: slurm-array.sh EXPERIMENT.toml [OUT_DIR]}
+out=${2:-sweeps/$(basename "$experiment" .toml)}
+index=${SLURM_ARRAY_TASK_ID:?SLURM_ARRAY_TASK_ID is not set (run this through sbatch --array)}
+exec "${CLMARL:-clmarl}" sweep "$experiment" --out "$out" --index "$index" --jobs 1
