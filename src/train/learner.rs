@@ -569,7 +569,7 @@ fn loss_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> (T
             Some(terms),
         )
     } else {
-        (mix(&nets.mixer, &chosen, &states_now), None)
+        (mix(nets.mixer, &chosen, &states_now), None)
     };
 
     // Target side (no gradients).
