@@ -98,6 +98,13 @@ struct LearnerFigure {
     /// Peak growth of resident memory during the training steps over what the process
     /// held before the first one: what a training step itself needs, MB.
     step_peak_mb: f64,
+    learner_threads: usize,
+    /// A real run of this method from scratch (acting, one training step per episode,
+    /// evaluations every 10k steps): env steps per second, and the hours that rate gives
+    /// for 2M env steps. Early episodes are short, so late-run rates differ.
+    run_env_steps: u64,
+    run_env_steps_per_s: Option<f64>,
+    hours_per_2m_steps: Option<f64>,
 }
 
 /// (VmRSS, VmHWM) in kB from the text of `/proc/self/status`.
@@ -155,12 +162,41 @@ pub fn synthetic_buffer(
     Ok((buf, info))
 }
 
-fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<LearnerFigure> {
+/// Env steps per second of a real training run (in a scratch run directory).
+fn whole_run_rate(cfg: &crate::train::config::TrainConfig, steps: u64) -> anyhow::Result<f64> {
+    use crate::train::trainer::{RunOptions, Trainer};
+    let dir = std::env::temp_dir().join(format!("clmarl-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut c = cfg.clone();
+    c.t_max = steps;
+    let mut t = Trainer::new(
+        c,
+        RunOptions {
+            run_dir: dir.clone(),
+            ..RunOptions::default()
+        },
+    )?;
+    let start = Instant::now();
+    t.run()?;
+    let rate = t.metrics().last().map_or(0, |r| r.env_steps) as f64 / start.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(rate)
+}
+
+fn bench_learner_map(
+    map: &str,
+    variant: &str,
+    steps: usize,
+    learner_threads: usize,
+    run_steps: u64,
+) -> anyhow::Result<LearnerFigure> {
     use crate::train::config::TrainConfig;
     use crate::train::learner::Learner;
     use crate::train::runner::Actor;
     let mut cfg = TrainConfig::pymarl();
     cfg.apply_method(variant)?;
+    cfg.map = map.to_string();
+    cfg.learner_threads = learner_threads;
     let (buf, info) = synthetic_buffer(map, 64)?;
     let mut learner = Learner::new(&cfg, buf.dims, tch::Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
@@ -193,6 +229,11 @@ fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<L
         actor.act(&learner.agent, &env, 0.0, i % 50 == 0, &mut rng);
     }
     let acting = start.elapsed().as_secs_f64() * 1e6 / n as f64;
+    let run_rate = if run_steps > 0 {
+        Some(whole_run_rate(&cfg, run_steps)?)
+    } else {
+        None
+    };
     Ok(LearnerFigure {
         map: map.to_string(),
         variant: variant.to_string(),
@@ -202,6 +243,10 @@ fn bench_learner_map(map: &str, variant: &str, steps: usize) -> anyhow::Result<L
         acting_us_per_env_step: acting,
         peak_rss_mb: hwm as f64 / 1024.0,
         step_peak_mb: hwm.saturating_sub(rss_before) as f64 / 1024.0,
+        learner_threads,
+        run_env_steps: run_steps,
+        run_env_steps_per_s: run_rate,
+        hours_per_2m_steps: run_rate.map(|r| 2e6 / r / 3600.0),
     })
 }
 
@@ -215,7 +260,7 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     for m in &maps {
         for v in &args.methods {
             figs.push(if args.in_process {
-                bench_learner_map(m, v, args.steps)?
+                bench_learner_map(m, v, args.steps, args.learner_threads, args.run_steps)?
             } else {
                 learner_in_child(m, v, args)?
             });
@@ -226,14 +271,22 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     }
     emit(&figs, args.json, |f| {
         format!(
-            "{:<10} {:<12} batch 32 x {:>3} steps: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:6.1} us/env step",
+            "{:<10} {:<12} batch 32 x {:>3} steps, {} thread(s): {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
             f.map,
             f.variant,
             f.episode_len,
+            f.learner_threads,
             f.ms_per_train_step,
             f.step_peak_mb,
             f.peak_rss_mb,
-            f.acting_us_per_env_step
+            f.acting_us_per_env_step,
+            match (f.run_env_steps_per_s, f.hours_per_2m_steps) {
+                (Some(r), Some(h)) => format!(
+                    ", whole run ({} steps) {r:.0} env steps/s = {h:.2} h per 2M",
+                    f.run_env_steps
+                ),
+                _ => String::new(),
+            }
         )
     })?;
     // Ratios against the first method on each map (the "CGRPA / QMIX").
@@ -273,6 +326,8 @@ fn learner_in_child(
         .args(["--interop-threads", &threads.inter_op.to_string()])
         .args(["bench", "learner", "--in-process", "--json", "--maps", map])
         .args(["--methods", method, "--steps", &args.steps.to_string()])
+        .args(["--learner-threads", &args.learner_threads.to_string()])
+        .args(["--run-steps", &args.run_steps.to_string()])
         .output()
         .context("running the benchmark in a child process")?;
     if !out.status.success() {

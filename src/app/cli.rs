@@ -119,6 +119,13 @@ pub struct BenchLearnerArgs {
     /// that its peak memory is its own).
     #[arg(long)]
     pub in_process: bool,
+    /// Threads of a training step (the config's `learner_threads`: 2 splits the batch).
+    #[arg(long, default_value_t = 2)]
+    pub learner_threads: usize,
+    /// Env steps of the whole-run figure (a real training run of QMIX at level 7, with
+    /// its evaluations); 0 skips it.
+    #[arg(long, default_value_t = 20_000)]
+    pub run_steps: u64,
 }
 
 #[derive(Debug, Args)]
@@ -187,6 +194,12 @@ pub struct TrainArgs {
     /// build with `--features embedded-viewer`).
     #[arg(long)]
     pub embedded_viewer: bool,
+    /// Open the dashboard without starting a Rerun viewer beside it.
+    #[arg(long)]
+    pub no_viewer: bool,
+    /// How many times a second the dashboard redraws on its own (input redraws at once).
+    #[arg(long, default_value_t = 4.0)]
+    pub ui_fps: f64,
     /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
     #[arg(long)]
     pub connect: Option<String>,

@@ -81,13 +81,19 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     }
     let last = if use_dashboard(args) {
         let dir = trainer.opts.run_dir.clone();
-        super::dashboard::train_with_dashboard(trainer, window)?;
+        super::dashboard::train_with_dashboard(trainer, window, args.ui_fps)?;
         crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
             .last()
             .cloned()
             .map(|r| (r, dir))
     } else {
-        trainer.run()?;
+        // On a thread of its own, as under the dashboard (measured faster here than
+        // the main thread: glibc gives the main thread its sbrk arena).
+        let trainer = std::thread::Builder::new()
+            .name("trainer".into())
+            .spawn(move || trainer.run().map(|()| trainer))?
+            .join()
+            .map_err(|_| anyhow::anyhow!("the training thread panicked"))??;
         trainer
             .metrics()
             .last()
@@ -172,6 +178,7 @@ fn attach_rerun(
         );
     }
     let want_viewer = embedded.is_none()
+        && !args.no_viewer
         && (args.spawn_viewer
             || (use_dashboard(args) && crate::viz::viewer::find_viewer().is_some()));
     let live = if embedded.is_some() {

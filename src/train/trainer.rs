@@ -39,6 +39,22 @@ pub struct TrainerState {
     pub cycle_return: f64,
 }
 
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Ctrl-C / SIGTERM stop a run cleanly (checkpoint, flush) instead of losing it; the
+/// handler only raises a flag that the training loop and the dashboard poll.
+fn install_interrupt_handler() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+    });
+}
+
+/// Whether Ctrl-C or SIGTERM arrived since the process started a run.
+pub fn interrupt_requested() -> bool {
+    INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst)
+}
+
 /// How a run is driven.
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
@@ -356,17 +372,11 @@ impl Trainer {
 
     /// Run the whole schedule. Returns when t_max is reached or a Stop arrives.
     pub fn run(&mut self) -> Result<()> {
-        let interrupted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        {
-            let flag = interrupted.clone();
-            // Ctrl-C stops cleanly (checkpoint, flush) instead of losing the run.
-            let _ =
-                ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
-        }
+        install_interrupt_handler();
         let bar = self.progress_bar();
         while self.state.t_env < self.cfg.t_max {
             self.poll_commands()?;
-            if interrupted.load(std::sync::atomic::Ordering::SeqCst) {
+            if interrupt_requested() {
                 self.event("stop", "interrupted: checkpointing".into())?;
                 self.stop_requested = true;
             }

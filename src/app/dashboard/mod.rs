@@ -52,6 +52,9 @@ pub struct Dashboard {
     frames: u64,
     fps_window: (Instant, u64),
     pub fps: f32,
+    /// How often the panel redraws on its own (new data shows at this rate; input
+    /// redraws at once). Software rendering costs the trainer CPU, so it is low.
+    pub refresh: std::time::Duration,
 }
 
 impl Dashboard {
@@ -98,6 +101,7 @@ impl Dashboard {
             frames: 0,
             fps_window: (Instant::now(), 0),
             fps: 0.0,
+            refresh: std::time::Duration::from_millis(250),
         }
     }
 
@@ -176,8 +180,7 @@ impl Dashboard {
             Tab::Live => self.live_ui(ui),
             Tab::Replay => self.replay.ui(ui),
         }
-        ui.ctx()
-            .request_repaint_after(std::time::Duration::from_millis(50));
+        ui.ctx().request_repaint_after(self.refresh);
     }
 
     fn live_ui(&mut self, ui: &mut egui::Ui) {
@@ -433,6 +436,10 @@ struct DashboardApp {
 
 impl eframe::App for DashboardApp {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        // Ctrl-C / SIGTERM: the trainer checkpoints and stops; the window closes too.
+        if crate::train::trainer::interrupt_requested() {
+            ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+        }
         self.dash.ui(ui);
     }
 
@@ -481,6 +488,7 @@ pub fn replay_window(
 pub fn train_with_dashboard(
     mut trainer: crate::train::trainer::Trainer,
     window: Window,
+    ui_fps: f64,
 ) -> anyhow::Result<()> {
     let (sink, rx) = channel::ui_channel();
     let finisher = sink.finisher();
@@ -509,7 +517,8 @@ pub fn train_with_dashboard(
             r
         })?;
     let stop = cmd_tx.clone();
-    let dash = Dashboard::live(info, rx, cmd_tx, paused);
+    let mut dash = Dashboard::live(info, rx, cmd_tx, paused);
+    dash.refresh = std::time::Duration::from_secs_f64(1.0 / ui_fps.clamp(0.5, 120.0));
     let on_close: OnClose = Box::new(move |_d: &mut Dashboard| {
         let _ = stop.send(Command::Stop);
     });
