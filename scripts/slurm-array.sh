@@ -6,6 +6,9 @@
 #   sbatch --array=0-$((N - 1)) scripts/slurm-array.sh experiments/main.toml sweeps/main
 #   clmarl report sweeps/main --out reports/main        # when the array is done
 #
+# Arguments after OUT_DIR go to `clmarl sweep` (e.g. --full for the paper's budgets:
+# list the plan with --full too).
+#
 # Resubmitting the same array skips finished runs and resumes interrupted ones from
 # their checkpoints. Every run is its own process and run directory: no shared state.
 #SBATCH --job-name=clmarl
@@ -14,7 +17,8 @@
 #SBATCH --time=24:00:00
 #SBATCH --output=slurm-%A_%a.out
 set -euo pipefail
-experiment=${1:?usage: slurm-array.sh EXPERIMENT.toml [OUT_DIR]}
+experiment=${1:?usage: slurm-array.sh EXPERIMENT.toml [OUT_DIR [SWEEP_ARGS...]]}
 out=${2:-sweeps/$(basename "$experiment" .toml)}
+shift $(( $# < 2 ? $# : 2 ))
 index=${SLURM_ARRAY_TASK_ID:?SLURM_ARRAY_TASK_ID is not set (run this through sbatch --array)}
-exec "${CLMARL:-clmarl}" sweep "$experiment" --out "$out" --index "$index" --jobs 1
+exec "${CLMARL:-clmarl}" sweep "$experiment" --out "$out" --index "$index" --jobs 1 "$@"
