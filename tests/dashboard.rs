@@ -171,3 +171,23 @@ fn replay_tab_scrubs_to_a_known_position() {
     assert_eq!((ally0.x, ally0.y), (env.units()[0].x, env.units()[0].y));
     assert!(h.query_by_label_contains("episode 0").is_some());
 }
+
+/// A build without the `embedded-viewer` feature refuses the flag before training,
+/// saying how to get it, and writes no run.
+#[cfg(not(feature = "embedded-viewer"))]
+#[test]
+fn embedded_viewer_without_the_feature_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(["train", "--map", "3m", "--method", "qmix", "--steps", "100"])
+        .args(["--embedded-viewer", "--run-dir", run.to_str().unwrap()])
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("--features embedded-viewer"), "{err}");
+    assert!(!run.exists(), "nothing was written");
+}

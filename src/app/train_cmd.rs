@@ -56,6 +56,8 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
         progress: !args.quiet,
         ..RunOptions::default()
     };
+    // Before anything is written: a flag this build cannot honour is an error.
+    let (embedded_stream, window) = embedded_window(args)?;
     let mut trainer = match &args.resume {
         Some(dir) => Trainer::resume(dir, opts)?,
         None => {
@@ -67,7 +69,6 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             Trainer::new(cfg, RunOptions { run_dir, ..opts })?
         }
     };
-    let (embedded_stream, window) = embedded_window(args)?;
     let _viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
     if !args.quiet {
         eprintln!(
