@@ -328,26 +328,14 @@ impl Learner {
             let worker_spec = spec.clone();
             let nets = self.nets();
             std::thread::scope(|scope| {
-                let worker = scope.spawn(move || {
-                    let (loss, stats) = loss_on(&worker_spec, &shared.nets(), &second, &norms);
-                    if stats.loss.is_finite() {
-                        loss.backward();
-                    }
-                    stats
-                });
-                let (loss, stats) = loss_on(&spec, &nets, &first, &norms);
-                if stats.loss.is_finite() {
-                    loss.backward();
-                }
+                let worker =
+                    scope.spawn(move || backward_on(&worker_spec, &shared.nets(), &second, &norms));
+                let stats = backward_on(&spec, &nets, &first, &norms);
                 let other = worker.join().expect("the learner's second thread panicked");
                 stats + other
             })
         } else {
-            let (loss, stats) = loss_on(&spec, &self.nets(), &bt, &norms);
-            if stats.loss.is_finite() {
-                loss.backward();
-            }
-            stats
+            backward_on(&spec, &self.nets(), &bt, &norms)
         };
         let mut stats = parts.finish();
         if !stats.loss.is_finite() {
@@ -511,6 +499,16 @@ impl PartStats {
             },
         }
     }
+}
+
+/// `loss_on`, then its gradients into the parameters unless the loss is not finite (the
+/// caller refuses the step then).
+fn backward_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> PartStats {
+    let (loss, stats) = loss_on(spec, nets, bt, norms);
+    if stats.loss.is_finite() {
+        loss.backward();
+    }
+    stats
 }
 
 /// The loss of (part of) a batch and its additive statistics, normalised by the whole
