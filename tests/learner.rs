@@ -359,3 +359,55 @@ fn td_lambda_by_hand() {
         Vec::try_from(lambda_returns(&r, &term, &filled, &q, g, 0.0).reshape([-1])).unwrap();
     assert_eq!(one, vec![1.0 + 0.9 * 4.0, 0.9 * 5.0, 2.0]);
 }
+
+/// The fused agent kernel takes the same training step as libtorch's GRU and autograd
+/// (the reference), for every mixer and CGRPA, on one and two threads.
+#[test]
+fn the_fused_agent_takes_the_same_step_as_libtorch() {
+    setup();
+    for method in ["qmix", "qmix+cgrpa", "vdn", "iql"] {
+        let mut cfg = TrainConfig::pymarl();
+        cfg.apply_method(method).unwrap();
+        for threads in [1, 2] {
+            let run = |fused: bool| {
+                let mut c = cfg.clone();
+                c.learner_threads = threads;
+                c.fused_agent = fused;
+                let (mut learner, batch) = batch_for(&c);
+                let stats = learner.train(&batch).unwrap();
+                let flat: Vec<f64> = learner
+                    .agent_vs
+                    .trainable_variables()
+                    .iter()
+                    .chain(learner.mixer_vs.trainable_variables().iter())
+                    .flat_map(|p| Vec::<f32>::try_from(p.reshape([-1])).unwrap())
+                    .map(f64::from)
+                    .collect();
+                (flat, stats)
+            };
+            let (reference, s_ref) = run(false);
+            let (fused, s_fused) = run(true);
+            let moved = reference
+                .iter()
+                .zip(&fused)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                moved < 1e-6,
+                "{method}, {threads} thread(s): parameters differ by {moved}"
+            );
+            for (a, b, what) in [
+                (s_ref.loss, s_fused.loss, "loss"),
+                (s_ref.grad_norm, s_fused.grad_norm, "grad norm"),
+                (s_ref.q_taken_mean, s_fused.q_taken_mean, "q taken"),
+                (s_ref.target_mean, s_fused.target_mean, "target"),
+            ] {
+                assert!(
+                    (a - b).abs() <= 1e-5 * a.abs().max(1.0),
+                    "{method}, {threads} thread(s), {what}: libtorch {a}, fused {b}"
+                );
+            }
+            assert!(s_fused.grad_norm > 0.0);
+        }
+    }
+}

@@ -61,6 +61,10 @@ pub struct TrainConfig {
     /// Threads of a training step: 2 splits the batch in two halves computed at once
     /// (the second core); 1 keeps it on one thread.
     pub learner_threads: usize,
+    /// The agent network's sequences through the fused kernel (`train::agent_kernel`,
+    /// CPU): the same values and gradients as libtorch's GRU at a third of its cost.
+    /// false runs libtorch's GRU and autograd (the reference; always so off the CPU).
+    pub fused_agent: bool,
     /// Evaluate every this many env steps.
     pub test_interval: u64,
     pub test_nepisode: usize,
@@ -113,6 +117,7 @@ impl TrainConfig {
             target_update_interval: 200,
             train_steps_per_episode: 1,
             learner_threads: 2,
+            fused_agent: true,
             test_interval: 10_000,
             test_nepisode: 32,
             test_difficulty: 7,

@@ -13,6 +13,8 @@
 //! Pure code on slices: no tensors, so it is unit-tested against a plain f64 loop.
 //! The state value V(s) is left to the caller: it adds V * sum_a pi_i(a).
 
+use crate::train::fastmath::fast_exp;
+
 /// Sizes: `rows` (batch x time), `agents`, `actions`, `embed` (the mixer's width).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CfShape {
@@ -281,34 +283,6 @@ fn hsum(v: [f32; LANES]) -> f32 {
     (l4[0] + l4[2]) + (l4[1] + l4[3])
 }
 
-/// exp(x) for x <= 0, branch-free so that it vectorises: Cody-Waite range reduction and
-/// Cephes' degree-7 polynomial (within 4e-7 of libm's expf),
-/// flushed to 0 below -87 where f32 underflows anyway.
-#[inline(always)]
-pub fn fast_exp(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    let xc = x.max(-87.0);
-    let k = (xc * LOG2E).round_ties_even();
-    let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, xc));
-    // exp(r) on |r| <= ln2/2 (Cephes' expf coefficients).
-    let r2 = r * r;
-    let poly = 1.987_569_2e-4f32;
-    let poly = poly.mul_add(r, 1.398_199_9e-3);
-    let poly = poly.mul_add(r, 8.333_452e-3);
-    let poly = poly.mul_add(r, 4.166_579_6e-2);
-    let poly = poly.mul_add(r, 1.666_666_5e-1);
-    let poly = poly.mul_add(r, 0.5);
-    let p = poly.mul_add(r2, r) + 1.0;
-    // SAFETY: k is a whole number in [-126, 0] (x is clamped to [-87, 0]), so the
-    // conversion is exact; `as` would add NaN and range checks that stop vectorisation.
-    let ki: i32 = unsafe { k.to_int_unchecked() };
-    let scale = f32::from_bits(((ki + 127) as u32) << 23);
-    let y = p * scale;
-    if x < -87.0 { 0.0 } else { y }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -386,20 +360,6 @@ mod tests {
             }
             b
         }
-    }
-
-    #[test]
-    fn fast_exp_matches_libm() {
-        for i in 0..20_000 {
-            let x = -90.0 + i as f32 * 0.0045;
-            let (got, want) = (fast_exp(x), x.exp());
-            assert!(
-                (got - want).abs() <= 4e-7 * want + 1.7e-38,
-                "exp({x}) = {got}, libm {want}"
-            );
-        }
-        assert_eq!(fast_exp(0.0), 1.0);
-        assert_eq!(fast_exp(-200.0), 0.0);
     }
 
     #[test]

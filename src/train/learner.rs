@@ -1,10 +1,11 @@
 //! The Q-learner: QMIX / VDN / IQL with pymarl's loss, and CGRPA infused into the
 //! utilities (paper and reference-code variants).
 
+use crate::train::agent_kernel::AgentParams;
 use crate::train::buffer::{Batch, Dims};
 use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
-use crate::train::nets::{AgentNet, Mixer, Mixing};
+use crate::train::nets::{AgentNet, AgentTrace, Mixer, Mixing};
 use crate::train::optim::{Optimizer, OptimizerSettings};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -184,6 +185,7 @@ pub struct Learner {
     cgrpa: CgrpaConfig,
     /// 1: the whole batch on this thread; 2: two halves on two threads.
     threads: usize,
+    fused_agent: bool,
     pub agent_vs: VarStore,
     pub agent: AgentNet,
     pub mixer_vs: VarStore,
@@ -251,6 +253,7 @@ impl Learner {
             grad_clip: cfg.grad_norm_clip,
             cgrpa: cfg.cgrpa.clone(),
             threads: cfg.learner_threads.max(1),
+            fused_agent: cfg.fused_agent && device == Device::Cpu,
             agent_vs,
             agent,
             mixer_vs,
@@ -281,6 +284,7 @@ impl Learner {
             double_q: self.double_q,
             td_lambda: self.td_lambda,
             cgrpa: self.cgrpa.clone(),
+            fused_agent: self.fused_agent,
         }
     }
 
@@ -302,10 +306,15 @@ impl Learner {
         }
     }
 
-    /// The loss of a batch and its statistics (no gradient step).
+    /// The loss of a batch and its statistics (no gradient step), through libtorch's
+    /// autograd end to end (also the inputs' gradients; the fused agent's are not).
     pub fn loss(&self, bt: &BatchTensors) -> (Tensor, TrainStats) {
         let norms = Norms::of(bt, self.mixer_kind);
-        let (loss, stats) = loss_on(&self.spec(), &self.nets(), bt, &norms);
+        let spec = LossSpec {
+            fused_agent: false,
+            ..self.spec()
+        };
+        let (loss, stats, _) = loss_on(&spec, &self.nets(), bt, &norms);
         (loss, stats.finish())
     }
 
@@ -322,7 +331,7 @@ impl Learner {
         let spec = self.spec();
         self.optimizer.zero_grad();
         let b = bt.reward.size()[0];
-        let parts = if self.threads >= 2 && b >= 2 {
+        let (parts, agent_grads) = if self.threads >= 2 && b >= 2 {
             let (first, second) = bt.split(b / 2);
             let shared = self.shared_nets();
             let worker_spec = spec.clone();
@@ -330,13 +339,22 @@ impl Learner {
             std::thread::scope(|scope| {
                 let worker =
                     scope.spawn(move || backward_on(&worker_spec, &shared.nets(), &second, &norms));
-                let stats = backward_on(&spec, &nets, &first, &norms);
-                let other = worker.join().expect("the learner's second thread panicked");
-                stats + other
+                let (stats, grads) = backward_on(&spec, &nets, &first, &norms);
+                let (other, other_grads) =
+                    worker.join().expect("the learner's second thread panicked");
+                // First half + second half, in that order: deterministic.
+                let grads = match (grads, other_grads) {
+                    (Some(a), Some(b)) => Some(a.plus(&b)),
+                    (a, b) => a.or(b),
+                };
+                (stats + other, grads)
             })
         } else {
             backward_on(&spec, &self.nets(), &bt, &norms)
         };
+        if let Some(grads) = agent_grads {
+            self.agent.accumulate_grads(&grads);
+        }
         let mut stats = parts.finish();
         if !stats.loss.is_finite() {
             bail!(
@@ -420,6 +438,7 @@ struct LossSpec {
     double_q: bool,
     td_lambda: Option<f64>,
     cgrpa: CgrpaConfig,
+    fused_agent: bool,
 }
 
 /// The four networks of a loss.
@@ -502,22 +521,38 @@ impl PartStats {
 }
 
 /// `loss_on`, then its gradients into the parameters unless the loss is not finite (the
-/// caller refuses the step then).
-fn backward_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> PartStats {
-    let (loss, stats) = loss_on(spec, nets, bt, norms);
-    if stats.loss.is_finite() {
-        loss.backward();
+/// caller refuses the step then). With the fused agent its gradients come back as data
+/// (the caller adds the parts' sum to the parameters).
+fn backward_on(
+    spec: &LossSpec,
+    nets: &Nets,
+    bt: &BatchTensors,
+    norms: &Norms,
+) -> (PartStats, Option<AgentParams>) {
+    let (loss, stats, trace) = loss_on(spec, nets, bt, norms);
+    if !stats.loss.is_finite() {
+        return (stats, None);
     }
-    stats
+    loss.backward();
+    (stats, trace.map(|t| t.backward()))
 }
 
 /// The loss of (part of) a batch and its additive statistics, normalised by the whole
 /// batch's counts (`norms`) so that the parts of a split batch add up to the whole.
-fn loss_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> (Tensor, PartStats) {
+fn loss_on(
+    spec: &LossSpec,
+    nets: &Nets,
+    bt: &BatchTensors,
+    norms: &Norms,
+) -> (Tensor, PartStats, Option<AgentTrace>) {
     let size = bt.reward.size();
     let (b, t) = (size[0], size[1]);
     let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
-    let mac_out = nets.agent.forward_seq(&bt.inputs); // [B, T+1, n, A]
+    let (mac_out, trace) = if spec.fused_agent {
+        nets.agent.forward_seq_fused(&bt.inputs, true)
+    } else {
+        (nets.agent.forward_seq(&bt.inputs), None)
+    }; // [B, T+1, n, A]
     let q_now = mac_out.narrow(1, 0, t);
     let avail_now = bt.avail.narrow(1, 0, t);
     let avail_next = bt.avail.narrow(1, 1, t);
@@ -572,7 +607,11 @@ fn loss_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> (T
 
     // Target side (no gradients).
     let target = tch::no_grad(|| {
-        let target_out = nets.target_agent.forward_seq(&bt.inputs);
+        let target_out = if spec.fused_agent {
+            nets.target_agent.forward_seq_fused(&bt.inputs, false).0
+        } else {
+            nets.target_agent.forward_seq(&bt.inputs)
+        };
         let tq_next = target_out
             .narrow(1, 1, t)
             .masked_fill(&avail_next.eq(0.0), NEG);
@@ -661,7 +700,7 @@ fn loss_on(spec: &LossSpec, nets: &Nets, bt: &BatchTensors, norms: &Norms) -> (T
         stats.q_taken_mean = mean_of(&(&q_tot * &m));
         stats.target_mean = mean_of(&(&y * &m));
     });
-    (loss, stats)
+    (loss, stats, trace)
 }
 
 /// TD(lambda) returns (pymarl2's build_td_lambda_targets, with the bootstrap taken at

@@ -1,10 +1,12 @@
 //! Learners, FlexDiff, CGRPA and the training loop. Tensors stay in this module.
 
+pub mod agent_kernel;
 pub mod buffer;
 pub mod cgrpa;
 pub mod checkpoint;
 pub mod config;
 pub mod counterfactual;
+pub mod fastmath;
 pub mod flexdiff;
 pub mod flexdiff_study;
 pub mod learner;

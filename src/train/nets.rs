@@ -1,6 +1,7 @@
 //! The networks: pymarl's shared GRU agent and the QMIX / VDN mixers, with PyTorch's
 //! initialisation set explicitly (tch's defaults differ by a factor of sqrt(6)).
 
+use crate::train::agent_kernel::{self, AgentParams, AgentShape, AgentTape};
 use crate::train::config::MixerKind;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -103,6 +104,90 @@ impl AgentNet {
         q.reshape([t, b, n, self.n_actions]).permute([1, 0, 2, 3])
     }
 
+    /// The parameters in the kernel's order (`agent_kernel::AgentParams::parts`).
+    pub fn parameters(&self) -> [&Tensor; 8] {
+        [
+            &self.fc1.ws,
+            linear_bias(&self.fc1),
+            &self.w_ih,
+            &self.w_hh,
+            &self.b_ih,
+            &self.b_hh,
+            &self.fc2.ws,
+            linear_bias(&self.fc2),
+        ]
+    }
+
+    /// A copy of the weights as plain data for the fused kernel.
+    pub fn kernel_params(&self) -> AgentParams {
+        let [w1, b1, w_ih, w_hh, b_ih, b_hh, w2, b2] = self.parameters().map(tensor_data);
+        AgentParams {
+            w1,
+            b1,
+            w_ih,
+            w_hh,
+            b_ih,
+            b_hh,
+            w2,
+            b2,
+        }
+    }
+
+    pub fn kernel_shape(&self, input: usize) -> AgentShape {
+        AgentShape {
+            input,
+            hidden: self.hidden as usize,
+            actions: self.n_actions as usize,
+        }
+    }
+
+    /// `forward_seq` through the fused kernel (`agent_kernel`): Q [B, T, n, A] with no
+    /// autograd graph, and with `trace` the tape for `AgentTrace::backward`; Q is then a
+    /// leaf that requires grad, so that the loss built on it hands back dL/dQ.
+    pub fn forward_seq_fused(&self, inputs: &Tensor, trace: bool) -> (Tensor, Option<AgentTrace>) {
+        let s = inputs.size();
+        let (b, t, n, d) = (s[0] as usize, s[1] as usize, s[2] as usize, s[3] as usize);
+        let shape = self.kernel_shape(d);
+        let params = self.kernel_params();
+        let x = time_major(&tensor_data(inputs), b, t, n, d);
+        let (q, _, tape) = agent_kernel::forward(shape, &params, t, b * n, &x, None, trace);
+        let q = batch_major(&q, b, t, n, shape.actions);
+        let dims = [b, t, n, shape.actions].map(|v| v as i64);
+        let q = Tensor::from_slice(&q).view(dims).to_device(inputs.device());
+        match tape {
+            Some(tape) => {
+                let q = q.set_requires_grad(true);
+                let trace = AgentTrace {
+                    q: q.shallow_clone(),
+                    params,
+                    tape,
+                    dims: (b, t, n),
+                };
+                (q, Some(trace))
+            }
+            None => (q, None),
+        }
+    }
+
+    /// Add `grads` to the parameters' gradients through autograd (a linear surrogate
+    /// sum_p <p, g_p> whose gradient is g), so that they accumulate exactly as
+    /// libtorch's own backward would, defined or not.
+    pub fn accumulate_grads(&self, grads: &AgentParams) {
+        let surrogate = self
+            .parameters()
+            .iter()
+            .zip(grads.parts())
+            .map(|(p, g)| {
+                let g = Tensor::from_slice(g)
+                    .view(p.size().as_slice())
+                    .to_device(p.device());
+                (*p * g).sum(Kind::Float)
+            })
+            .reduce(|a, b| a + b)
+            .expect("eight parameters");
+        surrogate.backward();
+    }
+
     /// The same network sharing this one's weights (no copy): a handle that can be
     /// moved to another thread (tch's tensors are Send, not Sync).
     pub fn share(&self) -> AgentNet {
@@ -130,6 +215,75 @@ impl AgentNet {
         );
         (self.fc2.forward(&h), h)
     }
+}
+
+/// The fused forward's record: Q (the leaf the loss was built on), the weights it used
+/// and the kernel's tape.
+pub struct AgentTrace {
+    q: Tensor,
+    params: AgentParams,
+    tape: AgentTape,
+    dims: (usize, usize, usize),
+}
+
+impl AgentTrace {
+    /// The parameters' gradients, once the loss's backward has filled dL/dQ (zero when
+    /// the loss did not reach Q).
+    pub fn backward(&self) -> AgentParams {
+        let (b, t, n) = self.dims;
+        let a = self.tape.shape.actions;
+        let mut grads = AgentParams::zeros(self.tape.shape);
+        let g = self.q.grad();
+        if !g.defined() {
+            return grads;
+        }
+        let dq = time_major(&tensor_data(&g), b, t, n, a);
+        agent_kernel::backward(&self.params, &self.tape, &dq, &mut grads);
+        grads
+    }
+}
+
+fn linear_bias(l: &nn::Linear) -> &Tensor {
+    l.bs.as_ref()
+        .expect("the agent's linear layers have biases")
+}
+
+/// A tensor's values as a flat Vec (row-major).
+fn tensor_data(t: &Tensor) -> Vec<f32> {
+    let flat = t
+        .detach()
+        .to_device(tch::Device::Cpu)
+        .contiguous()
+        .view([-1]);
+    Vec::try_from(&flat).expect("f32 tensor")
+}
+
+/// [B, T, n, d] -> [T, B, n, d] (the kernel's time-major rows).
+fn time_major(x: &[f32], b: usize, t: usize, n: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    let span = n * d;
+    for bi in 0..b {
+        for ti in 0..t {
+            let src = (bi * t + ti) * span;
+            let dst = (ti * b + bi) * span;
+            out[dst..dst + span].copy_from_slice(&x[src..src + span]);
+        }
+    }
+    out
+}
+
+/// [T, B, n, d] -> [B, T, n, d].
+fn batch_major(x: &[f32], b: usize, t: usize, n: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    let span = n * d;
+    for bi in 0..b {
+        for ti in 0..t {
+            let src = (ti * b + bi) * span;
+            let dst = (bi * t + ti) * span;
+            out[dst..dst + span].copy_from_slice(&x[src..src + span]);
+        }
+    }
+    out
 }
 
 /// A hypernetwork: Linear (state -> out), or Linear -> ReLU -> Linear with

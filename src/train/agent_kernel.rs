@@ -1,0 +1,682 @@
+//! The shared GRU agent (Linear -> ReLU -> GRU cell -> Linear) over whole sequences,
+//! forward and backward, on slices.
+//!
+//! Through libtorch's autograd the recurrence costs ~20 small ops per time step in each
+//! direction, and on QMIX's sizes (a few dozen rows of 64 units) their dispatch costs
+//! more than their arithmetic: the backward of a 3m batch took 4x its forward. Here
+//! everything that does not depend on the previous step runs as one GEMM over all time
+//! steps (the input layer, the GRU's input projection, the output layer and every weight
+//! gradient); the loop over time holds one small GEMM and a fused gate pass per step.
+//! The learner joins this to libtorch's autograd at the utilities: the Q-values enter the
+//! loss as a leaf tensor, and its gradient comes back here (`nets::AgentTape`).
+//!
+//! Layout: rows are time-major, row `t * rows + r` is sequence `r` at step `t`; weights
+//! are PyTorch's (`[out, in]`, GRU gates in the order r, z, n).
+
+use crate::train::fastmath::{sigmoid, tanh};
+
+/// Sizes of the agent network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AgentShape {
+    pub input: usize,
+    pub hidden: usize,
+    pub actions: usize,
+}
+
+/// The network's parameters, row-major as PyTorch stores them: w1 [H, D], b1 [H],
+/// w_ih and w_hh [3H, H], b_ih and b_hh [3H], w2 [A, H], b2 [A].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AgentParams {
+    pub w1: Vec<f32>,
+    pub b1: Vec<f32>,
+    pub w_ih: Vec<f32>,
+    pub w_hh: Vec<f32>,
+    pub b_ih: Vec<f32>,
+    pub b_hh: Vec<f32>,
+    pub w2: Vec<f32>,
+    pub b2: Vec<f32>,
+}
+
+impl AgentParams {
+    /// All zeros, shaped for `s` (a gradient accumulator).
+    pub fn zeros(s: AgentShape) -> AgentParams {
+        let (d, h, a) = (s.input, s.hidden, s.actions);
+        AgentParams {
+            w1: vec![0.0; h * d],
+            b1: vec![0.0; h],
+            w_ih: vec![0.0; 3 * h * h],
+            w_hh: vec![0.0; 3 * h * h],
+            b_ih: vec![0.0; 3 * h],
+            b_hh: vec![0.0; 3 * h],
+            w2: vec![0.0; a * h],
+            b2: vec![0.0; a],
+        }
+    }
+
+    /// The element-wise sum (two parts' gradients).
+    pub fn plus(&self, o: &AgentParams) -> AgentParams {
+        let add = |a: &[f32], b: &[f32]| -> Vec<f32> {
+            assert_eq!(a.len(), b.len(), "parameters of different shapes");
+            a.iter().zip(b).map(|(x, y)| x + y).collect()
+        };
+        AgentParams {
+            w1: add(&self.w1, &o.w1),
+            b1: add(&self.b1, &o.b1),
+            w_ih: add(&self.w_ih, &o.w_ih),
+            w_hh: add(&self.w_hh, &o.w_hh),
+            b_ih: add(&self.b_ih, &o.b_ih),
+            b_hh: add(&self.b_hh, &o.b_hh),
+            w2: add(&self.w2, &o.w2),
+            b2: add(&self.b2, &o.b2),
+        }
+    }
+
+    /// The tensors in a fixed order (the order of `nets::AgentNet::parameters`).
+    pub fn parts(&self) -> [&[f32]; 8] {
+        [
+            &self.w1, &self.b1, &self.w_ih, &self.w_hh, &self.b_ih, &self.b_hh, &self.w2, &self.b2,
+        ]
+    }
+
+    fn check(&self, s: AgentShape) {
+        let z = AgentParams::zeros(s);
+        for (got, want) in self.parts().iter().zip(z.parts()) {
+            assert_eq!(got.len(), want.len(), "agent parameters do not fit {s:?}");
+        }
+    }
+}
+
+/// What the backward pass needs from the forward one (time-major, see the module doc).
+#[derive(Debug, Clone)]
+pub struct AgentTape {
+    pub shape: AgentShape,
+    pub steps: usize,
+    pub rows: usize,
+    input: Vec<f32>,
+    /// relu(input W1^T + b1) [T*R, H].
+    x: Vec<f32>,
+    /// Hidden states h_0..h_T [(T+1)*R, H] (h_0 is the initial state).
+    hs: Vec<f32>,
+    r: Vec<f32>,
+    z: Vec<f32>,
+    n: Vec<f32>,
+    /// The recurrent n-gate pre-activation h W_hn^T + b_hn (multiplied by r).
+    ghn: Vec<f32>,
+}
+
+/// C = A B + beta C for row-major slices given by their strides (a thin, checked
+/// wrapper over matrixmultiply's packed AVX/FMA sgemm).
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+    ldc: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
+        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
+    };
+    if k > 0 {
+        assert!(a.len() >= last(rsa, csa, m, k), "gemm: A is too short");
+        assert!(b.len() >= last(rsb, csb, k, n), "gemm: B is too short");
+    }
+    assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
+    assert!(ldc >= n, "gemm: C's rows overlap");
+    // SAFETY: every element the strides reach lies inside the slices (checked above),
+    // and C's rows of length n do not overlap (ldc >= n).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            beta,
+            c.as_mut_ptr(),
+            ldc as isize,
+            1,
+        );
+    }
+}
+
+/// out [m, o] = x [m, i] W^T + bias, with W [o, i] row-major.
+fn linear(x: &[f32], m: usize, i: usize, w: &[f32], bias: &[f32], o: usize, out: &mut [f32]) {
+    for row in out.chunks_exact_mut(o).take(m) {
+        row.copy_from_slice(bias);
+    }
+    gemm((m, i, o), x, (i, 1), w, (1, i), 1.0, out, o);
+}
+
+/// dW [o, i] += dY^T [o, m] X [m, i], and db [o] += column sums of dY.
+fn linear_grads(
+    dy: &[f32],
+    x: &[f32],
+    m: usize,
+    i: usize,
+    o: usize,
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    gemm((o, m, i), dy, (1, o), x, (i, 1), 1.0, dw, i);
+    for row in dy.chunks_exact(o).take(m) {
+        for (b, &g) in db.iter_mut().zip(row) {
+            *b += g;
+        }
+    }
+}
+
+/// Runs the network over `steps` x `rows` inputs (time-major [T*R, D]) from the initial
+/// hidden state `h0` [R, H] (zeros when None). Returns Q [T*R, A], the last hidden state
+/// [R, H], and the tape for `backward` when `keep` is set.
+pub fn forward(
+    s: AgentShape,
+    p: &AgentParams,
+    steps: usize,
+    rows: usize,
+    input: &[f32],
+    h0: Option<&[f32]>,
+    keep: bool,
+) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
+    p.check(s);
+    let (d, h, a) = (s.input, s.hidden, s.actions);
+    let m = steps * rows;
+    assert_eq!(input.len(), m * d, "input is [steps * rows, input]");
+    let mut x = vec![0f32; m * h];
+    linear(input, m, d, &p.w1, &p.b1, h, &mut x);
+    for v in &mut x {
+        *v = v.max(0.0);
+    }
+    let mut gi = vec![0f32; m * 3 * h];
+    linear(&x, m, h, &p.w_ih, &p.b_ih, 3 * h, &mut gi);
+    let mut hs = vec![0f32; (steps + 1) * rows * h];
+    if let Some(h0) = h0 {
+        assert_eq!(h0.len(), rows * h, "h0 is [rows, hidden]");
+        hs[..rows * h].copy_from_slice(h0);
+    }
+    let saved = if keep { m * h } else { 0 };
+    let (mut r, mut z, mut n, mut ghn) = (
+        vec![0f32; saved],
+        vec![0f32; saved],
+        vec![0f32; saved],
+        vec![0f32; saved],
+    );
+    let mut gh = vec![0f32; rows * 3 * h];
+    for t in 0..steps {
+        let (past, future) = hs.split_at_mut((t + 1) * rows * h);
+        let h_prev = &past[t * rows * h..];
+        let h_next = &mut future[..rows * h];
+        linear(h_prev, rows, h, &p.w_hh, &p.b_hh, 3 * h, &mut gh);
+        let span = t * rows * h..(t + 1) * rows * h;
+        let gates = GateRows {
+            gi: &gi[t * rows * 3 * h..(t + 1) * rows * 3 * h],
+            gh: &gh,
+            h_prev,
+            hidden: h,
+        };
+        if keep {
+            gates.forward(
+                h_next,
+                Some((
+                    &mut r[span.clone()],
+                    &mut z[span.clone()],
+                    &mut n[span.clone()],
+                    &mut ghn[span],
+                )),
+            );
+        } else {
+            gates.forward(h_next, None);
+        }
+    }
+    let mut q = vec![0f32; m * a];
+    linear(&hs[rows * h..], m, h, &p.w2, &p.b2, a, &mut q);
+    let last = hs[steps * rows * h..].to_vec();
+    let tape = keep.then(|| AgentTape {
+        shape: s,
+        steps,
+        rows,
+        input: input.to_vec(),
+        x,
+        hs,
+        r,
+        z,
+        n,
+        ghn,
+    });
+    (q, last, tape)
+}
+
+/// One time step's gate inputs for all rows.
+struct GateRows<'a> {
+    gi: &'a [f32],
+    gh: &'a [f32],
+    h_prev: &'a [f32],
+    hidden: usize,
+}
+
+type Saved<'a> = (&'a mut [f32], &'a mut [f32], &'a mut [f32], &'a mut [f32]);
+
+impl GateRows<'_> {
+    /// h' = (1 - z) n + z h with r, z = sigmoid(gi + gh), n = tanh(gi_n + r gh_n).
+    fn forward(&self, h_next: &mut [f32], saved: Option<Saved>) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { self.forward_avx512(h_next, saved) };
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { self.forward_avx2(h_next, saved) };
+            }
+        }
+        self.forward_generic(h_next, saved)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    fn forward_avx512(&self, h_next: &mut [f32], saved: Option<Saved>) {
+        self.forward_generic(h_next, saved)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn forward_avx2(&self, h_next: &mut [f32], saved: Option<Saved>) {
+        self.forward_generic(h_next, saved)
+    }
+
+    #[inline(always)]
+    fn forward_generic(&self, h_next: &mut [f32], mut saved: Option<Saved>) {
+        let h = self.hidden;
+        let rows = h_next.len() / h;
+        for i in 0..rows {
+            let gi = &self.gi[i * 3 * h..(i + 1) * 3 * h];
+            let gh = &self.gh[i * 3 * h..(i + 1) * 3 * h];
+            let hp = &self.h_prev[i * h..(i + 1) * h];
+            let out = &mut h_next[i * h..(i + 1) * h];
+            let (gi_r, rest) = gi.split_at(h);
+            let (gi_z, gi_n) = rest.split_at(h);
+            let (gh_r, rest) = gh.split_at(h);
+            let (gh_z, gh_n) = rest.split_at(h);
+            let span = i * h..(i + 1) * h;
+            match saved.as_mut() {
+                Some((sr, sz, sn, sg)) => {
+                    let (sr, sz) = (&mut sr[span.clone()], &mut sz[span.clone()]);
+                    let (sn, sg) = (&mut sn[span.clone()], &mut sg[span]);
+                    for j in 0..h {
+                        let r = sigmoid(gi_r[j] + gh_r[j]);
+                        let z = sigmoid(gi_z[j] + gh_z[j]);
+                        let n = tanh(r.mul_add(gh_n[j], gi_n[j]));
+                        out[j] = z.mul_add(hp[j] - n, n);
+                        sr[j] = r;
+                        sz[j] = z;
+                        sn[j] = n;
+                        sg[j] = gh_n[j];
+                    }
+                }
+                None => {
+                    for j in 0..h {
+                        let r = sigmoid(gi_r[j] + gh_r[j]);
+                        let z = sigmoid(gi_z[j] + gh_z[j]);
+                        let n = tanh(r.mul_add(gh_n[j], gi_n[j]));
+                        out[j] = z.mul_add(hp[j] - n, n);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One time step of the backward gate pass: from dh (the gradient of h_t) to the
+/// gradients of the input and recurrent pre-activations, and dh * z (the direct part
+/// of the gradient of h_{t-1}).
+struct GateGrads<'a> {
+    r: &'a [f32],
+    z: &'a [f32],
+    n: &'a [f32],
+    ghn: &'a [f32],
+    h_prev: &'a [f32],
+    hidden: usize,
+}
+
+impl GateGrads<'_> {
+    fn backward(&self, dh: &[f32], dgi: &mut [f32], dgh: &mut [f32], dh_prev: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { self.backward_avx512(dh, dgi, dgh, dh_prev) };
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { self.backward_avx2(dh, dgi, dgh, dh_prev) };
+            }
+        }
+        self.backward_generic(dh, dgi, dgh, dh_prev)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    fn backward_avx512(&self, dh: &[f32], dgi: &mut [f32], dgh: &mut [f32], dh_prev: &mut [f32]) {
+        self.backward_generic(dh, dgi, dgh, dh_prev)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn backward_avx2(&self, dh: &[f32], dgi: &mut [f32], dgh: &mut [f32], dh_prev: &mut [f32]) {
+        self.backward_generic(dh, dgi, dgh, dh_prev)
+    }
+
+    #[inline(always)]
+    fn backward_generic(&self, dh: &[f32], dgi: &mut [f32], dgh: &mut [f32], dh_prev: &mut [f32]) {
+        let h = self.hidden;
+        let rows = dh.len() / h;
+        for i in 0..rows {
+            let span = i * h..(i + 1) * h;
+            let (r, z, n) = (
+                &self.r[span.clone()],
+                &self.z[span.clone()],
+                &self.n[span.clone()],
+            );
+            let (ghn, hp, g) = (
+                &self.ghn[span.clone()],
+                &self.h_prev[span.clone()],
+                &dh[span.clone()],
+            );
+            let dhp = &mut dh_prev[span];
+            let (di_r, rest) = dgi[i * 3 * h..(i + 1) * 3 * h].split_at_mut(h);
+            let (di_z, di_n) = rest.split_at_mut(h);
+            let (dh_r, rest) = dgh[i * 3 * h..(i + 1) * 3 * h].split_at_mut(h);
+            let (dh_z, dh_n) = rest.split_at_mut(h);
+            for j in 0..h {
+                let (rj, zj, nj) = (r[j], z[j], n[j]);
+                // h' = (1 - z) n + z h
+                let dn = g[j] * (1.0 - zj);
+                let dz = g[j] * (hp[j] - nj);
+                dhp[j] = g[j] * zj;
+                // n = tanh(a), a = gi_n + r gh_n
+                let da = dn * nj.mul_add(-nj, 1.0);
+                di_n[j] = da;
+                dh_n[j] = da * rj;
+                let dr = da * ghn[j];
+                let dar = dr * rj * (1.0 - rj);
+                let daz = dz * zj * (1.0 - zj);
+                di_r[j] = dar;
+                dh_r[j] = dar;
+                di_z[j] = daz;
+                dh_z[j] = daz;
+            }
+        }
+    }
+}
+
+/// Gradients of all parameters from dL/dQ [T*R, A] (time-major, as `forward` returned
+/// Q), accumulated into `grads` (so that the parts of a split batch can share one).
+pub fn backward(p: &AgentParams, tape: &AgentTape, dq: &[f32], grads: &mut AgentParams) {
+    let s = tape.shape;
+    p.check(s);
+    grads.check(s);
+    let (d, h, a) = (s.input, s.hidden, s.actions);
+    let (steps, rows) = (tape.steps, tape.rows);
+    let m = steps * rows;
+    assert_eq!(dq.len(), m * a, "dq is [steps * rows, actions]");
+    let h_out = &tape.hs[rows * h..];
+    let h_in = &tape.hs[..m * h];
+    // Output layer: dW2, db2 and the gradient reaching each h_t from its own Q_t.
+    linear_grads(dq, h_out, m, h, a, &mut grads.w2, &mut grads.b2);
+    let mut dh_out = vec![0f32; m * h];
+    gemm((m, a, h), dq, (a, 1), &p.w2, (h, 1), 0.0, &mut dh_out, h);
+    // Back through time: dh carries the gradient of h_t from the steps after t.
+    let mut dgi = vec![0f32; m * 3 * h];
+    let mut dgh = vec![0f32; m * 3 * h];
+    let mut dh = vec![0f32; rows * h];
+    let mut dh_prev = vec![0f32; rows * h];
+    for t in (0..steps).rev() {
+        let span = t * rows * h..(t + 1) * rows * h;
+        for (g, &o) in dh.iter_mut().zip(&dh_out[span.clone()]) {
+            *g += o;
+        }
+        let gates = GateGrads {
+            r: &tape.r[span.clone()],
+            z: &tape.z[span.clone()],
+            n: &tape.n[span.clone()],
+            ghn: &tape.ghn[span.clone()],
+            h_prev: &h_in[span],
+            hidden: h,
+        };
+        let wide = t * rows * 3 * h..(t + 1) * rows * 3 * h;
+        gates.backward(
+            &dh,
+            &mut dgi[wide.clone()],
+            &mut dgh[wide.clone()],
+            &mut dh_prev,
+        );
+        // dh_{t-1} = dh z + dGH_t W_hh
+        gemm(
+            (rows, 3 * h, h),
+            &dgh[wide],
+            (3 * h, 1),
+            &p.w_hh,
+            (h, 1),
+            1.0,
+            &mut dh_prev,
+            h,
+        );
+        std::mem::swap(&mut dh, &mut dh_prev);
+    }
+    // Everything else is one GEMM over all steps.
+    linear_grads(&dgh, h_in, m, h, 3 * h, &mut grads.w_hh, &mut grads.b_hh);
+    linear_grads(&dgi, &tape.x, m, h, 3 * h, &mut grads.w_ih, &mut grads.b_ih);
+    let mut dx = vec![0f32; m * h];
+    gemm(
+        (m, 3 * h, h),
+        &dgi,
+        (3 * h, 1),
+        &p.w_ih,
+        (h, 1),
+        0.0,
+        &mut dx,
+        h,
+    );
+    for (g, &x) in dx.iter_mut().zip(&tape.x) {
+        if x <= 0.0 {
+            *g = 0.0;
+        }
+    }
+    linear_grads(&dx, &tape.input, m, d, h, &mut grads.w1, &mut grads.b1);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    const SHAPE: AgentShape = AgentShape {
+        input: 5,
+        hidden: 16,
+        actions: 4,
+    };
+
+    fn random(len: usize, scale: f32, rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(-scale..scale)).collect()
+    }
+
+    fn params(rng: &mut rand_chacha::ChaCha8Rng) -> AgentParams {
+        let z = AgentParams::zeros(SHAPE);
+        let f = |v: &[f32], rng: &mut rand_chacha::ChaCha8Rng| random(v.len(), 0.5, rng);
+        AgentParams {
+            w1: f(&z.w1, rng),
+            b1: f(&z.b1, rng),
+            w_ih: f(&z.w_ih, rng),
+            w_hh: f(&z.w_hh, rng),
+            b_ih: f(&z.b_ih, rng),
+            b_hh: f(&z.b_hh, rng),
+            w2: f(&z.w2, rng),
+            b2: f(&z.b2, rng),
+        }
+    }
+
+    /// The network written out one row and one step at a time in f64.
+    fn slow_forward(p: &AgentParams, steps: usize, rows: usize, input: &[f32]) -> Vec<f64> {
+        let AgentShape {
+            input: d,
+            hidden: h,
+            actions: a,
+        } = SHAPE;
+        let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+        let mut q = vec![0f64; steps * rows * a];
+        for r in 0..rows {
+            let mut hid = vec![0f64; h];
+            for t in 0..steps {
+                let row = &input[(t * rows + r) * d..(t * rows + r + 1) * d];
+                let x: Vec<f64> = (0..h)
+                    .map(|j| {
+                        let v = p.b1[j] as f64
+                            + (0..d)
+                                .map(|k| (p.w1[j * d + k] * row[k]) as f64)
+                                .sum::<f64>();
+                        v.max(0.0)
+                    })
+                    .collect();
+                let lin = |w: &[f32], b: &[f32], v: &[f64], g: usize| -> f64 {
+                    b[g] as f64 + (0..h).map(|k| w[g * h + k] as f64 * v[k]).sum::<f64>()
+                };
+                let new: Vec<f64> = (0..h)
+                    .map(|j| {
+                        let rg = sig(lin(&p.w_ih, &p.b_ih, &x, j) + lin(&p.w_hh, &p.b_hh, &hid, j));
+                        let zg =
+                            sig(lin(&p.w_ih, &p.b_ih, &x, h + j)
+                                + lin(&p.w_hh, &p.b_hh, &hid, h + j));
+                        let ng = (lin(&p.w_ih, &p.b_ih, &x, 2 * h + j)
+                            + rg * lin(&p.w_hh, &p.b_hh, &hid, 2 * h + j))
+                        .tanh();
+                        (1.0 - zg) * ng + zg * hid[j]
+                    })
+                    .collect();
+                hid = new;
+                for k in 0..a {
+                    q[(t * rows + r) * a + k] = p.b2[k] as f64
+                        + (0..h).map(|j| p.w2[k * h + j] as f64 * hid[j]).sum::<f64>();
+                }
+            }
+        }
+        q
+    }
+
+    #[test]
+    fn forward_equals_the_step_by_step_network() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let p = params(&mut rng);
+        let (steps, rows) = (7, 3);
+        let input = random(steps * rows * SHAPE.input, 1.0, &mut rng);
+        let (q, last, tape) = forward(SHAPE, &p, steps, rows, &input, None, true);
+        let want = slow_forward(&p, steps, rows, &input);
+        for (g, w) in q.iter().zip(&want) {
+            assert!((*g as f64 - w).abs() < 2e-5, "{g} vs {w}");
+        }
+        let tape = tape.expect("kept");
+        assert_eq!(&tape.hs[steps * rows * SHAPE.hidden..], last.as_slice());
+        // Without the tape the values are the same.
+        let (q2, _, none) = forward(SHAPE, &p, steps, rows, &input, None, false);
+        assert!(none.is_none());
+        assert_eq!(q, q2);
+    }
+
+    #[test]
+    fn continuing_from_a_hidden_state_equals_one_long_run() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let p = params(&mut rng);
+        let (steps, rows) = (6, 2);
+        let input = random(steps * rows * SHAPE.input, 1.0, &mut rng);
+        let (q, _, _) = forward(SHAPE, &p, steps, rows, &input, None, false);
+        let cut = 4 * rows * SHAPE.input;
+        let (q1, h1, _) = forward(SHAPE, &p, 4, rows, &input[..cut], None, false);
+        let (q2, _, _) = forward(SHAPE, &p, 2, rows, &input[cut..], Some(&h1), false);
+        let joined: Vec<f32> = q1.into_iter().chain(q2).collect();
+        assert_eq!(q, joined);
+    }
+
+    /// Every parameter's gradient of L = sum(c * Q) against central differences of the
+    /// f64 reference.
+    #[test]
+    fn gradients_equal_finite_differences() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let p = params(&mut rng);
+        let (steps, rows) = (5, 2);
+        let input = random(steps * rows * SHAPE.input, 1.0, &mut rng);
+        let c = random(steps * rows * SHAPE.actions, 1.0, &mut rng);
+        let (_, _, tape) = forward(SHAPE, &p, steps, rows, &input, None, true);
+        let mut grads = AgentParams::zeros(SHAPE);
+        backward(&p, &tape.expect("kept"), &c, &mut grads);
+        let loss = |p: &AgentParams| -> f64 {
+            slow_forward(p, steps, rows, &input)
+                .iter()
+                .zip(&c)
+                .map(|(q, &c)| q * c as f64)
+                .sum()
+        };
+        let eps = 1e-3f32;
+        let names = ["w1", "b1", "w_ih", "w_hh", "b_ih", "b_hh", "w2", "b2"];
+        for (which, name) in names.iter().enumerate() {
+            let len = grads.parts()[which].len();
+            for idx in (0..len).step_by(len.div_ceil(12)) {
+                let nudge = |delta: f32| {
+                    let mut q = p.clone();
+                    let slot = match which {
+                        0 => &mut q.w1,
+                        1 => &mut q.b1,
+                        2 => &mut q.w_ih,
+                        3 => &mut q.w_hh,
+                        4 => &mut q.b_ih,
+                        5 => &mut q.b_hh,
+                        6 => &mut q.w2,
+                        _ => &mut q.b2,
+                    };
+                    slot[idx] += delta;
+                    loss(&q)
+                };
+                let numeric = (nudge(eps) - nudge(-eps)) / (2.0 * eps as f64);
+                let got = grads.parts()[which][idx] as f64;
+                assert!(
+                    (got - numeric).abs() < 2e-3 * (1.0 + numeric.abs()),
+                    "d{name}[{idx}]: kernel {got}, finite differences {numeric}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn gradients_accumulate() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let p = params(&mut rng);
+        let input = random(3 * 2 * SHAPE.input, 1.0, &mut rng);
+        let c = random(3 * 2 * SHAPE.actions, 1.0, &mut rng);
+        let (_, _, tape) = forward(SHAPE, &p, 3, 2, &input, None, true);
+        let tape = tape.expect("kept");
+        let mut once = AgentParams::zeros(SHAPE);
+        backward(&p, &tape, &c, &mut once);
+        let mut twice = AgentParams::zeros(SHAPE);
+        backward(&p, &tape, &c, &mut twice);
+        backward(&p, &tape, &c, &mut twice);
+        for (o, t) in once.parts().iter().zip(twice.parts()) {
+            for (o, t) in o.iter().zip(t) {
+                assert!((2.0 * o - t).abs() <= 1e-6 * (1.0 + t.abs()));
+            }
+        }
+        assert!(
+            once.w_hh.iter().any(|&g| g != 0.0),
+            "the recurrence has a gradient"
+        );
+    }
+}
