@@ -411,3 +411,46 @@ fn the_fused_agent_takes_the_same_step_as_libtorch() {
         }
     }
 }
+
+/// The actor's fused single steps give libtorch's GRU-cell utilities step after step of
+/// an episode (the hidden state carried by the actor), and pick the greedy action.
+#[test]
+fn acting_through_the_kernel_equals_the_libtorch_cell() {
+    use clmarl::arena::{Env, EnvConfig, map_by_name};
+    use clmarl::train::buffer::Dims;
+    use clmarl::train::runner::Actor;
+    use rand::SeedableRng;
+    setup();
+    let mut env = Env::new(map_by_name("3m").unwrap(), EnvConfig::default());
+    env.reset(3);
+    let dims = Dims::from_info(&env.info());
+    let learner = Learner::new(&TrainConfig::pymarl(), dims, Device::Cpu);
+    let mut actor = Actor::new(dims, 64);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let (n, d) = (dims.n_agents as i64, dims.agent_input() as i64);
+    let mut h = Tensor::zeros([n, 64], (Kind::Float, Device::Cpu));
+    let mut last: Option<Vec<u16>> = None;
+    let mut inputs = vec![0f32; (n * d) as usize];
+    for step in 0..8 {
+        clmarl::train::buffer::write_agent_inputs(&dims, env.obs(), last.as_deref(), &mut inputs);
+        actor.act(&learner.agent, &env, 0.0, step == 0, &mut rng);
+        let (q, h2) = tch::no_grad(|| {
+            learner
+                .agent
+                .step(&Tensor::from_slice(&inputs).view([n, d]), &h)
+        });
+        h = h2;
+        let q: Vec<f32> = Vec::try_from(q.view([-1])).unwrap();
+        let gap = q
+            .iter()
+            .zip(actor.q())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(gap < 1e-5, "step {step}: utilities differ by {gap}");
+        let actions: Vec<usize> = actor.actions.clone();
+        last = Some(actions.iter().map(|&a| a as u16).collect());
+        if env.step(&actions).unwrap().terminated {
+            break;
+        }
+    }
+}

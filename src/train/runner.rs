@@ -1,11 +1,11 @@
 //! Acting: epsilon-greedy episodes for training and greedy episodes for evaluation.
 
 use crate::arena::{Env, StepResult};
+use crate::train::agent_kernel::{self, AgentParams};
 use crate::train::buffer::{Dims, Episode, write_agent_inputs};
 use crate::train::nets::AgentNet;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
 
 /// pymarl's linear epsilon schedule over env steps.
 pub fn epsilon(start: f64, finish: f64, anneal: u64, t_env: u64) -> f64 {
@@ -51,10 +51,14 @@ pub fn select_actions(
     }
 }
 
-/// Per-episode hidden state and scratch for acting.
+/// Per-episode hidden state and scratch for acting. The agent network runs through the
+/// fused kernel on a copy of its weights taken at each episode's first step (training
+/// steps happen between episodes), so that an env step costs no libtorch call.
 pub struct Actor {
     dims: Dims,
-    hidden: Tensor,
+    hidden: Vec<f32>,
+    hidden_dim: usize,
+    params: Option<AgentParams>,
     inputs: Vec<f32>,
     last: Vec<u16>,
     q: Vec<f32>,
@@ -65,10 +69,9 @@ impl Actor {
     pub fn new(dims: Dims, hidden_dim: i64) -> Actor {
         Actor {
             dims,
-            hidden: Tensor::zeros(
-                [dims.n_agents as i64, hidden_dim],
-                (Kind::Float, Device::Cpu),
-            ),
+            hidden: vec![0.0; dims.n_agents * hidden_dim as usize],
+            hidden_dim: hidden_dim as usize,
+            params: None,
             inputs: vec![0.0; dims.n_agents * dims.agent_input()],
             last: vec![0; dims.n_agents],
             q: vec![0.0; dims.n_agents * dims.n_actions],
@@ -77,11 +80,17 @@ impl Actor {
     }
 
     pub fn reset(&mut self) {
-        let _ = self.hidden.zero_();
+        self.hidden.fill(0.0);
         self.last.iter_mut().for_each(|a| *a = 0);
     }
 
-    /// Choose actions for the env's current observation.
+    /// The utilities of the last `act` [n_agents * n_actions].
+    pub fn q(&self) -> &[f32] {
+        &self.q
+    }
+
+    /// Choose actions for the env's current observation (`first`: the episode's first
+    /// step, which also takes a fresh copy of the network's weights).
     pub fn act(&mut self, net: &AgentNet, env: &Env, eps: f64, first: bool, rng: &mut impl Rng) {
         let d = self.dims;
         write_agent_inputs(
@@ -90,14 +99,23 @@ impl Actor {
             (!first).then_some(&self.last[..]),
             &mut self.inputs,
         );
-        let (q, h) = tch::no_grad(|| {
-            let x =
-                Tensor::from_slice(&self.inputs).view([d.n_agents as i64, d.agent_input() as i64]);
-            net.step(&x, &self.hidden)
-        });
+        if first || self.params.is_none() {
+            self.params = Some(net.kernel_params());
+        }
+        let params = self.params.as_ref().expect("taken above");
+        let shape = net.kernel_shape(d.agent_input());
+        debug_assert_eq!(shape.hidden, self.hidden_dim);
+        let (q, h, _) = agent_kernel::forward(
+            shape,
+            params,
+            1,
+            d.n_agents,
+            &self.inputs,
+            Some(&self.hidden),
+            false,
+        );
         self.hidden = h;
-        q.view([-1])
-            .copy_data(&mut self.q, d.n_agents * d.n_actions);
+        self.q = q;
         select_actions(
             &self.q,
             env.avail_actions(),
