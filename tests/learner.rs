@@ -360,19 +360,40 @@ fn td_lambda_by_hand() {
     assert_eq!(one, vec![1.0 + 0.9 * 4.0, 0.9 * 5.0, 2.0]);
 }
 
-/// The fused agent kernel takes the same training step as libtorch's GRU and autograd
-/// (the reference), for every mixer and CGRPA, on one and two threads.
+/// The fused kernels (agent network, CGRPA) take the same training step as libtorch's
+/// composed ops and autograd (the reference), for every mixer and CGRPA with its default
+/// and with other coefficients (a policy-gradient term, a detached advantage, T != 1,
+/// the target's own argmax), on one and two threads.
 #[test]
-fn the_fused_agent_takes_the_same_step_as_libtorch() {
+fn the_fused_kernels_take_the_same_step_as_libtorch() {
+    use clmarl::train::cgrpa::TargetArgmax;
     setup();
-    for method in ["qmix", "qmix+cgrpa", "vdn", "iql"] {
+    for method in [
+        "qmix",
+        "qmix+cgrpa",
+        "cgrpa-options",
+        "cgrpa-detached",
+        "cl-marl-ref",
+        "vdn",
+        "iql",
+    ] {
         let mut cfg = TrainConfig::pymarl();
-        cfg.apply_method(method).unwrap();
+        if method.starts_with("cgrpa-") {
+            cfg.apply_method("qmix+cgrpa").unwrap();
+            cfg.cgrpa.pg_coef = 0.5;
+            cfg.cgrpa.temperature = 0.5;
+            cfg.cgrpa.alpha = 0.3;
+            cfg.cgrpa.beta = 0.1;
+            cfg.cgrpa.target_argmax = TargetArgmax::Target;
+            cfg.cgrpa.detach_advantage = method == "cgrpa-detached";
+        } else {
+            cfg.apply_method(method).unwrap();
+        }
         for threads in [1, 2] {
             let run = |fused: bool| {
                 let mut c = cfg.clone();
                 c.learner_threads = threads;
-                c.fused_agent = fused;
+                c.fused_kernels = fused;
                 let (mut learner, batch) = batch_for(&c);
                 let stats = learner.train(&batch).unwrap();
                 let flat: Vec<f64> = learner

@@ -99,8 +99,8 @@ struct LearnerFigure {
     /// held before the first one: what a training step itself needs, MB.
     step_peak_mb: f64,
     learner_threads: usize,
-    /// The agent network's implementation: "fused" (the kernel) or "libtorch".
-    agent: String,
+    /// "fused" (the CPU kernels for the agent and CGRPA) or "unfused" (libtorch's ops).
+    kernels: String,
     /// A real run of this method from scratch (acting, one training step per episode,
     /// evaluations every 10k steps): env steps per second, and the hours that rate gives
     /// for 2M env steps. Early episodes are short, so late-run rates differ.
@@ -198,7 +198,7 @@ fn bench_learner_map(
     cfg.apply_method(variant)?;
     cfg.map = map.to_string();
     cfg.learner_threads = learner_threads;
-    cfg.fused_agent = !args.libtorch_agent;
+    cfg.fused_kernels = !args.unfused;
     let (buf, info) = synthetic_buffer(map, 64)?;
     let mut learner = Learner::new(&cfg, buf.dims, tch::Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
@@ -246,7 +246,12 @@ fn bench_learner_map(
         peak_rss_mb: hwm as f64 / 1024.0,
         step_peak_mb: hwm.saturating_sub(rss_before) as f64 / 1024.0,
         learner_threads,
-        agent: if cfg.fused_agent { "fused" } else { "libtorch" }.to_string(),
+        kernels: if cfg.fused_kernels {
+            "fused"
+        } else {
+            "unfused"
+        }
+        .to_string(),
         run_env_steps: run_steps,
         run_env_steps_per_s: run_rate,
         hours_per_2m_steps: run_rate.map(|r| 2e6 / r / 3600.0),
@@ -274,12 +279,12 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     }
     emit(&figs, args.json, |f| {
         format!(
-            "{:<10} {:<12} batch 32 x {:>3} steps, {} thread(s), {} agent: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
+            "{:<10} {:<12} batch 32 x {:>3} steps, {} thread(s), {} kernels: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
             f.map,
             f.variant,
             f.episode_len,
             f.learner_threads,
-            f.agent,
+            f.kernels,
             f.ms_per_train_step,
             f.step_peak_mb,
             f.peak_rss_mb,
@@ -332,7 +337,7 @@ fn learner_in_child(
         .args(["--methods", method, "--steps", &args.steps.to_string()])
         .args(["--learner-threads", &args.learner_threads.to_string()])
         .args(["--run-steps", &args.run_steps.to_string()])
-        .args(args.libtorch_agent.then_some("--libtorch-agent"))
+        .args(args.unfused.then_some("--unfused"))
         .output()
         .context("running the benchmark in a child process")?;
     if !out.status.success() {

@@ -126,10 +126,10 @@ pub struct BenchLearnerArgs {
     /// its evaluations); 0 skips it.
     #[arg(long, default_value_t = 20_000)]
     pub run_steps: u64,
-    /// Time libtorch's GRU and autograd for the agent network (the reference) instead of
-    /// the fused agent kernel (the config's `fused_agent = false`).
+    /// Time libtorch's composed ops and autograd (the reference) instead of the fused CPU
+    /// kernels for the agent network and CGRPA (the config's `fused_kernels = false`).
     #[arg(long)]
-    pub libtorch_agent: bool,
+    pub unfused: bool,
 }
 
 #[derive(Debug, Args)]

@@ -61,10 +61,11 @@ pub struct TrainConfig {
     /// Threads of a training step: 2 splits the batch in two halves computed at once
     /// (the second core); 1 keeps it on one thread.
     pub learner_threads: usize,
-    /// The agent network's sequences through the fused kernel (`train::agent_kernel`,
-    /// CPU): the same values and gradients as libtorch's GRU at a third of its cost.
-    /// false runs libtorch's GRU and autograd (the reference; always so off the CPU).
-    pub fused_agent: bool,
+    /// Fused CPU kernels for the agent network's sequences (`train::agent_kernel`) and
+    /// CGRPA's terms (`train::cgrpa_kernel`): the same values and gradients as libtorch's
+    /// composed ops at a fraction of their cost. false runs libtorch's ops and autograd
+    /// throughout (the reference; always so off the CPU).
+    pub fused_kernels: bool,
     /// Evaluate every this many env steps.
     pub test_interval: u64,
     pub test_nepisode: usize,
@@ -117,7 +118,7 @@ impl TrainConfig {
             target_update_interval: 200,
             train_steps_per_episode: 1,
             learner_threads: 2,
-            fused_agent: true,
+            fused_kernels: true,
             test_interval: 10_000,
             test_nepisode: 32,
             test_difficulty: 7,

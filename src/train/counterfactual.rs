@@ -13,7 +13,7 @@
 //! Pure code on slices: no tensors, so it is unit-tested against a plain f64 loop.
 //! The state value V(s) is left to the caller: it adds V * sum_a pi_i(a).
 
-use crate::train::fastmath::fast_exp;
+use crate::train::fastmath::elu_and_slope;
 
 /// Sizes: `rows` (batch x time), `agents`, `actions`, `embed` (the mixer's width).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -234,17 +234,6 @@ impl Row<'_> {
             }
         }
         (f, g)
-    }
-}
-
-/// elu(x) and elu'(x), branch-free.
-#[inline(always)]
-fn elu_and_slope(pre: f32) -> (f32, f32) {
-    let ex = fast_exp(pre.min(0.0));
-    if pre > 0.0 {
-        (pre, 1.0)
-    } else {
-        (ex - 1.0, ex)
     }
 }
 

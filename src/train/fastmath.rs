@@ -45,6 +45,49 @@ pub fn tanh(x: f32) -> f32 {
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 
+/// elu(x) and elu'(x), branch-free.
+#[inline(always)]
+pub fn elu_and_slope(pre: f32) -> (f32, f32) {
+    let ex = fast_exp(pre.min(0.0));
+    if pre > 0.0 {
+        (pre, 1.0)
+    } else {
+        (ex - 1.0, ex)
+    }
+}
+
+/// ln(x) for normal positive x (Cephes' logf: x = m 2^e with m in [sqrt(1/2), sqrt(2)),
+/// a degree-9 polynomial in m - 1); within 1e-7 * max(1, |ln x|) of libm.
+#[inline(always)]
+pub fn fast_ln(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
+    let mut m = f32::from_bits((bits & 0x807f_ffff) | 0x3f00_0000); // [0.5, 1)
+    if m < std::f32::consts::FRAC_1_SQRT_2 {
+        e -= 1;
+        m = m + m - 1.0;
+    } else {
+        m -= 1.0;
+    }
+    let z = m * m;
+    let mut y = 7.037_683_6e-2f32;
+    for c in [
+        -1.151_461e-1,
+        1.167_699_9e-1,
+        -1.242_014_1e-1,
+        1.424_932_3e-1,
+        -1.666_805_8e-1,
+        2.000_071_4e-1,
+        -2.499_999_4e-1,
+        3.333_333e-1,
+    ] {
+        y = y.mul_add(m, c);
+    }
+    let ef = e as f32;
+    let y = (y * m * z) + ef * -2.121_944_4e-4 - 0.5 * z;
+    m + y + ef * 0.693_359_4
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -61,6 +104,20 @@ mod tests {
         }
         assert_eq!(fast_exp(0.0), 1.0);
         assert_eq!(fast_exp(-200.0), 0.0);
+    }
+
+    #[test]
+    fn fast_ln_matches_libm() {
+        let mut x = 1e-30f32;
+        while x < 1e30 {
+            let (got, want) = (fast_ln(x) as f64, (x as f64).ln());
+            assert!(
+                (got - want).abs() <= 2e-7 * want.abs().max(1.0),
+                "ln({x}) = {got}, want {want}"
+            );
+            x *= 1.0007;
+        }
+        assert_eq!(fast_ln(1.0), 0.0);
     }
 
     #[test]

@@ -5,6 +5,7 @@ use crate::train::agent_kernel::AgentParams;
 use crate::train::buffer::{Batch, Dims};
 use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
+use crate::train::fused_cgrpa::{self, CgrpaTrace};
 use crate::train::nets::{AgentNet, AgentTrace, Mixer, Mixing};
 use crate::train::optim::{Optimizer, OptimizerSettings};
 use anyhow::{Result, bail};
@@ -185,7 +186,7 @@ pub struct Learner {
     cgrpa: CgrpaConfig,
     /// 1: the whole batch on this thread; 2: two halves on two threads.
     threads: usize,
-    fused_agent: bool,
+    fused_kernels: bool,
     pub agent_vs: VarStore,
     pub agent: AgentNet,
     pub mixer_vs: VarStore,
@@ -253,7 +254,7 @@ impl Learner {
             grad_clip: cfg.grad_norm_clip,
             cgrpa: cfg.cgrpa.clone(),
             threads: cfg.learner_threads.max(1),
-            fused_agent: cfg.fused_agent && device == Device::Cpu,
+            fused_kernels: cfg.fused_kernels && device == Device::Cpu,
             agent_vs,
             agent,
             mixer_vs,
@@ -284,7 +285,7 @@ impl Learner {
             double_q: self.double_q,
             td_lambda: self.td_lambda,
             cgrpa: self.cgrpa.clone(),
-            fused_agent: self.fused_agent,
+            fused_kernels: self.fused_kernels,
         }
     }
 
@@ -311,7 +312,7 @@ impl Learner {
     pub fn loss(&self, bt: &BatchTensors) -> (Tensor, TrainStats) {
         let norms = Norms::of(bt, self.mixer_kind);
         let spec = LossSpec {
-            fused_agent: false,
+            fused_kernels: false,
             ..self.spec()
         };
         let (loss, stats, _) = loss_on(&spec, &self.nets(), bt, &norms);
@@ -438,7 +439,7 @@ struct LossSpec {
     double_q: bool,
     td_lambda: Option<f64>,
     cgrpa: CgrpaConfig,
-    fused_agent: bool,
+    fused_kernels: bool,
 }
 
 /// The four networks of a loss.
@@ -529,12 +530,23 @@ fn backward_on(
     bt: &BatchTensors,
     norms: &Norms,
 ) -> (PartStats, Option<AgentParams>) {
-    let (loss, stats, trace) = loss_on(spec, nets, bt, norms);
+    let (loss, stats, traces) = loss_on(spec, nets, bt, norms);
     if !stats.loss.is_finite() {
         return (stats, None);
     }
     loss.backward();
-    (stats, trace.map(|t| t.backward()))
+    // CGRPA's kernel first: its gradient of the utilities reaches the agent's Q.
+    if let Some(cgrpa) = &traces.cgrpa {
+        cgrpa.backward();
+    }
+    (stats, traces.agent.map(|t| t.backward()))
+}
+
+/// The fused kernels' records of a loss, for the backward passes that follow libtorch's.
+#[derive(Default)]
+struct Traces {
+    agent: Option<AgentTrace>,
+    cgrpa: Option<CgrpaTrace>,
 }
 
 /// The loss of (part of) a batch and its additive statistics, normalised by the whole
@@ -544,14 +556,17 @@ fn loss_on(
     nets: &Nets,
     bt: &BatchTensors,
     norms: &Norms,
-) -> (Tensor, PartStats, Option<AgentTrace>) {
+) -> (Tensor, PartStats, Traces) {
     let size = bt.reward.size();
     let (b, t) = (size[0], size[1]);
     let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
-    let (mac_out, trace) = if spec.fused_agent {
-        nets.agent.forward_seq_fused(&bt.inputs, true)
+    let mut traces = Traces::default();
+    let mac_out = if spec.fused_kernels {
+        let (q, trace) = nets.agent.forward_seq_fused(&bt.inputs, true);
+        traces.agent = trace;
+        q
     } else {
-        (nets.agent.forward_seq(&bt.inputs), None)
+        nets.agent.forward_seq(&bt.inputs)
     }; // [B, T+1, n, A]
     let q_now = mac_out.narrow(1, 0, t);
     let avail_now = bt.avail.narrow(1, 0, t);
@@ -565,12 +580,35 @@ fn loss_on(
     let nb = b * t;
     let flat = |x: &Tensor, last: i64| x.reshape([nb, n, last]);
     let use_cgrpa = spec.cgrpa.variant != CgrpaVariant::Off && spec.mixer_kind != MixerKind::None;
+    let fused_cgrpa = spec.fused_kernels
+        && spec.cgrpa.variant == CgrpaVariant::Paper
+        && spec.mixer_kind == MixerKind::Qmix;
     let lambda = spec.cgrpa.lambda;
 
     // Online side.
     let mut stats = PartStats::default();
     let (q_tot, cg) = if spec.mixer_kind == MixerKind::None {
         (chosen.shallow_clone(), None)
+    } else if fused_cgrpa {
+        let weights = qmix_weights(nets.mixer.mixing(&states_now.reshape([nb, -1])));
+        let on = fused_cgrpa::online(
+            &spec.cgrpa,
+            &weights,
+            &flat(&q_now, na),
+            &flat(&avail_now, na),
+            &bt.actions.reshape([nb, n]),
+        );
+        let adv = if spec.cgrpa.detach_advantage {
+            on.terms.advantage.detach()
+        } else {
+            on.terms.advantage.shallow_clone()
+        };
+        let tilde = &on.chosen + adv * lambda;
+        traces.cgrpa = Some(on.trace);
+        (
+            on.weights.apply(&tilde.view([nb, 1, n])).view([b, t]),
+            Some(on.terms),
+        )
     } else if use_cgrpa {
         let mixing = nets.mixer.mixing(&states_now.reshape([nb, -1]));
         let terms = match spec.cgrpa.variant {
@@ -607,7 +645,7 @@ fn loss_on(
 
     // Target side (no gradients).
     let target = tch::no_grad(|| {
-        let target_out = if spec.fused_agent {
+        let target_out = if spec.fused_kernels {
             nets.target_agent.forward_seq_fused(&bt.inputs, false).0
         } else {
             nets.target_agent.forward_seq(&bt.inputs)
@@ -632,14 +670,23 @@ fn loss_on(
         let mixing = nets.target_mixer.mixing(&states_next.reshape([nb, -1]));
         let mut utilities = tmax.reshape([nb, n]);
         if use_cgrpa && spec.cgrpa.variant == CgrpaVariant::Paper {
-            let (terms, _) = cgrpa_paper(
-                &spec.cgrpa,
-                &mixing,
-                &flat(&target_out.narrow(1, 1, t), na),
-                &flat(&avail_next, na),
-                &utilities,
-            );
-            utilities = &utilities + terms.advantage * lambda;
+            let q_next = flat(&target_out.narrow(1, 1, t), na);
+            let advantage = match &mixing {
+                Mixing::Qmix(weights) if fused_cgrpa => fused_cgrpa::target_advantage(
+                    &spec.cgrpa,
+                    weights,
+                    &q_next,
+                    &flat(&avail_next, na),
+                    &best.reshape([nb, n]),
+                ),
+                _ => {
+                    let avail = flat(&avail_next, na);
+                    cgrpa_paper(&spec.cgrpa, &mixing, &q_next, &avail, &utilities)
+                        .0
+                        .advantage
+                }
+            };
+            utilities = &utilities + advantage * lambda;
         }
         mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
     });
@@ -700,7 +747,15 @@ fn loss_on(
         stats.q_taken_mean = mean_of(&(&q_tot * &m));
         stats.target_mean = mean_of(&(&y * &m));
     });
-    (loss, stats, trace)
+    (loss, stats, traces)
+}
+
+/// QMIX's per-state weights (the fused CGRPA path runs on QMIX only).
+fn qmix_weights(mixing: Mixing) -> crate::train::nets::MixWeights {
+    match mixing {
+        Mixing::Qmix(w) => w,
+        Mixing::Vdn => unreachable!("the fused CGRPA path is taken for QMIX only"),
+    }
 }
 
 /// TD(lambda) returns (pymarl2's build_td_lambda_targets, with the bootstrap taken at

@@ -3,12 +3,14 @@
 pub mod agent_kernel;
 pub mod buffer;
 pub mod cgrpa;
+pub mod cgrpa_kernel;
 pub mod checkpoint;
 pub mod config;
 pub mod counterfactual;
 pub mod fastmath;
 pub mod flexdiff;
 pub mod flexdiff_study;
+pub mod fused_cgrpa;
 pub mod learner;
 pub mod metrics;
 pub mod nets;

@@ -421,6 +421,15 @@ pub struct MixWeights {
 }
 
 impl MixWeights {
+    /// w1 [N, n, E] (|W1|), b1 [N, 1, E], w_final [N, E, 1] (|w_final|), v [N, 1, 1].
+    pub fn parts(&self) -> [&Tensor; 4] {
+        [&self.w1, &self.b1, &self.w_final, &self.v]
+    }
+
+    pub fn from_parts([w1, b1, w_final, v]: [Tensor; 4]) -> MixWeights {
+        MixWeights { w1, b1, w_final, v }
+    }
+
     /// qs [N, K, n] -> [N, K]. One variant (the learner's plain joint value) is a
     /// broadcast product and a sum: libtorch runs a [N] batch of [1 x n] x [n x E]
     /// matmuls as N tiny GEMM calls, which made the mixer a large part of a QMIX step.

@@ -1,0 +1,953 @@
+//! CGRPA's paper-variant terms for all agents and actions, forward and backward, fused
+//! per (batch, step) row.
+//!
+//! Composed from libtorch ops, CGRPA adds some 160 small tensor ops (softmax, the group
+//! policy, the KL term, the counterfactual baseline and their backward) to a QMIX step,
+//! and on QMIX's sizes their dispatch cost more than their arithmetic (1.6-1.7x a QMIX
+//! step on 3m). Here one pass per row computes, from the utilities Q [n, A], the
+//! available actions, the chosen actions and the mixer's per-state weights:
+//!
+//! - pi_i = softmax(Q_i / T) over available actions, log pi_i;
+//! - Q_tot = f(q) with q_i = Q_i(u_i), f(q) = elu(q W1 + b1) . w_final + V;
+//! - B_i = sum_a pi_i(a) f(q with q_i := Q_i(a)) (QMIX's first layer is linear in q, so a
+//!   variant only shifts the pre-activation: c + (Q_i(a) - q_i) W1_i);
+//! - pi_g = mean of pi_i over alive agents, renormalised on each agent's available
+//!   actions, and KL_i = KL(pi_i || pi_g) (masked as the learner's tensor version);
+//! - A_i = Q_tot - B_i - alpha KL_i (zero for dead agents);
+//!
+//! and the backward pass turns the loss's gradients of (A, KL, log pi) into gradients of
+//! Q and of the mixer's weights. Nothing of size n x |A| x embed is stored: the
+//! backward pass recomputes the variants' pre-activations. `learner::cgrpa_paper` is the
+//! same computation in tensor ops (the reference the tests compare against).
+//!
+//! Layout, row-major per row r: q, avail [n, A]; chosen [n] (action indices); w1 [n, E]
+//! (|W1|); b1, wf [E] (|w_final|); v [1].
+
+// Index loops over agents and actions mirror the equations (and the f64 reference in
+// the tests) more plainly than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
+use crate::train::fastmath::{elu_and_slope, fast_exp, fast_ln};
+
+/// Masked logits, as the tensor version's `masked_fill`.
+const NEG: f32 = -9_999_999.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CgShape {
+    pub rows: usize,
+    pub agents: usize,
+    pub actions: usize,
+    pub embed: usize,
+}
+
+/// The coefficients of the spec that enter these terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CgSettings {
+    pub temperature: f32,
+    pub alpha: f32,
+    pub kl_epsilon: f32,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct CgInputs<'a> {
+    pub q: &'a [f32],
+    pub avail: &'a [f32],
+    pub chosen: &'a [i64],
+    pub w1: &'a [f32],
+    pub b1: &'a [f32],
+    pub wf: &'a [f32],
+    pub v: &'a [f32],
+}
+
+impl CgShape {
+    fn check(&self, x: &CgInputs) {
+        let (r, n, a, e) = (self.rows, self.agents, self.actions, self.embed);
+        assert!(a >= 2, "CGRPA needs the no-op and stop actions");
+        assert_eq!(x.q.len(), r * n * a, "q is [rows, agents, actions]");
+        assert_eq!(x.avail.len(), r * n * a, "avail is [rows, agents, actions]");
+        assert_eq!(x.chosen.len(), r * n, "chosen is [rows, agents]");
+        assert_eq!(x.w1.len(), r * n * e, "w1 is [rows, agents, embed]");
+        assert_eq!(x.b1.len(), r * e, "b1 is [rows, embed]");
+        assert_eq!(x.wf.len(), r * e, "wf is [rows, embed]");
+        assert_eq!(x.v.len(), r, "v is [rows]");
+        assert!(
+            x.chosen.iter().all(|&c| (0..a as i64).contains(&c)),
+            "a chosen action is out of range"
+        );
+    }
+}
+
+/// The terms, and what the backward pass needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CgForward {
+    /// A_i [rows, agents].
+    pub advantage: Vec<f32>,
+    /// KL(pi_i || pi_g) [rows, agents] (zero for dead agents).
+    pub kl: Vec<f32>,
+    /// log pi_i [rows, agents, actions].
+    pub log_pi: Vec<f32>,
+    /// f(q, s) at the chosen actions [rows].
+    pub q_tot: Vec<f32>,
+    pi: Vec<f32>,
+    /// log of the renormalised group policy [rows, agents, actions].
+    log_pi_g: Vec<f32>,
+    /// f at each variant (i, a) [rows, agents, actions].
+    variant: Vec<f32>,
+    /// The pre-activation c = q W1 + b1 at the chosen actions [rows, embed].
+    pre: Vec<f32>,
+}
+
+/// Gradients of the loss with respect to the inputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CgGrads {
+    pub q: Vec<f32>,
+    pub w1: Vec<f32>,
+    pub b1: Vec<f32>,
+    pub wf: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
+/// The loss's gradients of the outputs; `log_pi` may be absent (no policy-gradient term).
+#[derive(Debug, Clone, Copy)]
+pub struct CgOutputGrads<'a> {
+    pub advantage: &'a [f32],
+    pub kl: &'a [f32],
+    pub log_pi: Option<&'a [f32]>,
+}
+
+pub fn forward(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    s.check(x);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { forward_avx512(s, set, x) };
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { forward_avx2(s, set, x) };
+        }
+    }
+    forward_rows(s, set, x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn forward_avx512(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    forward_rows(s, set, x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn forward_avx2(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    forward_rows(s, set, x)
+}
+
+/// Lanes per block: the embedding is walked in whole vector registers (fixed-size
+/// arrays, so that LLVM drops the bounds checks and vectorises).
+const L: usize = 16;
+
+/// Horizontal sum as a tree (register shuffles), not a chain of 16 dependent adds.
+#[inline(always)]
+fn hsum(v: [f32; L]) -> f32 {
+    let mut h = [0f32; 8];
+    for l in 0..8 {
+        h[l] = v[l] + v[l + 8];
+    }
+    let q = [h[0] + h[4], h[1] + h[5], h[2] + h[6], h[3] + h[7]];
+    (q[0] + q[2]) + (q[1] + q[3])
+}
+
+/// f at a shifted pre-activation: sum_e wf_e elu(c_e + d u_e) (without V).
+#[inline(always)]
+fn shifted_value(c: &[f32], u: &[f32], wf: &[f32], d: f32) -> f32 {
+    let mut lanes = [0f32; L];
+    let (cc, uc, wc) = (c.chunks_exact(L), u.chunks_exact(L), wf.chunks_exact(L));
+    let tail: f32 = (cc
+        .remainder()
+        .iter()
+        .zip(uc.remainder())
+        .zip(wc.remainder()))
+    .map(|((&c, &u), &w)| w * elu_and_slope(d.mul_add(u, c)).0)
+    .sum();
+    for ((cb, ub), wb) in cc.zip(uc).zip(wc) {
+        let cb: &[f32; L] = cb.try_into().expect("a block");
+        let ub: &[f32; L] = ub.try_into().expect("a block");
+        let wb: &[f32; L] = wb.try_into().expect("a block");
+        for l in 0..L {
+            let (el, _) = elu_and_slope(d.mul_add(ub[l], cb[l]));
+            lanes[l] = wb[l].mul_add(el, lanes[l]);
+        }
+    }
+    hsum(lanes) + tail
+}
+
+/// Several variants of one agent at once: out[j] = sum_e wf_e elu(c_e + ds[j] u_e).
+/// The variants are the inner loop so that their exp chains overlap: one variant's two
+/// vector blocks alone are bound by the latency of the exp polynomial.
+#[inline(always)]
+fn shifted_values(
+    (c, u, wf): (&[f32], &[f32], &[f32]),
+    ds: &[f32],
+    acc: &mut [[f32; L]],
+    out: &mut [f32],
+) {
+    let acc = &mut acc[..ds.len()];
+    acc.fill([0.0; L]);
+    let blocks = c.len() / L;
+    for b in 0..blocks {
+        let span = b * L..(b + 1) * L;
+        let cb: &[f32; L] = c[span.clone()].try_into().expect("a block");
+        let ub: &[f32; L] = u[span.clone()].try_into().expect("a block");
+        let wb: &[f32; L] = wf[span].try_into().expect("a block");
+        for (a, &d) in acc.iter_mut().zip(ds) {
+            for l in 0..L {
+                let (el, _) = elu_and_slope(d.mul_add(ub[l], cb[l]));
+                a[l] = wb[l].mul_add(el, a[l]);
+            }
+        }
+    }
+    for ((o, a), &d) in out.iter_mut().zip(acc.iter()).zip(ds) {
+        let mut tail = 0f32;
+        for k in blocks * L..c.len() {
+            tail += wf[k] * elu_and_slope(d.mul_add(u[k], c[k])).0;
+        }
+        *o = hsum(*a) + tail;
+    }
+}
+
+/// Back through `shifted_values` with weights `coefs`: adds to the gradients of wf, c
+/// and u, and writes dF_j/dd_j * coef_j into g_d.
+#[inline(always)]
+fn shifted_values_backward(
+    (c, u, wf): (&[f32], &[f32], &[f32]),
+    (ds, coefs): (&[f32], &[f32]),
+    acc: &mut [[f32; L]],
+    (g_wf, g_c, g_u): (&mut [f32], &mut [f32], &mut [f32]),
+    g_d: &mut [f32],
+) {
+    let acc = &mut acc[..ds.len()];
+    acc.fill([0.0; L]);
+    let blocks = c.len() / L;
+    for b in 0..blocks {
+        let span = b * L..(b + 1) * L;
+        let cb: &[f32; L] = c[span.clone()].try_into().expect("a block");
+        let ub: &[f32; L] = u[span.clone()].try_into().expect("a block");
+        let wb: &[f32; L] = wf[span.clone()].try_into().expect("a block");
+        let gw: &mut [f32; L] = (&mut g_wf[span.clone()]).try_into().expect("a block");
+        let gc: &mut [f32; L] = (&mut g_c[span.clone()]).try_into().expect("a block");
+        let gu: &mut [f32; L] = (&mut g_u[span]).try_into().expect("a block");
+        for ((a, &d), &coef) in acc.iter_mut().zip(ds).zip(coefs) {
+            for l in 0..L {
+                let (el, sl) = elu_and_slope(d.mul_add(ub[l], cb[l]));
+                gw[l] = coef.mul_add(el, gw[l]);
+                let gp = coef * wb[l] * sl;
+                gc[l] += gp;
+                gu[l] = gp.mul_add(d, gu[l]);
+                a[l] = gp.mul_add(ub[l], a[l]);
+            }
+        }
+    }
+    for (((out, a), &d), &coef) in g_d.iter_mut().zip(acc.iter()).zip(ds).zip(coefs) {
+        let mut tail = 0f32;
+        for k in blocks * L..c.len() {
+            let (el, sl) = elu_and_slope(d.mul_add(u[k], c[k]));
+            g_wf[k] = coef.mul_add(el, g_wf[k]);
+            let gp = coef * wf[k] * sl;
+            g_c[k] += gp;
+            g_u[k] = gp.mul_add(d, g_u[k]);
+            tail = gp.mul_add(u[k], tail);
+        }
+        *out = hsum(*a) + tail;
+    }
+}
+
+#[inline(always)]
+fn forward_rows(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    let CgShape {
+        rows,
+        agents: n,
+        actions: na,
+        embed: e,
+    } = s;
+    let mut out = CgForward {
+        advantage: vec![0.0; rows * n],
+        kl: vec![0.0; rows * n],
+        log_pi: vec![0.0; rows * n * na],
+        q_tot: vec![0.0; rows],
+        pi: vec![0.0; rows * n * na],
+        log_pi_g: vec![0.0; rows * n * na],
+        variant: vec![0.0; rows * n * na],
+        pre: vec![0.0; rows * e],
+    };
+    let mut chosen = vec![0f32; n];
+    let mut pi_g = vec![0f32; na];
+    // Per-agent values spread over the agent's actions [n, A].
+    let mut spread = vec![0f32; n * na];
+    let (mut ks, mut ds, mut fs) = (
+        Vec::with_capacity(na),
+        Vec::with_capacity(na),
+        vec![0f32; na],
+    );
+    let mut acc = vec![[0f32; L]; na];
+    for r in 0..rows {
+        let cell = r * n * na..(r + 1) * n * na;
+        let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
+        let w1 = &x.w1[r * n * e..(r + 1) * n * e];
+        let (b1, wf, v) = (&x.b1[r * e..(r + 1) * e], &x.wf[r * e..(r + 1) * e], x.v[r]);
+        for i in 0..n {
+            chosen[i] = q[i * na + x.chosen[r * n + i] as usize];
+        }
+        // c = q W1 + b1 and Q_tot.
+        let c = &mut out.pre[r * e..(r + 1) * e];
+        c.copy_from_slice(b1);
+        for i in 0..n {
+            for (ck, &wk) in c.iter_mut().zip(&w1[i * e..(i + 1) * e]) {
+                *ck = chosen[i].mul_add(wk, *ck);
+            }
+        }
+        let c = &out.pre[r * e..(r + 1) * e];
+        out.q_tot[r] = shifted_value(c, c, wf, 0.0) + v;
+        // Softmax policies over available actions. The transcendental parts run over
+        // the whole row at once (branch-free, so they vectorise), with each agent's
+        // maximum and normaliser spread over its actions.
+        let lp = &mut out.log_pi[cell.clone()];
+        let pi = &mut out.pi[cell.clone()];
+        for ((z, &qa), &aa) in lp.iter_mut().zip(q).zip(av) {
+            *z = if aa != 0.0 { qa / set.temperature } else { NEG };
+        }
+        for i in 0..n {
+            let max = lp[i * na..(i + 1) * na].iter().fold(NEG, |m, &z| m.max(z));
+            spread[i * na..(i + 1) * na].fill(max);
+        }
+        for ((p, &z), &m) in pi.iter_mut().zip(lp.iter()).zip(spread.iter()) {
+            *p = fast_exp(z - m);
+        }
+        for i in 0..n {
+            let span = i * na..(i + 1) * na;
+            let sum: f32 = pi[span.clone()].iter().sum();
+            let lse = spread[i * na] + fast_ln(sum);
+            spread[span].fill(lse);
+        }
+        for ((p, z), &lse) in pi.iter_mut().zip(lp.iter_mut()).zip(spread.iter()) {
+            *z -= lse;
+            *p = fast_exp(*z);
+        }
+        // Counterfactual baseline B_i over the actions with pi > 0 (the available ones).
+        let mut baseline = [0f32; 64];
+        assert!(n <= baseline.len(), "at most 64 agents");
+        let variant = &mut out.variant[cell.clone()];
+        for i in 0..n {
+            ks.clear();
+            ds.clear();
+            for a in 0..na {
+                let k = i * na + a;
+                if pi[k] != 0.0 {
+                    ks.push(k);
+                    ds.push(q[k] - chosen[i]);
+                }
+            }
+            let u = &w1[i * e..(i + 1) * e];
+            shifted_values((c, u, wf), &ds, &mut acc, &mut fs[..ds.len()]);
+            for (&k, &f) in ks.iter().zip(&fs) {
+                variant[k] = f + v;
+                baseline[i] += pi[k] * (f + v);
+            }
+        }
+        // Group policy over alive agents (stop, action 1, is available to the living).
+        let alive = |i: usize| av[i * na + 1];
+        let count = (0..n).map(alive).sum::<f32>().max(1.0);
+        pi_g.fill(0.0);
+        for i in 0..n {
+            if alive(i) != 0.0 {
+                for (g, &p) in pi_g.iter_mut().zip(&pi[i * na..(i + 1) * na]) {
+                    *g += p;
+                }
+            }
+        }
+        for g in &mut pi_g {
+            *g /= count;
+        }
+        // pi_g renormalised on each agent's available actions, and KL_i.
+        for i in 0..n {
+            let span = i * na..(i + 1) * na;
+            let total: f32 = pi_g.iter().zip(&av[span.clone()]).map(|(g, a)| g * a).sum();
+            spread[span].fill(1.0 / total.max(set.kl_epsilon));
+        }
+        let lg = &mut out.log_pi_g[cell];
+        for i in 0..n {
+            let span = i * na..(i + 1) * na;
+            let inv = spread[i * na];
+            for ((l, &a), &g) in lg[span.clone()].iter_mut().zip(&av[span]).zip(&pi_g) {
+                *l = fast_ln(g * a * inv + set.kl_epsilon);
+            }
+        }
+        for i in 0..n {
+            let span = i * na..(i + 1) * na;
+            let kl: f32 = (pi[span.clone()].iter().zip(&lp[span.clone()]))
+                .zip(lg[span.clone()].iter().zip(&av[span]))
+                .map(|((&p, &l), (&g, &a))| if a != 0.0 { p * (l - g) } else { 0.0 })
+                .sum();
+            let kl = kl * alive(i);
+            out.kl[r * n + i] = kl;
+            out.advantage[r * n + i] = (out.q_tot[r] - baseline[i] - set.alpha * kl) * alive(i);
+        }
+    }
+    out
+}
+
+pub fn backward(
+    s: CgShape,
+    set: CgSettings,
+    x: &CgInputs,
+    fwd: &CgForward,
+    g: &CgOutputGrads,
+) -> CgGrads {
+    s.check(x);
+    let cells = s.rows * s.agents;
+    assert_eq!(
+        g.advantage.len(),
+        cells,
+        "the advantage's gradient is [rows, agents]"
+    );
+    assert_eq!(g.kl.len(), cells, "the KL's gradient is [rows, agents]");
+    if let Some(lp) = g.log_pi {
+        assert_eq!(
+            lp.len(),
+            cells * s.actions,
+            "log pi's gradient is [rows, agents, actions]"
+        );
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { backward_avx512(s, set, x, fwd, g) };
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { backward_avx2(s, set, x, fwd, g) };
+        }
+    }
+    backward_rows(s, set, x, fwd, g)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn backward_avx512(
+    s: CgShape,
+    set: CgSettings,
+    x: &CgInputs,
+    fwd: &CgForward,
+    g: &CgOutputGrads,
+) -> CgGrads {
+    backward_rows(s, set, x, fwd, g)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn backward_avx2(
+    s: CgShape,
+    set: CgSettings,
+    x: &CgInputs,
+    fwd: &CgForward,
+    g: &CgOutputGrads,
+) -> CgGrads {
+    backward_rows(s, set, x, fwd, g)
+}
+
+/// Back through a variant's value F = sum_e wf_e elu(c_e + d u_e) with weight `coef`:
+/// adds to the gradients of wf, c and u, and returns dF/dd * coef.
+#[inline(always)]
+fn shifted_value_backward(
+    (c, u, wf): (&[f32], &[f32], &[f32]),
+    d: f32,
+    coef: f32,
+    (g_wf, g_c, g_u): (&mut [f32], &mut [f32], &mut [f32]),
+) -> f32 {
+    let mut lanes = [0f32; L];
+    let blocks = c.len() / L;
+    for b in 0..blocks {
+        let span = b * L..(b + 1) * L;
+        let cb: &[f32; L] = c[span.clone()].try_into().expect("a block");
+        let ub: &[f32; L] = u[span.clone()].try_into().expect("a block");
+        let wb: &[f32; L] = wf[span.clone()].try_into().expect("a block");
+        let gw: &mut [f32; L] = (&mut g_wf[span.clone()]).try_into().expect("a block");
+        let gc: &mut [f32; L] = (&mut g_c[span.clone()]).try_into().expect("a block");
+        let gu: &mut [f32; L] = (&mut g_u[span]).try_into().expect("a block");
+        for l in 0..L {
+            let (el, sl) = elu_and_slope(d.mul_add(ub[l], cb[l]));
+            gw[l] = coef.mul_add(el, gw[l]);
+            let gp = coef * wb[l] * sl;
+            gc[l] += gp;
+            gu[l] = gp.mul_add(d, gu[l]);
+            lanes[l] = gp.mul_add(ub[l], lanes[l]);
+        }
+    }
+    let mut tail = 0f32;
+    for k in blocks * L..c.len() {
+        let (el, sl) = elu_and_slope(d.mul_add(u[k], c[k]));
+        g_wf[k] = coef.mul_add(el, g_wf[k]);
+        let gp = coef * wf[k] * sl;
+        g_c[k] += gp;
+        g_u[k] = gp.mul_add(d, g_u[k]);
+        tail = gp.mul_add(u[k], tail);
+    }
+    hsum(lanes) + tail
+}
+
+#[inline(always)]
+fn backward_rows(
+    s: CgShape,
+    set: CgSettings,
+    x: &CgInputs,
+    fwd: &CgForward,
+    g: &CgOutputGrads,
+) -> CgGrads {
+    let CgShape {
+        rows,
+        agents: n,
+        actions: na,
+        embed: e,
+    } = s;
+    let mut out = CgGrads {
+        q: vec![0.0; rows * n * na],
+        w1: vec![0.0; rows * n * e],
+        b1: vec![0.0; rows * e],
+        wf: vec![0.0; rows * e],
+        v: vec![0.0; rows],
+    };
+    let mut chosen = vec![0f32; n];
+    let mut g_chosen = vec![0f32; n];
+    let mut pi_g = vec![0f32; na];
+    let mut g_pi_g = vec![0f32; na];
+    let mut g_pi = vec![0f32; n * na];
+    let mut g_lp = vec![0f32; n * na];
+    let mut g_c = vec![0f32; e];
+    let mut unused = vec![0f32; e];
+    let (mut ks, mut ds, mut coefs) = (
+        Vec::with_capacity(na),
+        Vec::with_capacity(na),
+        Vec::with_capacity(na),
+    );
+    let mut g_ds = vec![0f32; na];
+    let mut acc = vec![[0f32; L]; na];
+    for r in 0..rows {
+        let cell = r * n * na..(r + 1) * n * na;
+        let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
+        let (pi, lp) = (&fwd.pi[cell.clone()], &fwd.log_pi[cell.clone()]);
+        let (lg, variant) = (&fwd.log_pi_g[cell.clone()], &fwd.variant[cell.clone()]);
+        let w1 = &x.w1[r * n * e..(r + 1) * n * e];
+        let wf = &x.wf[r * e..(r + 1) * e];
+        let c = &fwd.pre[r * e..(r + 1) * e];
+        let g_adv = &g.advantage[r * n..(r + 1) * n];
+        let g_kl = &g.kl[r * n..(r + 1) * n];
+        for i in 0..n {
+            chosen[i] = q[i * na + x.chosen[r * n + i] as usize];
+        }
+        g_chosen.fill(0.0);
+        g_pi.fill(0.0);
+        g_c.fill(0.0);
+        match g.log_pi {
+            Some(lp_grad) => g_lp.copy_from_slice(&lp_grad[cell.clone()]),
+            None => g_lp.fill(0.0),
+        }
+        let alive = |i: usize| av[i * na + 1];
+        // A_i = alive (Q_tot - B_i - alpha KL_i).
+        let g_qtot: f32 = (0..n).map(|i| alive(i) * g_adv[i]).sum();
+        // KL_i = alive sum_a avail pi (log pi - log pi_g).
+        let count = (0..n).map(alive).sum::<f32>().max(1.0);
+        pi_g.fill(0.0);
+        for i in 0..n {
+            if alive(i) != 0.0 {
+                for (p, &v) in pi_g.iter_mut().zip(&pi[i * na..(i + 1) * na]) {
+                    *p += v;
+                }
+            }
+        }
+        for p in &mut pi_g {
+            *p /= count;
+        }
+        g_pi_g.fill(0.0);
+        for i in 0..n {
+            let g_kl_i = alive(i) * (g_kl[i] - set.alpha * g_adv[i]);
+            if g_kl_i == 0.0 {
+                continue;
+            }
+            let ai = &av[i * na..(i + 1) * na];
+            let total: f32 = pi_g.iter().zip(ai).map(|(p, a)| p * a).sum();
+            let norm = total.max(set.kl_epsilon);
+            let mut g_norm = 0f32;
+            for a in 0..na {
+                let k = i * na + a;
+                if ai[a] == 0.0 {
+                    continue;
+                }
+                g_pi[k] += g_kl_i * (lp[k] - lg[k]);
+                g_lp[k] += g_kl_i * pi[k];
+                // log pi_g = ln(y + eps), y = pi_g / norm.
+                let y = pi_g[a] / norm;
+                let g_y = -g_kl_i * pi[k] / (y + set.kl_epsilon);
+                g_pi_g[a] += g_y / norm;
+                g_norm -= g_y * y / norm;
+            }
+            if total > set.kl_epsilon {
+                for a in 0..na {
+                    if ai[a] != 0.0 {
+                        g_pi_g[a] += g_norm;
+                    }
+                }
+            }
+        }
+        for j in 0..n {
+            if alive(j) != 0.0 {
+                for (gp, &gg) in g_pi[j * na..(j + 1) * na].iter_mut().zip(&g_pi_g) {
+                    *gp += gg / count;
+                }
+            }
+        }
+        // B_i = sum_a pi F(i, a).
+        for i in 0..n {
+            let g_b = -alive(i) * g_adv[i];
+            if g_b == 0.0 {
+                continue;
+            }
+            ks.clear();
+            ds.clear();
+            coefs.clear();
+            for a in 0..na {
+                let k = i * na + a;
+                if pi[k] != 0.0 {
+                    g_pi[k] += g_b * variant[k];
+                    ks.push(k);
+                    ds.push(q[k] - chosen[i]);
+                    coefs.push(g_b * pi[k]);
+                }
+            }
+            let u = &w1[i * e..(i + 1) * e];
+            let g_wf = &mut out.wf[r * e..(r + 1) * e];
+            let g_u = &mut out.w1[r * n * e + i * e..r * n * e + (i + 1) * e];
+            let g_d = &mut g_ds[..ks.len()];
+            shifted_values_backward(
+                (c, u, wf),
+                (&ds, &coefs),
+                &mut acc,
+                (g_wf, &mut g_c, g_u),
+                g_d,
+            );
+            for ((&k, &gd), &coef) in ks.iter().zip(g_d.iter()).zip(&coefs) {
+                out.v[r] += coef;
+                out.q[r * n * na + k] += gd;
+                g_chosen[i] -= gd;
+            }
+        }
+        // Q_tot = f(c).
+        if g_qtot != 0.0 {
+            let g_wf = &mut out.wf[r * e..(r + 1) * e];
+            unused.fill(0.0);
+            shifted_value_backward((c, c, wf), 0.0, g_qtot, (g_wf, &mut g_c, &mut unused));
+            out.v[r] += g_qtot;
+        }
+        // c = sum_j q_j W1_j + b1.
+        for (gb, &gc) in out.b1[r * e..(r + 1) * e].iter_mut().zip(&g_c) {
+            *gb += gc;
+        }
+        for j in 0..n {
+            let span = r * n * e + j * e..r * n * e + (j + 1) * e;
+            let mut dot = 0f32;
+            for ((gw, &gc), &w) in out.w1[span]
+                .iter_mut()
+                .zip(&g_c)
+                .zip(&w1[j * e..(j + 1) * e])
+            {
+                *gw = chosen[j].mul_add(gc, *gw);
+                dot = gc.mul_add(w, dot);
+            }
+            g_chosen[j] += dot;
+        }
+        // Softmax: log pi = z - logsumexp(z) over available actions, z = Q / T.
+        for i in 0..n {
+            let span = i * na..(i + 1) * na;
+            let mut sum = 0f32;
+            for k in span.clone() {
+                if av[k] != 0.0 {
+                    g_lp[k] += g_pi[k] * pi[k];
+                    sum += g_lp[k];
+                }
+            }
+            for k in span {
+                if av[k] != 0.0 {
+                    out.q[r * n * na + k] += (g_lp[k] - pi[k] * sum) / set.temperature;
+                }
+            }
+            out.q[r * n * na + i * na + x.chosen[r * n + i] as usize] += g_chosen[i];
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    const SHAPE: CgShape = CgShape {
+        rows: 3,
+        agents: 3,
+        actions: 5,
+        embed: 20,
+    };
+    const SET: CgSettings = CgSettings {
+        temperature: 0.7,
+        alpha: 0.3,
+        kl_epsilon: 1e-8,
+    };
+
+    struct Case {
+        q: Vec<f32>,
+        avail: Vec<f32>,
+        chosen: Vec<i64>,
+        w1: Vec<f32>,
+        b1: Vec<f32>,
+        wf: Vec<f32>,
+        v: Vec<f32>,
+    }
+
+    impl Case {
+        /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), and
+        /// each living agent has some unavailable actions.
+        fn new(seed: u64) -> Case {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let CgShape {
+                rows,
+                agents: n,
+                actions: na,
+                embed: e,
+            } = SHAPE;
+            let mut f = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
+                (0..len).map(|_| rng.random_range(lo..hi)).collect()
+            };
+            let q = f(rows * n * na, -1.0, 1.0);
+            let w1 = f(rows * n * e, 0.0, 0.6);
+            let b1 = f(rows * e, -0.5, 0.5);
+            let wf = f(rows * e, 0.0, 0.6);
+            let v = f(rows, -0.5, 0.5);
+            let mut avail = vec![1f32; rows * n * na];
+            let mut chosen = vec![0i64; rows * n];
+            for r in 0..rows {
+                for i in 0..n {
+                    let k = (r * n + i) * na;
+                    avail[k] = 0.0; // no-op is for the dead
+                    avail[k + 2 + (r + i) % (na - 2)] = 0.0;
+                    chosen[r * n + i] = if (r + i) % (na - 2) == 1 { 4 } else { 3 };
+                    if r == 1 && i == 2 {
+                        avail[k..k + na].fill(0.0);
+                        avail[k] = 1.0;
+                        chosen[r * n + i] = 0;
+                    }
+                }
+            }
+            Case {
+                q,
+                avail,
+                chosen,
+                w1,
+                b1,
+                wf,
+                v,
+            }
+        }
+
+        fn inputs(&self) -> CgInputs<'_> {
+            CgInputs {
+                q: &self.q,
+                avail: &self.avail,
+                chosen: &self.chosen,
+                w1: &self.w1,
+                b1: &self.b1,
+                wf: &self.wf,
+                v: &self.v,
+            }
+        }
+    }
+
+    /// The definition in f64, one row at a time: (A, KL, log pi).
+    fn slow(c: &Case) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let CgShape {
+            rows,
+            agents: n,
+            actions: na,
+            embed: e,
+        } = SHAPE;
+        let elu = |x: f64| if x > 0.0 { x } else { x.exp() - 1.0 };
+        let (mut adv, mut kls, mut lps) = (vec![], vec![], vec![]);
+        for r in 0..rows {
+            let q = |i: usize, a: usize| c.q[(r * n + i) * na + a] as f64;
+            let av = |i: usize, a: usize| c.avail[(r * n + i) * na + a] as f64;
+            let f = |qs: &[f64]| -> f64 {
+                (0..e)
+                    .map(|k| {
+                        let pre = c.b1[r * e + k] as f64
+                            + (0..n)
+                                .map(|j| qs[j] * c.w1[(r * n + j) * e + k] as f64)
+                                .sum::<f64>();
+                        c.wf[r * e + k] as f64 * elu(pre)
+                    })
+                    .sum::<f64>()
+                    + c.v[r] as f64
+            };
+            let chosen: Vec<f64> = (0..n).map(|i| q(i, c.chosen[r * n + i] as usize)).collect();
+            let q_tot = f(&chosen);
+            let mut pi = vec![vec![0f64; na]; n];
+            let mut lp = vec![vec![0f64; na]; n];
+            for i in 0..n {
+                let z: Vec<f64> = (0..na)
+                    .map(|a| {
+                        if av(i, a) != 0.0 {
+                            q(i, a) / SET.temperature as f64
+                        } else {
+                            NEG as f64
+                        }
+                    })
+                    .collect();
+                let max = z.iter().cloned().fold(f64::MIN, f64::max);
+                let lse = max + z.iter().map(|v| (v - max).exp()).sum::<f64>().ln();
+                for a in 0..na {
+                    lp[i][a] = z[a] - lse;
+                    pi[i][a] = lp[i][a].exp();
+                }
+            }
+            let alive: Vec<f64> = (0..n).map(|i| av(i, 1)).collect();
+            let count = alive.iter().sum::<f64>().max(1.0);
+            let pg: Vec<f64> = (0..na)
+                .map(|a| (0..n).map(|i| alive[i] * pi[i][a]).sum::<f64>() / count)
+                .collect();
+            for i in 0..n {
+                let mut b = 0.0;
+                for a in 0..na {
+                    let mut qs = chosen.clone();
+                    qs[i] = q(i, a);
+                    b += pi[i][a] * f(&qs);
+                }
+                let norm = (0..na)
+                    .map(|a| pg[a] * av(i, a))
+                    .sum::<f64>()
+                    .max(SET.kl_epsilon as f64);
+                let kl: f64 = (0..na)
+                    .map(|a| {
+                        let lg = (pg[a] * av(i, a) / norm + SET.kl_epsilon as f64).ln();
+                        pi[i][a] * (lp[i][a] - lg) * av(i, a)
+                    })
+                    .sum::<f64>()
+                    * alive[i];
+                kls.push(kl);
+                adv.push((q_tot - b - SET.alpha as f64 * kl) * alive[i]);
+                lps.extend(lp[i].iter());
+            }
+        }
+        (adv, kls, lps)
+    }
+
+    #[test]
+    fn forward_equals_the_definition() {
+        let case = Case::new(1);
+        let out = forward(SHAPE, SET, &case.inputs());
+        let (adv, kl, lp) = slow(&case);
+        for (k, (g, w)) in out.advantage.iter().zip(&adv).enumerate() {
+            assert!((*g as f64 - w).abs() < 1e-5, "A[{k}] = {g}, want {w}");
+        }
+        for (g, w) in out.kl.iter().zip(&kl) {
+            assert!((*g as f64 - w).abs() < 1e-5, "KL = {g}, want {w}");
+        }
+        for (k, (g, w)) in out.log_pi.iter().zip(&lp).enumerate() {
+            if case.avail[k] != 0.0 {
+                assert!((*g as f64 - w).abs() < 1e-5, "log pi[{k}] = {g}, want {w}");
+            }
+        }
+        // The dead agent has no advantage and no KL; living ones have a positive KL.
+        let dead = SHAPE.agents + 2;
+        assert_eq!((out.advantage[dead], out.kl[dead]), (0.0, 0.0));
+        assert!(
+            out.kl
+                .iter()
+                .enumerate()
+                .all(|(k, &v)| k == dead || v > 0.0)
+        );
+    }
+
+    /// The gradient of L = <ga, A> + <gk, KL> + <gl, log pi> with respect to every input
+    /// against central differences of the f64 definition.
+    #[test]
+    fn gradients_equal_finite_differences() {
+        let case = Case::new(2);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let cells = SHAPE.rows * SHAPE.agents;
+        let mut rand =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let (ga, gk) = (rand(cells), rand(cells));
+        // The policy-gradient term reaches log pi only at the chosen actions.
+        let mut gl = vec![0f32; cells * SHAPE.actions];
+        for (k, &c) in case.chosen.iter().enumerate() {
+            gl[k * SHAPE.actions + c as usize] = rand(1)[0];
+        }
+        let fwd = forward(SHAPE, SET, &case.inputs());
+        let grads = backward(
+            SHAPE,
+            SET,
+            &case.inputs(),
+            &fwd,
+            &CgOutputGrads {
+                advantage: &ga,
+                kl: &gk,
+                log_pi: Some(&gl),
+            },
+        );
+        let loss = |c: &Case| -> f64 {
+            let (a, k, l) = slow(c);
+            let dot =
+                |x: &[f64], g: &[f32]| x.iter().zip(g).map(|(x, &g)| x * g as f64).sum::<f64>();
+            let l: Vec<f64> = l.iter().map(|&v| if v < -1e6 { 0.0 } else { v }).collect();
+            dot(&a, &ga) + dot(&k, &gk) + dot(&l, &gl)
+        };
+        let eps = 1e-3f32;
+        for which in 0..5 {
+            let (name, len) = match which {
+                0 => ("q", case.q.len()),
+                1 => ("w1", case.w1.len()),
+                2 => ("b1", case.b1.len()),
+                3 => ("wf", case.wf.len()),
+                _ => ("v", case.v.len()),
+            };
+            for idx in 0..len {
+                if which == 0 && case.avail[idx] == 0.0 {
+                    assert_eq!(grads.q[idx], 0.0, "unavailable actions get no gradient");
+                    continue;
+                }
+                let nudge = |delta: f32| {
+                    let mut c = Case::new(2);
+                    let slot = match which {
+                        0 => &mut c.q,
+                        1 => &mut c.w1,
+                        2 => &mut c.b1,
+                        3 => &mut c.wf,
+                        _ => &mut c.v,
+                    };
+                    slot[idx] += delta;
+                    loss(&c)
+                };
+                let numeric = (nudge(eps) - nudge(-eps)) / (2.0 * eps as f64);
+                let got = match which {
+                    0 => grads.q[idx],
+                    1 => grads.w1[idx],
+                    2 => grads.b1[idx],
+                    3 => grads.wf[idx],
+                    _ => grads.v[idx],
+                } as f64;
+                assert!(
+                    (got - numeric).abs() < 2e-3 * (1.0 + numeric.abs()),
+                    "d{name}[{idx}]: kernel {got}, finite differences {numeric}"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,220 @@
+//! CGRPA's paper terms through the fused kernel (`cgrpa_kernel`), joined to libtorch's
+//! autograd by cuts.
+//!
+//! A cut replaces a tensor of the graph (the utilities, the mixer's per-state weights)
+//! by a detached leaf that the kernel's outputs and the rest of the loss are built on.
+//! The kernel's outputs (A, KL, log pi) enter the loss as leaves too. After the loss's
+//! backward, `CgrpaTrace::backward` turns their gradients into the inputs' gradients
+//! (the kernel's backward pass), adds those to what reached the cut leaves directly, and
+//! carries the sum on into the graph above the cuts with one more backward pass (of the
+//! linear surrogate sum <original, gradient>), so every parameter gets exactly the
+//! gradient the composed ops would have given it.
+
+use crate::train::cgrpa::CgrpaConfig;
+use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
+use crate::train::learner::CgrpaTerms;
+use crate::train::nets::MixWeights;
+use tch::{Kind, Tensor};
+
+/// A detached stand-in for `original` that collects the gradient meant for it.
+pub struct Cut {
+    original: Tensor,
+    pub leaf: Tensor,
+}
+
+impl Cut {
+    pub fn new(t: &Tensor) -> Cut {
+        Cut {
+            original: t.shallow_clone(),
+            leaf: t.detach().set_requires_grad(t.requires_grad()),
+        }
+    }
+
+    /// <original, leaf's gradient + extra>, whose backward hands that gradient on to
+    /// the graph that made the original; None when there is nothing to hand on.
+    fn carry(&self, extra: Tensor) -> Option<Tensor> {
+        if !self.original.requires_grad() {
+            return None;
+        }
+        let g = self.leaf.grad();
+        let total = if g.defined() { g + extra } else { extra };
+        Some((&self.original * total).sum(Kind::Float))
+    }
+}
+
+/// The inputs as plain data (kept for the backward pass).
+struct Data {
+    q: Vec<f32>,
+    avail: Vec<f32>,
+    chosen: Vec<i64>,
+    w1: Vec<f32>,
+    b1: Vec<f32>,
+    wf: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl Data {
+    fn of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> Data {
+        let f = |t: &Tensor| -> Vec<f32> {
+            Vec::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor")
+        };
+        let [w1, b1, wf, v] = weights.parts().map(f);
+        Data {
+            q: f(q_all),
+            avail: f(avail),
+            chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
+            w1,
+            b1,
+            wf,
+            v,
+        }
+    }
+
+    fn inputs(&self) -> CgInputs<'_> {
+        CgInputs {
+            q: &self.q,
+            avail: &self.avail,
+            chosen: &self.chosen,
+            w1: &self.w1,
+            b1: &self.b1,
+            wf: &self.wf,
+            v: &self.v,
+        }
+    }
+}
+
+fn shape_of(weights: &MixWeights, q_all: &Tensor) -> CgShape {
+    let s = q_all.size();
+    CgShape {
+        rows: s[0] as usize,
+        agents: s[1] as usize,
+        actions: s[2] as usize,
+        embed: weights.parts()[0].size()[2] as usize,
+    }
+}
+
+fn settings(cfg: &CgrpaConfig) -> CgSettings {
+    CgSettings {
+        temperature: cfg.temperature as f32,
+        alpha: cfg.alpha as f32,
+        kl_epsilon: cfg.kl_epsilon as f32,
+    }
+}
+
+/// The online side: CGRPA's terms with their gradients, the chosen utilities [N, n]
+/// and the mixer's weights to mix with (both built on the cuts), and the trace.
+pub struct OnlineTerms {
+    pub terms: CgrpaTerms,
+    pub chosen: Tensor,
+    pub weights: MixWeights,
+    pub trace: CgrpaTrace,
+}
+
+/// Shapes: weights for N states, q_all and avail [N, n, A], actions [N, n].
+pub fn online(
+    cfg: &CgrpaConfig,
+    weights: &MixWeights,
+    q_all: &Tensor,
+    avail: &Tensor,
+    actions: &Tensor,
+) -> OnlineTerms {
+    let shape = shape_of(weights, q_all);
+    let set = settings(cfg);
+    let q = Cut::new(q_all);
+    let w = weights.parts().map(Cut::new);
+    let data = Data::of(weights, q_all, avail, actions);
+    let fwd = cgrpa_kernel::forward(shape, set, &data.inputs());
+    let (nb, n, na) = (shape.rows as i64, shape.agents as i64, shape.actions as i64);
+    let leaf = |v: &[f32], dims: &[i64]| Tensor::from_slice(v).view(dims).set_requires_grad(true);
+    let advantage = leaf(&fwd.advantage, &[nb, n]);
+    let kl = leaf(&fwd.kl, &[nb, n]);
+    let log_pi = leaf(&fwd.log_pi, &[nb, n, na]);
+    let chosen = q
+        .leaf
+        .gather(2, &actions.unsqueeze(2), false)
+        .squeeze_dim(2);
+    let terms = CgrpaTerms {
+        advantage: advantage.shallow_clone(),
+        kl: kl.shallow_clone(),
+        log_pi: Some(log_pi.shallow_clone()),
+        alive: avail.select(2, 1),
+    };
+    let leaves = MixWeights::from_parts(w.each_ref().map(|c| c.leaf.shallow_clone()));
+    OnlineTerms {
+        terms,
+        chosen,
+        weights: leaves,
+        trace: CgrpaTrace {
+            q,
+            w,
+            outputs: [advantage, kl, log_pi],
+            data,
+            fwd,
+            shape,
+            set,
+        },
+    }
+}
+
+/// The target side: A_i [N, n] (no gradients) for the utilities at `chosen` [N, n].
+pub fn target_advantage(
+    cfg: &CgrpaConfig,
+    weights: &MixWeights,
+    q_all: &Tensor,
+    avail: &Tensor,
+    chosen: &Tensor,
+) -> Tensor {
+    let shape = shape_of(weights, q_all);
+    let data = Data::of(weights, q_all, avail, chosen);
+    let fwd = cgrpa_kernel::forward(shape, settings(cfg), &data.inputs());
+    Tensor::from_slice(&fwd.advantage).view([shape.rows as i64, shape.agents as i64])
+}
+
+/// What the online side's backward needs.
+pub struct CgrpaTrace {
+    q: Cut,
+    w: [Cut; 4],
+    /// Leaves: A, KL, log pi.
+    outputs: [Tensor; 3],
+    data: Data,
+    fwd: CgForward,
+    shape: CgShape,
+    set: CgSettings,
+}
+
+impl CgrpaTrace {
+    /// Once the loss's backward has run: the kernel's backward, then the gradients of
+    /// the cut tensors on into the agent network and the hypernetworks.
+    pub fn backward(&self) {
+        let grad = |t: &Tensor| -> Option<Vec<f32>> {
+            let g = t.grad();
+            g.defined()
+                .then(|| Vec::try_from(g.contiguous().view([-1])).expect("f32 gradient"))
+        };
+        let cells = self.shape.rows * self.shape.agents;
+        let [adv, kl, log_pi] = &self.outputs;
+        let g_adv = grad(adv).unwrap_or_else(|| vec![0.0; cells]);
+        let g_kl = grad(kl).unwrap_or_else(|| vec![0.0; cells]);
+        let g_lp = grad(log_pi);
+        let g = cgrpa_kernel::backward(
+            self.shape,
+            self.set,
+            &self.data.inputs(),
+            &self.fwd,
+            &CgOutputGrads {
+                advantage: &g_adv,
+                kl: &g_kl,
+                log_pi: g_lp.as_deref(),
+            },
+        );
+        let as_tensor =
+            |v: &[f32], like: &Tensor| Tensor::from_slice(v).view(like.size().as_slice());
+        let mut carried = vec![self.q.carry(as_tensor(&g.q, &self.q.leaf))];
+        for (cut, gv) in self.w.iter().zip([&g.w1, &g.b1, &g.wf, &g.v]) {
+            carried.push(cut.carry(as_tensor(gv, &cut.leaf)));
+        }
+        if let Some(surrogate) = carried.into_iter().flatten().reduce(|a, b| a + b) {
+            surrogate.backward();
+        }
+    }
+}
