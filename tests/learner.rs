@@ -144,44 +144,81 @@ fn batched_counterfactuals_equal_a_slow_loop() {
     }
 }
 
-/// The fused counterfactual kernel (values and the first-order surrogate's gradients)
-/// against autograd through the materialised n x |A| variants, for QMIX and VDN.
+/// The fused CGRPA terms (`fused_cgrpa`, the kernel joined to autograd by cuts) equal
+/// the tensor version's values, and their gradients with respect to the utilities and
+/// every mixer parameter, with unavailable actions and a dead agent.
 #[test]
-fn fused_counterfactual_baseline_matches_the_batched_variants_and_their_gradients() {
+fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
+    use clmarl::train::fused_cgrpa;
+    use clmarl::train::nets::Mixing;
     setup();
     let (vs, m) = mixer(4, 6, 3);
     let (nb, n, na) = (7, 3, 5);
     let states = Tensor::randn([nb, 6], (Kind::Float, Device::Cpu));
     let q_all = Tensor::randn([nb, n, na], (Kind::Float, Device::Cpu)).set_requires_grad(true);
     let avail = Tensor::ones([nb, n, na], (Kind::Float, Device::Cpu));
+    let _ = avail.select(2, 0).fill_(0.0); // no-op is for the dead
     let _ = avail.select(1, 1).select(1, 4).fill_(0.0);
-    let pi = q_all
-        .masked_fill(&avail.eq(0.0), -1e7)
-        .softmax(-1, Kind::Float);
-    let chosen = q_all.select(2, 2);
-    // A fixed random upstream gradient, so that every element's derivative counts.
-    let upstream = Tensor::randn([nb, n], (Kind::Float, Device::Cpu));
-    let grads = |fused: bool| -> (Tensor, Vec<Tensor>) {
-        let mixing = m.mixing(&states);
-        let clmarl::train::nets::Mixing::Qmix(w) = &mixing else {
-            unreachable!()
-        };
-        let b = if fused {
-            w.counterfactual_baseline(&chosen, &q_all, &pi)
-        } else {
-            w.counterfactual_baseline_batched(&chosen, &q_all, &pi)
-        };
-        let mut params: Vec<Tensor> = vs.trainable_variables();
-        params.push(q_all.shallow_clone());
-        let g = Tensor::run_backward(&[(&b * &upstream).sum(Kind::Float)], &params, true, false);
-        (b.detach(), g)
+    let mut dead = avail.get(2).get(2);
+    let _ = dead.fill_(0.0);
+    let _ = dead.get(0).fill_(1.0);
+    let actions = Tensor::from_slice(&[2i64, 3, 1]).repeat([nb]).view([nb, n]);
+    let _ = actions.get(2).get(2).fill_(0);
+    let c = CgrpaConfig {
+        temperature: 0.8,
+        alpha: 0.3,
+        ..cfg()
     };
-    let (b_fused, g_fused) = grads(true);
-    let (b_ref, g_ref) = grads(false);
-    assert!(max_abs(&(&b_fused - &b_ref)) < 1e-5, "values");
-    assert_eq!(g_fused.len(), g_ref.len());
+    let (up_a, up_k) = (
+        Tensor::randn([nb, n], (Kind::Float, Device::Cpu)),
+        Tensor::randn([nb, n], (Kind::Float, Device::Cpu)),
+    );
+    let mut params: Vec<Tensor> = vs.trainable_variables();
+    params.push(q_all.shallow_clone());
+    let zero_grads = |ps: &[Tensor]| {
+        for p in ps {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+    };
+    let take_grads =
+        |ps: &[Tensor]| -> Vec<Tensor> { ps.iter().map(|p| p.grad().copy()).collect() };
+    // Tensor version.
+    zero_grads(&params);
+    let Mixing::Qmix(w) = m.mixing(&states) else {
+        unreachable!()
+    };
+    let chosen = q_all.gather(2, &actions.unsqueeze(2), false).squeeze_dim(2);
+    let (t, _) = cgrpa_paper(&c, &Mixing::Qmix(w), &q_all, &avail, &chosen);
+    ((&t.advantage * &up_a).sum(Kind::Float) + (&t.kl * &up_k).sum(Kind::Float)).backward();
+    let g_ref = take_grads(&params);
+    // Fused.
+    zero_grads(&params);
+    let Mixing::Qmix(w) = m.mixing(&states) else {
+        unreachable!()
+    };
+    let on = fused_cgrpa::online(&c, &w, &q_all, &avail, &actions);
+    ((&on.terms.advantage * &up_a).sum(Kind::Float) + (&on.terms.kl * &up_k).sum(Kind::Float))
+        .backward();
+    on.trace.backward();
+    let g_fused = take_grads(&params);
+    assert!(
+        max_abs(&(&on.terms.advantage - t.advantage.detach())) < 1e-5,
+        "advantage"
+    );
+    assert!(max_abs(&(&on.terms.kl - t.kl.detach())) < 1e-5, "KL");
+    let lp_gap = (on.terms.log_pi.unwrap() - t.log_pi.unwrap().detach()) * &avail;
+    assert!(max_abs(&lp_gap) < 1e-5, "log pi");
+    assert!(
+        max_abs(&t.advantage.get(2).get(2)) == 0.0,
+        "the dead agent has no advantage"
+    );
     for (gf, gr) in g_fused.iter().zip(&g_ref) {
-        let scale = max_abs(gr).max(1e-3);
+        // V cancels out of A (in both Q_tot and B): its parameters' gradients are
+        // rounding noise, hence the floor.
+        let scale = max_abs(gr).max(1e-2);
         assert!(
             max_abs(&(gf - gr)) / scale < 1e-4,
             "gradients differ: {} vs {}",
@@ -189,10 +226,13 @@ fn fused_counterfactual_baseline_matches_the_batched_variants_and_their_gradient
             max_abs(gr)
         );
     }
-    // The q_all gradient is not trivially zero.
-    assert!(max_abs(g_ref.last().unwrap()) > 1e-3);
+    assert!(
+        max_abs(g_ref.last().unwrap()) > 1e-3,
+        "q_all has a gradient"
+    );
     // VDN: B_i = sum_j q_j + E_pi[Q_i] - q_i.
-    let vdn = clmarl::train::nets::Mixing::Vdn;
+    let pi = q_all.softmax(-1, Kind::Float);
+    let vdn = Mixing::Vdn;
     let b = vdn.counterfactual_baseline(&chosen, &q_all, &pi);
     let slow = chosen.sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
         + (&pi * &q_all).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)

@@ -6,7 +6,6 @@ pub mod cgrpa;
 pub mod cgrpa_kernel;
 pub mod checkpoint;
 pub mod config;
-pub mod counterfactual;
 pub mod fastmath;
 pub mod flexdiff;
 pub mod flexdiff_study;

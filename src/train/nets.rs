@@ -456,80 +456,10 @@ impl MixWeights {
     }
 
     /// CGRPA's counterfactual baseline B_i = sum_a pi_i(a) f(q with q_i := Q_i(a), s)
-    /// for all agents at once. chosen [N, n], q_all and pi [N, n, A] -> [N, n].
-    ///
-    /// On the CPU the fused kernel (`counterfactual`) computes B and its first
-    /// derivatives without materialising the n x |A| variants; the autograd graph is the
-    /// first-order surrogate B0 + sum_x J_x (x - stop_grad(x)), whose value is B0 and
-    /// whose gradient is exactly the chain rule through B. Elsewhere the variants are
-    /// batched through `apply`.
+    /// for all agents at once, the n x |A| variants batched through one `apply`.
+    /// chosen [N, n], q_all and pi [N, n, A] -> [N, n]. The tensor reference for the
+    /// fused kernel (`cgrpa_kernel`), and the path off the CPU.
     pub fn counterfactual_baseline(&self, chosen: &Tensor, q_all: &Tensor, pi: &Tensor) -> Tensor {
-        if q_all.device() != tch::Device::Cpu {
-            return self.counterfactual_baseline_batched(chosen, q_all, pi);
-        }
-        use crate::train::counterfactual::{CfInputs, CfShape, counterfactual_baseline};
-        let s = q_all.size();
-        let (nb, n, na) = (s[0], s[1], s[2]);
-        let embed = self.w1.size()[2];
-        let c = (chosen.view([nb, n, 1]) * &self.w1).sum_dim_intlist(
-            [1i64].as_slice(),
-            false,
-            Kind::Float,
-        ) + self.b1.view([nb, embed]);
-        let u = &self.w1;
-        let d = q_all - chosen.view([nb, n, 1]);
-        let w = self.w_final.view([nb, embed]);
-        let data = |t: &Tensor| -> Vec<f32> {
-            Vec::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor")
-        };
-        let (cv, uv, dv, pv, wv) = (data(&c), data(u), data(&d), data(pi), data(&w));
-        let need_grad = [&c, u, &d, pi, &w].iter().any(|t| t.requires_grad());
-        let shape = CfShape {
-            rows: nb as usize,
-            agents: n as usize,
-            actions: na as usize,
-            embed: embed as usize,
-        };
-        let inputs = CfInputs {
-            c: &cv,
-            u: &uv,
-            d: &dv,
-            pi: &pv,
-            w: &wv,
-        };
-        let out = counterfactual_baseline(shape, &inputs, need_grad);
-        let tensor = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).view(shape);
-        let value = self.v.view([nb, 1])
-            * pi.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)
-            + tensor(&out.baseline, &[nb, n]);
-        let Some(j) = out.jacobians else {
-            return value;
-        };
-        // Zero-valued terms that carry d B / d x into the graph.
-        let delta = |x: &Tensor| x - x.detach();
-        let contract = |jac: &[f32], last: i64, dx: Tensor| {
-            (tensor(jac, &[nb, n, last]) * dx).sum_dim_intlist(
-                [-1i64].as_slice(),
-                false,
-                Kind::Float,
-            )
-        };
-        value
-            + contract(&j.dc, embed, delta(&c).view([nb, 1, embed]))
-            + contract(&j.du, embed, delta(u))
-            + contract(&j.dw, embed, delta(&w).view([nb, 1, embed]))
-            + contract(&j.dd, na, delta(&d))
-            + contract(&j.dpi, na, delta(pi))
-    }
-
-    /// The same baseline with the n x |A| variants as tensors: one batched `apply`.
-    /// The reference for the fused kernel and the path off the CPU.
-    pub fn counterfactual_baseline_batched(
-        &self,
-        chosen: &Tensor,
-        q_all: &Tensor,
-        pi: &Tensor,
-    ) -> Tensor {
         let s = q_all.size();
         let (nb, n, na) = (s[0], s[1], s[2]);
         let eye = Tensor::eye(n, (Kind::Float, q_all.device()));
