@@ -212,11 +212,14 @@ fn bench_learner_map(
     for b in &batches[..2] {
         learner.train(b)?;
     }
-    let start = Instant::now();
+    // The median step: on a shared machine a mean is pulled by whatever else ran.
+    let mut step_ms = Vec::with_capacity(steps);
     for b in &batches[2..] {
+        let start = Instant::now();
         learner.train(b)?;
+        step_ms.push(start.elapsed().as_secs_f64() * 1000.0);
     }
-    let ms = start.elapsed().as_secs_f64() * 1000.0 / steps as f64;
+    let ms = super::report::aggregate::quantile(&step_ms, 0.5);
     let (_, hwm) = memory_kb();
     // Acting: one forward of the agent network per env step for all agents.
     let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
@@ -264,14 +267,26 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     } else {
         args.maps.clone()
     };
-    let mut figs = vec![];
-    for m in &maps {
-        for v in &args.methods {
-            figs.push(if args.in_process {
-                bench_learner_map(m, v, args)?
-            } else {
-                learner_in_child(m, v, args)?
-            });
+    // Rounds over all (map, method) pairs in turn; each figure keeps its fastest round,
+    // so that a slow spell of the machine cannot land on one method only.
+    let mut figs: Vec<LearnerFigure> = vec![];
+    for round in 0..args.rounds.max(1) {
+        for m in &maps {
+            for v in &args.methods {
+                let fig = if args.in_process {
+                    bench_learner_map(m, v, args)?
+                } else {
+                    learner_in_child(m, v, args)?
+                };
+                match figs.iter_mut().find(|f| &f.map == m && &f.variant == v) {
+                    Some(best) if round > 0 => {
+                        if fig.ms_per_train_step < best.ms_per_train_step {
+                            *best = fig;
+                        }
+                    }
+                    _ => figs.push(fig),
+                }
+            }
         }
     }
     if args.in_process && !args.json {
@@ -337,6 +352,7 @@ fn learner_in_child(
         .args(["--methods", method, "--steps", &args.steps.to_string()])
         .args(["--learner-threads", &args.learner_threads.to_string()])
         .args(["--run-steps", &args.run_steps.to_string()])
+        .args(["--rounds", "1"])
         .args(args.unfused.then_some("--unfused"))
         .output()
         .context("running the benchmark in a child process")?;

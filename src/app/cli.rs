@@ -110,9 +110,12 @@ pub struct BenchLearnerArgs {
     /// Methods to time on the same batches.
     #[arg(long, value_delimiter = ',', default_value = "qmix,qmix+cgrpa")]
     pub methods: Vec<String>,
-    /// Timed training steps per map and method.
+    /// Timed training steps per map and method (the figure is their median).
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
+    /// Rounds over all maps and methods in turn; each figure keeps its fastest round.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
     #[arg(long)]
     pub json: bool,
     /// Run every figure in this process (by default each runs in a child process, so

@@ -16,8 +16,10 @@
 //! - A_i = Q_tot - B_i - alpha KL_i (zero for dead agents);
 //!
 //! and the backward pass turns the loss's gradients of (A, KL, log pi) into gradients of
-//! Q and of the mixer's weights. Nothing of size n x |A| x embed is stored: the
-//! backward pass recomputes the variants' pre-activations. `learner::cgrpa_paper` is the
+//! Q and of the mixer's weights. Nothing of size n x |A| x embed is stored: the forward
+//! pass keeps, per agent, the policy-weighted sums of elu and elu' over its variants
+//! ([n, embed]) and each variant's dF/dd ([n, A]), which is all the backward pass needs
+//! (B_i is linear in the variants' values), so the backward pass is O(n (A + embed)). `learner::cgrpa_paper` is the
 //! same computation in tensor ops (the reference the tests compare against).
 //!
 //! Layout, row-major per row r: q, avail [n, A]; chosen [n] (action indices); w1 [n, E]
@@ -95,6 +97,19 @@ pub struct CgForward {
     variant: Vec<f32>,
     /// The pre-activation c = q W1 + b1 at the chosen actions [rows, embed].
     pre: Vec<f32>,
+    /// The backward pass's sums over each agent's variants, so that it needs no pass
+    /// over (agent, action, embedding) of its own (empty for `forward_values`):
+    /// sum_a pi elu(pre), sum_a pi elu'(pre), sum_a pi d elu'(pre) [rows, agents, embed]
+    /// and dF(i, a)/dd = sum_e w_final W1_i elu'(pre) [rows, agents, actions].
+    sums: Option<VariantSums>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct VariantSums {
+    elu: Vec<f32>,
+    slope: Vec<f32>,
+    slope_d: Vec<f32>,
+    d_value: Vec<f32>,
 }
 
 /// Gradients of the loss with respect to the inputs.
@@ -115,32 +130,42 @@ pub struct CgOutputGrads<'a> {
     pub log_pi: Option<&'a [f32]>,
 }
 
+/// The terms with what `backward` needs.
 pub fn forward(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    dispatch_forward::<true>(s, set, x)
+}
+
+/// The terms alone (no backward pass will follow: the target side).
+pub fn forward_values(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    dispatch_forward::<false>(s, set, x)
+}
+
+fn dispatch_forward<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
     s.check(x);
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { forward_avx512(s, set, x) };
+            return unsafe { forward_avx512::<SUMS>(s, set, x) };
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { forward_avx2(s, set, x) };
+            return unsafe { forward_avx2::<SUMS>(s, set, x) };
         }
     }
-    forward_rows(s, set, x)
+    forward_rows::<SUMS>(s, set, x)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-fn forward_avx512(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
-    forward_rows(s, set, x)
+fn forward_avx512<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    forward_rows::<SUMS>(s, set, x)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn forward_avx2(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
-    forward_rows(s, set, x)
+fn forward_avx2<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+    forward_rows::<SUMS>(s, set, x)
 }
 
 /// Lanes per block: the embedding is walked in whole vector registers (fixed-size
@@ -182,88 +207,74 @@ fn shifted_value(c: &[f32], u: &[f32], wf: &[f32], d: f32) -> f32 {
     hsum(lanes) + tail
 }
 
-/// Several variants of one agent at once: out[j] = sum_e wf_e elu(c_e + ds[j] u_e).
-/// The variants are the inner loop so that their exp chains overlap: one variant's two
-/// vector blocks alone are bound by the latency of the exp polynomial.
+/// One agent's variants at once: out[j] = sum_e wf_e elu(c_e + ds[j] u_e). The
+/// variants are the inner loop so that their exp chains overlap (one variant's two
+/// vector blocks alone are bound by the exp polynomial's latency). With SUMS, also the
+/// backward pass's sums (`VariantSums`) with the variants' weights `pis`.
 #[inline(always)]
-fn shifted_values(
+fn shifted_values<const SUMS: bool>(
     (c, u, wf): (&[f32], &[f32], &[f32]),
-    ds: &[f32],
-    acc: &mut [[f32; L]],
+    (ds, pis): (&[f32], &[f32]),
+    (acc, acc_d): (&mut [[f32; L]], &mut [[f32; L]]),
     out: &mut [f32],
+    (s_el, s_sl, s_sld, d_value): (&mut [f32], &mut [f32], &mut [f32], &mut [f32]),
 ) {
-    let acc = &mut acc[..ds.len()];
+    let m = ds.len();
+    let (acc, acc_d) = (&mut acc[..m], &mut acc_d[..m]);
     acc.fill([0.0; L]);
-    let blocks = c.len() / L;
-    for b in 0..blocks {
-        let span = b * L..(b + 1) * L;
-        let cb: &[f32; L] = c[span.clone()].try_into().expect("a block");
-        let ub: &[f32; L] = u[span.clone()].try_into().expect("a block");
-        let wb: &[f32; L] = wf[span].try_into().expect("a block");
-        for (a, &d) in acc.iter_mut().zip(ds) {
-            for l in 0..L {
-                let (el, _) = elu_and_slope(d.mul_add(ub[l], cb[l]));
-                a[l] = wb[l].mul_add(el, a[l]);
-            }
-        }
-    }
-    for ((o, a), &d) in out.iter_mut().zip(acc.iter()).zip(ds) {
-        let mut tail = 0f32;
-        for k in blocks * L..c.len() {
-            tail += wf[k] * elu_and_slope(d.mul_add(u[k], c[k])).0;
-        }
-        *o = hsum(*a) + tail;
-    }
-}
-
-/// Back through `shifted_values` with weights `coefs`: adds to the gradients of wf, c
-/// and u, and writes dF_j/dd_j * coef_j into g_d.
-#[inline(always)]
-fn shifted_values_backward(
-    (c, u, wf): (&[f32], &[f32], &[f32]),
-    (ds, coefs): (&[f32], &[f32]),
-    acc: &mut [[f32; L]],
-    (g_wf, g_c, g_u): (&mut [f32], &mut [f32], &mut [f32]),
-    g_d: &mut [f32],
-) {
-    let acc = &mut acc[..ds.len()];
-    acc.fill([0.0; L]);
+    acc_d.fill([0.0; L]);
     let blocks = c.len() / L;
     for b in 0..blocks {
         let span = b * L..(b + 1) * L;
         let cb: &[f32; L] = c[span.clone()].try_into().expect("a block");
         let ub: &[f32; L] = u[span.clone()].try_into().expect("a block");
         let wb: &[f32; L] = wf[span.clone()].try_into().expect("a block");
-        let gw: &mut [f32; L] = (&mut g_wf[span.clone()]).try_into().expect("a block");
-        let gc: &mut [f32; L] = (&mut g_c[span.clone()]).try_into().expect("a block");
-        let gu: &mut [f32; L] = (&mut g_u[span]).try_into().expect("a block");
-        for ((a, &d), &coef) in acc.iter_mut().zip(ds).zip(coefs) {
+        let mut wu = [0f32; L];
+        let (mut el_sum, mut sl_sum, mut sld_sum) = ([0f32; L], [0f32; L], [0f32; L]);
+        for l in 0..L {
+            wu[l] = wb[l] * ub[l];
+        }
+        for (((a, ad), &d), &p) in acc.iter_mut().zip(acc_d.iter_mut()).zip(ds).zip(pis) {
+            let pd = p * d;
             for l in 0..L {
                 let (el, sl) = elu_and_slope(d.mul_add(ub[l], cb[l]));
-                gw[l] = coef.mul_add(el, gw[l]);
-                let gp = coef * wb[l] * sl;
-                gc[l] += gp;
-                gu[l] = gp.mul_add(d, gu[l]);
-                a[l] = gp.mul_add(ub[l], a[l]);
+                a[l] = wb[l].mul_add(el, a[l]);
+                if SUMS {
+                    ad[l] = wu[l].mul_add(sl, ad[l]);
+                    el_sum[l] = p.mul_add(el, el_sum[l]);
+                    sl_sum[l] = p.mul_add(sl, sl_sum[l]);
+                    sld_sum[l] = pd.mul_add(sl, sld_sum[l]);
+                }
             }
         }
+        if SUMS {
+            s_el[span.clone()].copy_from_slice(&el_sum);
+            s_sl[span.clone()].copy_from_slice(&sl_sum);
+            s_sld[span].copy_from_slice(&sld_sum);
+        }
     }
-    for (((out, a), &d), &coef) in g_d.iter_mut().zip(acc.iter()).zip(ds).zip(coefs) {
-        let mut tail = 0f32;
+    for j in 0..m {
+        let (d, p) = (ds[j], pis[j]);
+        let (mut tail, mut tail_d) = (0f32, 0f32);
         for k in blocks * L..c.len() {
             let (el, sl) = elu_and_slope(d.mul_add(u[k], c[k]));
-            g_wf[k] = coef.mul_add(el, g_wf[k]);
-            let gp = coef * wf[k] * sl;
-            g_c[k] += gp;
-            g_u[k] = gp.mul_add(d, g_u[k]);
-            tail = gp.mul_add(u[k], tail);
+            tail += wf[k] * el;
+            if SUMS {
+                tail_d += wf[k] * u[k] * sl;
+                s_el[k] += p * el;
+                s_sl[k] += p * sl;
+                s_sld[k] += p * d * sl;
+            }
         }
-        *out = hsum(*a) + tail;
+        out[j] = hsum(acc[j]) + tail;
+        if SUMS {
+            d_value[j] = hsum(acc_d[j]) + tail_d;
+        }
     }
 }
 
 #[inline(always)]
-fn forward_rows(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
     let CgShape {
         rows,
         agents: n,
@@ -279,17 +290,24 @@ fn forward_rows(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
         log_pi_g: vec![0.0; rows * n * na],
         variant: vec![0.0; rows * n * na],
         pre: vec![0.0; rows * e],
+        sums: SUMS.then(|| VariantSums {
+            elu: vec![0.0; rows * n * e],
+            slope: vec![0.0; rows * n * e],
+            slope_d: vec![0.0; rows * n * e],
+            d_value: vec![0.0; rows * n * na],
+        }),
     };
     let mut chosen = vec![0f32; n];
     let mut pi_g = vec![0f32; na];
     // Per-agent values spread over the agent's actions [n, A].
     let mut spread = vec![0f32; n * na];
-    let (mut ks, mut ds, mut fs) = (
+    let (mut ks, mut ds, mut pis) = (
         Vec::with_capacity(na),
         Vec::with_capacity(na),
-        vec![0f32; na],
+        Vec::with_capacity(na),
     );
-    let mut acc = vec![[0f32; L]; na];
+    let (mut fs, mut dvals) = (vec![0f32; na], vec![0f32; na]);
+    let (mut acc, mut acc_d) = (vec![[0f32; L]; na], vec![[0f32; L]; na]);
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
         let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
@@ -337,21 +355,46 @@ fn forward_rows(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
         let mut baseline = [0f32; 64];
         assert!(n <= baseline.len(), "at most 64 agents");
         let variant = &mut out.variant[cell.clone()];
+        let mut no_sums: [&mut [f32]; 4] = [&mut [], &mut [], &mut [], &mut []];
         for i in 0..n {
             ks.clear();
             ds.clear();
+            pis.clear();
             for a in 0..na {
                 let k = i * na + a;
                 if pi[k] != 0.0 {
                     ks.push(k);
                     ds.push(q[k] - chosen[i]);
+                    pis.push(pi[k]);
                 }
             }
             let u = &w1[i * e..(i + 1) * e];
-            shifted_values((c, u, wf), &ds, &mut acc, &mut fs[..ds.len()]);
-            for (&k, &f) in ks.iter().zip(&fs) {
+            let agent = (r * n + i) * e..(r * n + i + 1) * e;
+            let sums = match out.sums.as_mut() {
+                Some(sm) => (
+                    &mut sm.elu[agent.clone()],
+                    &mut sm.slope[agent.clone()],
+                    &mut sm.slope_d[agent],
+                    &mut dvals[..],
+                ),
+                None => {
+                    let [a, b, c2, d2] = &mut no_sums;
+                    (&mut **a, &mut **b, &mut **c2, &mut **d2)
+                }
+            };
+            shifted_values::<SUMS>(
+                (c, u, wf),
+                (&ds, &pis),
+                (&mut acc, &mut acc_d),
+                &mut fs[..ks.len()],
+                sums,
+            );
+            for (j, (&k, &f)) in ks.iter().zip(&fs).enumerate() {
                 variant[k] = f + v;
                 baseline[i] += pi[k] * (f + v);
+                if let Some(sm) = out.sums.as_mut() {
+                    sm.d_value[r * n * na + k] = dvals[j];
+                }
             }
         }
         // Group policy over alive agents (stop, action 1, is available to the living).
@@ -525,13 +568,10 @@ fn backward_rows(
     let mut g_lp = vec![0f32; n * na];
     let mut g_c = vec![0f32; e];
     let mut unused = vec![0f32; e];
-    let (mut ks, mut ds, mut coefs) = (
-        Vec::with_capacity(na),
-        Vec::with_capacity(na),
-        Vec::with_capacity(na),
-    );
-    let mut g_ds = vec![0f32; na];
-    let mut acc = vec![[0f32; L]; na];
+    let sums = fwd
+        .sums
+        .as_ref()
+        .expect("backward needs `forward`'s sums (`forward_values` keeps none)");
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
         let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
@@ -606,40 +646,36 @@ fn backward_rows(
                 }
             }
         }
-        // B_i = sum_a pi F(i, a).
+        // B_i = sum_a pi F(i, a), through the forward pass's sums.
         for i in 0..n {
             let g_b = -alive(i) * g_adv[i];
             if g_b == 0.0 {
                 continue;
             }
-            ks.clear();
-            ds.clear();
-            coefs.clear();
+            let agent = (r * n + i) * e..(r * n + i + 1) * e;
+            let (s_el, s_sl) = (&sums.elu[agent.clone()], &sums.slope[agent.clone()]);
+            let s_sld = &sums.slope_d[agent.clone()];
+            let g_wf = &mut out.wf[r * e..(r + 1) * e];
+            let g_u = &mut out.w1[agent];
+            for k in 0..e {
+                g_wf[k] = g_b.mul_add(s_el[k], g_wf[k]);
+                let gw = g_b * wf[k];
+                g_c[k] = gw.mul_add(s_sl[k], g_c[k]);
+                g_u[k] = gw.mul_add(s_sld[k], g_u[k]);
+            }
+            let mut pi_sum = 0f32;
             for a in 0..na {
                 let k = i * na + a;
-                if pi[k] != 0.0 {
-                    g_pi[k] += g_b * variant[k];
-                    ks.push(k);
-                    ds.push(q[k] - chosen[i]);
-                    coefs.push(g_b * pi[k]);
+                if pi[k] == 0.0 {
+                    continue;
                 }
+                g_pi[k] += g_b * variant[k];
+                let g_d = g_b * pi[k] * sums.d_value[r * n * na + k];
+                out.q[r * n * na + k] += g_d;
+                g_chosen[i] -= g_d;
+                pi_sum += pi[k];
             }
-            let u = &w1[i * e..(i + 1) * e];
-            let g_wf = &mut out.wf[r * e..(r + 1) * e];
-            let g_u = &mut out.w1[r * n * e + i * e..r * n * e + (i + 1) * e];
-            let g_d = &mut g_ds[..ks.len()];
-            shifted_values_backward(
-                (c, u, wf),
-                (&ds, &coefs),
-                &mut acc,
-                (g_wf, &mut g_c, g_u),
-                g_d,
-            );
-            for ((&k, &gd), &coef) in ks.iter().zip(g_d.iter()).zip(&coefs) {
-                out.v[r] += coef;
-                out.q[r * n * na + k] += gd;
-                g_chosen[i] -= gd;
-            }
+            out.v[r] += g_b * pi_sum;
         }
         // Q_tot = f(c).
         if g_qtot != 0.0 {
@@ -864,6 +900,13 @@ mod tests {
                 assert!((*g as f64 - w).abs() < 1e-5, "log pi[{k}] = {g}, want {w}");
             }
         }
+        // Without the backward pass's sums the terms are the same.
+        let values = forward_values(SHAPE, SET, &case.inputs());
+        assert!(values.sums.is_none());
+        assert_eq!(
+            (&values.advantage, &values.kl, &values.log_pi),
+            (&out.advantage, &out.kl, &out.log_pi)
+        );
         // The dead agent has no advantage and no KL; living ones have a positive KL.
         let dead = SHAPE.agents + 2;
         assert_eq!((out.advantage[dead], out.kl[dead]), (0.0, 0.0));

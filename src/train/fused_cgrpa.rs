@@ -166,7 +166,7 @@ pub fn target_advantage(
 ) -> Tensor {
     let shape = shape_of(weights, q_all);
     let data = Data::of(weights, q_all, avail, chosen);
-    let fwd = cgrpa_kernel::forward(shape, settings(cfg), &data.inputs());
+    let fwd = cgrpa_kernel::forward_values(shape, settings(cfg), &data.inputs());
     Tensor::from_slice(&fwd.advantage).view([shape.rows as i64, shape.agents as i64])
 }
 
