@@ -307,6 +307,7 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
         Vec::with_capacity(na),
     );
     let (mut fs, mut dvals) = (vec![0f32; na], vec![0f32; na]);
+    let mut baseline = vec![0f32; n];
     let (mut acc, mut acc_d) = (vec![[0f32; L]; na], vec![[0f32; L]; na]);
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
@@ -352,8 +353,7 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
             *p = fast_exp(*z);
         }
         // Counterfactual baseline B_i over the actions with pi > 0 (the available ones).
-        let mut baseline = [0f32; 64];
-        assert!(n <= baseline.len(), "at most 64 agents");
+        baseline.fill(0.0);
         let variant = &mut out.variant[cell.clone()];
         let mut no_sums: [&mut [f32]; 4] = [&mut [], &mut [], &mut [], &mut []];
         for i in 0..n {

@@ -203,7 +203,8 @@ impl AgentNet {
         }
     }
 
-    /// One step for acting: inputs [N, in], h [N, hidden] -> (Q [N, A], h').
+    /// One step through libtorch's GRU cell: inputs [N, in], h [N, hidden] -> (Q [N, A],
+    /// h'). The actor runs the fused kernel instead; this is its reference in the tests.
     pub fn step(&self, inputs: &Tensor, h: &Tensor) -> (Tensor, Tensor) {
         let x = self.fc1.forward(inputs).relu();
         let h = x.gru_cell(
