@@ -13,7 +13,7 @@
 use crate::train::cgrpa::CgrpaConfig;
 use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
 use crate::train::learner::CgrpaTerms;
-use crate::train::nets::MixWeights;
+use crate::train::nets::{MixWeights, tensor_data};
 use tch::{Kind, Tensor};
 
 /// A detached stand-in for `original` that collects the gradient meant for it.
@@ -55,13 +55,10 @@ struct Data {
 
 impl Data {
     fn of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> Data {
-        let f = |t: &Tensor| -> Vec<f32> {
-            Vec::try_from(t.detach().contiguous().view([-1])).expect("f32 tensor")
-        };
-        let [w1, b1, wf, v] = weights.parts().map(f);
+        let [w1, b1, wf, v] = weights.parts().map(tensor_data);
         Data {
-            q: f(q_all),
-            avail: f(avail),
+            q: tensor_data(q_all),
+            avail: tensor_data(avail),
             chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
             w1,
             b1,
@@ -188,8 +185,7 @@ impl CgrpaTrace {
     pub fn backward(&self) {
         let grad = |t: &Tensor| -> Option<Vec<f32>> {
             let g = t.grad();
-            g.defined()
-                .then(|| Vec::try_from(g.contiguous().view([-1])).expect("f32 gradient"))
+            g.defined().then(|| tensor_data(&g))
         };
         let cells = self.shape.rows * self.shape.agents;
         let [adv, kl, log_pi] = &self.outputs;

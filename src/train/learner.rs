@@ -307,8 +307,9 @@ impl Learner {
         }
     }
 
-    /// The loss of a batch and its statistics (no gradient step), through libtorch's
-    /// autograd end to end (also the inputs' gradients; the fused agent's are not).
+    /// The loss of a batch and its statistics (no gradient step), built from libtorch's
+    /// ops end to end (the unfused path), so that its backward reaches every tensor it
+    /// was built from, the batch's inputs included.
     pub fn loss(&self, bt: &BatchTensors) -> (Tensor, TrainStats) {
         let norms = Norms::of(bt, self.mixer_kind);
         let spec = LossSpec {

@@ -249,8 +249,8 @@ fn linear_bias(l: &nn::Linear) -> &Tensor {
         .expect("the agent's linear layers have biases")
 }
 
-/// A tensor's values as a flat Vec (row-major).
-fn tensor_data(t: &Tensor) -> Vec<f32> {
+/// A tensor's values as a flat Vec (row-major), from any device.
+pub fn tensor_data(t: &Tensor) -> Vec<f32> {
     let flat = t
         .detach()
         .to_device(tch::Device::Cpu)
