@@ -255,6 +255,21 @@ fn reference_variant_is_the_cross_agent_mean_with_masks() {
     assert_eq!(a, vec![-0.5, 0.5, 0.0]);
 }
 
+/// Every agent and mixer parameter after one training step on `batch_for`'s batch.
+fn params_after_one_step(cfg: &TrainConfig) -> (Vec<f64>, clmarl::train::learner::TrainStats) {
+    let (mut learner, batch) = batch_for(cfg);
+    let stats = learner.train(&batch).unwrap();
+    let flat: Vec<f64> = learner
+        .agent_vs
+        .trainable_variables()
+        .iter()
+        .chain(learner.mixer_vs.trainable_variables().iter())
+        .flat_map(|p| Vec::<f32>::try_from(p.reshape([-1])).unwrap())
+        .map(f64::from)
+        .collect();
+    (flat, stats)
+}
+
 fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::buffer::Batch) {
     let (buf, _) = clmarl::app::bench_support::synthetic_buffer(&cfg.map, 8).unwrap();
     tch::manual_seed(5);
@@ -300,20 +315,10 @@ fn a_split_batch_on_two_threads_takes_the_same_step() {
     for method in ["qmix+cgrpa", "vdn", "iql"] {
         let mut cfg = TrainConfig::pymarl();
         cfg.apply_method(method).unwrap();
-        let params_after = |threads: usize| -> (Vec<f64>, clmarl::train::learner::TrainStats) {
+        let params_after = |threads: usize| {
             let mut c = cfg.clone();
             c.learner_threads = threads;
-            let (mut learner, batch) = batch_for(&c);
-            let stats = learner.train(&batch).unwrap();
-            let flat: Vec<f64> = learner
-                .agent_vs
-                .trainable_variables()
-                .iter()
-                .chain(learner.mixer_vs.trainable_variables().iter())
-                .flat_map(|p| Vec::<f32>::try_from(p.reshape([-1])).unwrap())
-                .map(f64::from)
-                .collect();
-            (flat, stats)
+            params_after_one_step(&c)
         };
         let (one, s1) = params_after(1);
         let (two, s2) = params_after(2);
@@ -434,17 +439,7 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
                 let mut c = cfg.clone();
                 c.learner_threads = threads;
                 c.fused_kernels = fused;
-                let (mut learner, batch) = batch_for(&c);
-                let stats = learner.train(&batch).unwrap();
-                let flat: Vec<f64> = learner
-                    .agent_vs
-                    .trainable_variables()
-                    .iter()
-                    .chain(learner.mixer_vs.trainable_variables().iter())
-                    .flat_map(|p| Vec::<f32>::try_from(p.reshape([-1])).unwrap())
-                    .map(f64::from)
-                    .collect();
-                (flat, stats)
+                params_after_one_step(&c)
             };
             let (reference, s_ref) = run(false);
             let (fused, s_fused) = run(true);

@@ -61,6 +61,32 @@ pub struct CgInputs<'a> {
     pub v: &'a [f32],
 }
 
+/// The inputs owned (what the backward pass keeps between the passes).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CgData {
+    pub q: Vec<f32>,
+    pub avail: Vec<f32>,
+    pub chosen: Vec<i64>,
+    pub w1: Vec<f32>,
+    pub b1: Vec<f32>,
+    pub wf: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
+impl CgData {
+    pub fn inputs(&self) -> CgInputs<'_> {
+        CgInputs {
+            q: &self.q,
+            avail: &self.avail,
+            chosen: &self.chosen,
+            w1: &self.w1,
+            b1: &self.b1,
+            wf: &self.wf,
+            v: &self.v,
+        }
+    }
+}
+
 impl CgShape {
     fn check(&self, x: &CgInputs) {
         let (r, n, a, e) = (self.rows, self.agents, self.actions, self.embed);
@@ -739,71 +765,49 @@ mod tests {
         kl_epsilon: 1e-8,
     };
 
-    struct Case {
-        q: Vec<f32>,
-        avail: Vec<f32>,
-        chosen: Vec<i64>,
-        w1: Vec<f32>,
-        b1: Vec<f32>,
-        wf: Vec<f32>,
-        v: Vec<f32>,
-    }
+    type Case = CgData;
 
-    impl Case {
-        /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), and
-        /// each living agent has some unavailable actions.
-        fn new(seed: u64) -> Case {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let CgShape {
-                rows,
-                agents: n,
-                actions: na,
-                embed: e,
-            } = SHAPE;
-            let mut f = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
-                (0..len).map(|_| rng.random_range(lo..hi)).collect()
-            };
-            let q = f(rows * n * na, -1.0, 1.0);
-            let w1 = f(rows * n * e, 0.0, 0.6);
-            let b1 = f(rows * e, -0.5, 0.5);
-            let wf = f(rows * e, 0.0, 0.6);
-            let v = f(rows, -0.5, 0.5);
-            let mut avail = vec![1f32; rows * n * na];
-            let mut chosen = vec![0i64; rows * n];
-            for r in 0..rows {
-                for i in 0..n {
-                    let k = (r * n + i) * na;
-                    avail[k] = 0.0; // no-op is for the dead
-                    avail[k + 2 + (r + i) % (na - 2)] = 0.0;
-                    chosen[r * n + i] = if (r + i) % (na - 2) == 1 { 4 } else { 3 };
-                    if r == 1 && i == 2 {
-                        avail[k..k + na].fill(0.0);
-                        avail[k] = 1.0;
-                        chosen[r * n + i] = 0;
-                    }
+    /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), and
+    /// each living agent has some unavailable actions.
+    fn case(seed: u64) -> Case {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let CgShape {
+            rows,
+            agents: n,
+            actions: na,
+            embed: e,
+        } = SHAPE;
+        let mut f = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..len).map(|_| rng.random_range(lo..hi)).collect()
+        };
+        let q = f(rows * n * na, -1.0, 1.0);
+        let w1 = f(rows * n * e, 0.0, 0.6);
+        let b1 = f(rows * e, -0.5, 0.5);
+        let wf = f(rows * e, 0.0, 0.6);
+        let v = f(rows, -0.5, 0.5);
+        let mut avail = vec![1f32; rows * n * na];
+        let mut chosen = vec![0i64; rows * n];
+        for r in 0..rows {
+            for i in 0..n {
+                let k = (r * n + i) * na;
+                avail[k] = 0.0; // no-op is for the dead
+                avail[k + 2 + (r + i) % (na - 2)] = 0.0;
+                chosen[r * n + i] = if (r + i) % (na - 2) == 1 { 4 } else { 3 };
+                if r == 1 && i == 2 {
+                    avail[k..k + na].fill(0.0);
+                    avail[k] = 1.0;
+                    chosen[r * n + i] = 0;
                 }
             }
-            Case {
-                q,
-                avail,
-                chosen,
-                w1,
-                b1,
-                wf,
-                v,
-            }
         }
-
-        fn inputs(&self) -> CgInputs<'_> {
-            CgInputs {
-                q: &self.q,
-                avail: &self.avail,
-                chosen: &self.chosen,
-                w1: &self.w1,
-                b1: &self.b1,
-                wf: &self.wf,
-                v: &self.v,
-            }
+        Case {
+            q,
+            avail,
+            chosen,
+            w1,
+            b1,
+            wf,
+            v,
         }
     }
 
@@ -886,7 +890,7 @@ mod tests {
 
     #[test]
     fn forward_equals_the_definition() {
-        let case = Case::new(1);
+        let case = case(1);
         let out = forward(SHAPE, SET, &case.inputs());
         let (adv, kl, lp) = slow(&case);
         for (k, (g, w)) in out.advantage.iter().zip(&adv).enumerate() {
@@ -922,7 +926,7 @@ mod tests {
     /// against central differences of the f64 definition.
     #[test]
     fn gradients_equal_finite_differences() {
-        let case = Case::new(2);
+        let case = case(2);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         let cells = SHAPE.rows * SHAPE.agents;
         let mut rand =
@@ -967,7 +971,7 @@ mod tests {
                     continue;
                 }
                 let nudge = |delta: f32| {
-                    let mut c = Case::new(2);
+                    let mut c = case.clone();
                     let slot = match which {
                         0 => &mut c.q,
                         1 => &mut c.w1,

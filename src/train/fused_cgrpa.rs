@@ -11,7 +11,7 @@
 //! gradient the composed ops would have given it.
 
 use crate::train::cgrpa::CgrpaConfig;
-use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
+use crate::train::cgrpa_kernel::{self, CgData, CgForward, CgOutputGrads, CgSettings, CgShape};
 use crate::train::learner::CgrpaTerms;
 use crate::train::nets::{MixWeights, tensor_data};
 use tch::{Kind, Tensor};
@@ -43,40 +43,16 @@ impl Cut {
 }
 
 /// The inputs as plain data (kept for the backward pass).
-struct Data {
-    q: Vec<f32>,
-    avail: Vec<f32>,
-    chosen: Vec<i64>,
-    w1: Vec<f32>,
-    b1: Vec<f32>,
-    wf: Vec<f32>,
-    v: Vec<f32>,
-}
-
-impl Data {
-    fn of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> Data {
-        let [w1, b1, wf, v] = weights.parts().map(tensor_data);
-        Data {
-            q: tensor_data(q_all),
-            avail: tensor_data(avail),
-            chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
-            w1,
-            b1,
-            wf,
-            v,
-        }
-    }
-
-    fn inputs(&self) -> CgInputs<'_> {
-        CgInputs {
-            q: &self.q,
-            avail: &self.avail,
-            chosen: &self.chosen,
-            w1: &self.w1,
-            b1: &self.b1,
-            wf: &self.wf,
-            v: &self.v,
-        }
+fn data_of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> CgData {
+    let [w1, b1, wf, v] = weights.parts().map(tensor_data);
+    CgData {
+        q: tensor_data(q_all),
+        avail: tensor_data(avail),
+        chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
+        w1,
+        b1,
+        wf,
+        v,
     }
 }
 
@@ -119,7 +95,7 @@ pub fn online(
     let set = settings(cfg);
     let q = Cut::new(q_all);
     let w = weights.parts().map(Cut::new);
-    let data = Data::of(weights, q_all, avail, actions);
+    let data = data_of(weights, q_all, avail, actions);
     let fwd = cgrpa_kernel::forward(shape, set, &data.inputs());
     let (nb, n, na) = (shape.rows as i64, shape.agents as i64, shape.actions as i64);
     let leaf = |v: &[f32], dims: &[i64]| Tensor::from_slice(v).view(dims).set_requires_grad(true);
@@ -162,7 +138,7 @@ pub fn target_advantage(
     chosen: &Tensor,
 ) -> Tensor {
     let shape = shape_of(weights, q_all);
-    let data = Data::of(weights, q_all, avail, chosen);
+    let data = data_of(weights, q_all, avail, chosen);
     let fwd = cgrpa_kernel::forward_values(shape, settings(cfg), &data.inputs());
     Tensor::from_slice(&fwd.advantage).view([shape.rows as i64, shape.agents as i64])
 }
@@ -173,7 +149,7 @@ pub struct CgrpaTrace {
     w: [Cut; 4],
     /// Leaves: A, KL, log pi.
     outputs: [Tensor; 3],
-    data: Data,
+    data: CgData,
     fwd: CgForward,
     shape: CgShape,
     set: CgSettings,
