@@ -525,46 +525,6 @@ fn backward_avx2(
     backward_rows(s, set, x, fwd, g)
 }
 
-/// Back through a variant's value F = sum_e wf_e elu(c_e + d u_e) with weight `coef`:
-/// adds to the gradients of wf, c and u, and returns dF/dd * coef.
-#[inline(always)]
-fn shifted_value_backward(
-    (c, u, wf): (&[f32], &[f32], &[f32]),
-    d: f32,
-    coef: f32,
-    (g_wf, g_c, g_u): (&mut [f32], &mut [f32], &mut [f32]),
-) -> f32 {
-    let mut lanes = [0f32; L];
-    let blocks = c.len() / L;
-    for b in 0..blocks {
-        let span = b * L..(b + 1) * L;
-        let cb: &[f32; L] = c[span.clone()].try_into().expect("a block");
-        let ub: &[f32; L] = u[span.clone()].try_into().expect("a block");
-        let wb: &[f32; L] = wf[span.clone()].try_into().expect("a block");
-        let gw: &mut [f32; L] = (&mut g_wf[span.clone()]).try_into().expect("a block");
-        let gc: &mut [f32; L] = (&mut g_c[span.clone()]).try_into().expect("a block");
-        let gu: &mut [f32; L] = (&mut g_u[span]).try_into().expect("a block");
-        for l in 0..L {
-            let (el, sl) = elu_and_slope(d.mul_add(ub[l], cb[l]));
-            gw[l] = coef.mul_add(el, gw[l]);
-            let gp = coef * wb[l] * sl;
-            gc[l] += gp;
-            gu[l] = gp.mul_add(d, gu[l]);
-            lanes[l] = gp.mul_add(ub[l], lanes[l]);
-        }
-    }
-    let mut tail = 0f32;
-    for k in blocks * L..c.len() {
-        let (el, sl) = elu_and_slope(d.mul_add(u[k], c[k]));
-        g_wf[k] = coef.mul_add(el, g_wf[k]);
-        let gp = coef * wf[k] * sl;
-        g_c[k] += gp;
-        g_u[k] = gp.mul_add(d, g_u[k]);
-        tail = gp.mul_add(u[k], tail);
-    }
-    hsum(lanes) + tail
-}
-
 #[inline(always)]
 fn backward_rows(
     s: CgShape,
@@ -593,7 +553,6 @@ fn backward_rows(
     let mut g_pi = vec![0f32; n * na];
     let mut g_lp = vec![0f32; n * na];
     let mut g_c = vec![0f32; e];
-    let mut unused = vec![0f32; e];
     let sums = fwd
         .sums
         .as_ref()
@@ -706,8 +665,11 @@ fn backward_rows(
         // Q_tot = f(c).
         if g_qtot != 0.0 {
             let g_wf = &mut out.wf[r * e..(r + 1) * e];
-            unused.fill(0.0);
-            shifted_value_backward((c, c, wf), 0.0, g_qtot, (g_wf, &mut g_c, &mut unused));
+            for (((gw, gc), &ck), &wk) in g_wf.iter_mut().zip(g_c.iter_mut()).zip(c).zip(wf) {
+                let (el, sl) = elu_and_slope(ck);
+                *gw = g_qtot.mul_add(el, *gw);
+                *gc += g_qtot * wk * sl;
+            }
             out.v[r] += g_qtot;
         }
         // c = sum_j q_j W1_j + b1.

@@ -261,26 +261,21 @@ pub fn tensor_data(t: &Tensor) -> Vec<f32> {
 
 /// [B, T, n, d] -> [T, B, n, d] (the kernel's time-major rows).
 fn time_major(x: &[f32], b: usize, t: usize, n: usize, d: usize) -> Vec<f32> {
-    let mut out = vec![0f32; x.len()];
-    let span = n * d;
-    for bi in 0..b {
-        for ti in 0..t {
-            let src = (bi * t + ti) * span;
-            let dst = (ti * b + bi) * span;
-            out[dst..dst + span].copy_from_slice(&x[src..src + span]);
-        }
-    }
-    out
+    swap_outer_axes(x, b, t, n * d)
 }
 
 /// [T, B, n, d] -> [B, T, n, d].
 fn batch_major(x: &[f32], b: usize, t: usize, n: usize, d: usize) -> Vec<f32> {
+    swap_outer_axes(x, t, b, n * d)
+}
+
+/// [rows, cols, span] -> [cols, rows, span].
+fn swap_outer_axes(x: &[f32], rows: usize, cols: usize, span: usize) -> Vec<f32> {
     let mut out = vec![0f32; x.len()];
-    let span = n * d;
-    for bi in 0..b {
-        for ti in 0..t {
-            let src = (ti * b + bi) * span;
-            let dst = (bi * t + ti) * span;
+    for r in 0..rows {
+        for c in 0..cols {
+            let src = (r * cols + c) * span;
+            let dst = (c * rows + r) * span;
             out[dst..dst + span].copy_from_slice(&x[src..src + span]);
         }
     }
