@@ -1,12 +1,18 @@
 #!/usr/bin/env bash
 # Training throughput with the dashboard open against headless, on one map and budget:
-# the same seeded run three times (headless; dashboard; dashboard + Rerun viewer) under
-# a display (Xvfb :99 is started when DISPLAY is unset), each for STEPS env steps.
-# Prints env steps/s of each and the ratios. Needs xvfb and Mesa (apt-get install xvfb
-# libgl1-mesa-dri). Usage: scripts/dashboard-throughput.sh [STEPS] [MAP]
+# the same seeded run in three modes (headless; dashboard; dashboard + Rerun viewer)
+# under a display (Xvfb :99 is started when DISPLAY is unset), each for STEPS env steps,
+# REPS times. The modes are interleaved and their order rotates from one repetition to
+# the next, so that this VM's slow drift in speed falls on all three alike; each windowed
+# run is compared with the headless run of its own repetition. Prints every run's env
+# steps/s, the paired ratios and their medians. MODES (default "headless dashboard
+# viewer") may add dashboard-nice0 and viewer-nice0: the same at the trainer's own
+# priority (--ui-nice 0). Needs xvfb and Mesa (apt-get install xvfb libgl1-mesa-dri).
+# Usage: scripts/dashboard-throughput.sh [STEPS] [MAP] [REPS]
 set -euo pipefail
 steps=${1:-30000}
 map=${2:-3m}
+reps=${3:-1}
 bin=${CLMARL:-target/release/clmarl}
 work=$(mktemp -d)
 if [ -z "${DISPLAY:-}" ]; then
@@ -19,6 +25,9 @@ fi
 rate() { # the last metrics row's env steps over its wall time
     python3 -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1])][-1]; print(r['env_steps']/r['wall_time_s'])" "$1/metrics.jsonl"
 }
+run_headless() {
+    "$bin" train --map "$map" --method qmix --steps "$steps" --seed 1 --quiet --no-rrd --headless --run-dir "$1" >/dev/null
+}
 run_window() { # start a windowed run, wait for its end event, close it
     local dir=$1; shift
     "$bin" train --map "$map" --method qmix --steps "$steps" --seed 1 --quiet --no-rrd --ui-fps "${UI_FPS:-4}" --run-dir "$dir" "$@" >/dev/null 2>&1 &
@@ -27,15 +36,49 @@ run_window() { # start a windowed run, wait for its end event, close it
     kill -TERM $pid 2>/dev/null || true
     wait $pid 2>/dev/null || true
 }
-"$bin" train --map "$map" --method qmix --steps "$steps" --seed 1 --quiet --no-rrd --headless --run-dir "$work/headless" >/dev/null
-run_window "$work/dashboard" --no-viewer
-run_window "$work/viewer"
-h=$(rate "$work/headless"); d=$(rate "$work/dashboard"); v=$(rate "$work/viewer")
-python3 - "$h" "$d" "$v" <<'PY'
-import sys
-h, d, v = map(float, sys.argv[1:])
-print(f"headless             {h:8.0f} env steps/s")
-print(f"dashboard            {d:8.0f} env steps/s  ({d / h:.3f} of headless)")
-print(f"dashboard + viewer   {v:8.0f} env steps/s  ({v / h:.3f} of headless)")
+run_mode() { # MODE REP
+    case $1 in
+        headless) run_headless "$work/$2-headless" ;;
+        dashboard) run_window "$work/$2-$1" --no-viewer ;;
+        viewer) run_window "$work/$2-$1" ;;
+        dashboard-nice0) run_window "$work/$2-$1" --no-viewer --ui-nice 0 ;;
+        viewer-nice0) run_window "$work/$2-$1" --ui-nice 0 ;;
+        *) echo "unknown mode $1" >&2; exit 2 ;;
+    esac
+}
+read -r -a modes <<< "${MODES:-headless dashboard viewer}"
+nm=${#modes[@]}
+results=()
+for ((r = 0; r < reps; r++)); do
+    for ((k = 0; k < nm; k++)); do
+        mode=${modes[$(((r + k) % nm))]}
+        run_mode "$mode" "$r"
+        results+=("$r $mode $(rate "$work/$r-$mode")")
+    done
+done
+RESULTS=$(printf '%s\n' "${results[@]}") python3 - <<'PY'
+import os, statistics
+rows = [l.split() for l in os.environ["RESULTS"].splitlines() if l.strip()]
+by, order, modes = {}, {}, []
+for rep, mode, rate in rows:
+    by.setdefault(int(rep), {})[mode] = float(rate)
+    order.setdefault(int(rep), []).append(mode)
+    if mode not in modes:
+        modes.append(mode)
+others = [m for m in modes if m != "headless"]
+print("env steps/s (ratio to the same repetition's headless run)")
+print("rep  " + "  ".join(f"{m:>22s}" for m in ["headless"] + others) + "   order")
+ratios = {m: [] for m in others}
+for rep in sorted(by):
+    m = by[rep]
+    cells = [f"{m['headless']:22.0f}"]
+    for o in others:
+        ratios[o].append(m[o] / m["headless"])
+        cells.append(f"{m[o]:14.0f} ({m[o] / m['headless']:.3f})")
+    print(f"{rep:3d}  " + "  ".join(cells) + "   " + ", ".join(order[rep]))
+for o in others:
+    r = ratios[o]
+    sd = f" +- {statistics.stdev(r):.3f}" if len(r) > 1 else ""
+    print(f"{o}: median {statistics.median(r):.3f}, mean {statistics.mean(r):.3f}{sd} of headless, {sum(x >= 0.95 for x in r)}/{len(r)} repetitions at >= 0.95")
 PY
 rm -rf "$work"

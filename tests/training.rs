@@ -240,6 +240,7 @@ fn bad_input_is_refused_before_training() {
             "unknown FlexDiff preset",
         ),
         (&["eval", "--checkpoint", "/nonexistent"], "no checkpoint"),
+        (&["train", "--ui-nice", "20", "--headless"], "0..=19"),
     ];
     for (args, needle) in cases {
         let out = Proc::new(exe).args(*args).output().unwrap();

@@ -207,6 +207,10 @@ pub struct TrainArgs {
     /// How many times a second the dashboard redraws on its own (input redraws at once).
     #[arg(long, default_value_t = 4.0)]
     pub ui_fps: f64,
+    /// Nice value of the dashboard and the viewer it starts (0..=19; 0 = the trainer's
+    /// priority): where drawing runs on the CPU it then takes mostly idle time.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub ui_nice: i32,
     /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
     #[arg(long)]
     pub connect: Option<String>,

@@ -9,6 +9,7 @@ pub mod bench_support {
 }
 pub mod cli;
 mod info;
+pub mod priority;
 mod replay_cmd;
 pub mod report;
 pub mod sweep;

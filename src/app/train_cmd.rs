@@ -82,7 +82,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     }
     let last = if use_dashboard(args) {
         let dir = trainer.opts.run_dir.clone();
-        super::dashboard::train_with_dashboard(trainer, window, args.ui_fps)?;
+        super::dashboard::train_with_dashboard(trainer, window, args.ui_fps, args.ui_nice)?;
         crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
             .last()
             .cloned()
@@ -188,7 +188,7 @@ fn attach_rerun(
         Some(connect(addr)?)
     } else if want_viewer {
         if has_display() {
-            let mut v = ViewerProcess::spawn(9876, &[])?;
+            let mut v = ViewerProcess::spawn(&[], args.ui_nice)?;
             std::thread::sleep(std::time::Duration::from_millis(800));
             if v.is_running() {
                 let rec = v.connect()?;
@@ -196,7 +196,7 @@ fn attach_rerun(
                 Some(rec)
             } else {
                 eprintln!(
-                    "the Rerun viewer exited at once (no GPU or OpenGL for it here?): continuing with the dashboard and the .rrd file"
+                    "the Rerun viewer exited at once (no GPU or OpenGL for it here? run `rerun` by hand to see why): continuing with the dashboard and the .rrd file"
                 );
                 None
             }

@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result, bail};
 use rerun::RecordingStream;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 /// Whether a graphical display is reachable (X11 or Wayland).
@@ -26,25 +26,49 @@ pub fn find_viewer() -> Option<PathBuf> {
         .unwrap_or_else(|_| {
             PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/clmarl")
         });
-    let mut candidates = vec![
-        cache.join("venv/bin/rerun"),
-        PathBuf::from(".venv/bin/rerun"),
-    ];
-    if let Some(path) = std::env::var_os("PATH") {
-        candidates.extend(std::env::split_paths(&path).map(|d| d.join("rerun")));
-    }
-    candidates.into_iter().find(|p| p.is_file())
+    [cache.join("venv"), PathBuf::from(".venv")]
+        .iter()
+        .find_map(|venv| venv_viewer(venv))
+        .or_else(|| {
+            let path = std::env::var_os("PATH")?;
+            std::env::split_paths(&path)
+                .map(|d| d.join("rerun"))
+                .find(|p| p.is_file())
+        })
 }
 
-/// A viewer process we started; killed when dropped.
+/// The viewer in a Python venv: the native binary that the `rerun-sdk` wheel ships,
+/// else the venv's `bin/rerun`. That one is a Python wrapper which starts the native
+/// binary as its own child, so killing it alone left the viewer running.
+pub fn venv_viewer(venv: &Path) -> Option<PathBuf> {
+    let native = std::fs::read_dir(venv.join("lib")).ok().and_then(|dirs| {
+        dirs.flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with("python"))
+            .map(|e| e.path().join("site-packages/rerun_sdk/rerun_cli/rerun"))
+            .find(|p| p.is_file())
+    });
+    native.or_else(|| Some(venv.join("bin/rerun")).filter(|p| p.is_file()))
+}
+
+/// A port on the loopback interface that nothing listens on now. A fixed port made a
+/// second run's viewer exit at once while an earlier viewer still held it.
+pub fn free_local_port() -> Result<u16> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")
+        .context("cannot find a free local port for the Rerun viewer")?;
+    Ok(listener.local_addr()?.port())
+}
+
+/// A viewer process we started, in a process group of its own; the whole group is
+/// stopped when this is dropped (a viewer can outlive its parent otherwise).
 pub struct ViewerProcess {
     child: Child,
     pub port: u16,
 }
 
 impl ViewerProcess {
-    /// Start the viewer listening on `port` (optionally opening files).
-    pub fn spawn(port: u16, files: &[PathBuf]) -> Result<ViewerProcess> {
+    /// Start the installed viewer on a free port (optionally opening files), at nice
+    /// value `nice` (0 = ours; higher lets it draw on the time training leaves idle).
+    pub fn spawn(files: &[PathBuf], nice: i32) -> Result<ViewerProcess> {
         if !has_display() {
             bail!(
                 "no display (DISPLAY/WAYLAND_DISPLAY unset): the Rerun viewer cannot open; record with --rrd FILE and replay it where a display exists"
@@ -53,7 +77,31 @@ impl ViewerProcess {
         let exe = find_viewer().context(
             "the Rerun viewer is not installed: run `make setup` (it installs rerun-sdk==0.36.3 into the venv) or set CLMARL_RERUN",
         )?;
-        let child = Command::new(&exe)
+        Self::spawn_exe(&exe, free_local_port()?, files, nice)
+    }
+
+    /// Start `exe --port PORT FILES...` as the viewer.
+    pub fn spawn_exe(exe: &Path, port: u16, files: &[PathBuf], nice: i32) -> Result<ViewerProcess> {
+        let mut cmd = Command::new(exe);
+        #[cfg(unix)]
+        {
+            use std::os::unix::process::CommandExt;
+            cmd.process_group(0);
+            // SAFETY: runs in the forked child before exec; setpriority and prctl are
+            // async-signal-safe and touch no memory. A refusal of either only costs
+            // training speed or leaves the viewer open after a SIGKILL of this process.
+            unsafe {
+                cmd.pre_exec(move || {
+                    #[cfg(target_os = "linux")]
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                    if nice > 0 {
+                        libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+                    }
+                    Ok(())
+                });
+            }
+        }
+        let child = cmd
             .arg("--port")
             .arg(port.to_string())
             .args(files)
@@ -72,10 +120,29 @@ impl ViewerProcess {
     pub fn is_running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
     }
+
+    /// The process group's id (the child's pid: it leads its own group).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
 }
 
 impl Drop for ViewerProcess {
     fn drop(&mut self) {
+        #[cfg(unix)]
+        {
+            // The group: the viewer and anything it started. SIGTERM first so that it can
+            // close its window, then SIGKILL whatever is left.
+            let group = -(self.child.id() as i32);
+            // SAFETY: kill only sends a signal to our own child's process group.
+            unsafe { libc::kill(group, libc::SIGTERM) };
+            let deadline = std::time::Instant::now() + std::time::Duration::from_millis(500);
+            while std::time::Instant::now() < deadline && self.is_running() {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            // SAFETY: as above.
+            unsafe { libc::kill(group, libc::SIGKILL) };
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
@@ -91,4 +158,97 @@ pub fn connect(addr: &str) -> Result<RecordingStream> {
     rerun::RecordingStreamBuilder::new(crate::viz::sink::APP_ID)
         .connect_grpc_opts(url.clone())
         .with_context(|| format!("cannot connect to a Rerun viewer at {url}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{Duration, Instant};
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("clmarl-viewer-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_venv_viewer_is_the_native_binary_not_the_python_wrapper() {
+        let venv = scratch("venv");
+        assert_eq!(venv_viewer(&venv), None);
+        std::fs::create_dir_all(venv.join("bin")).unwrap();
+        std::fs::write(venv.join("bin/rerun"), "#!/usr/bin/env python3").unwrap();
+        assert_eq!(venv_viewer(&venv), Some(venv.join("bin/rerun")));
+        let cli = venv.join("lib/python3.11/site-packages/rerun_sdk/rerun_cli");
+        std::fs::create_dir_all(&cli).unwrap();
+        std::fs::write(cli.join("rerun"), "").unwrap();
+        assert_eq!(venv_viewer(&venv), Some(cli.join("rerun")));
+        std::fs::remove_dir_all(&venv).unwrap();
+    }
+
+    #[cfg(target_os = "linux")]
+    fn alive(pid: i32) -> bool {
+        // A zombie has ended: only its parent's wait is missing.
+        std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|r| !r.trim_start().starts_with('Z'))
+        })
+    }
+
+    /// What the venv's Python wrapper did: start the real viewer as a child and wait.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn dropping_a_viewer_stops_the_processes_it_started() {
+        let dir = scratch("group");
+        let script = dir.join("fake-rerun");
+        std::fs::write(&script, "#!/bin/sh\nsleep 300 &\necho $! > \"$3\"\nwait\n").unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let pidfile = dir.join("grandchild.pid");
+        let port = free_local_port().unwrap();
+        let mut v =
+            ViewerProcess::spawn_exe(&script, port, std::slice::from_ref(&pidfile), 3).unwrap();
+        let t0 = Instant::now();
+        let grandchild: i32 = loop {
+            if let Some(p) = std::fs::read_to_string(&pidfile)
+                .ok()
+                .and_then(|s| s.trim().parse().ok())
+            {
+                break p;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the fake viewer did not start"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        assert!(v.is_running() && alive(grandchild));
+        let nice = std::fs::read_to_string(format!("/proc/{grandchild}/stat")).unwrap();
+        let fields: Vec<&str> = nice
+            .rsplit(')')
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .collect();
+        // Field 19 of /proc/PID/stat is the nice value (the 17th after the name).
+        assert_eq!(fields[16], "3", "the viewer's children keep its nice value");
+        drop(v);
+        let t0 = Instant::now();
+        while alive(grandchild) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(5),
+                "the viewer's child outlived it"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn free_ports_can_be_listened_on() {
+        let port = free_local_port().unwrap();
+        assert_ne!(port, 0);
+        std::net::TcpListener::bind(("127.0.0.1", port)).unwrap();
+    }
 }

@@ -153,6 +153,13 @@ impl Dashboard {
         }
     }
 
+    /// Frames drawn since the panel opened, and the mean rate (for the docs' figures:
+    /// logged at `info` when a run's window closes).
+    pub fn frame_rate(&self) -> (u64, f64) {
+        let secs = self.started.elapsed().as_secs_f64();
+        (self.frames, self.frames as f64 / secs.max(1e-9))
+    }
+
     fn count_frame(&mut self) {
         self.frames += 1;
         let (t0, f0) = self.fps_window;
@@ -472,7 +479,7 @@ pub fn replay_window(
     path: &std::path::Path,
     battles: Vec<crate::viz::replay::ReplayBattle>,
 ) -> anyhow::Result<()> {
-    let _viewer = match crate::viz::viewer::ViewerProcess::spawn(9877, &[path.to_path_buf()]) {
+    let _viewer = match crate::viz::viewer::ViewerProcess::spawn(&[path.to_path_buf()], 0) {
         Ok(v) => Some(v),
         Err(e) => {
             eprintln!("{e:#}; scrubbing in the dashboard only");
@@ -489,6 +496,7 @@ pub fn train_with_dashboard(
     mut trainer: crate::train::trainer::Trainer,
     window: Window,
     ui_fps: f64,
+    ui_nice: i32,
 ) -> anyhow::Result<()> {
     let (sink, rx) = channel::ui_channel();
     let finisher = sink.finisher();
@@ -516,10 +524,17 @@ pub fn train_with_dashboard(
             );
             r
         })?;
+    // The trainer thread keeps its priority; this one (the window, and the renderer
+    // threads it starts) drops to `ui_nice`.
+    if let Err(e) = crate::app::priority::nice_this_thread(ui_nice) {
+        log::warn!("cannot lower the dashboard's priority to nice {ui_nice}: {e}");
+    }
     let stop = cmd_tx.clone();
     let mut dash = Dashboard::live(info, rx, cmd_tx, paused);
     dash.refresh = std::time::Duration::from_secs_f64(1.0 / ui_fps.clamp(0.5, 120.0));
-    let on_close: OnClose = Box::new(move |_d: &mut Dashboard| {
+    let on_close: OnClose = Box::new(move |d: &mut Dashboard| {
+        let (frames, fps) = d.frame_rate();
+        log::info!("dashboard: {frames} frames drawn, {fps:.1} per second on average");
         let _ = stop.send(Command::Stop);
     });
     let window = match window {
