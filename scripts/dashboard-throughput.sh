@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Training throughput with the dashboard open against headless, on one map and budget:
 # the same seeded run in three modes (headless; dashboard; dashboard + Rerun viewer)
-# under a display (Xvfb :99 is started when DISPLAY is unset), each for STEPS env steps,
-# REPS times. The modes are interleaved and their order rotates from one repetition to
+# under a display (Xvfb :99 is started when DISPLAY is unset), each for STEPS env steps
+# (at least 30000: the rate is taken after the first 10000), REPS times; UI_FPS sets
+# --ui-fps (default: the dashboard's own choice). The modes are interleaved and their order rotates from one repetition to
 # the next, so that this VM's slow drift in speed falls on all three alike; each windowed
 # run is compared with the headless run of its own repetition. Prints every run's env
 # steps/s, the paired ratios and their medians. MODES (default "headless dashboard
@@ -10,7 +11,7 @@
 # priority (--ui-nice 0). Needs xvfb and Mesa (apt-get install xvfb libgl1-mesa-dri).
 # Usage: scripts/dashboard-throughput.sh [STEPS] [MAP] [REPS]
 set -euo pipefail
-steps=${1:-30000}
+steps=${1:-40000}
 map=${2:-3m}
 reps=${3:-1}
 bin=${CLMARL:-target/release/clmarl}
@@ -22,15 +23,17 @@ if [ -z "${DISPLAY:-}" ]; then
     export DISPLAY=:99
     sleep 2
 fi
-rate() { # the last metrics row's env steps over its wall time
-    python3 -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1])][-1]; print(r['env_steps']/r['wall_time_s'])" "$1/metrics.jsonl"
+rate() { # steady state: env steps over wall time from the first evaluation after 0 to the
+    # last, leaving out start-up (window, viewer, shader compilation) and the first
+    # cycle, which has no gradient steps until the buffer holds a batch
+    python3 -c "import json,sys; r=[json.loads(l) for l in open(sys.argv[1])]; a,b=r[1],r[-1]; print((b['env_steps']-a['env_steps'])/(b['wall_time_s']-a['wall_time_s']))" "$1/metrics.jsonl"
 }
 run_headless() {
     "$bin" train --map "$map" --method qmix --steps "$steps" --seed 1 --quiet --no-rrd --headless --run-dir "$1" >/dev/null
 }
 run_window() { # start a windowed run, wait for its end event, close it
     local dir=$1; shift
-    "$bin" train --map "$map" --method qmix --steps "$steps" --seed 1 --quiet --no-rrd --ui-fps "${UI_FPS:-4}" --run-dir "$dir" "$@" >/dev/null 2>&1 &
+    "$bin" train --map "$map" --method qmix --steps "$steps" --seed 1 --quiet --no-rrd ${UI_FPS:+--ui-fps "$UI_FPS"} --run-dir "$dir" "$@" >/dev/null 2>&1 &
     local pid=$!
     until grep -q '"kind":"end"' "$dir/events.jsonl" 2>/dev/null; do sleep 1; done
     kill -TERM $pid 2>/dev/null || true

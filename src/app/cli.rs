@@ -205,12 +205,18 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_viewer: bool,
     /// How many times a second the dashboard redraws on its own (input redraws at once).
-    #[arg(long, default_value_t = 4.0)]
-    pub ui_fps: f64,
+    /// Default: 10 with a GPU, 2 where OpenGL is software-rendered (llvmpipe), whose
+    /// drawing takes the CPU from training.
+    #[arg(long)]
+    pub ui_fps: Option<f64>,
     /// Nice value of the dashboard and the viewer it starts (0..=19; 0 = the trainer's
     /// priority): where drawing runs on the CPU it then takes mostly idle time.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
     pub ui_nice: i32,
+    /// Measure the panel's cost: after 15 s, alternate S seconds of drawing and of not
+    /// drawing, and print the trainer's speed in each at the end (scripts/dashboard-ab.sh).
+    #[arg(long, hide = true)]
+    pub ui_ab_secs: Option<f64>,
     /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
     #[arg(long)]
     pub connect: Option<String>,

@@ -82,7 +82,12 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     }
     let last = if use_dashboard(args) {
         let dir = trainer.opts.run_dir.clone();
-        super::dashboard::train_with_dashboard(trainer, window, args.ui_fps, args.ui_nice)?;
+        let ui = super::dashboard::UiOptions {
+            fps: args.ui_fps,
+            nice: args.ui_nice,
+            ab_secs: args.ui_ab_secs,
+        };
+        super::dashboard::train_with_dashboard(trainer, window, ui)?;
         crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
             .last()
             .cloned()

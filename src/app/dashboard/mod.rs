@@ -3,6 +3,7 @@
 //! the training thread with typed commands; its replay tab scrubs recorded battles on its
 //! own canvas, so replay works without the Rerun viewer.
 
+pub mod ab_probe;
 pub mod channel;
 mod draw;
 pub mod replay;
@@ -55,6 +56,24 @@ pub struct Dashboard {
     /// How often the panel redraws on its own (new data shows at this rate; input
     /// redraws at once). Software rendering costs the trainer CPU, so it is low.
     pub refresh: std::time::Duration,
+    /// Choose `refresh` from the OpenGL renderer at the first frame ([`auto_ui_fps`]).
+    pub refresh_auto: bool,
+    /// The OpenGL renderer's name, once known (shown beside the frame rate).
+    pub renderer: Option<String>,
+    /// The in-run measurement of the panel's cost (hidden `--ui-ab-secs`).
+    pub ab: Option<ab_probe::AbProbe>,
+}
+
+/// Redraws a second when `--ui-fps` is not given: software OpenGL (Mesa's llvmpipe,
+/// softpipe, swrast) draws on the CPU that the training step uses, about 18 ms of CPU per
+/// frame of this panel here, so it redraws twice a second; a GPU redraws ten times.
+pub fn auto_ui_fps(renderer: Option<&str>) -> f64 {
+    let software = ["llvmpipe", "softpipe", "swrast", "software", "swr"];
+    match renderer.map(str::to_ascii_lowercase) {
+        Some(r) if !software.iter().any(|s| r.contains(s)) => 10.0,
+        // Unknown renderer: assume the cautious case.
+        _ => 2.0,
+    }
 }
 
 impl Dashboard {
@@ -102,6 +121,9 @@ impl Dashboard {
             fps_window: (Instant::now(), 0),
             fps: 0.0,
             refresh: std::time::Duration::from_millis(250),
+            refresh_auto: false,
+            renderer: None,
+            ab: None,
         }
     }
 
@@ -173,6 +195,13 @@ impl Dashboard {
     /// The whole panel (used by the window and by the headless UI tests).
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.poll();
+        if let Some(ab) = &mut self.ab {
+            let t_env = self.status.map_or(0, |s| s.t_env);
+            if let Some(idle) = ab.frame(Instant::now(), t_env) {
+                ui.ctx().request_repaint_after(idle);
+                return;
+            }
+        }
         self.count_frame();
         ui.horizontal(|ui| {
             if self.info.is_some() {
@@ -181,6 +210,9 @@ impl Dashboard {
             ui.selectable_value(&mut self.tab, Tab::Replay, "Replay");
             ui.separator();
             ui.label(format!("{:.0} fps", self.fps));
+            if let Some(r) = &self.renderer {
+                ui.weak(r);
+            }
         });
         ui.separator();
         match self.tab {
@@ -442,7 +474,19 @@ struct DashboardApp {
 }
 
 impl eframe::App for DashboardApp {
-    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        if self.dash.refresh_auto {
+            self.dash.refresh_auto = false;
+            use eframe::glow::HasContext;
+            // SAFETY: a plain glGetString on eframe's current context, on its thread.
+            let renderer = frame
+                .gl()
+                .map(|gl| unsafe { gl.get_parameter_string(eframe::glow::RENDERER) });
+            let fps = auto_ui_fps(renderer.as_deref());
+            log::info!("dashboard: OpenGL renderer {renderer:?}, {fps} redraws a second");
+            self.dash.refresh = std::time::Duration::from_secs_f64(1.0 / fps);
+            self.dash.renderer = renderer.map(|r| format!("{r}, {fps} redraws/s"));
+        }
         // Ctrl-C / SIGTERM: the trainer checkpoints and stops; the window closes too.
         if crate::train::trainer::interrupt_requested() {
             ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
@@ -490,13 +534,23 @@ pub fn replay_window(
     run_window("clmarl replay", Dashboard::replay_only(tab), None)
 }
 
+/// How the dashboard window behaves (from `clmarl train`'s flags).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct UiOptions {
+    /// Redraws a second; None: chosen from the renderer ([`auto_ui_fps`]).
+    pub fps: Option<f64>,
+    /// Nice value of the window's thread (and the renderer threads it starts).
+    pub nice: i32,
+    /// Alternate drawing and not drawing for this many seconds ([`ab_probe`]).
+    pub ab_secs: Option<f64>,
+}
+
 /// Train with the dashboard: the trainer runs on its own thread, the window on this one.
 /// Closing the window stops the run cleanly (checkpoint, flush) before returning.
 pub fn train_with_dashboard(
     mut trainer: crate::train::trainer::Trainer,
     window: Window,
-    ui_fps: f64,
-    ui_nice: i32,
+    ui: UiOptions,
 ) -> anyhow::Result<()> {
     let (sink, rx) = channel::ui_channel();
     let finisher = sink.finisher();
@@ -526,15 +580,36 @@ pub fn train_with_dashboard(
         })?;
     // The trainer thread keeps its priority; this one (the window, and the renderer
     // threads it starts) drops to `ui_nice`.
-    if let Err(e) = crate::app::priority::nice_this_thread(ui_nice) {
-        log::warn!("cannot lower the dashboard's priority to nice {ui_nice}: {e}");
+    if let Err(e) = crate::app::priority::nice_this_thread(ui.nice) {
+        log::warn!(
+            "cannot lower the dashboard's priority to nice {}: {e}",
+            ui.nice
+        );
     }
     let stop = cmd_tx.clone();
     let mut dash = Dashboard::live(info, rx, cmd_tx, paused);
-    dash.refresh = std::time::Duration::from_secs_f64(1.0 / ui_fps.clamp(0.5, 120.0));
+    match ui.fps {
+        Some(fps) => dash.refresh = std::time::Duration::from_secs_f64(1.0 / fps.clamp(0.5, 120.0)),
+        None => dash.refresh_auto = true,
+    }
+    if let Some(secs) = ui.ab_secs {
+        let secs = std::time::Duration::from_secs_f64(secs.max(1.0));
+        dash.ab = Some(ab_probe::AbProbe::new(
+            secs,
+            std::time::Duration::from_secs(15),
+        ));
+    }
     let on_close: OnClose = Box::new(move |d: &mut Dashboard| {
         let (frames, fps) = d.frame_rate();
         log::info!("dashboard: {frames} frames drawn, {fps:.1} per second on average");
+        if let Some(ab) = &d.ab {
+            match ab.summary() {
+                Some(s) => eprintln!("ui a/b: {s}"),
+                None => eprintln!(
+                    "ui a/b: the run was too short for a drawing stretch between two idle ones"
+                ),
+            }
+        }
         let _ = stop.send(Command::Stop);
     });
     let window = match window {
@@ -548,4 +623,30 @@ pub fn train_with_dashboard(
         .map_err(|_| anyhow::anyhow!("the training thread panicked"))?;
     window?;
     trained
+}
+
+#[cfg(test)]
+mod tests {
+    use super::auto_ui_fps;
+
+    #[test]
+    fn software_renderers_redraw_less_often() {
+        // What Mesa and drivers report as GL_RENDERER.
+        for soft in [
+            "llvmpipe (LLVM 19.1.7, 256 bits)",
+            "softpipe",
+            "Software Rasterizer",
+            "Mesa X11 swrast",
+        ] {
+            assert_eq!(auto_ui_fps(Some(soft)), 2.0, "{soft}");
+        }
+        for gpu in [
+            "NVIDIA GeForce RTX 4090/PCIe/SSE2",
+            "AMD Radeon RX 7900 XTX (radeonsi, navi31, LLVM 17.0.6, DRM 3.57)",
+            "Mesa Intel(R) UHD Graphics 620 (KBL GT2)",
+        ] {
+            assert_eq!(auto_ui_fps(Some(gpu)), 10.0, "{gpu}");
+        }
+        assert_eq!(auto_ui_fps(None), 2.0);
+    }
 }
