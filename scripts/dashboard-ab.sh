@@ -2,7 +2,8 @@
 # What drawing the dashboard costs the trainer, inside one run: `clmarl train --ui-ab-secs
 # PERIOD` alternates PERIOD seconds of drawing and of not drawing after a 15 s warm-up and
 # prints the trainer's env steps/s in each (each drawing stretch against the idle ones on
-# both sides, so that this VM's slow drift cancels). Also prints the CPU seconds of the
+# both sides, so that this VM's slow drift cancels; the Rerun viewer the run started is
+# stopped with SIGSTOP through the idle stretches too). Also prints the CPU seconds of the
 # run's threads and of the Rerun viewer (if started) over the run. Under Xvfb :99 when
 # DISPLAY is unset. Usage: scripts/dashboard-ab.sh [SECONDS] [MAP] [PERIOD] [EXTRA FLAGS...]
 set -euo pipefail

@@ -69,7 +69,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             Trainer::new(cfg, RunOptions { run_dir, ..opts })?
         }
     };
-    let _viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
+    let viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
     if !args.quiet {
         eprintln!(
             "training {} on {} for {} env steps (schedule {}), run directory {}",
@@ -86,6 +86,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             fps: args.ui_fps,
             nice: args.ui_nice,
             ab_secs: args.ui_ab_secs,
+            viewer_pid: viewer.as_ref().map(|v| v.pid()),
         };
         super::dashboard::train_with_dashboard(trainer, window, ui)?;
         crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?

@@ -3,7 +3,8 @@
 //! drawing at all for S seconds each, and the trainer's env steps per second in each
 //! stretch are compared with those of the stretches beside it. Separate headless and
 //! windowed runs could not show a few percent here: this VM's speed drifts by 10-20%
-//! between runs minutes apart, while over S seconds it barely moves.
+//! between runs minutes apart, while over S seconds it barely moves. With the Rerun viewer
+//! that the run started, the viewer is stopped (SIGSTOP) through the idle stretches too.
 
 use std::time::{Duration, Instant};
 
@@ -15,6 +16,9 @@ pub struct AbProbe {
     /// (seconds since `start`, env steps) at each switch between stretches.
     marks: Vec<(f64, u64)>,
     last_stretch: Option<u64>,
+    /// A process group (the Rerun viewer we started) stopped with SIGSTOP through the idle
+    /// stretches and continued after, so that they draw nothing at all.
+    pub pause_group: Option<u32>,
 }
 
 impl AbProbe {
@@ -24,6 +28,7 @@ impl AbProbe {
             start: Instant::now() + warm_up,
             marks: vec![],
             last_stretch: None,
+            pause_group: None,
         }
     }
 
@@ -33,12 +38,22 @@ impl AbProbe {
     pub fn frame(&mut self, now: Instant, t_env: u64) -> Option<Duration> {
         let since = now.checked_duration_since(self.start)?;
         let stretch = (since.as_secs_f64() / self.period.as_secs_f64()) as u64;
+        let idle = stretch % 2 == 1;
         if self.last_stretch != Some(stretch) {
             self.last_stretch = Some(stretch);
             self.marks.push((since.as_secs_f64(), t_env));
+            self.signal_group(idle);
         }
-        let idle = stretch % 2 == 1;
         idle.then(|| self.period * (stretch as u32 + 1) - since)
+    }
+
+    fn signal_group(&self, stop: bool) {
+        #[cfg(unix)]
+        if let Some(g) = self.pause_group {
+            let sig = if stop { libc::SIGSTOP } else { libc::SIGCONT };
+            // SAFETY: a signal to the process group of a child we started.
+            unsafe { libc::kill(-(g as i32), sig) };
+        }
     }
 
     pub fn summary(&self) -> Option<AbSummary> {
@@ -97,6 +112,13 @@ pub fn ab_summary(marks: &[(f64, u64)]) -> Option<AbSummary> {
         drawing_rate: mean_of(false),
         idle_rate: mean_of(true),
     })
+}
+
+impl Drop for AbProbe {
+    fn drop(&mut self) {
+        // Never leave the viewer stopped.
+        self.signal_group(false);
+    }
 }
 
 impl std::fmt::Display for AbSummary {

@@ -27,6 +27,69 @@ pub fn in_process_stream() -> Result<(rerun::RecordingStream, re_log_channel::Lo
 struct OneWindow {
     viewer: re_viewer::App,
     panel: DashboardApp,
+    screenshot: Option<Screenshot>,
+}
+
+/// `CLMARL_SCREENSHOT=FILE.png` (and `CLMARL_SCREENSHOT_AFTER=SECONDS`, default 30): save
+/// one frame of the window, read back from wgpu, for the docs. An X capture of a
+/// software-rendered wgpu surface under Xvfb came out black here.
+struct Screenshot {
+    path: std::path::PathBuf,
+    at: std::time::Instant,
+    requested: bool,
+}
+
+impl Screenshot {
+    fn from_env() -> Option<Screenshot> {
+        let path = std::env::var_os("CLMARL_SCREENSHOT")?.into();
+        let after = std::env::var("CLMARL_SCREENSHOT_AFTER")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(30.0);
+        Some(Screenshot {
+            path,
+            at: std::time::Instant::now() + std::time::Duration::from_secs_f64(after),
+            requested: false,
+        })
+    }
+
+    /// Ask for the frame when it is time; save it when it arrives. True when done.
+    fn poll(&mut self, ctx: &egui::Context) -> bool {
+        if !self.requested {
+            if std::time::Instant::now() >= self.at {
+                ctx.send_viewport_cmd(egui::ViewportCommand::Screenshot(Default::default()));
+                self.requested = true;
+            }
+            ctx.request_repaint_after(std::time::Duration::from_millis(200));
+            return false;
+        }
+        let image = ctx.input(|i| {
+            i.raw.events.iter().find_map(|e| match e {
+                egui::Event::Screenshot { image, .. } => Some(image.clone()),
+                _ => None,
+            })
+        });
+        let Some(image) = image else {
+            ctx.request_repaint();
+            return false;
+        };
+        match save_png(&self.path, &image) {
+            Ok(()) => eprintln!("screenshot saved to {}", self.path.display()),
+            Err(e) => eprintln!("screenshot to {} failed: {e:#}", self.path.display()),
+        }
+        true
+    }
+}
+
+fn save_png(path: &std::path::Path, image: &egui::ColorImage) -> Result<()> {
+    let [w, h] = image.size;
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut enc = png::Encoder::new(file, w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgba);
+    enc.set_depth(png::BitDepth::Eight);
+    let bytes: Vec<u8> = image.pixels.iter().flat_map(|c| c.to_array()).collect();
+    enc.write_header()?.write_image_data(&bytes)?;
+    Ok(())
 }
 
 impl eframe::App for OneWindow {
@@ -35,6 +98,11 @@ impl eframe::App for OneWindow {
     }
 
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        if let Some(shot) = &mut self.screenshot
+            && shot.poll(ui.ctx())
+        {
+            self.screenshot = None;
+        }
         egui::Panel::right("clmarl_panel")
             .resizable(true)
             .default_size(520.0)
@@ -80,6 +148,7 @@ pub fn run_embedded(
             Ok(Box::new(OneWindow {
                 viewer,
                 panel: DashboardApp { dash, on_close },
+                screenshot: Screenshot::from_env(),
             }))
         }),
         None,

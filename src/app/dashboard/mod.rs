@@ -543,6 +543,8 @@ pub struct UiOptions {
     pub nice: i32,
     /// Alternate drawing and not drawing for this many seconds ([`ab_probe`]).
     pub ab_secs: Option<f64>,
+    /// The viewer process (group) the run started, paused with the panel by the probe.
+    pub viewer_pid: Option<u32>,
 }
 
 /// Train with the dashboard: the trainer runs on its own thread, the window on this one.
@@ -594,10 +596,9 @@ pub fn train_with_dashboard(
     }
     if let Some(secs) = ui.ab_secs {
         let secs = std::time::Duration::from_secs_f64(secs.max(1.0));
-        dash.ab = Some(ab_probe::AbProbe::new(
-            secs,
-            std::time::Duration::from_secs(15),
-        ));
+        let mut probe = ab_probe::AbProbe::new(secs, std::time::Duration::from_secs(15));
+        probe.pause_group = ui.viewer_pid;
+        dash.ab = Some(probe);
     }
     let on_close: OnClose = Box::new(move |d: &mut Dashboard| {
         let (frames, fps) = d.frame_rate();
