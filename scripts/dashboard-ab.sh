@@ -13,13 +13,7 @@ period=${3:-10}
 shift $(($# < 3 ? $# : 3))
 bin=${CLMARL:-target/release/clmarl}
 work=$(mktemp -d)
-if [ -z "${DISPLAY:-}" ]; then
-    Xvfb :99 -screen 0 1280x800x24 >/dev/null 2>&1 &
-    xvfb=$!
-    trap 'kill $xvfb 2>/dev/null || true' EXIT
-    export DISPLAY=:99
-    sleep 2
-fi
+source "$(dirname "$0")/xvfb-display.sh"
 "$bin" train --map "$map" --method qmix --steps 100000000 --seed 1 --quiet --no-rrd \
     --ui-ab-secs "$period" --run-dir "$work/run" "$@" 2>"$work/stderr" &
 pid=$!

@@ -16,13 +16,7 @@ map=${2:-3m}
 reps=${3:-1}
 bin=${CLMARL:-target/release/clmarl}
 work=$(mktemp -d)
-if [ -z "${DISPLAY:-}" ]; then
-    Xvfb :99 -screen 0 1280x800x24 >/dev/null 2>&1 &
-    xvfb=$!
-    trap 'kill $xvfb 2>/dev/null || true' EXIT
-    export DISPLAY=:99
-    sleep 2
-fi
+source "$(dirname "$0")/xvfb-display.sh"
 rate() { # steady state: env steps over wall time from the first evaluation after 0 to the
     # last, leaving out start-up (window, viewer, shader compilation) and the first
     # cycle, which has no gradient steps until the buffer holds a batch
