@@ -270,11 +270,19 @@ fn params_after_one_step(cfg: &TrainConfig) -> (Vec<f64>, clmarl::train::learner
     (flat, stats)
 }
 
+/// A batch of four episodes of different lengths (23, 60, 37, 7 steps), not sorted by
+/// length (the fused kernel packs them longest first and skips the steps after each
+/// one's end); the three shorter ones end in a termination. Split in two halves, the
+/// second half has no episode of the batch's full length.
 fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::buffer::Batch) {
-    let (buf, _) = clmarl::app::bench_support::synthetic_buffer(&cfg.map, 8).unwrap();
+    let limit = 60; // 3m's episode limit
+    assert_eq!(cfg.map, "3m");
+    let lengths = [23, 1, 2, limit, 5, 37, 7, limit];
+    let (buf, _) =
+        clmarl::app::bench_support::synthetic_buffer_with_lengths(&cfg.map, &lengths).unwrap();
     tch::manual_seed(5);
     let learner = Learner::new(cfg, buf.dims, Device::Cpu);
-    let batch = buf.batch(&[0, 3, 5, 7]);
+    let batch = buf.batch(&[0, 3, 5, 6]);
     (learner, batch)
 }
 

@@ -3,9 +3,9 @@
 mod arena_cmds;
 mod bench;
 pub mod dashboard;
-/// Helpers the tests and benchmarks share (synthetic full-length batches).
+/// Helpers the tests and benchmarks share (synthetic batches).
 pub mod bench_support {
-    pub use super::bench::synthetic_buffer;
+    pub use super::bench::{synthetic_buffer, synthetic_buffer_with_lengths};
 }
 pub mod cli;
 mod info;

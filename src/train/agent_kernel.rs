@@ -12,6 +12,13 @@
 //!
 //! Layout: rows are time-major, row `t * rows + r` is sequence `r` at step `t`; weights
 //! are PyTorch's (`[out, in]`, GRU gates in the order r, z, n).
+//!
+//! Packed sequences (`forward_packed`): a batch of episodes is padded to its longest,
+//! and on the larger maps most episodes end well before it (8m: ~47 real steps of 120).
+//! Steps past an episode's end are masked out of every loss, so running the network on
+//! them only costs time. With the sequences ordered longest first, the ones still
+//! running at step `t` are the first `active[t]` rows, and only those are stored and
+//! computed: step `t` holds rows `offset[t] .. offset[t] + active[t]` of every array.
 
 use crate::train::fastmath::{sigmoid, tanh};
 
@@ -90,13 +97,16 @@ impl AgentParams {
 #[derive(Debug, Clone)]
 pub struct AgentTape {
     pub shape: AgentShape,
-    pub steps: usize,
-    pub rows: usize,
     input: Vec<f32>,
-    /// relu(input W1^T + b1) [T*R, H].
+    /// Rows per step (non-increasing) and where each step's rows start.
+    active: Vec<usize>,
+    offsets: Vec<usize>,
+    /// relu(input W1^T + b1) [M, H] (M = the sum of `active`).
     x: Vec<f32>,
-    /// Hidden states h_0..h_T [(T+1)*R, H] (h_0 is the initial state).
-    hs: Vec<f32>,
+    /// Each row's hidden state before its step (h_{t-1}, h_0 the initial state) [M, H].
+    hin: Vec<f32>,
+    /// Each row's hidden state after its step (h_t) [M, H].
+    hout: Vec<f32>,
     r: Vec<f32>,
     z: Vec<f32>,
     n: Vec<f32>,
@@ -189,10 +199,39 @@ pub fn forward(
     h0: Option<&[f32]>,
     keep: bool,
 ) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
+    forward_packed(s, p, &vec![rows; steps], input, h0, keep)
+}
+
+/// `forward` over packed sequences (see the module doc): step `t` runs the first
+/// `active[t]` rows (non-increasing; `active[0]` rows in all, the rows of `h0`), and
+/// `input` [M, D] and the returned Q [M, A] hold the steps' rows one step after the
+/// other. The returned hidden state is the last step's [active[T-1], H].
+pub fn forward_packed(
+    s: AgentShape,
+    p: &AgentParams,
+    active: &[usize],
+    input: &[f32],
+    h0: Option<&[f32]>,
+    keep: bool,
+) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
     p.check(s);
     let (d, h, a) = (s.input, s.hidden, s.actions);
-    let m = steps * rows;
-    assert_eq!(input.len(), m * d, "input is [steps * rows, input]");
+    assert!(!active.is_empty(), "at least one step");
+    assert!(
+        active.windows(2).all(|w| w[1] <= w[0]),
+        "rows per step must not increase (sequences longest first)"
+    );
+    let rows = active[0];
+    let offsets: Vec<usize> = active
+        .iter()
+        .scan(0, |acc, &k| {
+            let o = *acc;
+            *acc += k;
+            Some(o)
+        })
+        .collect();
+    let m: usize = active.iter().sum();
+    assert_eq!(input.len(), m * d, "input is [sum(active), input]");
     let mut x = vec![0f32; m * h];
     linear(input, m, d, &p.w1, &p.b1, h, &mut x);
     for v in &mut x {
@@ -200,10 +239,11 @@ pub fn forward(
     }
     let mut gi = vec![0f32; m * 3 * h];
     linear(&x, m, h, &p.w_ih, &p.b_ih, 3 * h, &mut gi);
-    let mut hs = vec![0f32; (steps + 1) * rows * h];
+    let mut hin = vec![0f32; m * h];
+    let mut hout = vec![0f32; m * h];
     if let Some(h0) = h0 {
         assert_eq!(h0.len(), rows * h, "h0 is [rows, hidden]");
-        hs[..rows * h].copy_from_slice(h0);
+        hin[..rows * h].copy_from_slice(h0);
     }
     let saved = if keep { m * h } else { 0 };
     let (mut r, mut z, mut n, mut ghn) = (
@@ -213,18 +253,22 @@ pub fn forward(
         vec![0f32; saved],
     );
     let mut gh = vec![0f32; rows * 3 * h];
-    for t in 0..steps {
-        let (past, future) = hs.split_at_mut((t + 1) * rows * h);
-        let h_prev = &past[t * rows * h..];
-        let h_next = &mut future[..rows * h];
-        linear(h_prev, rows, h, &p.w_hh, &p.b_hh, 3 * h, &mut gh);
-        let span = t * rows * h..(t + 1) * rows * h;
+    for (t, (&o, &k)) in offsets.iter().zip(active).enumerate() {
+        let span = o * h..(o + k) * h;
+        if t > 0 {
+            // The rows still running continue from their own previous step's state.
+            let prev = offsets[t - 1] * h;
+            hin[span.clone()].copy_from_slice(&hout[prev..prev + k * h]);
+        }
+        let h_prev = &hin[span.clone()];
+        linear(h_prev, k, h, &p.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
         let gates = GateRows {
-            gi: &gi[t * rows * 3 * h..(t + 1) * rows * 3 * h],
-            gh: &gh,
+            gi: &gi[o * 3 * h..(o + k) * 3 * h],
+            gh: &gh[..k * 3 * h],
             h_prev,
             hidden: h,
         };
+        let h_next = &mut hout[span.clone()];
         if keep {
             gates.forward(
                 h_next,
@@ -240,15 +284,17 @@ pub fn forward(
         }
     }
     let mut q = vec![0f32; m * a];
-    linear(&hs[rows * h..], m, h, &p.w2, &p.b2, a, &mut q);
-    let last = hs[steps * rows * h..].to_vec();
+    linear(&hout, m, h, &p.w2, &p.b2, a, &mut q);
+    let last_start = offsets[offsets.len() - 1] * h;
+    let last = hout[last_start..].to_vec();
     let tape = keep.then(|| AgentTape {
         shape: s,
-        steps,
-        rows,
+        active: active.to_vec(),
+        offsets,
         input: input.to_vec(),
         x,
-        hs,
+        hin,
+        hout,
         r,
         z,
         n,
@@ -421,62 +467,70 @@ impl GateGrads<'_> {
     }
 }
 
-/// Gradients of all parameters from dL/dQ [T*R, A] (time-major, as `forward` returned
-/// Q), accumulated into `grads` (so that the parts of a split batch can share one).
+/// Gradients of all parameters from dL/dQ [M, A] (laid out as `forward` returned Q),
+/// accumulated into `grads` (so that the parts of a split batch can share one).
 pub fn backward(p: &AgentParams, tape: &AgentTape, dq: &[f32], grads: &mut AgentParams) {
     let s = tape.shape;
     p.check(s);
     grads.check(s);
     let (d, h, a) = (s.input, s.hidden, s.actions);
-    let (steps, rows) = (tape.steps, tape.rows);
-    let m = steps * rows;
-    assert_eq!(dq.len(), m * a, "dq is [steps * rows, actions]");
-    let h_out = &tape.hs[rows * h..];
-    let h_in = &tape.hs[..m * h];
+    let rows = tape.active[0];
+    let m = tape.x.len() / h;
+    assert_eq!(dq.len(), m * a, "dq is [rows of all steps, actions]");
     // Output layer: dW2, db2 and the gradient reaching each h_t from its own Q_t.
-    linear_grads(dq, h_out, m, h, a, &mut grads.w2, &mut grads.b2);
+    linear_grads(dq, &tape.hout, m, h, a, &mut grads.w2, &mut grads.b2);
     let mut dh_out = vec![0f32; m * h];
     gemm((m, a, h), dq, (a, 1), &p.w2, (h, 1), 0.0, &mut dh_out, h);
-    // Back through time: dh carries the gradient of h_t from the steps after t.
+    // Back through time: dh carries the gradient of h_t from the steps after t. Rows
+    // whose sequence ends at t have nothing after them: their part of dh is still zero
+    // (going backwards the active rows only grow, so no step has written it).
     let mut dgi = vec![0f32; m * 3 * h];
     let mut dgh = vec![0f32; m * 3 * h];
     let mut dh = vec![0f32; rows * h];
     let mut dh_prev = vec![0f32; rows * h];
-    for t in (0..steps).rev() {
-        let span = t * rows * h..(t + 1) * rows * h;
-        for (g, &o) in dh.iter_mut().zip(&dh_out[span.clone()]) {
-            *g += o;
+    for (&o, &k) in tape.offsets.iter().zip(&tape.active).rev() {
+        let span = o * h..(o + k) * h;
+        for (g, &out) in dh[..k * h].iter_mut().zip(&dh_out[span.clone()]) {
+            *g += out;
         }
         let gates = GateGrads {
             r: &tape.r[span.clone()],
             z: &tape.z[span.clone()],
             n: &tape.n[span.clone()],
             ghn: &tape.ghn[span.clone()],
-            h_prev: &h_in[span],
+            h_prev: &tape.hin[span],
             hidden: h,
         };
-        let wide = t * rows * 3 * h..(t + 1) * rows * 3 * h;
+        let wide = o * 3 * h..(o + k) * 3 * h;
         gates.backward(
-            &dh,
+            &dh[..k * h],
             &mut dgi[wide.clone()],
             &mut dgh[wide.clone()],
-            &mut dh_prev,
+            &mut dh_prev[..k * h],
         );
         // dh_{t-1} = dh z + dGH_t W_hh
         gemm(
-            (rows, 3 * h, h),
+            (k, 3 * h, h),
             &dgh[wide],
             (3 * h, 1),
             &p.w_hh,
             (h, 1),
             1.0,
-            &mut dh_prev,
+            &mut dh_prev[..k * h],
             h,
         );
         std::mem::swap(&mut dh, &mut dh_prev);
     }
     // Everything else is one GEMM over all steps.
-    linear_grads(&dgh, h_in, m, h, 3 * h, &mut grads.w_hh, &mut grads.b_hh);
+    linear_grads(
+        &dgh,
+        &tape.hin,
+        m,
+        h,
+        3 * h,
+        &mut grads.w_hh,
+        &mut grads.b_hh,
+    );
     linear_grads(&dgi, &tape.x, m, h, 3 * h, &mut grads.w_ih, &mut grads.b_ih);
     let mut dx = vec![0f32; m * h];
     gemm(
@@ -586,7 +640,10 @@ mod tests {
             assert!((*g as f64 - w).abs() < 2e-5, "{g} vs {w}");
         }
         let tape = tape.expect("kept");
-        assert_eq!(&tape.hs[steps * rows * SHAPE.hidden..], last.as_slice());
+        assert_eq!(
+            &tape.hout[(steps - 1) * rows * SHAPE.hidden..],
+            last.as_slice()
+        );
         // Without the tape the values are the same.
         let (q2, _, none) = forward(SHAPE, &p, steps, rows, &input, None, false);
         assert!(none.is_none());
@@ -654,6 +711,77 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Packed sequences (longest first) give the dense run's Q on every real cell and its
+    /// last step's hidden state, and the same gradients when dL/dQ is zero past each
+    /// sequence's end (the loss masks those cells), with and without an initial state.
+    #[test]
+    fn packed_sequences_equal_the_dense_run_on_their_steps() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let p = params(&mut rng);
+        let (d, h, a) = (SHAPE.input, SHAPE.hidden, SHAPE.actions);
+        let lens = [6usize, 4, 4, 1];
+        let (steps, rows) = (6, lens.len());
+        let active: Vec<usize> = (0..steps)
+            .map(|t| lens.iter().filter(|&&l| l > t).count())
+            .collect();
+        assert_eq!(active, vec![4, 3, 3, 3, 1, 1]);
+        let input = random(steps * rows * d, 1.0, &mut rng);
+        let c = random(steps * rows * a, 1.0, &mut rng);
+        let h0 = random(rows * h, 0.5, &mut rng);
+        let mut cells = Vec::new();
+        let (mut packed_in, mut packed_c, mut c_masked) = (Vec::new(), Vec::new(), c.clone());
+        for t in 0..steps {
+            for (r, &len) in lens.iter().enumerate() {
+                let i = t * rows + r;
+                if len > t {
+                    cells.push(i);
+                    packed_in.extend_from_slice(&input[i * d..(i + 1) * d]);
+                    packed_c.extend_from_slice(&c[i * a..(i + 1) * a]);
+                } else {
+                    c_masked[i * a..(i + 1) * a].fill(0.0);
+                }
+            }
+        }
+        for start in [None, Some(h0.as_slice())] {
+            let (qd, _, dense) = forward(SHAPE, &p, steps, rows, &input, start, true);
+            let (qp, last, packed) = forward_packed(SHAPE, &p, &active, &packed_in, start, true);
+            assert_eq!(qp.len(), cells.len() * a);
+            for (j, &i) in cells.iter().enumerate() {
+                for k in 0..a {
+                    let (got, want) = (qp[j * a + k], qd[i * a + k]);
+                    assert!((got - want).abs() <= 1e-6, "cell {i}: {got} vs {want}");
+                }
+            }
+            // The one row still running at the last step is sequence 0.
+            assert_eq!(last.len(), h);
+            let (_, dense_last, _) = forward(SHAPE, &p, steps, rows, &input, start, false);
+            for (g, w) in last.iter().zip(&dense_last[..h]) {
+                assert!((g - w).abs() <= 1e-6);
+            }
+            let (mut gd, mut gp) = (AgentParams::zeros(SHAPE), AgentParams::zeros(SHAPE));
+            backward(&p, &dense.expect("kept"), &c_masked, &mut gd);
+            backward(&p, &packed.expect("kept"), &packed_c, &mut gp);
+            for (which, (w, g)) in gd.parts().iter().zip(gp.parts()).enumerate() {
+                for (w, g) in w.iter().zip(g) {
+                    assert!(
+                        (w - g).abs() <= 1e-5 * (1.0 + w.abs()),
+                        "part {which}: dense {w}, packed {g}"
+                    );
+                }
+            }
+            assert!(gp.w_hh.iter().any(|&g| g != 0.0));
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "must not increase")]
+    fn packed_rows_must_come_longest_first() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let p = params(&mut rng);
+        let input = random(3 * SHAPE.input, 1.0, &mut rng);
+        let _ = forward_packed(SHAPE, &p, &[1, 2], &input, None, false);
     }
 
     #[test]

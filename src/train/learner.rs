@@ -6,7 +6,7 @@ use crate::train::buffer::{Batch, Dims};
 use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
 use crate::train::fused_cgrpa::{self, CgrpaTrace};
-use crate::train::nets::{AgentNet, AgentTrace, Mixer, Mixing};
+use crate::train::nets::{AgentNet, AgentTrace, Mixer, Mixing, PackedInputs, tensor_data};
 use crate::train::optim::{Optimizer, OptimizerSettings};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -384,6 +384,15 @@ fn mix(mixer: &Mixer, qs: &Tensor, states: &Tensor) -> Tensor {
     mixer.forward(&qs.reshape([b * t, 1, n]), &st).view([b, t])
 }
 
+/// The batch's agent inputs for the fused kernel, each episode cut after its last real
+/// step and the bootstrap step that follows it (L + 1 of the T + 1 steps): the cells
+/// after those are masked out of every loss term, so computing them only costs time.
+fn packed_inputs(bt: &BatchTensors) -> PackedInputs {
+    let real = tensor_data(&bt.filled.sum_dim_intlist(1, false, Kind::Float));
+    let steps: Vec<usize> = real.iter().map(|&l| l as usize + 1).collect();
+    PackedInputs::new(&bt.inputs, Some(&steps))
+}
+
 /// The TD mask [B, T]: real steps, and not past a termination (pymarl's
 /// `mask[:, 1:] *= 1 - terminated[:, :-1]`).
 fn td_mask(bt: &BatchTensors) -> Tensor {
@@ -562,8 +571,9 @@ fn loss_on(
     let (b, t) = (size[0], size[1]);
     let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
     let mut traces = Traces::default();
-    let mac_out = if spec.fused_kernels {
-        let (q, trace) = nets.agent.forward_seq_fused(&bt.inputs, true);
+    let packed = spec.fused_kernels.then(|| packed_inputs(bt));
+    let mac_out = if let Some(packed) = &packed {
+        let (q, trace) = nets.agent.forward_seq_fused(packed, true);
         traces.agent = trace;
         q
     } else {
@@ -646,8 +656,8 @@ fn loss_on(
 
     // Target side (no gradients).
     let target = tch::no_grad(|| {
-        let target_out = if spec.fused_kernels {
-            nets.target_agent.forward_seq_fused(&bt.inputs, false).0
+        let target_out = if let Some(packed) = &packed {
+            nets.target_agent.forward_seq_fused(packed, false).0
         } else {
             nets.target_agent.forward_seq(&bt.inputs)
         };

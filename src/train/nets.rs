@@ -141,19 +141,23 @@ impl AgentNet {
         }
     }
 
-    /// `forward_seq` through the fused kernel (`agent_kernel`): Q [B, T, n, A] with no
-    /// autograd graph, and with `trace` the tape for `AgentTrace::backward`; Q is then a
-    /// leaf that requires grad, so that the loss built on it hands back dL/dQ.
-    pub fn forward_seq_fused(&self, inputs: &Tensor, trace: bool) -> (Tensor, Option<AgentTrace>) {
-        let s = inputs.size();
-        let (b, t, n, d) = (s[0] as usize, s[1] as usize, s[2] as usize, s[3] as usize);
-        let shape = self.kernel_shape(d);
+    /// `forward_seq` through the fused kernel (`agent_kernel`) on packed inputs: Q
+    /// [B, T, n, A] with no autograd graph (zero on the steps past each episode's run),
+    /// and with `trace` the tape for `AgentTrace::backward`; Q is then a leaf that
+    /// requires grad, so that the loss built on it hands back dL/dQ.
+    pub fn forward_seq_fused(
+        &self,
+        inputs: &PackedInputs,
+        trace: bool,
+    ) -> (Tensor, Option<AgentTrace>) {
+        let layout = &inputs.layout;
+        let shape = self.kernel_shape(inputs.width);
         let params = self.kernel_params();
-        let x = time_major(&tensor_data(inputs), b, t, n, d);
-        let (q, _, tape) = agent_kernel::forward(shape, &params, t, b * n, &x, None, trace);
-        let q = batch_major(&q, b, t, n, shape.actions);
-        let dims = [b, t, n, shape.actions].map(|v| v as i64);
-        let q = Tensor::from_slice(&q).view(dims).to_device(inputs.device());
+        let (q, _, tape) =
+            agent_kernel::forward_packed(shape, &params, &layout.active, &inputs.data, None, trace);
+        let q = layout.unpack(&q, shape.actions);
+        let dims = [layout.b, layout.t, layout.n, shape.actions].map(|v| v as i64);
+        let q = Tensor::from_slice(&q).view(dims).to_device(inputs.device);
         match tape {
             Some(tape) => {
                 let q = q.set_requires_grad(true);
@@ -161,7 +165,7 @@ impl AgentNet {
                     q: q.shallow_clone(),
                     params,
                     tape,
-                    dims: (b, t, n),
+                    layout: layout.clone(),
                 };
                 (q, Some(trace))
             }
@@ -224,21 +228,20 @@ pub struct AgentTrace {
     q: Tensor,
     params: AgentParams,
     tape: AgentTape,
-    dims: (usize, usize, usize),
+    layout: SeqLayout,
 }
 
 impl AgentTrace {
     /// The parameters' gradients, once the loss's backward has filled dL/dQ (zero when
     /// the loss did not reach Q).
     pub fn backward(&self) -> AgentParams {
-        let (b, t, n) = self.dims;
         let a = self.tape.shape.actions;
         let mut grads = AgentParams::zeros(self.tape.shape);
         let g = self.q.grad();
         if !g.defined() {
             return grads;
         }
-        let dq = time_major(&tensor_data(&g), b, t, n, a);
+        let dq = self.layout.pack(&tensor_data(&g), a);
         agent_kernel::backward(&self.params, &self.tape, &dq, &mut grads);
         grads
     }
@@ -259,27 +262,107 @@ pub fn tensor_data(t: &Tensor) -> Vec<f32> {
     Vec::try_from(&flat).expect("f32 tensor")
 }
 
-/// [B, T, n, d] -> [T, B, n, d] (the kernel's time-major rows).
-fn time_major(x: &[f32], b: usize, t: usize, n: usize, d: usize) -> Vec<f32> {
-    swap_outer_axes(x, b, t, n * d)
+/// Which cells of a [B, T, n, ...] batch the fused kernel runs, and in what order:
+/// episode e's first `steps` of T (its real steps and the bootstrap step after them;
+/// everything later is masked out of every loss), time-major, episodes longest first,
+/// so that the ones still running at each step are a prefix (`agent_kernel`'s packed
+/// sequences).
+#[derive(Debug, Clone)]
+pub struct SeqLayout {
+    b: usize,
+    t: usize,
+    n: usize,
+    /// Batch indices, longest episode first (ties in batch order).
+    order: Vec<usize>,
+    /// Steps run by each episode of `order`.
+    steps: Vec<usize>,
+    /// Rows per step: n x the episodes still running.
+    active: Vec<usize>,
 }
 
-/// [T, B, n, d] -> [B, T, n, d].
-fn batch_major(x: &[f32], b: usize, t: usize, n: usize, d: usize) -> Vec<f32> {
-    swap_outer_axes(x, t, b, n * d)
-}
-
-/// [rows, cols, span] -> [cols, rows, span].
-fn swap_outer_axes(x: &[f32], rows: usize, cols: usize, span: usize) -> Vec<f32> {
-    let mut out = vec![0f32; x.len()];
-    for r in 0..rows {
-        for c in 0..cols {
-            let src = (r * cols + c) * span;
-            let dst = (c * rows + r) * span;
-            out[dst..dst + span].copy_from_slice(&x[src..src + span]);
+impl SeqLayout {
+    /// `steps[e]` steps of episode e (capped at T); every step when None.
+    pub fn new(b: usize, t: usize, n: usize, steps: Option<&[usize]>) -> SeqLayout {
+        let lens: Vec<usize> = match steps {
+            Some(s) => {
+                assert_eq!(s.len(), b, "one length per episode");
+                s.iter().map(|&l| l.min(t)).collect()
+            }
+            None => vec![t; b],
+        };
+        let mut order: Vec<usize> = (0..b).collect();
+        order.sort_by_key(|&e| std::cmp::Reverse(lens[e]));
+        let steps: Vec<usize> = order.iter().map(|&e| lens[e]).collect();
+        let active = (0..t)
+            .map(|step| n * steps.iter().take_while(|&&l| l > step).count())
+            .collect();
+        SeqLayout {
+            b,
+            t,
+            n,
+            order,
+            steps,
+            active,
         }
     }
-    out
+
+    /// The batch-major cell (e * T + step) of each packed block of n rows, in order.
+    fn cells(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.t).flat_map(move |step| {
+            self.order
+                .iter()
+                .zip(&self.steps)
+                .take_while(move |&(_, &l)| l > step)
+                .map(move |(&e, _)| e * self.t + step)
+        })
+    }
+
+    /// [B, T, n, width] -> the packed rows [M, width].
+    pub fn pack(&self, full: &[f32], width: usize) -> Vec<f32> {
+        let span = self.n * width;
+        assert_eq!(full.len(), self.b * self.t * span, "[B, T, n, width]");
+        let mut out = Vec::with_capacity(self.active.iter().sum::<usize>() * width);
+        for cell in self.cells() {
+            out.extend_from_slice(&full[cell * span..(cell + 1) * span]);
+        }
+        out
+    }
+
+    /// The packed rows [M, width] -> [B, T, n, width], zeros where nothing ran.
+    pub fn unpack(&self, packed: &[f32], width: usize) -> Vec<f32> {
+        let span = self.n * width;
+        let mut out = vec![0f32; self.b * self.t * span];
+        for (block, cell) in self.cells().enumerate() {
+            out[cell * span..(cell + 1) * span]
+                .copy_from_slice(&packed[block * span..(block + 1) * span]);
+        }
+        out
+    }
+}
+
+/// A batch's agent inputs packed for the fused kernel, once for the online and the
+/// target network.
+pub struct PackedInputs {
+    layout: SeqLayout,
+    width: usize,
+    data: Vec<f32>,
+    device: tch::Device,
+}
+
+impl PackedInputs {
+    /// `inputs` [B, T, n, D]; episode e runs `steps[e]` steps (all T when None).
+    pub fn new(inputs: &Tensor, steps: Option<&[usize]>) -> PackedInputs {
+        let s = inputs.size();
+        let (b, t, n, d) = (s[0] as usize, s[1] as usize, s[2] as usize, s[3] as usize);
+        let layout = SeqLayout::new(b, t, n, steps);
+        let data = layout.pack(&tensor_data(inputs), d);
+        PackedInputs {
+            layout,
+            width: d,
+            data,
+            device: inputs.device(),
+        }
+    }
 }
 
 /// A hypernetwork: Linear (state -> out), or Linear -> ReLU -> Linear with
@@ -569,6 +652,38 @@ mod tests {
 
     fn rng() -> ChaCha8Rng {
         ChaCha8Rng::seed_from_u64(0)
+    }
+
+    /// Episodes of 2, 4 and 1 steps of T = 4, two agents: packed longest first, step by
+    /// step, and unpacked back with zeros where nothing ran.
+    #[test]
+    fn a_layout_packs_the_running_steps_longest_first() {
+        let (b, t, n, w) = (3, 4, 2, 1);
+        let layout = SeqLayout::new(b, t, n, Some(&[2, 9, 1]));
+        assert_eq!(layout.order, vec![1, 0, 2]);
+        assert_eq!(layout.steps, vec![4, 2, 1]);
+        assert_eq!(layout.active, vec![6, 4, 2, 2]);
+        // Cell value = 100 e + 10 step + agent.
+        let full: Vec<f32> = (0..b * t * n)
+            .map(|i| (100 * (i / (t * n)) + 10 * (i / n % t) + i % n) as f32)
+            .collect();
+        let packed = layout.pack(&full, w);
+        let want = [
+            100., 101., 0., 1., 200., 201., // step 0: episodes 1, 0, 2
+            110., 111., 10., 11., // step 1: episodes 1, 0
+            120., 121., 130., 131., // steps 2 and 3: episode 1
+        ];
+        assert_eq!(packed, want);
+        let back = layout.unpack(&packed, w);
+        for (i, (&got, &orig)) in back.iter().zip(&full).enumerate() {
+            let (e, step) = (i / (t * n), i / n % t);
+            let ran = step < [2, 4, 1][e];
+            assert_eq!(got, if ran { orig } else { 0.0 }, "cell {i}");
+        }
+        // No lengths: every step of every episode, in batch order.
+        let dense = SeqLayout::new(b, t, n, None);
+        assert_eq!(dense.active, vec![6; 4]);
+        assert_eq!(dense.unpack(&dense.pack(&full, w), w), full);
     }
 
     #[test]
