@@ -476,6 +476,32 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
     }
 }
 
+/// Packing the sequences (the default) and the padded layout take the same training step
+/// up to float rounding, with TD(lambda) too (whose returns read every step's target).
+#[test]
+fn packed_and_padded_sequences_take_the_same_step() {
+    setup();
+    for (method, td_lambda) in [("qmix", None), ("qmix+cgrpa", None), ("vdn", Some(0.6))] {
+        let mut cfg = TrainConfig::pymarl();
+        cfg.apply_method(method).unwrap();
+        cfg.td_lambda = td_lambda;
+        let run = |packed: bool| {
+            let mut c = cfg.clone();
+            c.packed_sequences = packed;
+            params_after_one_step(&c)
+        };
+        let ((packed, s_packed), (padded, s_padded)) = (run(true), run(false));
+        let moved = packed
+            .iter()
+            .zip(&padded)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(moved < 1e-6, "{method}: parameters differ by {moved}");
+        assert!((s_packed.loss - s_padded.loss).abs() <= 1e-6 * s_padded.loss.abs().max(1.0));
+        assert!(s_packed.grad_norm > 0.0);
+    }
+}
+
 /// The actor's fused single steps give libtorch's GRU-cell utilities step after step of
 /// an episode (the hidden state carried by the actor), and pick the greedy action.
 #[test]

@@ -99,7 +99,8 @@ struct LearnerFigure {
     /// held before the first one: what a training step itself needs, MB.
     step_peak_mb: f64,
     learner_threads: usize,
-    /// "fused" (the CPU kernels for the agent and CGRPA) or "unfused" (libtorch's ops).
+    /// "fused" (the CPU kernels for the agent and CGRPA, on packed sequences),
+    /// "fused-padded" (the same on the padded batch) or "unfused" (libtorch's ops).
     kernels: String,
     /// A real run of this method from scratch (acting, one training step per episode,
     /// evaluations every 10k steps): env steps per second, and the hours that rate gives
@@ -216,6 +217,7 @@ fn bench_learner_map(
     cfg.map = map.to_string();
     cfg.learner_threads = learner_threads;
     cfg.fused_kernels = !args.unfused;
+    cfg.packed_sequences = !args.padded;
     let (buf, info) = synthetic_buffer(map, 64)?;
     let mut learner = Learner::new(&cfg, buf.dims, tch::Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
@@ -266,10 +268,10 @@ fn bench_learner_map(
         peak_rss_mb: hwm as f64 / 1024.0,
         step_peak_mb: hwm.saturating_sub(rss_before) as f64 / 1024.0,
         learner_threads,
-        kernels: if cfg.fused_kernels {
-            "fused"
-        } else {
-            "unfused"
+        kernels: match (cfg.fused_kernels, cfg.packed_sequences) {
+            (false, _) => "unfused",
+            (true, true) => "fused",
+            (true, false) => "fused-padded",
         }
         .to_string(),
         run_env_steps: run_steps,
@@ -371,6 +373,7 @@ fn learner_in_child(
         .args(["--run-steps", &args.run_steps.to_string()])
         .args(["--rounds", "1"])
         .args(args.unfused.then_some("--unfused"))
+        .args(args.padded.then_some("--padded"))
         .output()
         .context("running the benchmark in a child process")?;
     if !out.status.success() {

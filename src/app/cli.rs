@@ -133,6 +133,11 @@ pub struct BenchLearnerArgs {
     /// kernels for the agent network and CGRPA (the config's `fused_kernels = false`).
     #[arg(long)]
     pub unfused: bool,
+    /// Run the fused agent kernel on the batch padded to its longest episode instead of
+    /// each episode's own steps (the config's `packed_sequences = false`); changes the
+    /// whole-run figure only, the training-step figures use full-length episodes.
+    #[arg(long)]
+    pub padded: bool,
 }
 
 #[derive(Debug, Args)]

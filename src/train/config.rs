@@ -66,6 +66,11 @@ pub struct TrainConfig {
     /// composed ops at a fraction of their cost. false runs libtorch's ops and autograd
     /// throughout (the reference; always so off the CPU).
     pub fused_kernels: bool,
+    /// With the fused kernels, run the agent network only on each episode's own steps
+    /// (and the bootstrap step after them) instead of the whole batch padded to its
+    /// longest episode: the same loss and gradients, without the work on the padding.
+    /// false keeps the padded layout (to measure what packing saves).
+    pub packed_sequences: bool,
     /// Evaluate every this many env steps.
     pub test_interval: u64,
     pub test_nepisode: usize,
@@ -119,6 +124,7 @@ impl TrainConfig {
             train_steps_per_episode: 1,
             learner_threads: 2,
             fused_kernels: true,
+            packed_sequences: true,
             test_interval: 10_000,
             test_nepisode: 32,
             test_difficulty: 7,

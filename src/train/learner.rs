@@ -187,6 +187,7 @@ pub struct Learner {
     /// 1: the whole batch on this thread; 2: two halves on two threads.
     threads: usize,
     fused_kernels: bool,
+    packed_sequences: bool,
     pub agent_vs: VarStore,
     pub agent: AgentNet,
     pub mixer_vs: VarStore,
@@ -255,6 +256,7 @@ impl Learner {
             cgrpa: cfg.cgrpa.clone(),
             threads: cfg.learner_threads.max(1),
             fused_kernels: cfg.fused_kernels && device == Device::Cpu,
+            packed_sequences: cfg.packed_sequences,
             agent_vs,
             agent,
             mixer_vs,
@@ -286,6 +288,7 @@ impl Learner {
             td_lambda: self.td_lambda,
             cgrpa: self.cgrpa.clone(),
             fused_kernels: self.fused_kernels,
+            packed_sequences: self.packed_sequences,
         }
     }
 
@@ -387,7 +390,11 @@ fn mix(mixer: &Mixer, qs: &Tensor, states: &Tensor) -> Tensor {
 /// The batch's agent inputs for the fused kernel, each episode cut after its last real
 /// step and the bootstrap step that follows it (L + 1 of the T + 1 steps): the cells
 /// after those are masked out of every loss term, so computing them only costs time.
-fn packed_inputs(bt: &BatchTensors) -> PackedInputs {
+/// Without `packed`, every episode runs all T + 1 steps (the padded layout).
+fn packed_inputs(bt: &BatchTensors, packed: bool) -> PackedInputs {
+    if !packed {
+        return PackedInputs::new(&bt.inputs, None);
+    }
     let real = tensor_data(&bt.filled.sum_dim_intlist(1, false, Kind::Float));
     let steps: Vec<usize> = real.iter().map(|&l| l as usize + 1).collect();
     PackedInputs::new(&bt.inputs, Some(&steps))
@@ -450,6 +457,7 @@ struct LossSpec {
     td_lambda: Option<f64>,
     cgrpa: CgrpaConfig,
     fused_kernels: bool,
+    packed_sequences: bool,
 }
 
 /// The four networks of a loss.
@@ -571,7 +579,9 @@ fn loss_on(
     let (b, t) = (size[0], size[1]);
     let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
     let mut traces = Traces::default();
-    let packed = spec.fused_kernels.then(|| packed_inputs(bt));
+    let packed = spec
+        .fused_kernels
+        .then(|| packed_inputs(bt, spec.packed_sequences));
     let mac_out = if let Some(packed) = &packed {
         let (q, trace) = nets.agent.forward_seq_fused(packed, true);
         traces.agent = trace;
