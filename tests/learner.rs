@@ -24,6 +24,15 @@ fn max_abs(t: &Tensor) -> f64 {
     t.abs().max().double_value(&[])
 }
 
+/// The largest element-wise difference of two parameter lists.
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
 fn cfg() -> CgrpaConfig {
     CgrpaConfig {
         variant: CgrpaVariant::Paper,
@@ -333,11 +342,7 @@ fn a_split_batch_on_two_threads_takes_the_same_step() {
         let (again, s3) = params_after(2);
         assert_eq!(two, again, "{method}: two threads are deterministic");
         assert_eq!(s2.loss.to_bits(), s3.loss.to_bits());
-        let moved = one
-            .iter()
-            .zip(&two)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
+        let moved = max_diff(&one, &two);
         assert!(moved < 1e-6, "{method}: parameters differ by {moved}");
         for (a, b, what) in [
             (s1.loss, s2.loss, "loss"),
@@ -451,11 +456,7 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
             };
             let (reference, s_ref) = run(false);
             let (fused, s_fused) = run(true);
-            let moved = reference
-                .iter()
-                .zip(&fused)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
+            let moved = max_diff(&reference, &fused);
             assert!(
                 moved < 1e-6,
                 "{method}, {threads} thread(s): parameters differ by {moved}"
@@ -491,11 +492,7 @@ fn packed_and_padded_sequences_take_the_same_step() {
             params_after_one_step(&c)
         };
         let ((packed, s_packed), (padded, s_padded)) = (run(true), run(false));
-        let moved = packed
-            .iter()
-            .zip(&padded)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
+        let moved = max_diff(&packed, &padded);
         assert!(moved < 1e-6, "{method}: parameters differ by {moved}");
         assert!((s_packed.loss - s_padded.loss).abs() <= 1e-6 * s_padded.loss.abs().max(1.0));
         assert!(s_packed.grad_norm > 0.0);
