@@ -482,6 +482,88 @@ pub fn telemetry(args: &super::cli::BenchTelemetryArgs) -> anyhow::Result<ExitCo
     })
 }
 
+#[derive(Serialize)]
+struct GemmFigure {
+    name: &'static str,
+    m: usize,
+    k: usize,
+    n: usize,
+    kernel_us: f64,
+    reference_us: f64,
+    kernel_gflops: f64,
+    reference_gflops: f64,
+}
+
+/// Median microseconds of `f` over repetitions filling about `seconds`.
+fn time_us(seconds: f64, mut f: impl FnMut()) -> f64 {
+    f();
+    let start = Instant::now();
+    let mut times = vec![];
+    while start.elapsed().as_secs_f64() < seconds || times.len() < 5 {
+        let t = Instant::now();
+        f();
+        times.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
+    use crate::train::gemm::{gemm, gemm_reference};
+    // The agent kernel's products for a 3m half-batch (16 episodes x 3 agents = 48 rows
+    // per step), a full 3m batch (96) and an 8m batch (256), hidden 64; "all steps" is
+    // the batched product over a 60-step sequence.
+    let shapes: [(&'static str, usize, usize, usize, bool); 7] = [
+        ("recurrent fwd, 48 rows", 48, 64, 192, false),
+        ("recurrent fwd, 96 rows", 96, 64, 192, false),
+        ("recurrent fwd, 256 rows", 256, 64, 192, false),
+        ("recurrent bwd, 96 rows", 96, 192, 64, false),
+        ("input proj, all steps", 5760, 64, 192, false),
+        ("dW_hh, all steps", 192, 5760, 64, true),
+        ("output layer, all steps", 5760, 64, 9, false),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut figs = vec![];
+    for (name, m, k, n, a_transposed) in shapes {
+        use rand::Rng;
+        let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut c = vec![0f32; m * n];
+        let sa = if a_transposed { (1, m) } else { (k, 1) };
+        let kernel_us = time_us(args.seconds, || {
+            gemm((m, k, n), &a, sa, &b, (n, 1), 1.0, &mut c, n)
+        });
+        let reference_us = time_us(args.seconds, || {
+            gemm_reference((m, k, n), &a, sa, &b, (n, 1), 1.0, &mut c, n)
+        });
+        let flop = 2.0 * (m * k * n) as f64;
+        figs.push(GemmFigure {
+            name,
+            m,
+            k,
+            n,
+            kernel_us,
+            reference_us,
+            kernel_gflops: flop / kernel_us / 1e3,
+            reference_gflops: flop / reference_us / 1e3,
+        });
+    }
+    emit(&figs, args.json, |f| {
+        format!(
+            "{:<26} {:>4}x{:>4}x{:>3}: kernel {:>8.1} us ({:>5.1} GFLOP/s), matrixmultiply {:>8.1} us ({:>5.1} GFLOP/s), {:.2}x",
+            f.name,
+            f.m,
+            f.k,
+            f.n,
+            f.kernel_us,
+            f.kernel_gflops,
+            f.reference_us,
+            f.reference_gflops,
+            f.reference_us / f.kernel_us
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::parse_proc_status;

@@ -91,6 +91,18 @@ pub enum BenchWhat {
     Learner(BenchLearnerArgs),
     /// Wall-time cost of recording one evaluation battle per cycle, and file sizes.
     Telemetry(BenchTelemetryArgs),
+    /// The agent kernel's matrix products: the register-blocked AVX-512 path against
+    /// matrixmultiply's packed sgemm, microseconds and GFLOP/s per shape.
+    Gemm(BenchGemmArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchGemmArgs {
+    /// Seconds of repetitions per shape and path.
+    #[arg(long, default_value_t = 0.5)]
+    pub seconds: f64,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -47,6 +47,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             BenchWhat::Arena(args) => bench::arena(&args),
             BenchWhat::Learner(args) => bench::learner(&args),
             BenchWhat::Telemetry(args) => bench::telemetry(&args),
+            BenchWhat::Gemm(args) => bench::gemm(&args),
         },
         Command::Train(args) => train_cmd::train(&args, threads),
         Command::Eval(args) => train_cmd::eval(&args, threads),

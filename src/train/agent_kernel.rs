@@ -21,6 +21,7 @@
 //! computed: step `t` holds rows `offset[t] .. offset[t] + active[t]` of every array.
 
 use crate::train::fastmath::{sigmoid, tanh};
+use crate::train::gemm::{gemm, transpose};
 
 /// Sizes of the agent network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -114,59 +115,33 @@ pub struct AgentTape {
     ghn: Vec<f32>,
 }
 
-/// C = A B + beta C for row-major slices given by their strides (a thin, checked
-/// wrapper over matrixmultiply's packed AVX/FMA sgemm).
-#[allow(clippy::too_many_arguments)]
-fn gemm(
-    (m, k, n): (usize, usize, usize),
-    a: &[f32],
-    (rsa, csa): (usize, usize),
-    b: &[f32],
-    (rsb, csb): (usize, usize),
-    beta: f32,
-    c: &mut [f32],
-    ldc: usize,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
-        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
-    };
-    if k > 0 {
-        assert!(a.len() >= last(rsa, csa, m, k), "gemm: A is too short");
-        assert!(b.len() >= last(rsb, csb, k, n), "gemm: B is too short");
-    }
-    assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
-    assert!(ldc >= n, "gemm: C's rows overlap");
-    // SAFETY: every element the strides reach lies inside the slices (checked above),
-    // and C's rows of length n do not overlap (ldc >= n).
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            rsa as isize,
-            csa as isize,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            beta,
-            c.as_mut_ptr(),
-            ldc as isize,
-            1,
-        );
-    }
-}
-
-/// out [m, o] = x [m, i] W^T + bias, with W [o, i] row-major.
-fn linear(x: &[f32], m: usize, i: usize, w: &[f32], bias: &[f32], o: usize, out: &mut [f32]) {
+/// out [m, o] = x [m, i] W^T + bias, given W^T [i, o] row-major (`Transposed`).
+fn linear(x: &[f32], m: usize, i: usize, wt: &[f32], bias: &[f32], o: usize, out: &mut [f32]) {
     for row in out.chunks_exact_mut(o).take(m) {
         row.copy_from_slice(bias);
     }
-    gemm((m, i, o), x, (i, 1), w, (1, i), 1.0, out, o);
+    gemm((m, i, o), x, (i, 1), wt, (o, 1), 1.0, out, o);
+}
+
+/// The layers' weights transposed once per forward pass, so that every product of the
+/// pass has a row-major right operand (`gemm`'s fast path).
+struct Transposed {
+    w1: Vec<f32>,
+    w_ih: Vec<f32>,
+    w_hh: Vec<f32>,
+    w2: Vec<f32>,
+}
+
+impl Transposed {
+    fn of(p: &AgentParams, s: AgentShape) -> Transposed {
+        let (d, h, a) = (s.input, s.hidden, s.actions);
+        Transposed {
+            w1: transpose(&p.w1, h, d),
+            w_ih: transpose(&p.w_ih, 3 * h, h),
+            w_hh: transpose(&p.w_hh, 3 * h, h),
+            w2: transpose(&p.w2, a, h),
+        }
+    }
 }
 
 /// dW [o, i] += dY^T [o, m] X [m, i], and db [o] += column sums of dY.
@@ -233,12 +208,13 @@ pub fn forward_packed(
     let m: usize = active.iter().sum();
     assert_eq!(input.len(), m * d, "input is [sum(active), input]");
     let mut x = vec![0f32; m * h];
-    linear(input, m, d, &p.w1, &p.b1, h, &mut x);
+    let wt = Transposed::of(p, s);
+    linear(input, m, d, &wt.w1, &p.b1, h, &mut x);
     for v in &mut x {
         *v = v.max(0.0);
     }
     let mut gi = vec![0f32; m * 3 * h];
-    linear(&x, m, h, &p.w_ih, &p.b_ih, 3 * h, &mut gi);
+    linear(&x, m, h, &wt.w_ih, &p.b_ih, 3 * h, &mut gi);
     let mut hin = vec![0f32; m * h];
     let mut hout = vec![0f32; m * h];
     if let Some(h0) = h0 {
@@ -261,7 +237,7 @@ pub fn forward_packed(
             hin[span.clone()].copy_from_slice(&hout[prev..prev + k * h]);
         }
         let h_prev = &hin[span.clone()];
-        linear(h_prev, k, h, &p.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
+        linear(h_prev, k, h, &wt.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
         let gates = GateRows {
             gi: &gi[o * 3 * h..(o + k) * 3 * h],
             gh: &gh[..k * 3 * h],
@@ -284,7 +260,7 @@ pub fn forward_packed(
         }
     }
     let mut q = vec![0f32; m * a];
-    linear(&hout, m, h, &p.w2, &p.b2, a, &mut q);
+    linear(&hout, m, h, &wt.w2, &p.b2, a, &mut q);
     let last_start = offsets[offsets.len() - 1] * h;
     let last = hout[last_start..].to_vec();
     let tape = keep.then(|| AgentTape {

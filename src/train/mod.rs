@@ -10,6 +10,7 @@ pub mod fastmath;
 pub mod flexdiff;
 pub mod flexdiff_study;
 pub mod fused_cgrpa;
+pub mod gemm;
 pub mod learner;
 pub mod metrics;
 pub mod nets;

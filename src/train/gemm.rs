@@ -1,0 +1,378 @@
+//! C = A B + beta C on row-major slices: the one matrix product the fused kernels use.
+//!
+//! QMIX's recurrent products are small (a few dozen to a few hundred rows times a 64 x 192
+//! weight) and come once per time step. A general sgemm (matrixmultiply's) copies both
+//! operands into packed panels on every call, which at these sizes costs as much as the
+//! arithmetic, and its widest kernel is AVX2's 8 x 8. Where B is row-major (its columns
+//! contiguous, which the callers arrange by keeping transposed weights) and the CPU has
+//! AVX-512, this module runs a register-blocked kernel straight on the operands: 4 rows of
+//! A against up to 96 columns of B, 24 accumulators of 16 lanes, the last vector masked
+//! so that any width works. Everything else goes to matrixmultiply.
+
+/// Deepest product the direct kernel takes. Deeper ones (the weight gradients, summed
+/// over every row of a batch) stream B through the cache once per 4 rows of A, and there
+/// matrixmultiply's packed blocking is faster (`clmarl bench gemm`: 0.9x at depth 5,760).
+const DIRECT_MAX_DEPTH: usize = 512;
+
+/// Whether the direct kernel runs: the CPU has AVX-512F and `CLMARL_GEMM` is not set to
+/// `matrixmultiply` (the switch lets a benchmark time both paths with one binary).
+#[cfg(target_arch = "x86_64")]
+fn direct_kernel_available() -> bool {
+    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        std::is_x86_feature_detected!("avx512f")
+            && std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply")
+    })
+}
+
+/// C [m, n] = A [m, k] B [k, n] + beta C, with A and B given by (row, column) strides and
+/// C row-major with leading dimension `ldc`. Checked: every element the strides reach lies
+/// inside its slice.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+    ldc: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
+        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
+    };
+    if k > 0 {
+        assert!(a.len() >= last(rsa, csa, m, k), "gemm: A is too short");
+        assert!(b.len() >= last(rsb, csb, k, n), "gemm: B is too short");
+    }
+    assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
+    assert!(ldc >= n, "gemm: C's rows overlap");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if csb == 1 && (1..=DIRECT_MAX_DEPTH).contains(&k) && direct_kernel_available() {
+            // SAFETY: the CPU has AVX-512F, and the bounds were checked above.
+            unsafe { avx512::gemm((m, k, n), a, (rsa, csa), b, rsb, beta, c, ldc) };
+            return;
+        }
+    }
+    // SAFETY: every element the strides reach lies inside the slices (checked above),
+    // and C's rows of length n do not overlap (ldc >= n).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            beta,
+            c.as_mut_ptr(),
+            ldc as isize,
+            1,
+        );
+    }
+}
+
+/// The matrixmultiply path alone (the reference the tests and benchmarks compare with).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_reference(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+    ldc: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
+        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
+    };
+    if k > 0 {
+        assert!(a.len() >= last(rsa, csa, m, k), "gemm: A is too short");
+        assert!(b.len() >= last(rsb, csb, k, n), "gemm: B is too short");
+    }
+    assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
+    assert!(ldc >= n, "gemm: C's rows overlap");
+    // SAFETY: as in `gemm`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            beta,
+            c.as_mut_ptr(),
+            ldc as isize,
+            1,
+        );
+    }
+}
+
+/// `B^T` of a row-major [rows, cols] matrix, row-major [cols, rows]: how a layer's weight
+/// [out, in] becomes the row-major right operand of `x W^T`.
+pub fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    assert_eq!(w.len(), rows * cols, "transpose: not [rows, cols]");
+    let mut t = vec![0f32; rows * cols];
+    for (r, row) in w.chunks_exact(cols).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            t[c * rows + r] = v;
+        }
+    }
+    t
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// Rows of A per micro-tile.
+    const MR: usize = 4;
+    /// 16-lane vectors of B's columns per micro-tile (96 columns).
+    const NV: usize = 6;
+    /// Depth of one pass over B, so that a panel of B stays in L1/L2 across row tiles.
+    const KC: usize = 256;
+
+    /// See `super::gemm`; B is row-major with leading dimension `ldb`.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F, and every element the strides reach lies inside the slices.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn gemm(
+        (m, k, n): (usize, usize, usize),
+        a: &[f32],
+        (rsa, csa): (usize, usize),
+        b: &[f32],
+        ldb: usize,
+        beta: f32,
+        c: &mut [f32],
+        ldc: usize,
+    ) {
+        let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        let mut p0 = 0;
+        while p0 < k {
+            let kc = KC.min(k - p0);
+            // Only the first pass over k sees the caller's beta; later ones accumulate.
+            let beta = if p0 == 0 { beta } else { 1.0 };
+            let mut j0 = 0;
+            while j0 < n {
+                let cols = (16 * NV).min(n - j0);
+                let mut i0 = 0;
+                while i0 < m {
+                    let rows = MR.min(m - i0);
+                    let tile = Tile {
+                        a: unsafe { a.add(i0 * rsa + p0 * csa) },
+                        rsa,
+                        csa,
+                        b: unsafe { b.add(p0 * ldb + j0) },
+                        ldb,
+                        c: unsafe { c.add(i0 * ldc + j0) },
+                        ldc,
+                        kc,
+                        cols,
+                        beta,
+                    };
+                    unsafe { tile.run(rows) };
+                    i0 += MR;
+                }
+                j0 += 16 * NV;
+            }
+            p0 += kc;
+        }
+    }
+
+    /// One micro-tile: `rows` (<= MR) rows of C, `cols` (<= 16 NV) columns.
+    struct Tile {
+        a: *const f32,
+        rsa: usize,
+        csa: usize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+        ldc: usize,
+        kc: usize,
+        cols: usize,
+        beta: f32,
+    }
+
+    impl Tile {
+        /// Dispatches to a kernel with the tile's row and vector counts as constants, so
+        /// that the accumulators live in registers.
+        #[target_feature(enable = "avx512f")]
+        unsafe fn run(&self, rows: usize) {
+            let vecs = self.cols.div_ceil(16);
+            macro_rules! by_vecs {
+                ($r:literal) => {
+                    match vecs {
+                        1 => unsafe { self.kernel::<$r, 1>() },
+                        2 => unsafe { self.kernel::<$r, 2>() },
+                        3 => unsafe { self.kernel::<$r, 3>() },
+                        4 => unsafe { self.kernel::<$r, 4>() },
+                        5 => unsafe { self.kernel::<$r, 5>() },
+                        _ => unsafe { self.kernel::<$r, 6>() },
+                    }
+                };
+            }
+            match rows {
+                1 => by_vecs!(1),
+                2 => by_vecs!(2),
+                3 => by_vecs!(3),
+                _ => by_vecs!(4),
+            }
+        }
+
+        #[inline]
+        #[target_feature(enable = "avx512f")]
+        unsafe fn kernel<const R: usize, const V: usize>(&self) {
+            // The last vector covers the columns left over (all 16 when they fill it).
+            let tail = self.cols - 16 * (V - 1);
+            let last_mask: __mmask16 = if tail >= 16 {
+                0xFFFF
+            } else {
+                ((1u32 << tail) - 1) as __mmask16
+            };
+            let mut acc = [[_mm512_setzero_ps(); V]; R];
+            let mut bv = [_mm512_setzero_ps(); V];
+            for p in 0..self.kc {
+                let brow = unsafe { self.b.add(p * self.ldb) };
+                for (v, slot) in bv.iter_mut().enumerate() {
+                    *slot = if v + 1 == V {
+                        unsafe { _mm512_maskz_loadu_ps(last_mask, brow.add(16 * v)) }
+                    } else {
+                        unsafe { _mm512_loadu_ps(brow.add(16 * v)) }
+                    };
+                }
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let av = _mm512_set1_ps(unsafe { *self.a.add(r * self.rsa + p * self.csa) });
+                    for (slot, &bvec) in row.iter_mut().zip(&bv) {
+                        *slot = _mm512_fmadd_ps(av, bvec, *slot);
+                    }
+                }
+            }
+            let beta = _mm512_set1_ps(self.beta);
+            for (r, row) in acc.iter().enumerate() {
+                let crow = unsafe { self.c.add(r * self.ldc) };
+                for (v, &sum) in row.iter().enumerate() {
+                    let mask = if v + 1 == V { last_mask } else { 0xFFFF };
+                    let dst = unsafe { crow.add(16 * v) };
+                    let out = if self.beta == 0.0 {
+                        sum
+                    } else if self.beta == 1.0 {
+                        _mm512_add_ps(sum, unsafe { _mm512_maskz_loadu_ps(mask, dst) })
+                    } else {
+                        _mm512_fmadd_ps(beta, unsafe { _mm512_maskz_loadu_ps(mask, dst) }, sum)
+                    };
+                    unsafe { _mm512_mask_storeu_ps(dst, mask, out) };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random(len: usize, rng: &mut rand_chacha::ChaCha8Rng) -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
+    /// C = A B + beta C written out in f64.
+    #[allow(clippy::too_many_arguments)]
+    fn slow(
+        (m, k, n): (usize, usize, usize),
+        a: &[f32],
+        (rsa, csa): (usize, usize),
+        b: &[f32],
+        (rsb, csb): (usize, usize),
+        beta: f32,
+        c: &[f32],
+        ldc: usize,
+    ) -> Vec<f64> {
+        let mut out: Vec<f64> = c.iter().map(|&v| v as f64).collect();
+        for i in 0..m {
+            for j in 0..n {
+                let s: f64 = (0..k)
+                    .map(|p| a[i * rsa + p * csa] as f64 * b[p * rsb + j * csb] as f64)
+                    .sum();
+                out[i * ldc + j] = s + beta as f64 * c[i * ldc + j] as f64;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_shape_and_layout_equals_the_written_out_product() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        // Rows and columns around the tile edges (4 rows, 16-lane vectors, 96 columns),
+        // depths around the 256 pass, transposed and strided A, row- and column-major B.
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (3, 5, 7),
+            (4, 64, 192),
+            (7, 64, 193),
+            (9, 300, 17),
+            (96, 64, 192),
+            (5, 513, 64),
+            (13, 31, 96),
+        ] {
+            for a_transposed in [false, true] {
+                for b_row_major in [true, false] {
+                    for beta in [0.0f32, 1.0, 0.5] {
+                        let a = random(m * k, &mut rng);
+                        let b = random(k * n, &mut rng);
+                        let ldc = n + 3;
+                        let c0 = random(m * ldc, &mut rng);
+                        let sa = if a_transposed { (1, m) } else { (k, 1) };
+                        let sb = if b_row_major { (n, 1) } else { (1, k) };
+                        let mut c = c0.clone();
+                        gemm((m, k, n), &a, sa, &b, sb, beta, &mut c, ldc);
+                        let want = slow((m, k, n), &a, sa, &b, sb, beta, &c0, ldc);
+                        for (i, (g, w)) in c.iter().zip(&want).enumerate() {
+                            // Padding columns of C (past n) must be left as they were.
+                            let tol = 1e-4 * (k as f64).sqrt().max(1.0);
+                            assert!(
+                                (*g as f64 - w).abs() < tol,
+                                "{m}x{k}x{n} aT={a_transposed} bR={b_row_major} beta={beta} \
+                                 at {i}: {g} vs {w}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn transpose_swaps_rows_and_columns() {
+        let w = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]; // [2, 3]
+        assert_eq!(transpose(&w, 2, 3), vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0]);
+    }
+
+    #[test]
+    fn an_empty_depth_scales_c_by_beta() {
+        // k = 0: C = beta C (the matrixmultiply path; the kernel needs k > 0).
+        let mut c = vec![2.0f32; 6];
+        gemm((2, 0, 3), &[], (0, 1), &[], (3, 1), 0.5, &mut c, 3);
+        assert_eq!(c, vec![1.0; 6]);
+    }
+}
