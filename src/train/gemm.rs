@@ -39,8 +39,50 @@ pub fn gemm(
     c: &mut [f32],
     ldc: usize,
 ) {
-    if m == 0 || n == 0 {
+    if !check((m, k, n), a, (rsa, csa), b, (rsb, csb), c, ldc) {
         return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if csb == 1 && (1..=DIRECT_MAX_DEPTH).contains(&k) && direct_kernel_available() {
+            // SAFETY: the CPU has AVX-512F, and the bounds were checked above.
+            unsafe { avx512::gemm((m, k, n), a, (rsa, csa), b, rsb, beta, c, ldc) };
+            return;
+        }
+    }
+    packed_sgemm((m, k, n), a, (rsa, csa), b, (rsb, csb), beta, c, ldc);
+}
+
+/// The matrixmultiply path alone (the reference the tests and benchmarks compare with).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_reference(
+    dims: (usize, usize, usize),
+    a: &[f32],
+    sa: (usize, usize),
+    b: &[f32],
+    sb: (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+    ldc: usize,
+) {
+    if check(dims, a, sa, b, sb, c, ldc) {
+        packed_sgemm(dims, a, sa, b, sb, beta, c, ldc);
+    }
+}
+
+/// Panics unless every element the strides reach lies inside its slice and C's rows do
+/// not overlap; false when the product is empty (nothing to do).
+fn check(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    c: &[f32],
+    ldc: usize,
+) -> bool {
+    if m == 0 || n == 0 {
+        return false;
     }
     let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
         (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
@@ -51,39 +93,12 @@ pub fn gemm(
     }
     assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
     assert!(ldc >= n, "gemm: C's rows overlap");
-    #[cfg(target_arch = "x86_64")]
-    {
-        if csb == 1 && (1..=DIRECT_MAX_DEPTH).contains(&k) && direct_kernel_available() {
-            // SAFETY: the CPU has AVX-512F, and the bounds were checked above.
-            unsafe { avx512::gemm((m, k, n), a, (rsa, csa), b, rsb, beta, c, ldc) };
-            return;
-        }
-    }
-    // SAFETY: every element the strides reach lies inside the slices (checked above),
-    // and C's rows of length n do not overlap (ldc >= n).
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            rsa as isize,
-            csa as isize,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            beta,
-            c.as_mut_ptr(),
-            ldc as isize,
-            1,
-        );
-    }
+    true
 }
 
-/// The matrixmultiply path alone (the reference the tests and benchmarks compare with).
+/// matrixmultiply's packed sgemm on operands `check` has accepted.
 #[allow(clippy::too_many_arguments)]
-pub fn gemm_reference(
+fn packed_sgemm(
     (m, k, n): (usize, usize, usize),
     a: &[f32],
     (rsa, csa): (usize, usize),
@@ -93,19 +108,8 @@ pub fn gemm_reference(
     c: &mut [f32],
     ldc: usize,
 ) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
-        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
-    };
-    if k > 0 {
-        assert!(a.len() >= last(rsa, csa, m, k), "gemm: A is too short");
-        assert!(b.len() >= last(rsb, csb, k, n), "gemm: B is too short");
-    }
-    assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
-    assert!(ldc >= n, "gemm: C's rows overlap");
-    // SAFETY: as in `gemm`.
+    // SAFETY: every element the strides reach lies inside the slices (`check`), and C's
+    // rows of length n do not overlap (ldc >= n).
     unsafe {
         matrixmultiply::sgemm(
             m,
