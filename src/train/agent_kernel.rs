@@ -115,17 +115,32 @@ pub struct AgentTape {
     ghn: Vec<f32>,
 }
 
-/// out [m, o] = x [m, i] W^T + bias, given W^T [i, o] row-major (`Transposed`).
-fn linear(x: &[f32], m: usize, i: usize, wt: &[f32], bias: &[f32], o: usize, out: &mut [f32]) {
+/// x [m, i] W^T + bias as a new [m, o], given W^T [i, o] row-major (`Transposed`). The
+/// output starts as the bias rows (written once, not zeroed first: at a training batch's
+/// sizes these buffers are megabytes, and every pass over them is memory traffic).
+fn linear(x: &[f32], m: usize, i: usize, wt: &[f32], bias: &[f32], o: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(m * o);
+    for _ in 0..m {
+        out.extend_from_slice(bias);
+    }
+    gemm((m, i, o), x, (i, 1), wt, (o, 1), 1.0, &mut out, o);
+    out
+}
+
+/// `linear` into the first m rows of `out` (a buffer reused across time steps).
+fn linear_into(x: &[f32], m: usize, i: usize, wt: &[f32], bias: &[f32], o: usize, out: &mut [f32]) {
     for row in out.chunks_exact_mut(o).take(m) {
         row.copy_from_slice(bias);
     }
     gemm((m, i, o), x, (i, 1), wt, (o, 1), 1.0, out, o);
 }
 
-/// The layers' weights transposed once per forward pass, so that every product of the
-/// pass has a row-major right operand (`gemm`'s fast path).
-struct Transposed {
+/// The layers' weights transposed, so that every product of a forward pass has a
+/// row-major right operand (`gemm`'s fast path). A training pass makes them once; the
+/// actor keeps them for a whole episode (`forward_with`), since at one env step's size
+/// (a few rows) transposing the ~25k weights cost as much as the step itself.
+#[derive(Debug, Clone)]
+pub struct Transposed {
     w1: Vec<f32>,
     w_ih: Vec<f32>,
     w_hh: Vec<f32>,
@@ -133,7 +148,8 @@ struct Transposed {
 }
 
 impl Transposed {
-    fn of(p: &AgentParams, s: AgentShape) -> Transposed {
+    pub fn of(p: &AgentParams, s: AgentShape) -> Transposed {
+        p.check(s);
         let (d, h, a) = (s.input, s.hidden, s.actions);
         Transposed {
             w1: transpose(&p.w1, h, d),
@@ -189,6 +205,20 @@ pub fn forward_packed(
     h0: Option<&[f32]>,
     keep: bool,
 ) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
+    forward_with(s, p, &Transposed::of(p, s), active, input, h0, keep)
+}
+
+/// `forward_packed` with the weights' transposes made beforehand (`wt` must be
+/// `Transposed::of(p, s)`).
+pub fn forward_with(
+    s: AgentShape,
+    p: &AgentParams,
+    wt: &Transposed,
+    active: &[usize],
+    input: &[f32],
+    h0: Option<&[f32]>,
+    keep: bool,
+) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
     p.check(s);
     let (d, h, a) = (s.input, s.hidden, s.actions);
     assert!(!active.is_empty(), "at least one step");
@@ -207,37 +237,39 @@ pub fn forward_packed(
         .collect();
     let m: usize = active.iter().sum();
     assert_eq!(input.len(), m * d, "input is [sum(active), input]");
-    let mut x = vec![0f32; m * h];
-    let wt = Transposed::of(p, s);
-    linear(input, m, d, &wt.w1, &p.b1, h, &mut x);
+    let mut x = linear(input, m, d, &wt.w1, &p.b1, h);
     for v in &mut x {
         *v = v.max(0.0);
     }
-    let mut gi = vec![0f32; m * 3 * h];
-    linear(&x, m, h, &wt.w_ih, &p.b_ih, 3 * h, &mut gi);
-    let mut hin = vec![0f32; m * h];
-    let mut hout = vec![0f32; m * h];
-    if let Some(h0) = h0 {
-        assert_eq!(h0.len(), rows * h, "h0 is [rows, hidden]");
-        hin[..rows * h].copy_from_slice(h0);
+    let gi = linear(&x, m, h, &wt.w_ih, &p.b_ih, 3 * h);
+    // The per-step arrays grow one step at a time: each step's rows are zeroed just
+    // before the gate pass writes them, while they are in cache, instead of the whole
+    // array up front.
+    let mut hin = Vec::with_capacity(m * h);
+    let mut hout: Vec<f32> = Vec::with_capacity(m * h);
+    match h0 {
+        Some(h0) => {
+            assert_eq!(h0.len(), rows * h, "h0 is [rows, hidden]");
+            hin.extend_from_slice(h0);
+        }
+        None => hin.resize(rows * h, 0.0),
     }
     let saved = if keep { m * h } else { 0 };
-    let (mut r, mut z, mut n, mut ghn) = (
-        vec![0f32; saved],
-        vec![0f32; saved],
-        vec![0f32; saved],
-        vec![0f32; saved],
-    );
+    let mut r = Vec::with_capacity(saved);
+    let mut z = Vec::with_capacity(saved);
+    let mut n = Vec::with_capacity(saved);
+    let mut ghn = Vec::with_capacity(saved);
     let mut gh = vec![0f32; rows * 3 * h];
     for (t, (&o, &k)) in offsets.iter().zip(active).enumerate() {
         let span = o * h..(o + k) * h;
         if t > 0 {
             // The rows still running continue from their own previous step's state.
             let prev = offsets[t - 1] * h;
-            hin[span.clone()].copy_from_slice(&hout[prev..prev + k * h]);
+            hin.extend_from_slice(&hout[prev..prev + k * h]);
         }
+        hout.resize(span.end, 0.0);
         let h_prev = &hin[span.clone()];
-        linear(h_prev, k, h, &wt.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
+        linear_into(h_prev, k, h, &wt.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
         let gates = GateRows {
             gi: &gi[o * 3 * h..(o + k) * 3 * h],
             gh: &gh[..k * 3 * h],
@@ -246,6 +278,9 @@ pub fn forward_packed(
         };
         let h_next = &mut hout[span.clone()];
         if keep {
+            for v in [&mut r, &mut z, &mut n, &mut ghn] {
+                v.resize(span.end, 0.0);
+            }
             gates.forward(
                 h_next,
                 Some((
@@ -259,8 +294,7 @@ pub fn forward_packed(
             gates.forward(h_next, None);
         }
     }
-    let mut q = vec![0f32; m * a];
-    linear(&hout, m, h, &wt.w2, &p.b2, a, &mut q);
+    let q = linear(&hout, m, h, &wt.w2, &p.b2, a);
     let last_start = offsets[offsets.len() - 1] * h;
     let last = hout[last_start..].to_vec();
     let tape = keep.then(|| AgentTape {
@@ -455,8 +489,6 @@ pub fn backward(p: &AgentParams, tape: &AgentTape, dq: &[f32], grads: &mut Agent
     assert_eq!(dq.len(), m * a, "dq is [rows of all steps, actions]");
     // Output layer: dW2, db2 and the gradient reaching each h_t from its own Q_t.
     linear_grads(dq, &tape.hout, m, h, a, &mut grads.w2, &mut grads.b2);
-    let mut dh_out = vec![0f32; m * h];
-    gemm((m, a, h), dq, (a, 1), &p.w2, (h, 1), 0.0, &mut dh_out, h);
     // Back through time: dh carries the gradient of h_t from the steps after t. Rows
     // whose sequence ends at t have nothing after them: their part of dh is still zero
     // (going backwards the active rows only grow, so no step has written it).
@@ -466,9 +498,17 @@ pub fn backward(p: &AgentParams, tape: &AgentTape, dq: &[f32], grads: &mut Agent
     let mut dh_prev = vec![0f32; rows * h];
     for (&o, &k) in tape.offsets.iter().zip(&tape.active).rev() {
         let span = o * h..(o + k) * h;
-        for (g, &out) in dh[..k * h].iter_mut().zip(&dh_out[span.clone()]) {
-            *g += out;
-        }
+        // dh_t += dQ_t W2, the gradient reaching h_t from its own Q_t.
+        gemm(
+            (k, a, h),
+            &dq[o * a..(o + k) * a],
+            (a, 1),
+            &p.w2,
+            (h, 1),
+            1.0,
+            &mut dh[..k * h],
+            h,
+        );
         let gates = GateGrads {
             r: &tape.r[span.clone()],
             z: &tape.z[span.clone()],

@@ -1,7 +1,7 @@
 //! Acting: epsilon-greedy episodes for training and greedy episodes for evaluation.
 
 use crate::arena::{Env, StepResult};
-use crate::train::agent_kernel::{self, AgentParams};
+use crate::train::agent_kernel::{self, AgentParams, Transposed};
 use crate::train::buffer::{Dims, Episode, write_agent_inputs};
 use crate::train::nets::AgentNet;
 use rand::Rng;
@@ -58,7 +58,8 @@ pub struct Actor {
     dims: Dims,
     hidden: Vec<f32>,
     hidden_dim: usize,
-    params: Option<AgentParams>,
+    /// The episode's copy of the weights and their transposes (`agent_kernel::Transposed`).
+    params: Option<(AgentParams, Transposed)>,
     inputs: Vec<f32>,
     last: Vec<u16>,
     q: Vec<f32>,
@@ -99,17 +100,19 @@ impl Actor {
             (!first).then_some(&self.last[..]),
             &mut self.inputs,
         );
-        if first || self.params.is_none() {
-            self.params = Some(net.kernel_params());
-        }
-        let params = self.params.as_ref().expect("taken above");
         let shape = net.kernel_shape(d.agent_input());
         debug_assert_eq!(shape.hidden, self.hidden_dim);
-        let (q, h, _) = agent_kernel::forward(
+        if first || self.params.is_none() {
+            let params = net.kernel_params();
+            let transposed = Transposed::of(&params, shape);
+            self.params = Some((params, transposed));
+        }
+        let (params, transposed) = self.params.as_ref().expect("taken above");
+        let (q, h, _) = agent_kernel::forward_with(
             shape,
             params,
-            1,
-            d.n_agents,
+            transposed,
+            &[d.n_agents],
             &self.inputs,
             Some(&self.hidden),
             false,
