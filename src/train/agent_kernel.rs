@@ -219,6 +219,21 @@ pub fn forward_with(
     h0: Option<&[f32]>,
     keep: bool,
 ) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
+    forward_in_chunks(s, p, wt, active, input, h0, keep, CHUNK_ROWS)
+}
+
+/// `forward_with` with chunks of at most `chunk_rows` rows (the tests vary it).
+#[allow(clippy::too_many_arguments)]
+fn forward_in_chunks(
+    s: AgentShape,
+    p: &AgentParams,
+    wt: &Transposed,
+    active: &[usize],
+    input: &[f32],
+    h0: Option<&[f32]>,
+    keep: bool,
+    chunk_rows: usize,
+) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
     p.check(s);
     let (d, h, a) = (s.input, s.hidden, s.actions);
     assert!(!active.is_empty(), "at least one step");
@@ -237,11 +252,15 @@ pub fn forward_with(
         .collect();
     let m: usize = active.iter().sum();
     assert_eq!(input.len(), m * d, "input is [sum(active), input]");
-    let mut x = linear(input, m, d, &wt.w1, &p.b1, h);
-    for v in &mut x {
-        *v = v.max(0.0);
-    }
-    let gi = linear(&x, m, h, &wt.w_ih, &p.b_ih, 3 * h);
+    // The input layer and the GRU's input projection run a chunk of steps at a time
+    // (`step_chunks`), just before the recurrence reaches them: the chunk's gi stays in
+    // cache, and the whole batch's (3H a row, the largest array of the pass) is never
+    // formed.
+    let chunks = step_chunks(&offsets, active, chunk_rows.max(rows));
+    let widest = chunks.iter().map(|c| c.2).max().unwrap_or(0);
+    let mut x: Vec<f32> = Vec::with_capacity(m * h);
+    let mut gi = vec![0f32; widest * 3 * h];
+    let mut chunk_base = 0;
     // The per-step arrays grow one step at a time: each step's rows are zeroed just
     // before the gate pass writes them, while they are in cache, instead of the whole
     // array up front.
@@ -260,7 +279,31 @@ pub fn forward_with(
     let mut n = Vec::with_capacity(saved);
     let mut ghn = Vec::with_capacity(saved);
     let mut gh = vec![0f32; rows * 3 * h];
+    let mut next_chunk = chunks.iter().peekable();
     for (t, (&o, &k)) in offsets.iter().zip(active).enumerate() {
+        if let Some(&(_, base, mc)) = next_chunk.next_if(|c| c.0 == t) {
+            let start = x.len();
+            for _ in 0..mc {
+                x.extend_from_slice(&p.b1);
+            }
+            let chunk_input = &input[base * d..(base + mc) * d];
+            gemm(
+                (mc, d, h),
+                chunk_input,
+                (d, 1),
+                &wt.w1,
+                (h, 1),
+                1.0,
+                &mut x[start..],
+                h,
+            );
+            for v in &mut x[start..] {
+                *v = v.max(0.0);
+            }
+            let xc = &x[start..];
+            linear_into(xc, mc, h, &wt.w_ih, &p.b_ih, 3 * h, &mut gi[..mc * 3 * h]);
+            chunk_base = base;
+        }
         let span = o * h..(o + k) * h;
         if t > 0 {
             // The rows still running continue from their own previous step's state.
@@ -271,7 +314,7 @@ pub fn forward_with(
         let h_prev = &hin[span.clone()];
         linear_into(h_prev, k, h, &wt.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
         let gates = GateRows {
-            gi: &gi[o * 3 * h..(o + k) * 3 * h],
+            gi: &gi[(o - chunk_base) * 3 * h..(o - chunk_base + k) * 3 * h],
             gh: &gh[..k * 3 * h],
             h_prev,
             hidden: h,
@@ -477,9 +520,50 @@ impl GateGrads<'_> {
     }
 }
 
+/// Rows of consecutive steps that the passes treat as one chunk (`step_chunks`): the
+/// forward pass computes a chunk's input projections just before the recurrence reaches
+/// them, the backward pass turns a chunk's gate gradients into weight gradients as soon
+/// as it is through them. Small enough that a chunk's arrays (~3.6 KB a row on QMIX's
+/// sizes) stay in a core's L2 cache, deep enough for those products to run at full speed.
+const CHUNK_ROWS: usize = 256;
+
+/// Consecutive steps grouped into chunks of at most `capacity` rows (one step at least:
+/// `capacity` must hold the widest step), as (first step, first row, rows), in order.
+fn step_chunks(offsets: &[usize], active: &[usize], capacity: usize) -> Vec<(usize, usize, usize)> {
+    let mut chunks = Vec::new();
+    let mut first = 0;
+    while first < active.len() {
+        let base = offsets[first];
+        let mut end = first + 1;
+        while end < active.len() && offsets[end] + active[end] - base <= capacity {
+            end += 1;
+        }
+        chunks.push((first, base, offsets[end - 1] + active[end - 1] - base));
+        first = end;
+    }
+    chunks
+}
+
 /// Gradients of all parameters from dL/dQ [M, A] (laid out as `forward` returned Q),
 /// accumulated into `grads` (so that the parts of a split batch can share one).
+///
+/// The pass goes back through time in chunks of consecutive steps (at least one step,
+/// at most `CHUNK_ROWS` rows unless one step is wider): the gate gradients of a chunk's steps go into
+/// chunk-sized buffers, and once the chunk is done they give the chunk's part of every
+/// weight gradient and of the input layer's. Whole-batch arrays of gate gradients
+/// (megabytes, written once and read back from memory) are never formed.
 pub fn backward(p: &AgentParams, tape: &AgentTape, dq: &[f32], grads: &mut AgentParams) {
+    backward_in_chunks(p, tape, dq, grads, CHUNK_ROWS);
+}
+
+/// `backward` with chunks of about `chunk_rows` rows (the tests vary it).
+fn backward_in_chunks(
+    p: &AgentParams,
+    tape: &AgentTape,
+    dq: &[f32],
+    grads: &mut AgentParams,
+    chunk_rows: usize,
+) {
     let s = tape.shape;
     p.check(s);
     grads.check(s);
@@ -487,84 +571,93 @@ pub fn backward(p: &AgentParams, tape: &AgentTape, dq: &[f32], grads: &mut Agent
     let rows = tape.active[0];
     let m = tape.x.len() / h;
     assert_eq!(dq.len(), m * a, "dq is [rows of all steps, actions]");
-    // Output layer: dW2, db2 and the gradient reaching each h_t from its own Q_t.
+    // Output layer: dW2, db2.
     linear_grads(dq, &tape.hout, m, h, a, &mut grads.w2, &mut grads.b2);
     // Back through time: dh carries the gradient of h_t from the steps after t. Rows
     // whose sequence ends at t have nothing after them: their part of dh is still zero
     // (going backwards the active rows only grow, so no step has written it).
-    let mut dgi = vec![0f32; m * 3 * h];
-    let mut dgh = vec![0f32; m * 3 * h];
     let mut dh = vec![0f32; rows * h];
     let mut dh_prev = vec![0f32; rows * h];
-    for (&o, &k) in tape.offsets.iter().zip(&tape.active).rev() {
-        let span = o * h..(o + k) * h;
-        // dh_t += dQ_t W2, the gradient reaching h_t from its own Q_t.
-        gemm(
-            (k, a, h),
-            &dq[o * a..(o + k) * a],
-            (a, 1),
-            &p.w2,
-            (h, 1),
-            1.0,
-            &mut dh[..k * h],
-            h,
-        );
-        let gates = GateGrads {
-            r: &tape.r[span.clone()],
-            z: &tape.z[span.clone()],
-            n: &tape.n[span.clone()],
-            ghn: &tape.ghn[span.clone()],
-            h_prev: &tape.hin[span],
-            hidden: h,
-        };
-        let wide = o * 3 * h..(o + k) * 3 * h;
-        gates.backward(
-            &dh[..k * h],
-            &mut dgi[wide.clone()],
-            &mut dgh[wide.clone()],
-            &mut dh_prev[..k * h],
-        );
-        // dh_{t-1} = dh z + dGH_t W_hh
-        gemm(
-            (k, 3 * h, h),
-            &dgh[wide],
-            (3 * h, 1),
-            &p.w_hh,
-            (h, 1),
-            1.0,
-            &mut dh_prev[..k * h],
-            h,
-        );
-        std::mem::swap(&mut dh, &mut dh_prev);
-    }
-    // Everything else is one GEMM over all steps.
-    linear_grads(
-        &dgh,
-        &tape.hin,
-        m,
-        h,
-        3 * h,
-        &mut grads.w_hh,
-        &mut grads.b_hh,
-    );
-    linear_grads(&dgi, &tape.x, m, h, 3 * h, &mut grads.w_ih, &mut grads.b_ih);
-    let mut dx = vec![0f32; m * h];
-    gemm(
-        (m, 3 * h, h),
-        &dgi,
-        (3 * h, 1),
-        &p.w_ih,
-        (h, 1),
-        0.0,
-        &mut dx,
-        h,
-    );
-    for (g, &x) in dx.iter_mut().zip(&tape.x) {
-        if x <= 0.0 {
-            *g = 0.0;
+    let chunks = step_chunks(&tape.offsets, &tape.active, chunk_rows.max(rows));
+    let widest = chunks.iter().map(|c| c.2).max().unwrap_or(0);
+    let mut dgi = vec![0f32; widest * 3 * h];
+    let mut dgh = vec![0f32; widest * 3 * h];
+    let mut dx = vec![0f32; widest * h];
+    let ends = chunks
+        .iter()
+        .skip(1)
+        .map(|c| c.0)
+        .chain([tape.active.len()]);
+    let bounds: Vec<_> = chunks.iter().zip(ends).collect();
+    for (&(first, base, mc), end) in bounds.into_iter().rev() {
+        for t in (first..end).rev() {
+            let (o, k) = (tape.offsets[t], tape.active[t]);
+            let span = o * h..(o + k) * h;
+            // dh_t += dQ_t W2, the gradient reaching h_t from its own Q_t.
+            gemm(
+                (k, a, h),
+                &dq[o * a..(o + k) * a],
+                (a, 1),
+                &p.w2,
+                (h, 1),
+                1.0,
+                &mut dh[..k * h],
+                h,
+            );
+            let gates = GateGrads {
+                r: &tape.r[span.clone()],
+                z: &tape.z[span.clone()],
+                n: &tape.n[span.clone()],
+                ghn: &tape.ghn[span.clone()],
+                h_prev: &tape.hin[span],
+                hidden: h,
+            };
+            let local = (o - base) * 3 * h..(o - base + k) * 3 * h;
+            gates.backward(
+                &dh[..k * h],
+                &mut dgi[local.clone()],
+                &mut dgh[local.clone()],
+                &mut dh_prev[..k * h],
+            );
+            // dh_{t-1} = dh z + dGH_t W_hh
+            gemm(
+                (k, 3 * h, h),
+                &dgh[local],
+                (3 * h, 1),
+                &p.w_hh,
+                (h, 1),
+                1.0,
+                &mut dh_prev[..k * h],
+                h,
+            );
+            std::mem::swap(&mut dh, &mut dh_prev);
         }
+        // The chunk's rows base..base + mc: every weight gradient and the input layer's.
+        let rows_h = base * h..(base + mc) * h;
+        let (dgi_c, dgh_c) = (&dgi[..mc * 3 * h], &dgh[..mc * 3 * h]);
+        let hin = &tape.hin[rows_h.clone()];
+        linear_grads(dgh_c, hin, mc, h, 3 * h, &mut grads.w_hh, &mut grads.b_hh);
+        let x = &tape.x[rows_h];
+        linear_grads(dgi_c, x, mc, h, 3 * h, &mut grads.w_ih, &mut grads.b_ih);
+        let dx_c = &mut dx[..mc * h];
+        gemm(
+            (mc, 3 * h, h),
+            dgi_c,
+            (3 * h, 1),
+            &p.w_ih,
+            (h, 1),
+            0.0,
+            dx_c,
+            h,
+        );
+        for (g, &x) in dx_c.iter_mut().zip(x) {
+            if x <= 0.0 {
+                *g = 0.0;
+            }
+        }
+        let input = &tape.input[base * d..(base + mc) * d];
+        linear_grads(dx_c, input, mc, d, h, &mut grads.w1, &mut grads.b1);
     }
-    linear_grads(&dx, &tape.input, m, d, h, &mut grads.w1, &mut grads.b1);
 }
 
 #[cfg(test)]
@@ -727,6 +820,49 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Both passes in chunks of any size (one step each, a few steps, all of them) give
+    /// the same utilities, last hidden state and gradients, on packed sequences whose chunks start and end at
+    /// steps with different numbers of rows.
+    #[test]
+    fn chunks_of_steps_do_not_change_the_results() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let p = params(&mut rng);
+        let active = [6, 6, 5, 5, 5, 3, 3, 2, 2, 2, 1];
+        let m: usize = active.iter().sum();
+        let input = random(m * SHAPE.input, 1.0, &mut rng);
+        let h0 = random(active[0] * SHAPE.hidden, 0.5, &mut rng);
+        let dq = random(m * SHAPE.actions, 1.0, &mut rng);
+        let wt = Transposed::of(&p, SHAPE);
+        let run = |chunk_rows: usize| {
+            let (q, last, tape) =
+                forward_in_chunks(SHAPE, &p, &wt, &active, &input, Some(&h0), true, chunk_rows);
+            let mut g = AgentParams::zeros(SHAPE);
+            backward_in_chunks(&p, &tape.expect("kept"), &dq, &mut g, chunk_rows);
+            (q, last, g)
+        };
+        let (q_whole, last_whole, whole) = run(10_000);
+        for chunk_rows in [1, 7, 11, 12, 23] {
+            let (q, last, chunked) = run(chunk_rows);
+            for (got, want) in q.iter().chain(&last).zip(q_whole.iter().chain(&last_whole)) {
+                assert!(
+                    (got - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                    "forward in chunks of {chunk_rows} rows: {got} against {want}"
+                );
+            }
+            for (got, want) in chunked.parts().iter().zip(whole.parts()) {
+                for (g, w) in got.iter().zip(want) {
+                    assert!(
+                        (g - w).abs() <= 1e-5 * (1.0 + w.abs()),
+                        "chunks of {chunk_rows} rows: {g} against {w}"
+                    );
+                }
+            }
+        }
+        // (One chunk against finite differences: `gradients_equal_finite_differences`.)
+        // A zero gradient would make the comparison vacuous.
+        assert!(whole.parts().iter().all(|g| g.iter().any(|&v| v != 0.0)));
     }
 
     /// Packed sequences (longest first) give the dense run's Q on every real cell and its
