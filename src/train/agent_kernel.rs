@@ -20,6 +20,8 @@
 //! running at step `t` are the first `active[t]` rows, and only those are stored and
 //! computed: step `t` holds rows `offset[t] .. offset[t] + active[t]` of every array.
 
+use std::sync::Arc;
+
 use crate::train::fastmath::{sigmoid, tanh};
 use crate::train::gemm::{gemm, transpose};
 
@@ -98,7 +100,8 @@ impl AgentParams {
 #[derive(Debug, Clone)]
 pub struct AgentTape {
     pub shape: AgentShape,
-    input: Vec<f32>,
+    /// The inputs, shared with the caller (on MMM2 a batch's are ~40 MB: not copied).
+    input: Arc<Vec<f32>>,
     /// Rows per step (non-increasing) and where each step's rows start.
     active: Vec<usize>,
     offsets: Vec<usize>,
@@ -208,6 +211,43 @@ pub fn forward_packed(
     forward_with(s, p, &Transposed::of(p, s), active, input, h0, keep)
 }
 
+/// `forward_packed` on inputs the tape shares instead of copying (the learner's).
+pub fn forward_shared(
+    s: AgentShape,
+    p: &AgentParams,
+    active: &[usize],
+    input: &Arc<Vec<f32>>,
+    h0: Option<&[f32]>,
+    keep: bool,
+) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
+    let wt = Transposed::of(p, s);
+    let steps = (active, CHUNK_ROWS);
+    forward_in_chunks(s, p, &wt, steps, Input::Shared(input), h0, keep)
+}
+
+/// A forward pass's inputs: borrowed (copied into the tape when one is kept) or shared.
+#[derive(Clone, Copy)]
+enum Input<'a> {
+    Slice(&'a [f32]),
+    Shared(&'a Arc<Vec<f32>>),
+}
+
+impl Input<'_> {
+    fn slice(&self) -> &[f32] {
+        match self {
+            Input::Slice(v) => v,
+            Input::Shared(v) => v,
+        }
+    }
+
+    fn shared(&self) -> Arc<Vec<f32>> {
+        match self {
+            Input::Slice(v) => Arc::new(v.to_vec()),
+            Input::Shared(v) => Arc::clone(v),
+        }
+    }
+}
+
 /// `forward_packed` with the weights' transposes made beforehand (`wt` must be
 /// `Transposed::of(p, s)`).
 pub fn forward_with(
@@ -219,22 +259,23 @@ pub fn forward_with(
     h0: Option<&[f32]>,
     keep: bool,
 ) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
-    forward_in_chunks(s, p, wt, active, input, h0, keep, CHUNK_ROWS)
+    let steps = (active, CHUNK_ROWS);
+    forward_in_chunks(s, p, wt, steps, Input::Slice(input), h0, keep)
 }
 
-/// `forward_with` with chunks of at most `chunk_rows` rows (the tests vary it).
-#[allow(clippy::too_many_arguments)]
+/// `forward_with` over `active` rows per step in chunks of at most `chunk_rows` rows
+/// (the tests vary it).
 fn forward_in_chunks(
     s: AgentShape,
     p: &AgentParams,
     wt: &Transposed,
-    active: &[usize],
-    input: &[f32],
+    (active, chunk_rows): (&[usize], usize),
+    inputs: Input,
     h0: Option<&[f32]>,
     keep: bool,
-    chunk_rows: usize,
 ) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
     p.check(s);
+    let input = inputs.slice();
     let (d, h, a) = (s.input, s.hidden, s.actions);
     assert!(!active.is_empty(), "at least one step");
     assert!(
@@ -344,7 +385,7 @@ fn forward_in_chunks(
         shape: s,
         active: active.to_vec(),
         offsets,
-        input: input.to_vec(),
+        input: inputs.shared(),
         x,
         hin,
         hout,
@@ -836,8 +877,9 @@ mod tests {
         let dq = random(m * SHAPE.actions, 1.0, &mut rng);
         let wt = Transposed::of(&p, SHAPE);
         let run = |chunk_rows: usize| {
+            let steps = (&active[..], chunk_rows);
             let (q, last, tape) =
-                forward_in_chunks(SHAPE, &p, &wt, &active, &input, Some(&h0), true, chunk_rows);
+                forward_in_chunks(SHAPE, &p, &wt, steps, Input::Slice(&input), Some(&h0), true);
             let mut g = AgentParams::zeros(SHAPE);
             backward_in_chunks(&p, &tape.expect("kept"), &dq, &mut g, chunk_rows);
             (q, last, g)

@@ -154,7 +154,7 @@ impl AgentNet {
         let shape = self.kernel_shape(inputs.width);
         let params = self.kernel_params();
         let (q, _, tape) =
-            agent_kernel::forward_packed(shape, &params, &layout.active, &inputs.data, None, trace);
+            agent_kernel::forward_shared(shape, &params, &layout.active, &inputs.data, None, trace);
         let q = layout.unpack(&q, shape.actions);
         let dims = [layout.b, layout.t, layout.n, shape.actions].map(|v| v as i64);
         let q = Tensor::from_slice(&q).view(dims).to_device(inputs.device);
@@ -345,7 +345,8 @@ impl SeqLayout {
 pub struct PackedInputs {
     layout: SeqLayout,
     width: usize,
-    data: Vec<f32>,
+    /// Shared with the online forward pass's tape (`agent_kernel::forward_shared`).
+    data: std::sync::Arc<Vec<f32>>,
     device: tch::Device,
 }
 
@@ -355,7 +356,7 @@ impl PackedInputs {
         let s = inputs.size();
         let (b, t, n, d) = (s[0] as usize, s[1] as usize, s[2] as usize, s[3] as usize);
         let layout = SeqLayout::new(b, t, n, steps);
-        let data = layout.pack(&tensor_data(inputs), d);
+        let data = std::sync::Arc::new(layout.pack(&tensor_data(inputs), d));
         PackedInputs {
             layout,
             width: d,
