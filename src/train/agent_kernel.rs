@@ -123,11 +123,25 @@ pub struct AgentTape {
 /// sizes these buffers are megabytes, and every pass over them is memory traffic).
 fn linear(x: &[f32], m: usize, i: usize, wt: &[f32], bias: &[f32], o: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(m * o);
+    linear_append(x, m, i, wt, bias, o, &mut out);
+    out
+}
+
+/// `linear` appended to `out` as m new rows.
+fn linear_append(
+    x: &[f32],
+    m: usize,
+    i: usize,
+    wt: &[f32],
+    bias: &[f32],
+    o: usize,
+    out: &mut Vec<f32>,
+) {
+    let start = out.len();
     for _ in 0..m {
         out.extend_from_slice(bias);
     }
-    gemm((m, i, o), x, (i, 1), wt, (o, 1), 1.0, &mut out, o);
-    out
+    gemm((m, i, o), x, (i, 1), wt, (o, 1), 1.0, &mut out[start..], o);
 }
 
 /// `linear` into the first m rows of `out` (a buffer reused across time steps).
@@ -298,10 +312,9 @@ fn forward_in_chunks(
     // cache, and the whole batch's (3H a row, the largest array of the pass) is never
     // formed.
     let chunks = step_chunks(&offsets, active, chunk_rows.max(rows));
-    let widest = chunks.iter().map(|c| c.2).max().unwrap_or(0);
+    let widest = chunks.iter().map(|c| c.rows).max().unwrap_or(0);
     let mut x: Vec<f32> = Vec::with_capacity(m * h);
     let mut gi = vec![0f32; widest * 3 * h];
-    let mut chunk_base = 0;
     // The per-step arrays grow one step at a time: each step's rows are zeroed just
     // before the gate pass writes them, while they are in cache, instead of the whole
     // array up front.
@@ -320,62 +333,50 @@ fn forward_in_chunks(
     let mut n = Vec::with_capacity(saved);
     let mut ghn = Vec::with_capacity(saved);
     let mut gh = vec![0f32; rows * 3 * h];
-    let mut next_chunk = chunks.iter().peekable();
-    for (t, (&o, &k)) in offsets.iter().zip(active).enumerate() {
-        if let Some(&(_, base, mc)) = next_chunk.next_if(|c| c.0 == t) {
-            let start = x.len();
-            for _ in 0..mc {
-                x.extend_from_slice(&p.b1);
-            }
-            let chunk_input = &input[base * d..(base + mc) * d];
-            gemm(
-                (mc, d, h),
-                chunk_input,
-                (d, 1),
-                &wt.w1,
-                (h, 1),
-                1.0,
-                &mut x[start..],
-                h,
-            );
-            for v in &mut x[start..] {
-                *v = v.max(0.0);
-            }
-            let xc = &x[start..];
-            linear_into(xc, mc, h, &wt.w_ih, &p.b_ih, 3 * h, &mut gi[..mc * 3 * h]);
-            chunk_base = base;
+    for chunk in &chunks {
+        let (base, mc) = (chunk.base, chunk.rows);
+        let start = x.len();
+        let chunk_input = &input[base * d..(base + mc) * d];
+        linear_append(chunk_input, mc, d, &wt.w1, &p.b1, h, &mut x);
+        for v in &mut x[start..] {
+            *v = v.max(0.0);
         }
-        let span = o * h..(o + k) * h;
-        if t > 0 {
-            // The rows still running continue from their own previous step's state.
-            let prev = offsets[t - 1] * h;
-            hin.extend_from_slice(&hout[prev..prev + k * h]);
-        }
-        hout.resize(span.end, 0.0);
-        let h_prev = &hin[span.clone()];
-        linear_into(h_prev, k, h, &wt.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
-        let gates = GateRows {
-            gi: &gi[(o - chunk_base) * 3 * h..(o - chunk_base + k) * 3 * h],
-            gh: &gh[..k * 3 * h],
-            h_prev,
-            hidden: h,
-        };
-        let h_next = &mut hout[span.clone()];
-        if keep {
-            for v in [&mut r, &mut z, &mut n, &mut ghn] {
-                v.resize(span.end, 0.0);
+        let xc = &x[start..];
+        linear_into(xc, mc, h, &wt.w_ih, &p.b_ih, 3 * h, &mut gi[..mc * 3 * h]);
+        for t in chunk.steps.clone() {
+            let (o, k) = (offsets[t], active[t]);
+            let span = o * h..(o + k) * h;
+            if t > 0 {
+                // The rows still running continue from their own previous step's state.
+                let prev = offsets[t - 1] * h;
+                hin.extend_from_slice(&hout[prev..prev + k * h]);
             }
-            gates.forward(
-                h_next,
-                Some((
-                    &mut r[span.clone()],
-                    &mut z[span.clone()],
-                    &mut n[span.clone()],
-                    &mut ghn[span],
-                )),
-            );
-        } else {
-            gates.forward(h_next, None);
+            hout.resize(span.end, 0.0);
+            let h_prev = &hin[span.clone()];
+            linear_into(h_prev, k, h, &wt.w_hh, &p.b_hh, 3 * h, &mut gh[..k * 3 * h]);
+            let gates = GateRows {
+                gi: &gi[(o - base) * 3 * h..(o - base + k) * 3 * h],
+                gh: &gh[..k * 3 * h],
+                h_prev,
+                hidden: h,
+            };
+            let h_next = &mut hout[span.clone()];
+            if keep {
+                for v in [&mut r, &mut z, &mut n, &mut ghn] {
+                    v.resize(span.end, 0.0);
+                }
+                gates.forward(
+                    h_next,
+                    Some((
+                        &mut r[span.clone()],
+                        &mut z[span.clone()],
+                        &mut n[span.clone()],
+                        &mut ghn[span],
+                    )),
+                );
+            } else {
+                gates.forward(h_next, None);
+            }
         }
     }
     let q = linear(&hout, m, h, &wt.w2, &p.b2, a);
@@ -568,9 +569,16 @@ impl GateGrads<'_> {
 /// sizes) stay in a core's L2 cache, deep enough for those products to run at full speed.
 const CHUNK_ROWS: usize = 256;
 
+/// Consecutive steps and the rows they hold (`base .. base + rows` of the packed arrays).
+struct StepChunk {
+    steps: std::ops::Range<usize>,
+    base: usize,
+    rows: usize,
+}
+
 /// Consecutive steps grouped into chunks of at most `capacity` rows (one step at least:
-/// `capacity` must hold the widest step), as (first step, first row, rows), in order.
-fn step_chunks(offsets: &[usize], active: &[usize], capacity: usize) -> Vec<(usize, usize, usize)> {
+/// `capacity` must hold the widest step), in order.
+fn step_chunks(offsets: &[usize], active: &[usize], capacity: usize) -> Vec<StepChunk> {
     let mut chunks = Vec::new();
     let mut first = 0;
     while first < active.len() {
@@ -579,7 +587,12 @@ fn step_chunks(offsets: &[usize], active: &[usize], capacity: usize) -> Vec<(usi
         while end < active.len() && offsets[end] + active[end] - base <= capacity {
             end += 1;
         }
-        chunks.push((first, base, offsets[end - 1] + active[end - 1] - base));
+        let rows = offsets[end - 1] + active[end - 1] - base;
+        chunks.push(StepChunk {
+            steps: first..end,
+            base,
+            rows,
+        });
         first = end;
     }
     chunks
@@ -620,18 +633,13 @@ fn backward_in_chunks(
     let mut dh = vec![0f32; rows * h];
     let mut dh_prev = vec![0f32; rows * h];
     let chunks = step_chunks(&tape.offsets, &tape.active, chunk_rows.max(rows));
-    let widest = chunks.iter().map(|c| c.2).max().unwrap_or(0);
+    let widest = chunks.iter().map(|c| c.rows).max().unwrap_or(0);
     let mut dgi = vec![0f32; widest * 3 * h];
     let mut dgh = vec![0f32; widest * 3 * h];
     let mut dx = vec![0f32; widest * h];
-    let ends = chunks
-        .iter()
-        .skip(1)
-        .map(|c| c.0)
-        .chain([tape.active.len()]);
-    let bounds: Vec<_> = chunks.iter().zip(ends).collect();
-    for (&(first, base, mc), end) in bounds.into_iter().rev() {
-        for t in (first..end).rev() {
+    for chunk in chunks.iter().rev() {
+        let (base, mc) = (chunk.base, chunk.rows);
+        for t in chunk.steps.clone().rev() {
             let (o, k) = (tape.offsets[t], tape.active[t]);
             let span = o * h..(o + k) * h;
             // dh_t += dQ_t W2, the gradient reaching h_t from its own Q_t.
