@@ -158,6 +158,8 @@ fn linear_into(x: &[f32], m: usize, i: usize, wt: &[f32], bias: &[f32], o: usize
 /// (a few rows) transposing the ~25k weights cost as much as the step itself.
 #[derive(Debug, Clone)]
 pub struct Transposed {
+    /// The shape they were made for (checked by every pass that uses them).
+    shape: AgentShape,
     w1: Vec<f32>,
     w_ih: Vec<f32>,
     w_hh: Vec<f32>,
@@ -169,6 +171,7 @@ impl Transposed {
         p.check(s);
         let (d, h, a) = (s.input, s.hidden, s.actions);
         Transposed {
+            shape: s,
             w1: transpose(&p.w1, h, d),
             w_ih: transpose(&p.w_ih, 3 * h, h),
             w_hh: transpose(&p.w_hh, 3 * h, h),
@@ -289,6 +292,7 @@ fn forward_in_chunks(
     keep: bool,
 ) -> (Vec<f32>, Vec<f32>, Option<AgentTape>) {
     p.check(s);
+    assert_eq!(wt.shape, s, "transposed weights made for another shape");
     let input = inputs.slice();
     let (d, h, a) = (s.input, s.hidden, s.actions);
     assert!(!active.is_empty(), "at least one step");
@@ -984,6 +988,24 @@ mod tests {
         let p = params(&mut rng);
         let input = random(3 * SHAPE.input, 1.0, &mut rng);
         let _ = forward_packed(SHAPE, &p, &[1, 2], &input, None, false);
+    }
+
+    /// The actor keeps transposed weights across steps; ones made for another network
+    /// shape are refused rather than read out of bounds or silently misread.
+    #[test]
+    #[should_panic(expected = "another shape")]
+    fn transposes_of_another_shape_are_refused() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let p = params(&mut rng);
+        // The same input and hidden sizes, another action count.
+        let other = AgentShape {
+            actions: SHAPE.actions + 1,
+            ..SHAPE
+        };
+        let q = AgentParams::zeros(other);
+        let wt = Transposed::of(&q, other);
+        let input = random(2 * SHAPE.input, 1.0, &mut rng);
+        let _ = forward_with(SHAPE, &p, &wt, &[2], &input, None, false);
     }
 
     #[test]
