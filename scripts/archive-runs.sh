@@ -23,7 +23,10 @@ while IFS= read -r -d '' cfg; do
     [[ -f $run/metrics.jsonl ]] || continue
     rel=${run#"$src"}
     rel=${rel#/}
-    if [[ -f $run/events.jsonl ]] && grep -q '"kind":"end"' "$run/events.jsonl"; then
+    # Finished: an `end` event that does not follow an interrupt (an interrupted run also
+    # ends with `end`, right after its "interrupted: checkpointing" stop).
+    if [[ -f $run/events.jsonl ]] && tail -n 1 "$run/events.jsonl" | grep -q '"kind":"end"' \
+        && ! tail -n 2 "$run/events.jsonl" | grep -q '"kind":"stop","message":"interrupted'; then
         mkdir -p "$dest/$rel"
         cp "$run/config.toml" "$run/metrics.jsonl" "$run/events.jsonl" "$dest/$rel/"
         copied=$((copied + 1))
