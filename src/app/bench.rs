@@ -91,6 +91,10 @@ struct LearnerFigure {
     variant: String,
     batch: usize,
     episode_len: usize,
+    /// Mean length of the timed batches (each is cut to its longest episode).
+    batch_len: f64,
+    /// "synthetic" (full-length, all alive, all actions available) or "played".
+    batches: String,
     ms_per_train_step: f64,
     acting_us_per_env_step: f64,
     /// Peak resident memory of the whole process (libtorch, buffer, networks), MB.
@@ -182,6 +186,46 @@ pub fn synthetic_buffer_with_lengths(
     Ok((buf, info))
 }
 
+/// A buffer of episodes played in the arena at level 7 by uniformly random available
+/// actions (what an untrained learner's first batches hold).
+pub fn played_buffer(
+    map: &str,
+    episodes: usize,
+) -> anyhow::Result<(crate::train::buffer::ReplayBuffer, crate::arena::EnvInfo)> {
+    use crate::train::buffer::{Dims, Episode, ReplayBuffer};
+    use crate::train::nets::AgentNet;
+    use crate::train::runner::{Actor, run_episode};
+    let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
+    let info = env.info();
+    let d = Dims::from_info(&info);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let net = AgentNet::new(
+        &vs.root(),
+        d.agent_input() as i64,
+        64,
+        d.n_actions as i64,
+        &mut rng,
+    );
+    let mut actor = Actor::new(d, 64);
+    let mut buf = ReplayBuffer::new(d, episodes);
+    for i in 0..episodes {
+        env.reset(i as u64);
+        let mut e = Episode::new(&d, info.episode_limit as usize);
+        run_episode(
+            &mut env,
+            &net,
+            &mut actor,
+            1.0,
+            &mut rng,
+            Some(&mut e),
+            |_, _| (),
+        )?;
+        buf.insert(e);
+    }
+    Ok((buf, info))
+}
+
 /// Env steps per second of a real training run (in a scratch run directory).
 fn whole_run_rate(cfg: &crate::train::config::TrainConfig, steps: u64) -> anyhow::Result<f64> {
     use crate::train::trainer::{RunOptions, Trainer};
@@ -218,13 +262,18 @@ fn bench_learner_map(
     cfg.learner_threads = learner_threads;
     cfg.fused_kernels = !args.unfused;
     cfg.packed_sequences = !args.padded;
-    let (buf, info) = synthetic_buffer(map, 64)?;
+    let (buf, info) = if args.played {
+        played_buffer(map, 64)?
+    } else {
+        synthetic_buffer(map, 64)?
+    };
     let mut learner = Learner::new(&cfg, buf.dims, tch::Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut batches = vec![];
     for _ in 0..steps + 2 {
         batches.push(buf.batch(&buf.sample_indices(32, &mut rng)));
     }
+    let mean_len = batches.iter().map(|b| b.t as f64).sum::<f64>() / batches.len() as f64;
     // glibc keeps freed memory in the heap (torch_env's mallopt), so the high-water
     // mark after the steps minus the resident size before them is the step's peak.
     let (rss_before, _) = memory_kb();
@@ -263,6 +312,8 @@ fn bench_learner_map(
         variant: variant.to_string(),
         batch: 32,
         episode_len: info.episode_limit as usize,
+        batch_len: mean_len,
+        batches: if args.played { "played" } else { "synthetic" }.to_string(),
         ms_per_train_step: ms,
         acting_us_per_env_step: acting,
         peak_rss_mb: hwm as f64 / 1024.0,
@@ -313,10 +364,11 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     }
     emit(&figs, args.json, |f| {
         format!(
-            "{:<10} {:<12} batch 32 x {:>3} steps, {} thread(s), {} kernels: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
+            "{:<10} {:<12} batch 32 x {:>5.1} steps ({}), {} thread(s), {} kernels: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
             f.map,
             f.variant,
-            f.episode_len,
+            f.batch_len,
+            f.batches,
             f.learner_threads,
             f.kernels,
             f.ms_per_train_step,
@@ -374,6 +426,7 @@ fn learner_in_child(
         .args(["--rounds", "1"])
         .args(args.unfused.then_some("--unfused"))
         .args(args.padded.then_some("--padded"))
+        .args(args.played.then_some("--played"))
         .output()
         .context("running the benchmark in a child process")?;
     if !out.status.success() {

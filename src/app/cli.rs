@@ -146,10 +146,16 @@ pub struct BenchLearnerArgs {
     #[arg(long)]
     pub unfused: bool,
     /// Run the fused agent kernel on the batch padded to its longest episode instead of
-    /// each episode's own steps (the config's `packed_sequences = false`); changes the
-    /// whole-run figure only, the training-step figures use full-length episodes.
+    /// each episode's own steps (the config's `packed_sequences = false`); with
+    /// full-length episodes only the whole-run and `--played` figures change.
     #[arg(long)]
     pub padded: bool,
+    /// Time the training steps on batches of episodes played in the arena (an untrained
+    /// network, epsilon 1, level 7: ragged lengths, dead agents, the actions really
+    /// available) instead of full-length synthetic episodes with every agent alive and
+    /// every action available (the worst case for the counterfactual baseline).
+    #[arg(long)]
+    pub played: bool,
 }
 
 #[derive(Debug, Args)]

@@ -19,7 +19,9 @@
 //! Q and of the mixer's weights. Nothing of size n x |A| x embed is stored: the forward
 //! pass keeps, per agent, the policy-weighted sums of elu and elu' over its variants
 //! ([n, embed]) and each variant's dF/dd ([n, A]), which is all the backward pass needs
-//! (B_i is linear in the variants' values), so the backward pass is O(n (A + embed)). `learner::cgrpa_paper` is the
+//! (B_i is linear in the variants' values), so the backward pass is O(n (A + embed)).
+//! Dead agents (and so padded steps) get no variants at all (their A_i is zero), and a
+//! variant with d = 0 (the chosen action, or a tie) reuses the row's elu(c). `learner::cgrpa_paper` is the
 //! same computation in tensor ops (the reference the tests compare against).
 //!
 //! Layout, row-major per row r: q, avail [n, A]; chosen [n] (action indices); w1 [n, E]
@@ -29,7 +31,11 @@
 // the tests) more plainly than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
-use crate::train::fastmath::{elu_and_slope, fast_exp, fast_ln};
+#[cfg(target_arch = "x86_64")]
+use crate::train::fastmath::Avx512Exp;
+use crate::train::fastmath::{
+    ExpLanes, LANES, PortableExp, elu_and_slope, elu_and_slope_from, fast_exp, fast_ln,
+};
 
 /// Masked logits, as the tensor version's `masked_fill`.
 const NEG: f32 = -9_999_999.0;
@@ -179,24 +185,27 @@ fn dispatch_forward<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs)
             return unsafe { forward_avx2::<SUMS>(s, set, x) };
         }
     }
-    forward_rows::<SUMS>(s, set, x)
+    // SAFETY: the portable exp needs no special instructions.
+    unsafe { forward_rows::<SUMS, PortableExp>(s, set, x) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
 fn forward_avx512<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
-    forward_rows::<SUMS>(s, set, x)
+    // SAFETY: this function is compiled for (and only called on) CPUs with avx512f.
+    unsafe { forward_rows::<SUMS, Avx512Exp>(s, set, x) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn forward_avx2<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
-    forward_rows::<SUMS>(s, set, x)
+    // SAFETY: the portable exp needs no special instructions.
+    unsafe { forward_rows::<SUMS, PortableExp>(s, set, x) }
 }
 
 /// Lanes per block: the embedding is walked in whole vector registers (fixed-size
 /// arrays, so that LLVM drops the bounds checks and vectorises).
-const L: usize = 16;
+const L: usize = LANES;
 
 /// Horizontal sum as a tree (register shuffles), not a chain of 16 dependent adds.
 #[inline(always)]
@@ -237,8 +246,11 @@ fn shifted_value(c: &[f32], u: &[f32], wf: &[f32], d: f32) -> f32 {
 /// variants are the inner loop so that their exp chains overlap (one variant's two
 /// vector blocks alone are bound by the exp polynomial's latency). With SUMS, also the
 /// backward pass's sums (`VariantSums`) with the variants' weights `pis`.
+///
+/// # Safety
+/// The CPU has what `X` uses.
 #[inline(always)]
-fn shifted_values<const SUMS: bool>(
+unsafe fn shifted_values<const SUMS: bool, X: ExpLanes>(
     (c, u, wf): (&[f32], &[f32], &[f32]),
     (ds, pis): (&[f32], &[f32]),
     (acc, acc_d): (&mut [[f32; L]], &mut [[f32; L]]),
@@ -262,15 +274,29 @@ fn shifted_values<const SUMS: bool>(
         }
         for (((a, ad), &d), &p) in acc.iter_mut().zip(acc_d.iter_mut()).zip(ds).zip(pis) {
             let pd = p * d;
+            let pre: [f32; L] = std::array::from_fn(|l| d.mul_add(ub[l], cb[l]));
+            // SAFETY: the caller's guarantee.
+            let ex = unsafe { X::exp_lanes(pre.map(|v| v.min(0.0))) };
+            // Whole-array steps on locals: LLVM keeps them in registers (written lane by
+            // lane into `a`, the elu after the block exp is left scalar).
+            // Whole-array steps on locals: LLVM keeps them in registers (written lane by
+            // lane into `a`, the elu after the block exp is left scalar).
+            let el: [f32; L] = std::array::from_fn(|l| elu_and_slope_from(pre[l], ex[l]).0);
+            let mut al = *a;
             for l in 0..L {
-                let (el, sl) = elu_and_slope(d.mul_add(ub[l], cb[l]));
-                a[l] = wb[l].mul_add(el, a[l]);
-                if SUMS {
-                    ad[l] = wu[l].mul_add(sl, ad[l]);
-                    el_sum[l] = p.mul_add(el, el_sum[l]);
-                    sl_sum[l] = p.mul_add(sl, sl_sum[l]);
-                    sld_sum[l] = pd.mul_add(sl, sld_sum[l]);
+                al[l] = wb[l].mul_add(el[l], al[l]);
+            }
+            *a = al;
+            if SUMS {
+                let sl: [f32; L] = std::array::from_fn(|l| elu_and_slope_from(pre[l], ex[l]).1);
+                let mut adl = *ad;
+                for l in 0..L {
+                    adl[l] = wu[l].mul_add(sl[l], adl[l]);
+                    el_sum[l] = p.mul_add(el[l], el_sum[l]);
+                    sl_sum[l] = p.mul_add(sl[l], sl_sum[l]);
+                    sld_sum[l] = pd.mul_add(sl[l], sld_sum[l]);
                 }
+                *ad = adl;
             }
         }
         if SUMS {
@@ -299,8 +325,14 @@ fn shifted_values<const SUMS: bool>(
     }
 }
 
+/// # Safety
+/// The CPU has what `X` uses.
 #[inline(always)]
-fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
+unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
+    s: CgShape,
+    set: CgSettings,
+    x: &CgInputs,
+) -> CgForward {
     let CgShape {
         rows,
         agents: n,
@@ -334,6 +366,8 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
     );
     let (mut fs, mut dvals) = (vec![0f32; na], vec![0f32; na]);
     let mut baseline = vec![0f32; n];
+    let (mut base_el, mut base_sl) = (vec![0f32; e], vec![0f32; e]);
+    let mut zero_ks = Vec::with_capacity(na);
     let (mut acc, mut acc_d) = (vec![[0f32; L]; na], vec![[0f32; L]; na]);
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
@@ -352,7 +386,13 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
             }
         }
         let c = &out.pre[r * e..(r + 1) * e];
-        out.q_tot[r] = shifted_value(c, c, wf, 0.0) + v;
+        let f_chosen = shifted_value(c, c, wf, 0.0);
+        out.q_tot[r] = f_chosen + v;
+        if SUMS {
+            for ((el, sl), &ck) in base_el.iter_mut().zip(base_sl.iter_mut()).zip(c) {
+                (*el, *sl) = elu_and_slope(ck);
+            }
+        }
         // Softmax policies over available actions. The transcendental parts run over
         // the whole row at once (branch-free, so they vectorise), with each agent's
         // maximum and normaliser spread over its actions.
@@ -368,30 +408,47 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
         for ((p, &z), &m) in pi.iter_mut().zip(lp.iter()).zip(spread.iter()) {
             *p = fast_exp(z - m);
         }
+        // pi = exp(z - max) / sum (one exp per action), log pi = z - logsumexp.
         for i in 0..n {
             let span = i * na..(i + 1) * na;
             let sum: f32 = pi[span.clone()].iter().sum();
             let lse = spread[i * na] + fast_ln(sum);
-            spread[span].fill(lse);
-        }
-        for ((p, z), &lse) in pi.iter_mut().zip(lp.iter_mut()).zip(spread.iter()) {
-            *z -= lse;
-            *p = fast_exp(*z);
+            let inv = 1.0 / sum;
+            for (p, z) in pi[span.clone()].iter_mut().zip(&mut lp[span]) {
+                *z -= lse;
+                *p *= inv;
+            }
         }
         // Counterfactual baseline B_i over the actions with pi > 0 (the available ones).
         baseline.fill(0.0);
         let variant = &mut out.variant[cell.clone()];
         let mut no_sums: [&mut [f32]; 4] = [&mut [], &mut [], &mut [], &mut []];
+        let alive = |i: usize| av[i * na + 1];
         for i in 0..n {
+            // A dead agent's advantage is zero whatever its baseline, and the backward
+            // pass skips its variants: nothing to compute (this also skips padded steps).
+            if alive(i) == 0.0 {
+                continue;
+            }
             ks.clear();
             ds.clear();
             pis.clear();
+            // Variants with d = 0 (the chosen action and exact ties) are f at c itself:
+            // Q_tot's value, and the row's elu(c), elu'(c) for the sums.
+            zero_ks.clear();
+            let mut zero_p = 0f32;
             for a in 0..na {
                 let k = i * na + a;
                 if pi[k] != 0.0 {
-                    ks.push(k);
-                    ds.push(q[k] - chosen[i]);
-                    pis.push(pi[k]);
+                    let d = q[k] - chosen[i];
+                    if d == 0.0 {
+                        zero_ks.push(k);
+                        zero_p += pi[k];
+                    } else {
+                        ks.push(k);
+                        ds.push(d);
+                        pis.push(pi[k]);
+                    }
                 }
             }
             let u = &w1[i * e..(i + 1) * e];
@@ -408,13 +465,16 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
                     (&mut **a, &mut **b, &mut **c2, &mut **d2)
                 }
             };
-            shifted_values::<SUMS>(
-                (c, u, wf),
-                (&ds, &pis),
-                (&mut acc, &mut acc_d),
-                &mut fs[..ks.len()],
-                sums,
-            );
+            // SAFETY: the caller's guarantee.
+            unsafe {
+                shifted_values::<SUMS, X>(
+                    (c, u, wf),
+                    (&ds, &pis),
+                    (&mut acc, &mut acc_d),
+                    &mut fs[..ks.len()],
+                    sums,
+                )
+            };
             for (j, (&k, &f)) in ks.iter().zip(&fs).enumerate() {
                 variant[k] = f + v;
                 baseline[i] += pi[k] * (f + v);
@@ -422,9 +482,31 @@ fn forward_rows<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
                     sm.d_value[r * n * na + k] = dvals[j];
                 }
             }
+            if !zero_ks.is_empty() {
+                baseline[i] += zero_p * (f_chosen + v);
+                let d_value = match out.sums.as_mut() {
+                    Some(sm) => {
+                        let agent = (r * n + i) * e..(r * n + i + 1) * e;
+                        let (s_el, s_sl) = (&mut sm.elu[agent.clone()], &mut sm.slope[agent]);
+                        let mut dv = 0f32;
+                        for k in 0..e {
+                            s_el[k] = zero_p.mul_add(base_el[k], s_el[k]);
+                            s_sl[k] = zero_p.mul_add(base_sl[k], s_sl[k]);
+                            dv = (wf[k] * u[k]).mul_add(base_sl[k], dv);
+                        }
+                        dv
+                    }
+                    None => 0.0,
+                };
+                for &k in &zero_ks {
+                    variant[k] = f_chosen + v;
+                    if let Some(sm) = out.sums.as_mut() {
+                        sm.d_value[r * n * na + k] = d_value;
+                    }
+                }
+            }
         }
         // Group policy over alive agents (stop, action 1, is available to the living).
-        let alive = |i: usize| av[i * na + 1];
         let count = (0..n).map(alive).sum::<f32>().max(1.0);
         pi_g.fill(0.0);
         for i in 0..n {
@@ -729,8 +811,9 @@ mod tests {
 
     type Case = CgData;
 
-    /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), and
-    /// each living agent has some unavailable actions.
+    /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), each
+    /// living agent has some unavailable actions, and agent 0 of row 0 has a tie with
+    /// its chosen action.
     fn case(seed: u64) -> Case {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let CgShape {
@@ -762,6 +845,9 @@ mod tests {
                 }
             }
         }
+        // A tie: another available action with the chosen one's utility (d = 0).
+        let mut q = q;
+        q[4] = q[3];
         Case {
             q,
             avail,
@@ -882,6 +968,15 @@ mod tests {
                 .enumerate()
                 .all(|(k, &v)| k == dead || v > 0.0)
         );
+    }
+
+    /// The portable path (what a CPU without AVX-512 runs) gives this CPU's results.
+    #[test]
+    fn the_portable_exp_gives_the_same_terms() {
+        let case = case(3);
+        // SAFETY: the portable exp needs no special instructions.
+        let portable = unsafe { forward_rows::<true, PortableExp>(SHAPE, SET, &case.inputs()) };
+        assert_eq!(portable, forward(SHAPE, SET, &case.inputs()));
     }
 
     /// The gradient of L = <ga, A> + <gk, KL> + <gl, log pi> with respect to every input

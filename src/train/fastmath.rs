@@ -2,31 +2,98 @@
 //! (libm's scalar calls would cost more than the arithmetic around them).
 
 /// exp(x) for x <= 0, branch-free so that it vectorises: Cody-Waite range reduction and
-/// Cephes' degree-7 polynomial (within 4e-7 of libm's expf),
-/// flushed to 0 below -87 where f32 underflows anyway.
+/// a degree-6 polynomial (`exp_reduced`; within 4e-7 of libm's expf), flushed to 0 below
+/// -87 where f32 underflows anyway.
 #[inline(always)]
 pub fn fast_exp(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
     let xc = x.max(-87.0);
-    let k = (xc * LOG2E).round_ties_even();
-    let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, xc));
-    // exp(r) on |r| <= ln2/2 (Cephes' expf coefficients).
-    let r2 = r * r;
-    let poly = 1.987_569_2e-4f32;
-    let poly = poly.mul_add(r, 1.398_199_9e-3);
-    let poly = poly.mul_add(r, 8.333_452e-3);
-    let poly = poly.mul_add(r, 4.166_579_6e-2);
-    let poly = poly.mul_add(r, 1.666_666_5e-1);
-    let poly = poly.mul_add(r, 0.5);
-    let p = poly.mul_add(r2, r) + 1.0;
+    let (k, r) = reduce(xc);
+    let p = exp_reduced(r);
     // SAFETY: k is a whole number in [-126, 0] (x is clamped to [-87, 0]), so the
     // conversion is exact; `as` would add NaN and range checks that stop vectorisation.
     let ki: i32 = unsafe { k.to_int_unchecked() };
     let scale = f32::from_bits(((ki + 127) as u32) << 23);
     let y = p * scale;
     if x < -87.0 { 0.0 } else { y }
+}
+
+/// x = k ln2 + r with k whole and |r| <= ln2 / 2 (ln2 in two parts, so r is exact).
+#[inline(always)]
+fn reduce(x: f32) -> (f32, f32) {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let k = (x * LOG2E).round_ties_even();
+    (k, (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, x)))
+}
+
+/// exp(r) on |r| <= ln2/2: a degree-6 polynomial in Horner form, fitted here for relative
+/// error (1.9e-9 in exact arithmetic, below 1e-7 in f32: a degree-7 one is no closer in
+/// f32 and costs one more multiply-add per exp).
+#[inline(always)]
+fn exp_reduced(r: f32) -> f32 {
+    let p = 1.383_684_6e-3f32;
+    let p = p.mul_add(r, 8.374_816e-3);
+    let p = p.mul_add(r, 4.166_822_5e-2);
+    let p = p.mul_add(r, 1.666_642e-1);
+    let p = p.mul_add(r, 4.999_999e-1);
+    let p = p.mul_add(r, 1.0);
+    p.mul_add(r, 1.0)
+}
+
+/// Lanes of a block: one AVX-512 register of f32.
+pub const LANES: usize = 16;
+
+/// exp over a block of lanes, x <= 0 (what elu needs). The kernels take the
+/// implementation as a type parameter: `PortableExp` is `fast_exp` per lane (LLVM
+/// vectorises it for any target), `Avx512Exp` scales by 2^k with one `vscalefps`
+/// instead of building 2^k's bits and checking for underflow, some 6 instructions fewer
+/// of the ~18 that an exp costs.
+pub trait ExpLanes {
+    /// # Safety
+    /// The CPU has the instructions the implementation uses.
+    unsafe fn exp_lanes(x: [f32; LANES]) -> [f32; LANES];
+}
+
+/// `fast_exp` lane by lane.
+pub struct PortableExp;
+
+impl ExpLanes for PortableExp {
+    #[inline(always)]
+    unsafe fn exp_lanes(x: [f32; LANES]) -> [f32; LANES] {
+        x.map(fast_exp)
+    }
+}
+
+/// exp with AVX-512's `vscalefps` (p 2^k without integer arithmetic; underflow gives 0).
+#[cfg(target_arch = "x86_64")]
+pub struct Avx512Exp;
+
+#[cfg(target_arch = "x86_64")]
+impl ExpLanes for Avx512Exp {
+    /// Inlined into a function compiled with `avx512f`, this is a handful of zmm
+    /// instructions; it agrees with `fast_exp` bit for bit above -87.
+    #[inline(always)]
+    unsafe fn exp_lanes(x: [f32; LANES]) -> [f32; LANES] {
+        use std::arch::x86_64::*;
+        // Below -104, exp is 0 in f32; the clamp keeps r (and so p) finite.
+        let xc = x.map(|v| v.max(-104.0));
+        let mut k = [0f32; LANES];
+        let mut p = [0f32; LANES];
+        for l in 0..LANES {
+            let (kl, r) = reduce(xc[l]);
+            k[l] = kl;
+            p[l] = exp_reduced(r);
+        }
+        // SAFETY: [f32; 16] and __m512 have the same size; the caller guarantees avx512f.
+        unsafe {
+            let y = _mm512_scalef_ps(
+                std::mem::transmute::<[f32; LANES], __m512>(p),
+                std::mem::transmute::<[f32; LANES], __m512>(k),
+            );
+            std::mem::transmute::<__m512, [f32; LANES]>(y)
+        }
+    }
 }
 
 /// The logistic function 1 / (1 + e^-x), from exp of a non-positive argument so that
@@ -43,6 +110,16 @@ pub fn sigmoid(x: f32) -> f32 {
 pub fn tanh(x: f32) -> f32 {
     let e = fast_exp(-2.0 * x.abs());
     ((1.0 - e) / (1.0 + e)).copysign(x)
+}
+
+/// elu(pre) and elu'(pre) given ex = exp(min(pre, 0)), branch-free.
+#[inline(always)]
+pub fn elu_and_slope_from(pre: f32, ex: f32) -> (f32, f32) {
+    if pre > 0.0 {
+        (pre, 1.0)
+    } else {
+        (ex - 1.0, ex)
+    }
 }
 
 /// elu(x) and elu'(x), branch-free.
@@ -104,6 +181,44 @@ mod tests {
         }
         assert_eq!(fast_exp(0.0), 1.0);
         assert_eq!(fast_exp(-200.0), 0.0);
+    }
+
+    #[test]
+    fn both_block_exps_match_libm_and_each_other() {
+        #[cfg(target_arch = "x86_64")]
+        let have_avx512 = std::is_x86_feature_detected!("avx512f");
+        for i in 0..2_000 {
+            let x: [f32; LANES] = std::array::from_fn(|l| -110.0 + (i * LANES + l) as f32 * 0.0035);
+            // SAFETY: PortableExp uses no special instructions.
+            let portable = unsafe { PortableExp::exp_lanes(x) };
+            for l in 0..LANES {
+                let want = x[l].exp();
+                assert!(
+                    (portable[l] - want).abs() <= 4e-7 * want + 1.7e-38,
+                    "exp({}) = {}, libm {want}",
+                    x[l],
+                    portable[l]
+                );
+            }
+            #[cfg(target_arch = "x86_64")]
+            if have_avx512 {
+                // SAFETY: checked above.
+                let fast = unsafe { Avx512Exp::exp_lanes(x) };
+                for l in 0..LANES {
+                    if x[l] >= -87.0 {
+                        assert_eq!(fast[l].to_bits(), portable[l].to_bits(), "exp({})", x[l]);
+                    } else {
+                        assert!(fast[l] <= 1.7e-38, "exp({}) = {}", x[l], fast[l]);
+                    }
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if have_avx512 {
+            // SAFETY: checked above.
+            let far = unsafe { Avx512Exp::exp_lanes([-1e30; LANES]) };
+            assert_eq!(far, [0.0; LANES]);
+        }
     }
 
     #[test]
