@@ -21,8 +21,9 @@
 //! ([n, embed]) and each variant's dF/dd ([n, A]), which is all the backward pass needs
 //! (B_i is linear in the variants' values), so the backward pass is O(n (A + embed)).
 //! Dead agents (and so padded steps) get no variants at all (their A_i is zero), and a
-//! variant with d = 0 (the chosen action, or a tie) reuses the row's elu(c). `learner::cgrpa_paper` is the
-//! same computation in tensor ops (the reference the tests compare against).
+//! variant with d = 0 (the chosen action, or a tie) reuses the row's elu(c).
+//! `learner::cgrpa_paper` is the same computation in tensor ops (the reference the tests
+//! compare against).
 //!
 //! Layout, row-major per row r: q, avail [n, A]; chosen [n] (action indices); w1 [n, E]
 //! (|W1|); b1, wf [E] (|w_final|); v [1].
@@ -277,10 +278,8 @@ unsafe fn shifted_values<const SUMS: bool, X: ExpLanes>(
             let pre: [f32; L] = std::array::from_fn(|l| d.mul_add(ub[l], cb[l]));
             // SAFETY: the caller's guarantee.
             let ex = unsafe { X::exp_lanes(pre.map(|v| v.min(0.0))) };
-            // Whole-array steps on locals: LLVM keeps them in registers (written lane by
-            // lane into `a`, the elu after the block exp is left scalar).
-            // Whole-array steps on locals: LLVM keeps them in registers (written lane by
-            // lane into `a`, the elu after the block exp is left scalar).
+            // Whole-array steps on locals, which LLVM keeps in registers (accumulating
+            // lane by lane through `a` itself, it left the elu after the block exp scalar).
             let el: [f32; L] = std::array::from_fn(|l| elu_and_slope_from(pre[l], ex[l]).0);
             let mut al = *a;
             for l in 0..L {
