@@ -241,7 +241,7 @@ impl AgentTrace {
         if !g.defined() {
             return grads;
         }
-        let dq = self.layout.pack(&tensor_data(&g), a);
+        let dq = with_tensor_data(&g, |full| self.layout.pack(full, a));
         agent_kernel::backward(&self.params, &self.tape, &dq, &mut grads);
         grads
     }
@@ -260,6 +260,22 @@ pub fn tensor_data(t: &Tensor) -> Vec<f32> {
         .contiguous()
         .view([-1]);
     Vec::try_from(&flat).expect("f32 tensor")
+}
+
+/// `f` on a tensor's values as a flat slice (row-major), borrowed in place when the
+/// tensor is an f32 CPU one (a contiguous view is not copied), else from `tensor_data`.
+pub fn with_tensor_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> R {
+    if t.device() != tch::Device::Cpu || t.kind() != tch::Kind::Float {
+        return f(&tensor_data(t));
+    }
+    let c = t.contiguous();
+    if c.numel() == 0 {
+        return f(&[]);
+    }
+    // SAFETY: `c` is a contiguous f32 tensor in CPU memory holding `numel` values; it
+    // lives (and nothing writes to it) until `f` returns.
+    let values = unsafe { std::slice::from_raw_parts(c.data_ptr() as *const f32, c.numel()) };
+    f(values)
 }
 
 /// Which cells of a [B, T, n, ...] batch the fused kernel runs, and in what order:
@@ -356,7 +372,7 @@ impl PackedInputs {
         let s = inputs.size();
         let (b, t, n, d) = (s[0] as usize, s[1] as usize, s[2] as usize, s[3] as usize);
         let layout = SeqLayout::new(b, t, n, steps);
-        let data = std::sync::Arc::new(layout.pack(&tensor_data(inputs), d));
+        let data = std::sync::Arc::new(with_tensor_data(inputs, |full| layout.pack(full, d)));
         PackedInputs {
             layout,
             width: d,
@@ -653,6 +669,17 @@ mod tests {
 
     fn rng() -> ChaCha8Rng {
         ChaCha8Rng::seed_from_u64(0)
+    }
+
+    /// Borrowed values are the copied ones: of a narrowed view (the learner's split
+    /// batch), of a transposed one (made contiguous first) and of an empty tensor.
+    #[test]
+    fn borrowed_tensor_data_equals_the_copy() {
+        let t = Tensor::arange(24, (tch::Kind::Float, Device::Cpu)).view([4, 3, 2]);
+        for v in [t.narrow(0, 1, 2), t.transpose(0, 2), t.narrow(0, 0, 0)] {
+            assert_eq!(with_tensor_data(&v, |x| x.to_vec()), tensor_data(&v));
+        }
+        assert_eq!(with_tensor_data(&t.narrow(0, 3, 1), |x| x[0]), 18.0);
     }
 
     /// Episodes of 2, 4 and 1 steps of T = 4, two agents: packed longest first, step by
