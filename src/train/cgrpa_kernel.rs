@@ -343,9 +343,11 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
         kl: vec![0.0; rows * n],
         log_pi: vec![0.0; rows * n * na],
         q_tot: vec![0.0; rows],
-        pi: vec![0.0; rows * n * na],
-        log_pi_g: vec![0.0; rows * n * na],
-        variant: vec![0.0; rows * n * na],
+        // What only the backward pass reads is kept only for it (`forward_values` uses
+        // one row's worth of scratch instead).
+        pi: vec![0.0; if SUMS { rows * n * na } else { 0 }],
+        log_pi_g: vec![0.0; if SUMS { rows * n * na } else { 0 }],
+        variant: vec![0.0; if SUMS { rows * n * na } else { 0 }],
         pre: vec![0.0; rows * e],
         sums: SUMS.then(|| VariantSums {
             elu: vec![0.0; rows * n * e],
@@ -367,6 +369,8 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
     let mut baseline = vec![0f32; n];
     let (mut base_el, mut base_sl) = (vec![0f32; e], vec![0f32; e]);
     let mut zero_ks = Vec::with_capacity(na);
+    let (mut row_pi, mut row_log_pi_g, mut row_variant) =
+        (vec![0f32; n * na], vec![0f32; n * na], vec![0f32; n * na]);
     let (mut acc, mut acc_d) = (vec![[0f32; L]; na], vec![[0f32; L]; na]);
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
@@ -396,7 +400,12 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
         // the whole row at once (branch-free, so they vectorise), with each agent's
         // maximum and normaliser spread over its actions.
         let lp = &mut out.log_pi[cell.clone()];
-        let pi = &mut out.pi[cell.clone()];
+        let row = if SUMS { cell.clone() } else { 0..n * na };
+        let pi = if SUMS {
+            &mut out.pi[row.clone()]
+        } else {
+            &mut row_pi[..]
+        };
         for ((z, &qa), &aa) in lp.iter_mut().zip(q).zip(av) {
             *z = if aa != 0.0 { qa / set.temperature } else { NEG };
         }
@@ -420,7 +429,11 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
         }
         // Counterfactual baseline B_i over the actions with pi > 0 (the available ones).
         baseline.fill(0.0);
-        let variant = &mut out.variant[cell.clone()];
+        let variant = if SUMS {
+            &mut out.variant[row.clone()]
+        } else {
+            &mut row_variant[..]
+        };
         let mut no_sums: [&mut [f32]; 4] = [&mut [], &mut [], &mut [], &mut []];
         let alive = |i: usize| av[i * na + 1];
         for i in 0..n {
@@ -524,7 +537,11 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
             let total: f32 = pi_g.iter().zip(&av[span.clone()]).map(|(g, a)| g * a).sum();
             spread[span].fill(1.0 / total.max(set.kl_epsilon));
         }
-        let lg = &mut out.log_pi_g[cell];
+        let lg = if SUMS {
+            &mut out.log_pi_g[row]
+        } else {
+            &mut row_log_pi_g[..]
+        };
         for i in 0..n {
             let span = i * na..(i + 1) * na;
             let inv = spread[i * na];

@@ -11,9 +11,9 @@
 //! gradient the composed ops would have given it.
 
 use crate::train::cgrpa::CgrpaConfig;
-use crate::train::cgrpa_kernel::{self, CgData, CgForward, CgOutputGrads, CgSettings, CgShape};
+use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
 use crate::train::learner::CgrpaTerms;
-use crate::train::nets::{MixWeights, tensor_data};
+use crate::train::nets::{HostValues, MixWeights, tensor_data};
 use tch::{Kind, Tensor};
 
 /// A detached stand-in for `original` that collects the gradient meant for it.
@@ -42,17 +42,43 @@ impl Cut {
     }
 }
 
-/// The inputs as plain data (kept for the backward pass).
-fn data_of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> CgData {
-    let [w1, b1, wf, v] = weights.parts().map(tensor_data);
-    CgData {
-        q: tensor_data(q_all),
-        avail: tensor_data(avail),
-        chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
-        w1,
-        b1,
-        wf,
-        v,
+/// The kernel's inputs, held for the backward pass: the tensors' own memory where they
+/// are f32 CPU tensors (the activations and batch tensors are not written in place), so
+/// no copy of the utilities or the mixer's weights is made.
+struct CgHost {
+    q: HostValues,
+    avail: HostValues,
+    chosen: Vec<i64>,
+    w1: HostValues,
+    b1: HostValues,
+    wf: HostValues,
+    v: HostValues,
+}
+
+impl CgHost {
+    fn of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> CgHost {
+        let [w1, b1, wf, v] = weights.parts().map(|p| HostValues::of(&p.detach()));
+        CgHost {
+            q: HostValues::of(&q_all.detach()),
+            avail: HostValues::of(avail),
+            chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
+            w1,
+            b1,
+            wf,
+            v,
+        }
+    }
+
+    fn inputs(&self) -> CgInputs<'_> {
+        CgInputs {
+            q: self.q.as_slice(),
+            avail: self.avail.as_slice(),
+            chosen: &self.chosen,
+            w1: self.w1.as_slice(),
+            b1: self.b1.as_slice(),
+            wf: self.wf.as_slice(),
+            v: self.v.as_slice(),
+        }
     }
 }
 
@@ -95,7 +121,7 @@ pub fn online(
     let set = settings(cfg);
     let q = Cut::new(q_all);
     let w = weights.parts().map(Cut::new);
-    let data = data_of(weights, q_all, avail, actions);
+    let data = CgHost::of(weights, q_all, avail, actions);
     let fwd = cgrpa_kernel::forward(shape, set, &data.inputs());
     let (nb, n, na) = (shape.rows as i64, shape.agents as i64, shape.actions as i64);
     let leaf = |v: &[f32], dims: &[i64]| Tensor::from_slice(v).view(dims).set_requires_grad(true);
@@ -138,7 +164,7 @@ pub fn target_advantage(
     chosen: &Tensor,
 ) -> Tensor {
     let shape = shape_of(weights, q_all);
-    let data = data_of(weights, q_all, avail, chosen);
+    let data = CgHost::of(weights, q_all, avail, chosen);
     let fwd = cgrpa_kernel::forward_values(shape, settings(cfg), &data.inputs());
     Tensor::from_slice(&fwd.advantage).view([shape.rows as i64, shape.agents as i64])
 }
@@ -149,7 +175,7 @@ pub struct CgrpaTrace {
     w: [Cut; 4],
     /// Leaves: A, KL, log pi.
     outputs: [Tensor; 3],
-    data: CgData,
+    data: CgHost,
     fwd: CgForward,
     shape: CgShape,
     set: CgSettings,

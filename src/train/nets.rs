@@ -262,20 +262,40 @@ pub fn tensor_data(t: &Tensor) -> Vec<f32> {
     Vec::try_from(&flat).expect("f32 tensor")
 }
 
-/// `f` on a tensor's values as a flat slice (row-major), borrowed in place when the
-/// tensor is an f32 CPU one (a contiguous view is not copied), else from `tensor_data`.
+/// A tensor's values as a flat slice (row-major), held for as long as a kernel needs
+/// them: in place for an f32 CPU tensor (its contiguous self, no copy unless it is a
+/// strided view), copied out otherwise. The tensor must not be written in place while
+/// this is alive (the learner's activations and batch tensors are not).
+pub enum HostValues {
+    InPlace(Tensor),
+    Copied(Vec<f32>),
+}
+
+impl HostValues {
+    pub fn of(t: &Tensor) -> HostValues {
+        if t.device() == tch::Device::Cpu && t.kind() == tch::Kind::Float {
+            HostValues::InPlace(t.contiguous())
+        } else {
+            HostValues::Copied(tensor_data(t))
+        }
+    }
+
+    pub fn as_slice(&self) -> &[f32] {
+        match self {
+            HostValues::InPlace(c) if c.numel() > 0 => {
+                // SAFETY: `c` is a contiguous f32 tensor in CPU memory holding `numel`
+                // values; it lives as long as `self`, and nothing writes to it meanwhile.
+                unsafe { std::slice::from_raw_parts(c.data_ptr() as *const f32, c.numel()) }
+            }
+            HostValues::InPlace(_) => &[],
+            HostValues::Copied(v) => v,
+        }
+    }
+}
+
+/// `f` on a tensor's values as a flat slice (`HostValues`: in place when it can be).
 pub fn with_tensor_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> R {
-    if t.device() != tch::Device::Cpu || t.kind() != tch::Kind::Float {
-        return f(&tensor_data(t));
-    }
-    let c = t.contiguous();
-    if c.numel() == 0 {
-        return f(&[]);
-    }
-    // SAFETY: `c` is a contiguous f32 tensor in CPU memory holding `numel` values; it
-    // lives (and nothing writes to it) until `f` returns.
-    let values = unsafe { std::slice::from_raw_parts(c.data_ptr() as *const f32, c.numel()) };
-    f(values)
+    f(HostValues::of(t).as_slice())
 }
 
 /// Which cells of a [B, T, n, ...] batch the fused kernel runs, and in what order:
