@@ -204,6 +204,16 @@ fn forward_avx2<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> 
     unsafe { forward_rows::<SUMS, PortableExp>(s, set, x) }
 }
 
+/// A row where no agent is alive and each has at most one available action (a padded
+/// step, or every agent dead: only no-op): A = KL = 0, log pi = 0 at the one action, and
+/// no gradient reaches its inputs, so both passes skip it (its outputs stay zero).
+fn idle_row(av: &[f32], n: usize, na: usize) -> bool {
+    (0..n).all(|i| {
+        let ai = &av[i * na..(i + 1) * na];
+        ai[1] == 0.0 && ai.iter().filter(|&&a| a != 0.0).count() <= 1
+    })
+}
+
 /// Lanes per block: the embedding is walked in whole vector registers (fixed-size
 /// arrays, so that LLVM drops the bounds checks and vectorises).
 const L: usize = LANES;
@@ -375,6 +385,9 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
         let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
+        if idle_row(av, n, na) {
+            continue;
+        }
         let w1 = &x.w1[r * n * e..(r + 1) * n * e];
         let (b1, wf, v) = (&x.b1[r * e..(r + 1) * e], &x.wf[r * e..(r + 1) * e], x.v[r]);
         for i in 0..n {
@@ -658,6 +671,9 @@ fn backward_rows(
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
         let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
+        if idle_row(av, n, na) {
+            continue;
+        }
         let (pi, lp) = (&fwd.pi[cell.clone()], &fwd.log_pi[cell.clone()]);
         let (lg, variant) = (&fwd.log_pi_g[cell.clone()], &fwd.variant[cell.clone()]);
         let w1 = &x.w1[r * n * e..(r + 1) * n * e];
@@ -814,7 +830,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     const SHAPE: CgShape = CgShape {
-        rows: 3,
+        rows: 4,
         agents: 3,
         actions: 5,
         embed: 20,
@@ -827,9 +843,9 @@ mod tests {
 
     type Case = CgData;
 
-    /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), each
-    /// living agent has some unavailable actions, and agent 0 of row 0 has a tie with
-    /// its chosen action.
+    /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), row 3 has
+    /// no living agent (a padded step), each living agent has some unavailable actions,
+    /// and agent 0 of row 0 has a tie with its chosen action.
     fn case(seed: u64) -> Case {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let CgShape {
@@ -854,7 +870,7 @@ mod tests {
                 avail[k] = 0.0; // no-op is for the dead
                 avail[k + 2 + (r + i) % (na - 2)] = 0.0;
                 chosen[r * n + i] = if (r + i) % (na - 2) == 1 { 4 } else { 3 };
-                if r == 1 && i == 2 {
+                if (r == 1 && i == 2) || r == 3 {
                     avail[k..k + na].fill(0.0);
                     avail[k] = 1.0;
                     chosen[r * n + i] = 0;
@@ -975,15 +991,12 @@ mod tests {
             (&values.advantage, &values.kl, &values.log_pi),
             (&out.advantage, &out.kl, &out.log_pi)
         );
-        // The dead agent has no advantage and no KL; living ones have a positive KL.
-        let dead = SHAPE.agents + 2;
-        assert_eq!((out.advantage[dead], out.kl[dead]), (0.0, 0.0));
-        assert!(
-            out.kl
-                .iter()
-                .enumerate()
-                .all(|(k, &v)| k == dead || v > 0.0)
-        );
+        // Dead agents have no advantage and no KL; living ones have a positive KL.
+        let dead = |k: usize| k == SHAPE.agents + 2 || k >= 3 * SHAPE.agents;
+        for k in (0..out.kl.len()).filter(|&k| dead(k)) {
+            assert_eq!((out.advantage[k], out.kl[k]), (0.0, 0.0));
+        }
+        assert!(out.kl.iter().enumerate().all(|(k, &v)| dead(k) || v > 0.0));
     }
 
     /// The portable path (what a CPU without AVX-512 runs) gives this CPU's results.
