@@ -619,7 +619,34 @@ pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_proc_status;
+    use super::{parse_proc_status, played_buffer};
+
+    /// Played batches hold what the synthetic worst case does not: episodes of several
+    /// lengths (padding) and dead agents (only no-op available) inside real steps.
+    #[test]
+    fn played_batches_are_ragged_and_have_dead_agents() {
+        let (buf, info) = played_buffer("3m", 16).unwrap();
+        let b = buf.batch(&(0..16).collect::<Vec<_>>());
+        let (n, na) = (info.n_agents, info.n_actions);
+        let lens: Vec<usize> = (0..b.b)
+            .map(|e| {
+                b.filled[e * b.t..(e + 1) * b.t]
+                    .iter()
+                    .filter(|&&f| f != 0.0)
+                    .count()
+            })
+            .collect();
+        assert!(
+            lens.iter().any(|&l| l < b.t),
+            "some episode is padded: {lens:?}"
+        );
+        let dead_in_real_steps = (0..b.b)
+            .flat_map(|e| (0..lens[e]).map(move |s| (e, s)))
+            .flat_map(|(e, s)| (0..n).map(move |i| ((e * (b.t + 1) + s) * n + i) * na))
+            .filter(|&k| b.avail[k + 1] == 0.0 && b.avail[k] == 1.0)
+            .count();
+        assert!(dead_in_real_steps > 0, "random play at level 7 loses units");
+    }
 
     #[test]
     fn reads_resident_and_peak_memory() {
