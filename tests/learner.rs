@@ -173,9 +173,11 @@ fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
     let _ = dead.get(0).fill_(1.0);
     let actions = Tensor::from_slice(&[2i64, 3, 1]).repeat([nb]).view([nb, n]);
     let _ = actions.get(2).get(2).fill_(0);
+    // A policy-gradient coefficient, so that the fused side keeps log pi for the loss.
     let c = CgrpaConfig {
         temperature: 0.8,
         alpha: 0.3,
+        pg_coef: 0.5,
         ..cfg()
     };
     let (up_a, up_k) = (
@@ -220,6 +222,17 @@ fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
     assert!(max_abs(&(&on.terms.kl - t.kl.detach())) < 1e-5, "KL");
     let lp_gap = (on.terms.log_pi.unwrap() - t.log_pi.unwrap().detach()) * &avail;
     assert!(max_abs(&lp_gap) < 1e-5, "log pi");
+    // Without that term no loss reads log pi, and the fused side keeps none.
+    let no_pg = CgrpaConfig { pg_coef: 0.0, ..c };
+    let Mixing::Qmix(w) = m.mixing(&states) else {
+        unreachable!()
+    };
+    assert!(
+        fused_cgrpa::online(&no_pg, &w, &q_all, &avail, &actions)
+            .terms
+            .log_pi
+            .is_none()
+    );
     assert!(
         max_abs(&t.advantage.get(2).get(2)) == 0.0,
         "the dead agent has no advantage"

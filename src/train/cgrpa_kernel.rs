@@ -119,21 +119,24 @@ pub struct CgForward {
     pub advantage: Vec<f32>,
     /// KL(pi_i || pi_g) [rows, agents] (zero for dead agents).
     pub kl: Vec<f32>,
-    /// log pi_i [rows, agents, actions].
+    /// log pi_i [rows, agents, actions] (empty from `forward_values`).
     pub log_pi: Vec<f32>,
     /// f(q, s) at the chosen actions [rows].
     pub q_tot: Vec<f32>,
+    /// Each row's place in the arrays below, `IDLE` for an idle row: only the rows the
+    /// backward pass visits keep its state, so a batch's padded steps cost no memory.
+    slot: Vec<u32>,
     pi: Vec<f32>,
-    /// log of the renormalised group policy [rows, agents, actions].
+    /// log of the renormalised group policy [slots, agents, actions].
     log_pi_g: Vec<f32>,
-    /// f at each variant (i, a) [rows, agents, actions].
+    /// f at each variant (i, a) [slots, agents, actions].
     variant: Vec<f32>,
-    /// The pre-activation c = q W1 + b1 at the chosen actions [rows, embed].
+    /// The pre-activation c = q W1 + b1 at the chosen actions [slots, embed].
     pre: Vec<f32>,
     /// The backward pass's sums over each agent's variants, so that it needs no pass
     /// over (agent, action, embedding) of its own (empty for `forward_values`):
-    /// sum_a pi elu(pre), sum_a pi elu'(pre), sum_a pi d elu'(pre) [rows, agents, embed]
-    /// and dF(i, a)/dd = sum_e w_final W1_i elu'(pre) [rows, agents, actions].
+    /// sum_a pi elu(pre), sum_a pi elu'(pre), sum_a pi d elu'(pre) [slots, agents, embed]
+    /// and dF(i, a)/dd = sum_e w_final W1_i elu'(pre) [slots, agents, actions].
     sums: Option<VariantSums>,
 }
 
@@ -168,7 +171,8 @@ pub fn forward(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
     dispatch_forward::<true>(s, set, x)
 }
 
-/// The terms alone (no backward pass will follow: the target side).
+/// A and KL alone (no backward pass will follow: the target side); log pi and
+/// everything else lives in one row's scratch, so `log_pi` comes back empty.
 pub fn forward_values(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
     dispatch_forward::<false>(s, set, x)
 }
@@ -212,6 +216,25 @@ fn idle_row(av: &[f32], n: usize, na: usize) -> bool {
         let ai = &av[i * na..(i + 1) * na];
         ai[1] == 0.0 && ai.iter().filter(|&&a| a != 0.0).count() <= 1
     })
+}
+
+/// The slot of an idle row (`CgForward::slot`).
+const IDLE: u32 = u32::MAX;
+
+/// Each row's slot in the per-row state (idle rows get none), and the number of slots.
+fn row_slots(x: &CgInputs, n: usize, na: usize, rows: usize) -> (Vec<u32>, usize) {
+    let mut next = 0u32;
+    let slot = (0..rows)
+        .map(|r| {
+            if idle_row(&x.avail[r * n * na..(r + 1) * n * na], n, na) {
+                IDLE
+            } else {
+                next += 1;
+                next - 1
+            }
+        })
+        .collect();
+    (slot, next as usize)
 }
 
 /// Lanes per block: the embedding is walked in whole vector registers (fixed-size
@@ -348,22 +371,24 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
         actions: na,
         embed: e,
     } = s;
+    let (slot, slots) = row_slots(x, n, na, rows);
     let mut out = CgForward {
         advantage: vec![0.0; rows * n],
         kl: vec![0.0; rows * n],
-        log_pi: vec![0.0; rows * n * na],
+        log_pi: vec![0.0; if SUMS { rows * n * na } else { 0 }],
         q_tot: vec![0.0; rows],
+        slot,
         // What only the backward pass reads is kept only for it (`forward_values` uses
         // one row's worth of scratch instead).
-        pi: vec![0.0; if SUMS { rows * n * na } else { 0 }],
-        log_pi_g: vec![0.0; if SUMS { rows * n * na } else { 0 }],
-        variant: vec![0.0; if SUMS { rows * n * na } else { 0 }],
-        pre: vec![0.0; rows * e],
+        pi: vec![0.0; if SUMS { slots * n * na } else { 0 }],
+        log_pi_g: vec![0.0; if SUMS { slots * n * na } else { 0 }],
+        variant: vec![0.0; if SUMS { slots * n * na } else { 0 }],
+        pre: vec![0.0; slots * e],
         sums: SUMS.then(|| VariantSums {
-            elu: vec![0.0; rows * n * e],
-            slope: vec![0.0; rows * n * e],
-            slope_d: vec![0.0; rows * n * e],
-            d_value: vec![0.0; rows * n * na],
+            elu: vec![0.0; slots * n * e],
+            slope: vec![0.0; slots * n * e],
+            slope_d: vec![0.0; slots * n * e],
+            d_value: vec![0.0; slots * n * na],
         }),
     };
     let mut chosen = vec![0f32; n];
@@ -381,27 +406,29 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
     let mut zero_ks = Vec::with_capacity(na);
     let (mut row_pi, mut row_log_pi_g, mut row_variant) =
         (vec![0f32; n * na], vec![0f32; n * na], vec![0f32; n * na]);
+    let mut row_log_pi = vec![0f32; n * na];
     let (mut acc, mut acc_d) = (vec![[0f32; L]; na], vec![[0f32; L]; na]);
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
         let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
-        if idle_row(av, n, na) {
+        if out.slot[r] == IDLE {
             continue;
         }
+        let sl = out.slot[r] as usize;
         let w1 = &x.w1[r * n * e..(r + 1) * n * e];
         let (b1, wf, v) = (&x.b1[r * e..(r + 1) * e], &x.wf[r * e..(r + 1) * e], x.v[r]);
         for i in 0..n {
             chosen[i] = q[i * na + x.chosen[r * n + i] as usize];
         }
         // c = q W1 + b1 and Q_tot.
-        let c = &mut out.pre[r * e..(r + 1) * e];
+        let c = &mut out.pre[sl * e..(sl + 1) * e];
         c.copy_from_slice(b1);
         for i in 0..n {
             for (ck, &wk) in c.iter_mut().zip(&w1[i * e..(i + 1) * e]) {
                 *ck = chosen[i].mul_add(wk, *ck);
             }
         }
-        let c = &out.pre[r * e..(r + 1) * e];
+        let c = &out.pre[sl * e..(sl + 1) * e];
         let f_chosen = shifted_value(c, c, wf, 0.0);
         out.q_tot[r] = f_chosen + v;
         if SUMS {
@@ -412,8 +439,16 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
         // Softmax policies over available actions. The transcendental parts run over
         // the whole row at once (branch-free, so they vectorise), with each agent's
         // maximum and normaliser spread over its actions.
-        let lp = &mut out.log_pi[cell.clone()];
-        let row = if SUMS { cell.clone() } else { 0..n * na };
+        let lp = if SUMS {
+            &mut out.log_pi[cell.clone()]
+        } else {
+            &mut row_log_pi[..]
+        };
+        let row = if SUMS {
+            sl * n * na..(sl + 1) * n * na
+        } else {
+            0..n * na
+        };
         let pi = if SUMS {
             &mut out.pi[row.clone()]
         } else {
@@ -477,7 +512,7 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
                 }
             }
             let u = &w1[i * e..(i + 1) * e];
-            let agent = (r * n + i) * e..(r * n + i + 1) * e;
+            let agent = (sl * n + i) * e..(sl * n + i + 1) * e;
             let sums = match out.sums.as_mut() {
                 Some(sm) => (
                     &mut sm.elu[agent.clone()],
@@ -504,14 +539,14 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
                 variant[k] = f + v;
                 baseline[i] += pi[k] * (f + v);
                 if let Some(sm) = out.sums.as_mut() {
-                    sm.d_value[r * n * na + k] = dvals[j];
+                    sm.d_value[sl * n * na + k] = dvals[j];
                 }
             }
             if !zero_ks.is_empty() {
                 baseline[i] += zero_p * (f_chosen + v);
                 let d_value = match out.sums.as_mut() {
                     Some(sm) => {
-                        let agent = (r * n + i) * e..(r * n + i + 1) * e;
+                        let agent = (sl * n + i) * e..(sl * n + i + 1) * e;
                         let (s_el, s_sl) = (&mut sm.elu[agent.clone()], &mut sm.slope[agent]);
                         let mut dv = 0f32;
                         for k in 0..e {
@@ -526,7 +561,7 @@ unsafe fn forward_rows<const SUMS: bool, X: ExpLanes>(
                 for &k in &zero_ks {
                     variant[k] = f_chosen + v;
                     if let Some(sm) = out.sums.as_mut() {
-                        sm.d_value[r * n * na + k] = d_value;
+                        sm.d_value[sl * n * na + k] = d_value;
                     }
                 }
             }
@@ -584,6 +619,11 @@ pub fn backward(
     g: &CgOutputGrads,
 ) -> CgGrads {
     s.check(x);
+    assert_eq!(
+        fwd.slot.len(),
+        s.rows,
+        "`fwd` is another shape's forward pass"
+    );
     let cells = s.rows * s.agents;
     assert_eq!(
         g.advantage.len(),
@@ -671,14 +711,16 @@ fn backward_rows(
     for r in 0..rows {
         let cell = r * n * na..(r + 1) * n * na;
         let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
-        if idle_row(av, n, na) {
+        if fwd.slot[r] == IDLE {
             continue;
         }
-        let (pi, lp) = (&fwd.pi[cell.clone()], &fwd.log_pi[cell.clone()]);
-        let (lg, variant) = (&fwd.log_pi_g[cell.clone()], &fwd.variant[cell.clone()]);
+        let sl = fwd.slot[r] as usize;
+        let kept = sl * n * na..(sl + 1) * n * na;
+        let (pi, lp) = (&fwd.pi[kept.clone()], &fwd.log_pi[cell.clone()]);
+        let (lg, variant) = (&fwd.log_pi_g[kept.clone()], &fwd.variant[kept]);
         let w1 = &x.w1[r * n * e..(r + 1) * n * e];
         let wf = &x.wf[r * e..(r + 1) * e];
-        let c = &fwd.pre[r * e..(r + 1) * e];
+        let c = &fwd.pre[sl * e..(sl + 1) * e];
         let g_adv = &g.advantage[r * n..(r + 1) * n];
         let g_kl = &g.kl[r * n..(r + 1) * n];
         for i in 0..n {
@@ -751,11 +793,11 @@ fn backward_rows(
             if g_b == 0.0 {
                 continue;
             }
-            let agent = (r * n + i) * e..(r * n + i + 1) * e;
-            let (s_el, s_sl) = (&sums.elu[agent.clone()], &sums.slope[agent.clone()]);
-            let s_sld = &sums.slope_d[agent.clone()];
+            let kept = (sl * n + i) * e..(sl * n + i + 1) * e;
+            let (s_el, s_sl) = (&sums.elu[kept.clone()], &sums.slope[kept.clone()]);
+            let s_sld = &sums.slope_d[kept];
             let g_wf = &mut out.wf[r * e..(r + 1) * e];
-            let g_u = &mut out.w1[agent];
+            let g_u = &mut out.w1[(r * n + i) * e..(r * n + i + 1) * e];
             for k in 0..e {
                 g_wf[k] = g_b.mul_add(s_el[k], g_wf[k]);
                 let gw = g_b * wf[k];
@@ -769,7 +811,7 @@ fn backward_rows(
                     continue;
                 }
                 g_pi[k] += g_b * variant[k];
-                let g_d = g_b * pi[k] * sums.d_value[r * n * na + k];
+                let g_d = g_b * pi[k] * sums.d_value[sl * n * na + k];
                 out.q[r * n * na + k] += g_d;
                 g_chosen[i] -= g_d;
                 pi_sum += pi[k];
@@ -843,8 +885,9 @@ mod tests {
 
     type Case = CgData;
 
-    /// Random utilities and weights; agent 2 of row 1 is dead (only no-op), row 3 has
-    /// no living agent (a padded step), each living agent has some unavailable actions,
+    /// Random utilities and weights; agent 2 of row 3 is dead (only no-op), row 1 has
+    /// no living agent (a padded step, between live ones so that its missing slot
+    /// shifts the later rows' state), each living agent has some unavailable actions,
     /// and agent 0 of row 0 has a tie with its chosen action.
     fn case(seed: u64) -> Case {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -870,7 +913,7 @@ mod tests {
                 avail[k] = 0.0; // no-op is for the dead
                 avail[k + 2 + (r + i) % (na - 2)] = 0.0;
                 chosen[r * n + i] = if (r + i) % (na - 2) == 1 { 4 } else { 3 };
-                if (r == 1 && i == 2) || r == 3 {
+                if (r == 3 && i == 2) || r == 1 {
                     avail[k..k + na].fill(0.0);
                     avail[k] = 1.0;
                     chosen[r * n + i] = 0;
@@ -986,17 +1029,21 @@ mod tests {
         }
         // Without the backward pass's sums the terms are the same.
         let values = forward_values(SHAPE, SET, &case.inputs());
-        assert!(values.sums.is_none());
-        assert_eq!(
-            (&values.advantage, &values.kl, &values.log_pi),
-            (&out.advantage, &out.kl, &out.log_pi)
-        );
+        assert!(values.sums.is_none() && values.log_pi.is_empty());
+        assert_eq!((&values.advantage, &values.kl), (&out.advantage, &out.kl));
         // Dead agents have no advantage and no KL; living ones have a positive KL.
-        let dead = |k: usize| k == SHAPE.agents + 2 || k >= 3 * SHAPE.agents;
+        let n = SHAPE.agents;
+        let dead = |k: usize| k == 3 * n + 2 || (n..2 * n).contains(&k);
         for k in (0..out.kl.len()).filter(|&k| dead(k)) {
             assert_eq!((out.advantage[k], out.kl[k]), (0.0, 0.0));
         }
         assert!(out.kl.iter().enumerate().all(|(k, &v)| dead(k) || v > 0.0));
+        // The idle row keeps no state for the backward pass: three rows' worth of it.
+        assert_eq!(out.slot, vec![0, IDLE, 1, 2]);
+        let e = SHAPE.embed;
+        assert_eq!(out.pre.len(), 3 * e);
+        assert_eq!(out.pi.len(), 3 * n * SHAPE.actions);
+        assert_eq!(out.sums.as_ref().map(|s| s.elu.len()), Some(3 * n * e));
     }
 
     /// The portable path (what a CPU without AVX-512 runs) gives this CPU's results.

@@ -127,7 +127,9 @@ pub fn online(
     let leaf = |v: &[f32], dims: &[i64]| Tensor::from_slice(v).view(dims).set_requires_grad(true);
     let advantage = leaf(&fwd.advantage, &[nb, n]);
     let kl = leaf(&fwd.kl, &[nb, n]);
-    let log_pi = leaf(&fwd.log_pi, &[nb, n, na]);
+    // log pi reaches the loss only through the policy-gradient term (KL is the
+    // kernel's own output): without that term no leaf, no copy of [N, n, A].
+    let log_pi = (cfg.pg_coef != 0.0).then(|| leaf(&fwd.log_pi, &[nb, n, na]));
     let chosen = q
         .leaf
         .gather(2, &actions.unsqueeze(2), false)
@@ -135,7 +137,7 @@ pub fn online(
     let terms = CgrpaTerms {
         advantage: advantage.shallow_clone(),
         kl: kl.shallow_clone(),
-        log_pi: Some(log_pi.shallow_clone()),
+        log_pi: log_pi.as_ref().map(Tensor::shallow_clone),
         alive: avail.select(2, 1),
     };
     let leaves = MixWeights::from_parts(w.each_ref().map(|c| c.leaf.shallow_clone()));
@@ -146,7 +148,7 @@ pub fn online(
         trace: CgrpaTrace {
             q,
             w,
-            outputs: [advantage, kl, log_pi],
+            outputs: (advantage, kl, log_pi),
             data,
             fwd,
             shape,
@@ -173,8 +175,8 @@ pub fn target_advantage(
 pub struct CgrpaTrace {
     q: Cut,
     w: [Cut; 4],
-    /// Leaves: A, KL, log pi.
-    outputs: [Tensor; 3],
+    /// Leaves: A, KL, log pi (when the loss has a policy-gradient term).
+    outputs: (Tensor, Tensor, Option<Tensor>),
     data: CgHost,
     fwd: CgForward,
     shape: CgShape,
@@ -190,10 +192,10 @@ impl CgrpaTrace {
             g.defined().then(|| tensor_data(&g))
         };
         let cells = self.shape.rows * self.shape.agents;
-        let [adv, kl, log_pi] = &self.outputs;
+        let (adv, kl, log_pi) = &self.outputs;
         let g_adv = grad(adv).unwrap_or_else(|| vec![0.0; cells]);
         let g_kl = grad(kl).unwrap_or_else(|| vec![0.0; cells]);
-        let g_lp = grad(log_pi);
+        let g_lp = log_pi.as_ref().and_then(grad);
         let g = cgrpa_kernel::backward(
             self.shape,
             self.set,
