@@ -1,6 +1,6 @@
 //! The measured answer to "does the paper's rule do what it claims?" (docs/flexdiff.md).
 
-use clmarl::train::flexdiff::FlexDiffConfig;
+use clmarl::train::flexdiff::{DemoteGate, FlexDiffConfig};
 use clmarl::train::flexdiff_study::{Stream, run, study};
 
 #[test]
@@ -57,4 +57,36 @@ fn the_calibrated_preset_promotes_demotes_and_ignores_noise() {
     let t = run(&cal, Stream::ToyLearner, 3);
     let first = t.promotions[0];
     assert!(first >= cal.window - 1 && t.promotions.windows(2).all(|w| w[1] - w[0] >= cal.window));
+}
+
+#[test]
+fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often() {
+    // 0.9 up to level 7, nothing above. The session-8 rule (demotion only on a falling
+    // momentum, no back-off) promotes to 8 and stays there: the cleared window fills
+    // with zeros, flat, so the momentum never falls.
+    let old = FlexDiffConfig {
+        demote_gate: DemoteGate::Falling,
+        retry_backoff: 1,
+        ..FlexDiffConfig::calibrated()
+    };
+    let stuck = study("calibrated (session 8)", &old, Stream::Ceiling, 20);
+    assert_eq!(stuck.demotions_mean, 0.0, "{stuck:?}");
+    assert!(stuck.above_ceiling_share.unwrap() > 0.9, "{stuck:?}");
+    // A flat, low window demotes; without the back-off 8 is retried every 2N cycles.
+    let no_backoff = FlexDiffConfig {
+        retry_backoff: 1,
+        ..FlexDiffConfig::calibrated()
+    };
+    let retried = study("no back-off", &no_backoff, Stream::Ceiling, 20);
+    assert!(retried.above_ceiling_share.unwrap() > 0.4, "{retried:?}");
+    // With it (the preset: x2 per failure) the time above the ceiling is a tenth or less.
+    let cal = study(
+        "calibrated",
+        &FlexDiffConfig::calibrated(),
+        Stream::Ceiling,
+        20,
+    );
+    assert!(cal.above_ceiling_share.unwrap() < 0.1, "{cal:?}");
+    assert!(cal.demotions_mean >= 3.0, "{cal:?}");
+    assert_eq!(cal.final_difficulty_mean, 7.0, "{cal:?}");
 }

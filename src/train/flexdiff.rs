@@ -38,6 +38,19 @@ pub enum PromoteGate {
     NotFalling,
 }
 
+/// What a demotion needs besides a low window (mu_w < tau_l, or d2r < -R_toler).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DemoteGate {
+    /// The paper: m < -L_toler (a sustained decline).
+    Falling,
+    /// The `calibrated` preset: a falling momentum, or a full window below tau_l whose
+    /// fitted change is not positive. After a promotion to a level the agent cannot win
+    /// at all, the cleared window fills with zeros: flat, so the momentum stays near 0
+    /// and `Falling` never fires (measured in training: 8m cl-marl stuck at level 8).
+    FallingOrStuck,
+}
+
 /// The stability test S.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -77,6 +90,11 @@ pub struct FlexDiffConfig {
     pub stability: StabilityRule,
     pub momentum_input: MomentumInput,
     pub promote_gate: PromoteGate,
+    pub demote_gate: DemoteGate,
+    /// A promotion to a level the scheduler has demoted from k times needs
+    /// `window * retry_backoff^k` cycles at the current level (1: no back-off, the
+    /// paper). Without it a level beyond the agent's reach is retried every 2N cycles.
+    pub retry_backoff: u32,
     pub after_switch: AfterSwitch,
     pub d_min: u8,
     pub d_start: u8,
@@ -109,6 +127,8 @@ impl FlexDiffConfig {
             stability: StabilityRule::Limits,
             momentum_input: MomentumInput::Slope,
             promote_gate: PromoteGate::Rising,
+            demote_gate: DemoteGate::Falling,
+            retry_backoff: 1,
             after_switch: AfterSwitch::ClearWindow,
             d_min: 1,
             d_start: 5,
@@ -134,13 +154,16 @@ impl FlexDiffConfig {
 
     /// The project's own preset (see `docs/flexdiff.md`): the paper's thresholds and
     /// stability test, a 10-cycle window, momentum on the fitted change across the window,
-    /// and promotion from a mastered level that is not declining.
+    /// promotion from a mastered level that is not declining, and demotion from a level
+    /// where a full window stays low without improving.
     pub fn calibrated() -> Self {
         FlexDiffConfig {
             window: 10,
             gamma_m: 0.8,
             momentum_input: MomentumInput::WindowChange,
             promote_gate: PromoteGate::NotFalling,
+            demote_gate: DemoteGate::FallingOrStuck,
+            retry_backoff: 2,
             ..FlexDiffConfig::paper()
         }
     }
@@ -179,6 +202,9 @@ impl FlexDiffConfig {
                 self.d_min, self.d_start, self.d_max
             ));
         }
+        if self.retry_backoff == 0 {
+            return Err("FlexDiff retry_backoff must be at least 1 (1: no back-off)".into());
+        }
         if !(0.0..1.0).contains(&self.gamma_m) {
             return Err(format!(
                 "FlexDiff gamma_m = {} must be in [0, 1)",
@@ -209,6 +235,9 @@ pub struct FlexDiffState {
     pub last_switch: Option<u64>,
     /// A user's pin: the level the arena plays while the scheduler only reports.
     pub pinned: Option<u8>,
+    /// Demotions from each level (index = level), for `retry_backoff`.
+    #[serde(default)]
+    pub demoted_from: Vec<u32>,
 }
 
 impl FlexDiffState {
@@ -219,7 +248,18 @@ impl FlexDiffState {
             difficulty: cfg.d_start,
             last_switch: None,
             pinned: None,
+            demoted_from: vec![],
         }
+    }
+
+    /// Cycles at level `d` that a promotion from it needs beyond a full window: none
+    /// unless the next level failed before and `retry_backoff` > 1.
+    fn cycles_to_promote(&self, cfg: &FlexDiffConfig, d: u8) -> u64 {
+        let k = self.demoted_from.get(d as usize + 1).copied().unwrap_or(0);
+        if k == 0 || cfg.retry_backoff <= 1 {
+            return 0;
+        }
+        cfg.window as u64 * (cfg.retry_backoff as u64).saturating_pow(k.min(16))
     }
 
     /// The level the arena plays now.
@@ -357,8 +397,19 @@ pub fn step(
         PromoteGate::NotFalling => m > -cfg.l_toler,
     };
     let full = n >= cfg.window;
+    // Cycles spent at this level (since the last switch, or since the start).
+    let here = s
+        .last_switch
+        .map_or(eval_index + 1, |l| eval_index.saturating_sub(l));
+    let needed = s.cycles_to_promote(cfg, d);
     let promote = mu_w > tau_h && stable && gate_up;
-    let demote = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
+    let backing_off = promote && here < needed;
+    let promote = promote && !backing_off;
+    let falling = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
+    // The window's fitted change (what `WindowChange` feeds the momentum).
+    let change = beta_w * (n.max(1) - 1) as f64;
+    let stuck = cfg.demote_gate == DemoteGate::FallingOrStuck && mu_w < tau_l && change <= 0.0;
+    let demote = falling || stuck;
     let (would, mut reason) = if !full {
         (
             Decision::WindowFilling,
@@ -368,6 +419,13 @@ pub fn step(
         (
             Decision::Promote,
             format!("mu_w {mu_w:.3} > tau_h {tau_h:.3}, stable, m {m:.3} passes the gate"),
+        )
+    } else if demote && !falling {
+        (
+            Decision::Demote,
+            format!(
+                "mu_w {mu_w:.3} < tau_l {tau_l:.3} over a full window, not improving (change {change:.3})"
+            ),
         )
     } else if demote {
         let why = if mu_w < tau_l {
@@ -381,6 +439,12 @@ pub fn step(
         )
     } else {
         let mut why = vec![];
+        if backing_off {
+            why.push(format!(
+                "mastered, but level {} failed before: {needed} cycles here needed, {here} so far",
+                d + 1
+            ));
+        }
         if mu_w <= tau_h {
             why.push(format!("mu_w {mu_w:.3} <= tau_h {tau_h:.3}"));
         }
@@ -417,6 +481,13 @@ pub fn step(
                 reason = format!("already at the limit {d}: {reason}");
                 Decision::AtLimit
             } else {
+                if would == Decision::Demote {
+                    let from = d as usize;
+                    if s.demoted_from.len() <= from {
+                        s.demoted_from.resize(from + 1, 0);
+                    }
+                    s.demoted_from[from] += 1;
+                }
                 s.difficulty = target;
                 s.last_switch = Some(eval_index);
                 if cfg.after_switch == AfterSwitch::ClearWindow {
@@ -607,6 +678,79 @@ mod tests {
     }
 
     #[test]
+    fn a_flat_low_window_demotes_under_the_calibrated_gate_only() {
+        // A level the agent cannot win at all: a full window of zero wins and constant
+        // returns, so beta_w = d2r = 0 and the momentum stays exactly 0.
+        for (cfg, demotes) in [
+            (FlexDiffConfig::calibrated(), true),
+            (FlexDiffConfig::paper(), false),
+        ] {
+            let mut st = FlexDiffState::new(&cfg);
+            for i in 0..cfg.window as u64 - 1 {
+                st = step(&cfg, &st, i, 0.0, 0.2).0;
+            }
+            let (st, r) = step(&cfg, &st, cfg.window as u64 - 1, 0.0, 0.2);
+            close(r.momentum, 0.0);
+            assert_eq!(r.decision == Decision::Demote, demotes, "{}", r.reason);
+            assert_eq!(st.difficulty, if demotes { 4 } else { 5 });
+        }
+        // A low window that climbs (0, 0.03, ..., 0.27: fitted change +0.27) is kept.
+        let cfg = FlexDiffConfig::calibrated();
+        let mut st = FlexDiffState::new(&cfg);
+        let mut last = None;
+        for i in 0..cfg.window {
+            let w = 0.03 * i as f64;
+            let (s, r) = step(&cfg, &st, i as u64, w, 0.2 + 0.75 * w);
+            st = s;
+            last = Some(r);
+        }
+        let r = last.unwrap();
+        assert!(r.mu_w < r.tau_l && r.beta_w > 0.0);
+        assert_eq!(r.decision, Decision::Hold, "{}", r.reason);
+    }
+
+    #[test]
+    fn a_level_that_failed_is_retried_after_a_growing_wait() {
+        // Mastered at 7, nothing won at 8: promote after N, demote after N at 8, then
+        // N * 2, N * 4 cycles at 7 before each retry of 8.
+        let cfg = FlexDiffConfig {
+            d_start: 7,
+            ..FlexDiffConfig::calibrated()
+        };
+        let n = cfg.window;
+        let mut st = FlexDiffState::new(&cfg);
+        let (mut ups, mut downs) = (vec![], vec![]);
+        for i in 0..12 * n as u64 {
+            let w = if st.difficulty <= 7 { 0.9 } else { 0.0 };
+            let (s, r) = step(&cfg, &st, i, w, 0.2 + 0.75 * w);
+            match r.decision {
+                Decision::Promote => ups.push(i),
+                Decision::Demote => downs.push(i),
+                _ => {}
+            }
+            st = s;
+        }
+        let n = n as u64;
+        assert_eq!(ups, vec![n - 1, 4 * n - 1, 9 * n - 1]);
+        assert_eq!(downs, vec![2 * n - 1, 5 * n - 1, 10 * n - 1]);
+        assert_eq!(st.demoted_from.get(8), Some(&3));
+        // Without the back-off (the paper's 1) the retries come every 2N cycles.
+        let plain = FlexDiffConfig {
+            retry_backoff: 1,
+            ..cfg.clone()
+        };
+        let mut st = FlexDiffState::new(&plain);
+        let mut ups = 0;
+        for i in 0..12 * n {
+            let w = if st.difficulty <= 7 { 0.9 } else { 0.0 };
+            let (s, r) = step(&plain, &st, i, w, 0.2 + 0.75 * w);
+            ups += (r.decision == Decision::Promote) as usize;
+            st = s;
+        }
+        assert_eq!(ups, 6);
+    }
+
+    #[test]
     fn demotion_at_d_min_is_a_reported_no_op() {
         let cfg = FlexDiffConfig {
             d_start: 1,
@@ -659,6 +803,11 @@ mod tests {
             ..FlexDiffConfig::paper()
         };
         assert!(bad.validate().is_err());
+        let no_retry = FlexDiffConfig {
+            retry_backoff: 0,
+            ..FlexDiffConfig::calibrated()
+        };
+        assert!(no_retry.validate().unwrap_err().contains("retry_backoff"));
         assert!(
             FlexDiffConfig::preset("nope")
                 .unwrap_err()

@@ -2,8 +2,9 @@
 //! noise of K = 32 episodes per cycle, fed to each preset. Pure: no tensors or I/O.
 //!
 //! Streams: a mastered plateau (w = 0.9), a steady rise 0 -> 1 over 60 cycles (then 1),
-//! a collapse 0.9 -> 0.2, pure noise around 0.5, and a toy learner whose win rate
-//! depends on the level the scheduler sets and which improves while it trains.
+//! a collapse 0.9 -> 0.2, pure noise around 0.5, a toy learner whose win rate
+//! depends on the level the scheduler sets and which improves while it trains, and a
+//! ceiling: 0.9 up to level 7 and nothing above it (what 8m cl-marl met at level 8).
 
 use crate::train::flexdiff::{Decision, FlexDiffConfig, FlexDiffState, step};
 use rand::{Rng, SeedableRng};
@@ -20,23 +21,28 @@ pub enum Stream {
     Collapse,
     Noise,
     ToyLearner,
+    Ceiling,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 5] = [
+    pub const ALL: [Stream; 6] = [
         Stream::Plateau,
         Stream::Rise,
         Stream::Collapse,
         Stream::Noise,
         Stream::ToyLearner,
+        Stream::Ceiling,
     ];
+
+    /// The ceiling stream's highest winnable level.
+    pub const CEILING: u8 = 7;
 
     pub fn cycles(self) -> usize {
         match self {
             Stream::Plateau | Stream::Noise => 1000,
             Stream::Rise => 200,
             Stream::Collapse => 200,
-            Stream::ToyLearner => 600,
+            Stream::ToyLearner | Stream::Ceiling => 600,
         }
     }
 
@@ -94,6 +100,13 @@ pub fn run(cfg: &FlexDiffConfig, stream: Stream, seed: u64) -> Trace {
             }
             Stream::Noise => 0.5,
             Stream::ToyLearner => toy_win_prob(skill, d),
+            Stream::Ceiling => {
+                if d <= Stream::CEILING {
+                    0.9
+                } else {
+                    0.0
+                }
+            }
         };
         let (w, r) = observe(p, &mut rng);
         let (s, rep) = step(cfg, &st, i as u64, w, r);
@@ -132,6 +145,8 @@ pub struct StudyRow {
     pub final_difficulty_mean: f64,
     /// Toy learner: median cycle at which level 7 is first reached.
     pub reach7_median: Option<f64>,
+    /// Ceiling: the share of cycles spent above the highest winnable level.
+    pub above_ceiling_share: Option<f64>,
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -203,6 +218,18 @@ pub fn study(preset: &str, cfg: &FlexDiffConfig, stream: Stream, seeds: usize) -
                 )
             })
             .flatten(),
+        above_ceiling_share: (stream == Stream::Ceiling).then(|| {
+            let above: usize = traces
+                .iter()
+                .map(|t| {
+                    t.difficulty
+                        .iter()
+                        .filter(|&&d| d > Stream::CEILING)
+                        .count()
+                })
+                .sum();
+            above as f64 / (n * cycles as f64)
+        }),
     }
 }
 

@@ -7,9 +7,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Schedule {
     Fixed(u8),
+    /// Boxed: the config and state are far larger than the other variants.
     FlexDiff {
-        cfg: FlexDiffConfig,
-        state: FlexDiffState,
+        cfg: Box<FlexDiffConfig>,
+        state: Box<FlexDiffState>,
     },
     /// The authors' "fixed" mode: +1 whenever the cycle's win rate exceeds `threshold`.
     Threshold {
@@ -59,8 +60,8 @@ impl Schedule {
                 };
                 cfg.validate().map_err(anyhow::Error::msg)?;
                 Schedule::FlexDiff {
-                    state: FlexDiffState::new(&cfg),
-                    cfg,
+                    state: Box::new(FlexDiffState::new(&cfg)),
+                    cfg: Box::new(cfg),
                 }
             }
             "threshold" => Schedule::Threshold {
@@ -140,7 +141,7 @@ impl Schedule {
             Schedule::Fixed(_) => {}
             Schedule::FlexDiff { cfg, state } => {
                 let (s, r) = flexdiff::step(cfg, state, eval_index, win_rate, norm_return);
-                *state = s;
+                **state = s;
                 report = Some(r);
             }
             Schedule::Threshold {
