@@ -246,7 +246,7 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
     let text = std::fs::read_to_string(run.join("config.toml"))
         .with_context(|| format!("{} has no config.toml", run.display()))?;
     let mut cfg = TrainConfig::pymarl();
-    cfg.merge_toml(&text)?;
+    cfg.merge_run_toml(&text)?;
     cfg.seed = args.seed;
     let scratch = tempfile_dir()?;
     let mut t = Trainer::new(

@@ -3,7 +3,7 @@
 
 use crate::arena::sim::EnvConfig;
 use crate::train::cgrpa::CgrpaConfig;
-use crate::train::flexdiff::FlexDiffConfig;
+use crate::train::flexdiff::{DemoteGate, FlexDiffConfig};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
@@ -189,6 +189,23 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// A run directory's `config.toml` (resume, eval). Fields added after the run was
+    /// written take the values that reproduce it, not today's defaults: FlexDiff's
+    /// `demote_gate` and `retry_backoff` (session 9) absent means the rule before them.
+    pub fn merge_run_toml(&mut self, text: &str) -> Result<()> {
+        self.merge_toml(text)?;
+        let file: toml::Table = toml::from_str(text)?;
+        if let Some(fd) = file.get("flexdiff").and_then(|v| v.as_table()) {
+            if !fd.contains_key("demote_gate") {
+                self.flexdiff.demote_gate = DemoteGate::Falling;
+            }
+            if !fd.contains_key("retry_backoff") {
+                self.flexdiff.retry_backoff = 1;
+            }
+        }
+        Ok(())
+    }
+
     /// `--set key=value`, with dotted keys into sections (`flexdiff.window=15`). The value
     /// is read as TOML (numbers, booleans, strings); a bare word is a string.
     pub fn set(&mut self, assignment: &str) -> Result<()> {
@@ -309,6 +326,28 @@ mod tests {
         assert_eq!((e.batch_size, e.flexdiff.window, e.lr), (16, 12, 5e-4));
         assert!(e.merge_toml("batch_size = [").is_err());
         assert!(e.merge_toml("unknown_field = 1").is_err());
+    }
+
+    #[test]
+    fn a_run_written_before_a_field_existed_resumes_with_its_own_rule() {
+        let text = TrainConfig::pymarl().to_toml().unwrap();
+        let mut now = TrainConfig::pymarl();
+        now.merge_run_toml(&text).unwrap();
+        assert_eq!(now, TrainConfig::pymarl());
+        assert_eq!(now.flexdiff.demote_gate, DemoteGate::FallingOrStuck);
+        // A session-8 run directory: no demote_gate or retry_backoff lines.
+        let old: String = text
+            .lines()
+            .filter(|l| !l.starts_with("demote_gate") && !l.starts_with("retry_backoff"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(old, text);
+        let mut then = TrainConfig::pymarl();
+        then.merge_run_toml(&old).unwrap();
+        assert_eq!(
+            (then.flexdiff.demote_gate, then.flexdiff.retry_backoff),
+            (DemoteGate::Falling, 1)
+        );
     }
 
     #[test]

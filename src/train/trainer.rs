@@ -137,7 +137,7 @@ impl Trainer {
             )
         })?;
         let mut cfg = TrainConfig::pymarl();
-        cfg.merge_toml(&text)?;
+        cfg.merge_run_toml(&text)?;
         cfg.validate()?;
         let ckpt = checkpoint::latest(run_dir)?;
         let state: TrainerState = serde_json::from_str(
