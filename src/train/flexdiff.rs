@@ -379,9 +379,11 @@ pub fn step(
         Regime::Stationary
     };
     let d2r = second_difference(&s.window);
+    // The window's fitted change: the calibrated momentum's input and stuck test.
+    let change = beta_w * (n.max(1) - 1) as f64;
     let trend = match cfg.momentum_input {
         MomentumInput::Slope => beta_w,
-        MomentumInput::WindowChange => beta_w * (n.max(1) - 1) as f64,
+        MomentumInput::WindowChange => change,
     };
     s.momentum =
         cfg.gamma_m * s.momentum + (1.0 - cfg.gamma_m) * (trend + 0.5 * d2r.unwrap_or(0.0)).tanh();
@@ -406,10 +408,7 @@ pub fn step(
     let backing_off = promote && here < needed;
     let promote = promote && !backing_off;
     let falling = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
-    // The window's fitted change (what `WindowChange` feeds the momentum).
-    let change = beta_w * (n.max(1) - 1) as f64;
     let stuck = cfg.demote_gate == DemoteGate::FallingOrStuck && mu_w < tau_l && change <= 0.0;
-    let demote = falling || stuck;
     let (would, mut reason) = if !full {
         (
             Decision::WindowFilling,
@@ -420,14 +419,7 @@ pub fn step(
             Decision::Promote,
             format!("mu_w {mu_w:.3} > tau_h {tau_h:.3}, stable, m {m:.3} passes the gate"),
         )
-    } else if demote && !falling {
-        (
-            Decision::Demote,
-            format!(
-                "mu_w {mu_w:.3} < tau_l {tau_l:.3} over a full window, not improving (change {change:.3})"
-            ),
-        )
-    } else if demote {
+    } else if falling {
         let why = if mu_w < tau_l {
             format!("mu_w {mu_w:.3} < tau_l {tau_l:.3}")
         } else {
@@ -436,6 +428,13 @@ pub fn step(
         (
             Decision::Demote,
             format!("{why} and m {m:.3} < -{}", cfg.l_toler),
+        )
+    } else if stuck {
+        (
+            Decision::Demote,
+            format!(
+                "mu_w {mu_w:.3} < tau_l {tau_l:.3} over a full window, not improving (change {change:.3})"
+            ),
         )
     } else {
         let mut why = vec![];
