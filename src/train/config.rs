@@ -3,7 +3,7 @@
 
 use crate::arena::sim::EnvConfig;
 use crate::train::cgrpa::CgrpaConfig;
-use crate::train::flexdiff::{DemoteGate, FlexDiffConfig};
+use crate::train::flexdiff::FlexDiffConfig;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
@@ -189,19 +189,19 @@ impl TrainConfig {
         Ok(())
     }
 
-    /// A run directory's `config.toml` (resume, eval). Fields added after the run was
-    /// written take the values that reproduce it, not today's defaults: FlexDiff's
-    /// `demote_gate` and `retry_backoff` (session 9) absent means the rule before them.
+    /// A run directory's `config.toml` (resume, eval). A resolved config lists every
+    /// field, so a FlexDiff field it lacks was added after the run was written: it takes
+    /// `FlexDiffConfig`'s serde default (the paper's, where later rules are off), not
+    /// the calibrated preset's, so that the run goes on with its own rule (a session-8
+    /// run has no `demote_gate` or `retry_backoff`).
     pub fn merge_run_toml(&mut self, text: &str) -> Result<()> {
         self.merge_toml(text)?;
         let file: toml::Table = toml::from_str(text)?;
-        if let Some(fd) = file.get("flexdiff").and_then(|v| v.as_table()) {
-            if !fd.contains_key("demote_gate") {
-                self.flexdiff.demote_gate = DemoteGate::Falling;
-            }
-            if !fd.contains_key("retry_backoff") {
-                self.flexdiff.retry_backoff = 1;
-            }
+        if let Some(fd) = file.get("flexdiff") {
+            self.flexdiff = fd
+                .clone()
+                .try_into()
+                .context("the run's [flexdiff] section")?;
         }
         Ok(())
     }
@@ -289,6 +289,7 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::train::flexdiff::DemoteGate;
 
     #[test]
     fn set_overrides_fields_and_sections() {
