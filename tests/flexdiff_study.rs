@@ -90,3 +90,49 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     assert!(cal.demotions_mean >= 3.0, "{cal:?}");
     assert_eq!(cal.final_difficulty_mean, 7.0, "{cal:?}");
 }
+
+#[test]
+fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
+    // The ceiling again, with a learner that loses skill while it trains at a level it
+    // never wins (8m cl-marl seed 3: level-7 test 1.00 -> 0.19 while stuck at 8).
+    let session8 = FlexDiffConfig {
+        demote_gate: DemoteGate::Falling,
+        retry_backoff: 1,
+        ..FlexDiffConfig::calibrated()
+    };
+    let stuck = study("calibrated (session 8)", &session8, Stream::Forgetting, 20);
+    assert_eq!(
+        (stuck.demotions_mean, stuck.final_difficulty_mean),
+        (0.0, 8.0),
+        "{stuck:?}"
+    );
+    // Stuck at 8, the skill erodes to where it started: level 7 is lost.
+    let lost = stuck.test7_late.unwrap();
+    assert!(lost < 0.05, "{stuck:?}");
+    let cal = study(
+        "calibrated",
+        &FlexDiffConfig::calibrated(),
+        Stream::Forgetting,
+        20,
+    );
+    assert!(cal.reach7_median.is_some(), "{cal:?}");
+    assert!(cal.test7_late.unwrap() > 0.8, "{cal:?}");
+    assert!(cal.above_ceiling_share.unwrap() < 0.1, "{cal:?}");
+    // Without the back-off, 8 is retried every 2N cycles and each visit costs skill.
+    let no_backoff = FlexDiffConfig {
+        retry_backoff: 1,
+        ..FlexDiffConfig::calibrated()
+    };
+    let retried = study("no back-off", &no_backoff, Stream::Forgetting, 20);
+    assert!(retried.above_ceiling_share.unwrap() > 0.3, "{retried:?}");
+    assert!(
+        retried.test7_late.unwrap() < cal.test7_late.unwrap(),
+        "{retried:?}"
+    );
+    // The toy's limit, stated: its learner also learns level 7 from easier levels, so the
+    // paper preset, which never leaves level 5, ends as well off. The stream shows what
+    // the demotion saves, not that a curriculum helps.
+    let paper = study("paper", &FlexDiffConfig::paper(), Stream::Forgetting, 20);
+    assert_eq!(paper.promotions_mean, 0.0);
+    assert!((paper.test7_late.unwrap() - cal.test7_late.unwrap()).abs() < 0.02);
+}

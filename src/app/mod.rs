@@ -69,13 +69,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
 
 fn print_study(rows: &[crate::train::flexdiff_study::StudyRow]) {
     let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
+    let two = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     println!(
-        "| preset | stream | cycles | promotions | demotions | first promotion (median cycle) | demotion delay after collapse | switches / 1000 cycles | max m_t | final d | reaches 7 at | share above the ceiling |"
+        "| preset | stream | cycles | promotions | demotions | first promotion (median cycle) | demotion delay after collapse | switches / 1000 cycles | max m_t | final d | reaches 7 at | share above the ceiling | level-7 test, last 100 cycles |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         println!(
-            "| {} | {:?} | {} | {:.2} | {:.2} | {} | {} | {:.2} | {:.3} | {:.1} | {} | {} |",
+            "| {} | {:?} | {} | {:.2} | {:.2} | {} | {} | {:.2} | {:.3} | {:.1} | {} | {} | {} |",
             r.preset,
             r.stream,
             r.cycles,
@@ -87,8 +88,8 @@ fn print_study(rows: &[crate::train::flexdiff_study::StudyRow]) {
             r.max_momentum,
             r.final_difficulty_mean,
             o(r.reach7_median),
-            r.above_ceiling_share
-                .map_or("-".to_string(), |v| format!("{v:.2}"))
+            two(r.above_ceiling_share),
+            two(r.test7_late),
         );
     }
 }

@@ -4,7 +4,10 @@
 //! Streams: a mastered plateau (w = 0.9), a steady rise 0 -> 1 over 60 cycles (then 1),
 //! a collapse 0.9 -> 0.2, pure noise around 0.5, a toy learner whose win rate
 //! depends on the level the scheduler sets and which improves while it trains, and a
-//! ceiling: 0.9 up to level 7 and nothing above it (what 8m cl-marl met at level 8).
+//! ceiling: 0.9 up to level 7 and nothing above it (what 8m cl-marl met at level 8), and
+//! the same ceiling with a learner that forgets: training at a level it never wins erodes
+//! its skill, so staying above the ceiling costs the level-7 test win rate (what 8m
+//! cl-marl seed 3 lost: 1.00 -> 0.19 at level 7 while stuck at 8).
 
 use crate::train::flexdiff::{Decision, FlexDiffConfig, FlexDiffState, step};
 use rand::{Rng, SeedableRng};
@@ -22,16 +25,18 @@ pub enum Stream {
     Noise,
     ToyLearner,
     Ceiling,
+    Forgetting,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 7] = [
         Stream::Plateau,
         Stream::Rise,
         Stream::Collapse,
         Stream::Noise,
         Stream::ToyLearner,
         Stream::Ceiling,
+        Stream::Forgetting,
     ];
 
     /// The ceiling stream's highest winnable level.
@@ -42,12 +47,15 @@ impl Stream {
             Stream::Plateau | Stream::Noise => 1000,
             Stream::Rise => 200,
             Stream::Collapse => 200,
-            Stream::ToyLearner | Stream::Ceiling => 600,
+            Stream::ToyLearner | Stream::Ceiling | Stream::Forgetting => 600,
         }
     }
 
     /// When the collapse happens.
     pub const COLLAPSE_AT: usize = 100;
+
+    /// The cycles at the end over which the forgetting stream's level-7 test is averaged.
+    pub const LATE_CYCLES: usize = 100;
 }
 
 /// One cycle's observation: K binomial episodes at win probability p; the normalised
@@ -68,12 +76,47 @@ fn toy_win_prob(skill: f64, d: u8) -> f64 {
     1.0 / (1.0 + (-3.0 * (skill - d as f64)).exp())
 }
 
+/// The toy learner's growth for one cycle at level d.
+fn toy_growth(skill: f64, d: u8) -> f64 {
+    if (skill - d as f64).abs() <= 1.0 {
+        0.04
+    } else {
+        0.02
+    }
+}
+
+/// The forgetting learner: the toy learner up to the ceiling (skill capped at
+/// `FORGET_CAP`, level 7 won 0.86 of the time), no wins above it, and each cycle trained
+/// there costs `FORGET_RATE` of skill (floor: the starting skill).
+const FORGET_CAP: f64 = 7.6;
+const FORGET_RATE: f64 = 0.03;
+const START_SKILL: f64 = 4.0;
+
+fn forgetting_win_prob(skill: f64, d: u8) -> f64 {
+    if d <= Stream::CEILING {
+        toy_win_prob(skill, d)
+    } else {
+        0.0
+    }
+}
+
+fn forgetting_skill(skill: f64, d: u8) -> f64 {
+    if d <= Stream::CEILING {
+        (skill + toy_growth(skill, d)).min(FORGET_CAP)
+    } else {
+        (skill - FORGET_RATE).max(START_SKILL)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Trace {
     pub difficulty: Vec<u8>,
     pub momentum: Vec<f64>,
     pub promotions: Vec<usize>,
     pub demotions: Vec<usize>,
+    /// The win probability at the test level 7 after each cycle (exact, no sampling), for
+    /// the streams with a learner; empty for the others.
+    pub test7: Vec<f64>,
 }
 
 pub fn run(cfg: &FlexDiffConfig, stream: Stream, seed: u64) -> Trace {
@@ -84,8 +127,9 @@ pub fn run(cfg: &FlexDiffConfig, stream: Stream, seed: u64) -> Trace {
         momentum: vec![],
         promotions: vec![],
         demotions: vec![],
+        test7: vec![],
     };
-    let mut skill = 4.0;
+    let mut skill = START_SKILL;
     for i in 0..stream.cycles() {
         let d = st.effective_difficulty();
         let p = match stream {
@@ -100,6 +144,7 @@ pub fn run(cfg: &FlexDiffConfig, stream: Stream, seed: u64) -> Trace {
             }
             Stream::Noise => 0.5,
             Stream::ToyLearner => toy_win_prob(skill, d),
+            Stream::Forgetting => forgetting_win_prob(skill, d),
             Stream::Ceiling => {
                 if d <= Stream::CEILING {
                     0.9
@@ -118,9 +163,16 @@ pub fn run(cfg: &FlexDiffConfig, stream: Stream, seed: u64) -> Trace {
         }
         trace.difficulty.push(rep.difficulty);
         trace.momentum.push(rep.momentum);
-        if stream == Stream::ToyLearner {
-            let near = (skill - d as f64).abs() <= 1.0;
-            skill = (skill + if near { 0.04 } else { 0.02 }).min(10.5);
+        match stream {
+            Stream::ToyLearner => {
+                skill = (skill + toy_growth(skill, d)).min(10.5);
+                trace.test7.push(toy_win_prob(skill, 7));
+            }
+            Stream::Forgetting => {
+                skill = forgetting_skill(skill, d);
+                trace.test7.push(forgetting_win_prob(skill, 7));
+            }
+            _ => {}
         }
     }
     trace
@@ -143,10 +195,12 @@ pub struct StudyRow {
     pub switches_per_1000: f64,
     pub max_momentum: f64,
     pub final_difficulty_mean: f64,
-    /// Toy learner: median cycle at which level 7 is first reached.
+    /// Toy and forgetting learners: median cycle at which level 7 is first reached.
     pub reach7_median: Option<f64>,
-    /// Ceiling: the share of cycles spent above the highest winnable level.
+    /// Ceiling and forgetting: the share of cycles spent above the highest winnable level.
     pub above_ceiling_share: Option<f64>,
+    /// Forgetting: the mean level-7 test win probability over the last `LATE_CYCLES`.
+    pub test7_late: Option<f64>,
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -208,7 +262,7 @@ pub fn study(preset: &str, cfg: &FlexDiffConfig, stream: Stream, seeds: usize) -
             .map(|t| *t.difficulty.last().unwrap_or(&0) as f64)
             .sum::<f64>()
             / n,
-        reach7_median: (stream == Stream::ToyLearner)
+        reach7_median: matches!(stream, Stream::ToyLearner | Stream::Forgetting)
             .then(|| {
                 median(
                     traces
@@ -218,7 +272,7 @@ pub fn study(preset: &str, cfg: &FlexDiffConfig, stream: Stream, seeds: usize) -
                 )
             })
             .flatten(),
-        above_ceiling_share: (stream == Stream::Ceiling).then(|| {
+        above_ceiling_share: matches!(stream, Stream::Ceiling | Stream::Forgetting).then(|| {
             let above: usize = traces
                 .iter()
                 .map(|t| {
@@ -229,6 +283,17 @@ pub fn study(preset: &str, cfg: &FlexDiffConfig, stream: Stream, seeds: usize) -
                 })
                 .sum();
             above as f64 / (n * cycles as f64)
+        }),
+        test7_late: (stream == Stream::Forgetting).then(|| {
+            let late: f64 = traces
+                .iter()
+                .map(|t| {
+                    t.test7[t.test7.len() - Stream::LATE_CYCLES..]
+                        .iter()
+                        .sum::<f64>()
+                })
+                .sum();
+            late / (n * Stream::LATE_CYCLES as f64)
         }),
     }
 }
