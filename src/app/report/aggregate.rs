@@ -4,7 +4,8 @@
 //! - Curves of the test win rate at the fixed test level over env steps: mean with the
 //!   paper's 85% confidence band (Student t over seeds) and median with 25-75%.
 //! - Per run: final win rate, best, TOP-20 (mean of the 20 best evaluations, the
-//!   paper's normalised win rate), env steps to reach its best, returns, levels.
+//!   paper's normalised win rate), env steps to reach its best and to first reach a
+//!   threshold (how the learning targets are stated: "0.8 within 1M"), returns, levels.
 
 use serde::Serialize;
 
@@ -50,6 +51,8 @@ pub struct RunFigures {
     pub top20: f64,
     /// Env steps of the first evaluation that reached the run's best.
     pub steps_to_peak: u64,
+    /// Env steps of the first evaluation at or above the report's threshold (None: never).
+    pub steps_to_reach: Option<u64>,
     pub final_return: f64,
     pub mean_difficulty: f64,
     pub final_difficulty: f64,
@@ -57,7 +60,7 @@ pub struct RunFigures {
     pub evaluations: usize,
 }
 
-pub fn run_figures(points: &[Point]) -> Option<RunFigures> {
+pub fn run_figures(points: &[Point], reach: f64) -> Option<RunFigures> {
     let last = points.last()?;
     let best = points
         .iter()
@@ -75,6 +78,10 @@ pub fn run_figures(points: &[Point]) -> Option<RunFigures> {
         best_win_rate: best,
         top20: mean(&top),
         steps_to_peak: peak,
+        steps_to_reach: points
+            .iter()
+            .find(|p| p.test_win_rate >= reach)
+            .map(|p| p.env_steps),
         final_return: last.test_return,
         mean_difficulty: mean(&points.iter().map(|p| p.difficulty).collect::<Vec<_>>()),
         final_difficulty: last.difficulty,
@@ -166,6 +173,28 @@ impl GroupSummary {
     pub fn mean_of<F: Fn(&RunFigures) -> f64>(&self, f: F) -> f64 {
         mean(&stat(&self.runs, f))
     }
+    /// Median env steps to the threshold, a run that never got there counting as beyond
+    /// the budget; None when the median is such a run.
+    pub fn reach_median(&self) -> Option<f64> {
+        let mut v: Vec<Option<u64>> = self.runs.iter().map(|r| r.steps_to_reach).collect();
+        v.sort_by_key(|x| x.unwrap_or(u64::MAX));
+        let n = v.len();
+        if n == 0 {
+            return None;
+        }
+        if n % 2 == 1 {
+            v[n / 2].map(|x| x as f64)
+        } else {
+            Some((v[n / 2 - 1]? as f64 + v[n / 2]? as f64) / 2.0)
+        }
+    }
+    /// How many runs reached the threshold.
+    pub fn reached(&self) -> usize {
+        self.runs
+            .iter()
+            .filter(|r| r.steps_to_reach.is_some())
+            .count()
+    }
 }
 
 /// Curve over cycles: at each cycle, the seeds that reached it.
@@ -209,7 +238,7 @@ pub fn curve(runs: &[&RunSeries]) -> Vec<CurvePoint> {
 }
 
 /// Group runs by (map, label), in first-seen order, and summarise each group.
-pub fn summarise(runs: &[RunSeries]) -> Vec<GroupSummary> {
+pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
     let mut keys: Vec<(String, String)> = vec![];
     for r in runs {
         let k = (r.map.clone(), r.label());
@@ -230,7 +259,7 @@ pub fn summarise(runs: &[RunSeries]) -> Vec<GroupSummary> {
                 seeds: members.iter().map(|r| r.seed).collect(),
                 runs: members
                     .iter()
-                    .filter_map(|r| run_figures(&r.points))
+                    .filter_map(|r| run_figures(&r.points, reach))
                     .collect(),
                 curve: curve(&members),
                 map,
@@ -277,20 +306,26 @@ mod tests {
     #[test]
     fn run_figures_by_hand() {
         let r = run("qmix", 1, &[0.1, 0.5, 0.9, 0.7]);
-        let f = run_figures(&r.points).unwrap();
+        let f = run_figures(&r.points, 0.8).unwrap();
         assert_eq!(f.final_win_rate, 0.7);
         assert_eq!(f.best_win_rate, 0.9);
         assert_eq!(f.steps_to_peak, 20_001);
+        assert_eq!(f.steps_to_reach, Some(20_001));
+        assert_eq!(
+            run_figures(&r.points, 0.5).unwrap().steps_to_reach,
+            Some(10_001)
+        );
+        assert_eq!(run_figures(&r.points, 0.95).unwrap().steps_to_reach, None);
         // Fewer than 20 evaluations: TOP-20 is the mean of all of them.
         assert!((f.top20 - 0.55).abs() < 1e-12);
         assert_eq!(f.final_difficulty, 8.0);
         assert!((f.mean_difficulty - 6.5).abs() < 1e-12);
         // 25 evaluations: the 5 worst are left out.
         let wins: Vec<f64> = (0..25).map(|i| i as f64 / 24.0).collect();
-        let f = run_figures(&run("qmix", 1, &wins).points).unwrap();
+        let f = run_figures(&run("qmix", 1, &wins).points, 0.8).unwrap();
         let want = (5..25).map(|i| i as f64 / 24.0).sum::<f64>() / 20.0;
         assert!((f.top20 - want).abs() < 1e-12);
-        assert!(run_figures(&[]).is_none());
+        assert!(run_figures(&[], 0.8).is_none());
     }
 
     #[test]
@@ -326,7 +361,7 @@ mod tests {
             run("cl-marl", 2, &[0.1, 1.0, 0.9]),
             run("qmix", 2, &[0.1, 0.3, 0.95]),
         ];
-        let g = summarise(&runs);
+        let g = summarise(&runs, 0.8);
         assert_eq!(g.len(), 2);
         assert_eq!(g[0].label, "cl-marl");
         assert_eq!(g[0].seeds, vec![1, 2]);
@@ -335,6 +370,20 @@ mod tests {
         let s = peak_speedup(&g, "3m", "cl-marl", "qmix").unwrap();
         assert!((s - 20_001.5 / 10_001.5).abs() < 1e-9, "{s}");
         assert!(peak_speedup(&g, "8m", "cl-marl", "qmix").is_none());
+        // Threshold 0.8: cl-marl both at cycle 1 (10_001, 10_002), qmix both at cycle 2.
+        assert_eq!(g[0].reach_median(), Some(10_001.5));
+        assert_eq!((g[1].reach_median(), g[1].reached()), (Some(20_001.5), 2));
+        // 0.92: one qmix seed (0.95) of two; the even median needs both, so "never".
+        let g = summarise(&runs, 0.92);
+        assert_eq!((g[1].reach_median(), g[1].reached()), (None, 1));
+        // Three seeds, one never: the median is the later of the two that got there.
+        let three = vec![
+            run("qmix", 1, &[0.1, 0.9]),
+            run("qmix", 2, &[0.1, 0.2, 0.3, 0.85]),
+            run("qmix", 3, &[0.1, 0.2]),
+        ];
+        let g = summarise(&three, 0.8);
+        assert_eq!((g[0].reach_median(), g[0].reached()), (Some(30_002.0), 2));
         let mut v = run("cl-marl", 3, &[0.5]);
         v.variant = "cgrpa.lambda=0".into();
         assert_eq!(v.label(), "cl-marl [cgrpa.lambda=0]");

@@ -25,6 +25,17 @@ pub struct ReportArgs {
     /// A title for report.md.
     #[arg(long)]
     pub title: Option<String>,
+    /// The test win rate whose first crossing is reported per run ("steps to 0.8"), the
+    /// way the learning targets are stated.
+    #[arg(long, default_value_t = 0.8, value_parser = parse_reach)]
+    pub reach: f64,
+}
+
+fn parse_reach(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        _ => Err(format!("'{s}' is not a win rate in 0..=1")),
+    }
 }
 
 /// Run directories under `path` (itself if it is one); checkpoints and logs are not
@@ -117,6 +128,7 @@ fn slug(s: &str) -> String {
 /// The markdown report: one table per map, the speed-up lines, the figures.
 pub fn markdown(
     title: &str,
+    reach: f64,
     groups: &[GroupSummary],
     speedups: &[String],
     figures: &[(String, String)],
@@ -125,7 +137,7 @@ pub fn markdown(
     let _ = writeln!(s, "# {title}\n");
     let _ = writeln!(
         s,
-        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); d: training level (mean over the run, final).\n"
+        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final).\n"
     );
     let mut maps: Vec<&str> = vec![];
     for g in groups {
@@ -137,14 +149,14 @@ pub fn markdown(
         let _ = writeln!(s, "## {map}\n");
         let _ = writeln!(
             s,
-            "| method | seeds | env steps | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | final return (mean) | d mean / final |"
+            "| method | seeds | env steps | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final |"
         );
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
         for g in groups.iter().filter(|g| g.map == map) {
             let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
             let _ = writeln!(
                 s,
-                "| {} | {} | {:.0}k | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {:.2} | {:.1} / {:.1} |",
+                "| {} | {} | {:.0}k | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {} ({}/{}) | {:.2} | {:.1} / {:.1} |",
                 g.label,
                 g.seeds
                     .iter()
@@ -158,6 +170,10 @@ pub fn markdown(
                 g.median_of(|r| r.best_win_rate),
                 g.median_of(|r| r.top20),
                 g.median_of(|r| r.steps_to_peak as f64) / 1000.0,
+                g.reach_median()
+                    .map_or("never".to_string(), |x| format!("{:.0}k", x / 1000.0)),
+                g.reached(),
+                g.runs.len(),
                 g.mean_of(|r| r.final_return),
                 g.mean_of(|r| r.mean_difficulty),
                 g.mean_of(|r| r.final_difficulty),
@@ -192,6 +208,8 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
         "top20_mean",
         "top20_median",
         "steps_to_peak_median",
+        "steps_to_reach_median",
+        "reached",
         "final_return_mean",
         "mean_difficulty",
         "final_difficulty",
@@ -211,6 +229,9 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
             format!("{:.4}", g.mean_of(|r| r.top20)),
             format!("{:.4}", g.median_of(|r| r.top20)),
             format!("{:.0}", g.median_of(|r| r.steps_to_peak as f64)),
+            g.reach_median()
+                .map_or(String::new(), |x| format!("{x:.0}")),
+            g.reached().to_string(),
             format!("{:.4}", g.mean_of(|r| r.final_return)),
             format!("{:.3}", g.mean_of(|r| r.mean_difficulty)),
             format!("{:.3}", g.mean_of(|r| r.final_difficulty)),
@@ -285,7 +306,7 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
             dirs.len()
         );
     }
-    let groups = aggregate::summarise(&runs);
+    let groups = aggregate::summarise(&runs, args.reach);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut figures = vec![];
@@ -320,7 +341,7 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         }
     }
     let title = args.title.clone().unwrap_or_else(|| "clmarl report".into());
-    let md = markdown(&title, &groups, &speedups, &figures);
+    let md = markdown(&title, args.reach, &groups, &speedups, &figures);
     std::fs::write(args.out.join("report.md"), &md)?;
     write_csvs(&args.out, &groups)?;
     std::fs::write(
