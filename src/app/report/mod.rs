@@ -29,6 +29,19 @@ pub struct ReportArgs {
     /// way the learning targets are stated.
     #[arg(long, default_value_t = 0.8, value_parser = parse_reach)]
     pub reach: f64,
+    /// Cut every run where a run of this many env steps would have stopped (its
+    /// evaluations before it and the first at or after it), so that runs of different
+    /// lengths are compared at one budget.
+    #[arg(long)]
+    pub budget: Option<u64>,
+}
+
+/// The evaluations a run of `budget` env steps would have made: those before it and the
+/// first at or after it (training stops once the budget is reached, then evaluates).
+pub fn cut_at_budget(points: &mut Vec<Point>, budget: u64) {
+    if let Some(i) = points.iter().position(|p| p.env_steps >= budget) {
+        points.truncate(i + 1);
+    }
 }
 
 fn parse_reach(s: &str) -> Result<f64, String> {
@@ -296,7 +309,12 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
             Ok(r) if r.points.is_empty() => {
                 eprintln!("skipping {}: no evaluations yet", d.display())
             }
-            Ok(r) => runs.push(r),
+            Ok(mut r) => {
+                if let Some(b) = args.budget {
+                    cut_at_budget(&mut r.points, b);
+                }
+                runs.push(r)
+            }
             Err(e) => eprintln!("skipping {}: {e:#}", d.display()),
         }
     }
@@ -361,6 +379,29 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_budget_keeps_the_evaluations_a_run_that_long_would_have_made() {
+        let mut pts: Vec<Point> = [0, 9_990, 20_004, 30_010]
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| Point {
+                cycle: i as u64,
+                env_steps: t,
+                test_win_rate: 0.0,
+                test_return: 0.0,
+                difficulty: 7.0,
+            })
+            .collect();
+        let mut all = pts.clone();
+        cut_at_budget(&mut all, 40_000);
+        assert_eq!(all.len(), 4);
+        cut_at_budget(&mut pts, 20_000);
+        assert_eq!(
+            pts.iter().map(|p| p.env_steps).collect::<Vec<_>>(),
+            vec![0, 9_990, 20_004]
+        );
+    }
 
     #[test]
     fn sweep_layout_gives_the_variant_and_other_layouts_base() {
