@@ -67,6 +67,7 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     let old = FlexDiffConfig {
         demote_gate: DemoteGate::Falling,
         retry_backoff: 1,
+        revert_after: 0,
         ..FlexDiffConfig::calibrated()
     };
     let stuck = study("calibrated (session 8)", &old, Stream::Ceiling, 20);
@@ -75,6 +76,7 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     // A flat, low window demotes; without the back-off 8 is retried every 2N cycles.
     let no_backoff = FlexDiffConfig {
         retry_backoff: 1,
+        revert_after: 0,
         ..FlexDiffConfig::calibrated()
     };
     let retried = study("no back-off", &no_backoff, Stream::Ceiling, 20);
@@ -89,6 +91,19 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     assert!(cal.above_ceiling_share.unwrap() < 0.1, "{cal:?}");
     assert!(cal.demotions_mean >= 3.0, "{cal:?}");
     assert_eq!(cal.final_difficulty_mean, 7.0, "{cal:?}");
+    // Each failed visit lasts 3 cycles instead of a full window (N = 10): the session-9
+    // rule (no quick revert) spends 8% of the cycles above the ceiling, this one 2.5%.
+    let session9 = FlexDiffConfig {
+        revert_after: 0,
+        ..FlexDiffConfig::calibrated()
+    };
+    let s9 = study("calibrated (session 9)", &session9, Stream::Ceiling, 20);
+    assert_eq!(s9.demotions_mean, cal.demotions_mean, "{s9:?}");
+    assert!(
+        s9.above_ceiling_share.unwrap() > 2.0 * cal.above_ceiling_share.unwrap(),
+        "{s9:?} vs {cal:?}"
+    );
+    assert!(cal.above_ceiling_share.unwrap() < 0.04, "{cal:?}");
 }
 
 #[test]
@@ -98,6 +113,7 @@ fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
     let session8 = FlexDiffConfig {
         demote_gate: DemoteGate::Falling,
         retry_backoff: 1,
+        revert_after: 0,
         ..FlexDiffConfig::calibrated()
     };
     let stuck = study("calibrated (session 8)", &session8, Stream::Forgetting, 20);
@@ -121,6 +137,7 @@ fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
     // Without the back-off, 8 is retried every 2N cycles and each visit costs skill.
     let no_backoff = FlexDiffConfig {
         retry_backoff: 1,
+        revert_after: 0,
         ..FlexDiffConfig::calibrated()
     };
     let retried = study("no back-off", &no_backoff, Stream::Forgetting, 20);

@@ -193,7 +193,7 @@ impl TrainConfig {
     /// field, so a FlexDiff field it lacks was added after the run was written: it takes
     /// `FlexDiffConfig`'s serde default (the paper's, where later rules are off), not
     /// the calibrated preset's, so that the run goes on with its own rule (a session-8
-    /// run has no `demote_gate` or `retry_backoff`).
+    /// run has no `demote_gate` or `retry_backoff`, a session-9 run no `revert_after`).
     pub fn merge_run_toml(&mut self, text: &str) -> Result<()> {
         self.merge_toml(text)?;
         let file: toml::Table = toml::from_str(text)?;
@@ -348,6 +348,24 @@ mod tests {
         assert_eq!(
             (then.flexdiff.demote_gate, then.flexdiff.retry_backoff),
             (DemoteGate::Falling, 1)
+        );
+        // A session-9 run: the stuck demotion and back-off, no quick revert.
+        assert_eq!(now.flexdiff.revert_after, 3);
+        let s9: String = text
+            .lines()
+            .filter(|l| !l.starts_with("revert_after"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(s9, text);
+        let mut then = TrainConfig::pymarl();
+        then.merge_run_toml(&s9).unwrap();
+        assert_eq!(
+            (
+                then.flexdiff.demote_gate,
+                then.flexdiff.retry_backoff,
+                then.flexdiff.revert_after
+            ),
+            (DemoteGate::FallingOrStuck, 2, 0)
         );
     }
 

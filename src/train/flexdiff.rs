@@ -95,6 +95,12 @@ pub struct FlexDiffConfig {
     /// `window * retry_backoff^k` cycles at the current level (1: no back-off, the
     /// paper). Without it a level beyond the agent's reach is retried every 2N cycles.
     pub retry_backoff: u32,
+    /// A promotion whose first `revert_after` cycles at the new level win nothing at all
+    /// is reverted at once, without waiting for a full window (0: never, the paper).
+    /// Training where the agent never wins undoes the level below within a few cycles
+    /// (measured: 8m cl-marl and 5m_vs_6m qmix+flexdiff at level 8), and no win in 3 x 32
+    /// episodes happens by chance only at a win rate of a few percent.
+    pub revert_after: u32,
     pub after_switch: AfterSwitch,
     pub d_min: u8,
     pub d_start: u8,
@@ -129,6 +135,7 @@ impl FlexDiffConfig {
             promote_gate: PromoteGate::Rising,
             demote_gate: DemoteGate::Falling,
             retry_backoff: 1,
+            revert_after: 0,
             after_switch: AfterSwitch::ClearWindow,
             d_min: 1,
             d_start: 5,
@@ -154,8 +161,9 @@ impl FlexDiffConfig {
 
     /// The project's own preset (see `docs/flexdiff.md`): the paper's thresholds and
     /// stability test, a 10-cycle window, momentum on the fitted change across the window,
-    /// promotion from a mastered level that is not declining, and demotion from a level
-    /// where a full window stays low without improving.
+    /// promotion from a mastered level that is not declining, demotion from a level
+    /// where a full window stays low without improving, a growing wait before a failed
+    /// level is retried, and a promotion that wins nothing in 3 cycles reverted.
     pub fn calibrated() -> Self {
         FlexDiffConfig {
             window: 10,
@@ -164,6 +172,7 @@ impl FlexDiffConfig {
             promote_gate: PromoteGate::NotFalling,
             demote_gate: DemoteGate::FallingOrStuck,
             retry_backoff: 2,
+            revert_after: 3,
             ..FlexDiffConfig::paper()
         }
     }
@@ -238,6 +247,9 @@ pub struct FlexDiffState {
     /// Demotions from each level (index = level), for `retry_backoff`.
     #[serde(default)]
     pub demoted_from: Vec<u32>,
+    /// Whether the current level was reached by a promotion (for `revert_after`).
+    #[serde(default)]
+    pub promoted_into: bool,
 }
 
 impl FlexDiffState {
@@ -249,6 +261,7 @@ impl FlexDiffState {
             last_switch: None,
             pinned: None,
             demoted_from: vec![],
+            promoted_into: false,
         }
     }
 
@@ -409,7 +422,18 @@ pub fn step(
     let promote = promote && !backing_off;
     let falling = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
     let stuck = cfg.demote_gate == DemoteGate::FallingOrStuck && mu_w < tau_l && change <= 0.0;
-    let (would, mut reason) = if !full {
+    let m_revert = cfg.revert_after as usize;
+    let failed_promotion = m_revert > 0
+        && s.promoted_into
+        && here == m_revert as u64
+        && n >= m_revert
+        && s.window.iter().rev().take(m_revert).all(|p| p.0 == 0.0);
+    let (would, mut reason) = if failed_promotion {
+        (
+            Decision::Demote,
+            format!("promotion failed: no win in the first {m_revert} cycles at {d}"),
+        )
+    } else if !full {
         (
             Decision::WindowFilling,
             format!("window {n}/{}", cfg.window),
@@ -487,6 +511,7 @@ pub fn step(
                     }
                     s.demoted_from[from] += 1;
                 }
+                s.promoted_into = would == Decision::Promote;
                 s.difficulty = target;
                 s.last_switch = Some(eval_index);
                 if cfg.after_switch == AfterSwitch::ClearWindow {
@@ -711,9 +736,11 @@ mod tests {
     #[test]
     fn a_level_that_failed_is_retried_after_a_growing_wait() {
         // Mastered at 7, nothing won at 8: promote after N, demote after N at 8, then
-        // N * 2, N * 4 cycles at 7 before each retry of 8.
+        // N * 2, N * 4 cycles at 7 before each retry of 8 (without the quick revert of a
+        // failed promotion, which `a_promotion_that_wins_nothing_is_reverted` covers).
         let cfg = FlexDiffConfig {
             d_start: 7,
+            revert_after: 0,
             ..FlexDiffConfig::calibrated()
         };
         let n = cfg.window;
@@ -747,6 +774,83 @@ mod tests {
             st = s;
         }
         assert_eq!(ups, 6);
+    }
+
+    #[test]
+    fn a_promotion_that_wins_nothing_is_reverted() {
+        // Mastered at 7 (0.9): promoted at N-1; at 8 three cycles without a win revert it
+        // at N+2, and the back-off then holds 7 for 2N cycles before the retry.
+        let cfg = FlexDiffConfig {
+            d_start: 7,
+            ..FlexDiffConfig::calibrated()
+        };
+        assert_eq!(cfg.revert_after, 3);
+        let n = cfg.window as u64;
+        let run = |wins_at_8: &dyn Fn(u64) -> f64, cycles: u64| {
+            let mut st = FlexDiffState::new(&cfg);
+            let mut log = vec![];
+            let mut since = 0;
+            for i in 0..cycles {
+                let w = if st.difficulty <= 7 {
+                    0.9
+                } else {
+                    wins_at_8(since)
+                };
+                let (s, r) = step(&cfg, &st, i, w, 0.2 + 0.75 * w);
+                since = if s.difficulty == st.difficulty {
+                    since + 1
+                } else {
+                    0
+                };
+                if matches!(r.decision, Decision::Promote | Decision::Demote) {
+                    log.push((i, r.decision, r.reason.clone()));
+                }
+                st = s;
+            }
+            (st, log)
+        };
+        let (st, log) = run(&|_| 0.0, 4 * n);
+        let at: Vec<(u64, Decision)> = log.iter().map(|l| (l.0, l.1)).collect();
+        assert_eq!(
+            at,
+            vec![
+                (n - 1, Decision::Promote),
+                (n + 2, Decision::Demote),
+                (3 * n + 2, Decision::Promote),
+                (3 * n + 5, Decision::Demote),
+            ]
+        );
+        assert!(
+            log[1].2.contains("no win in the first 3 cycles at 8"),
+            "{}",
+            log[1].2
+        );
+        assert_eq!(st.demoted_from.get(8), Some(&2));
+        // One win in the first three cycles (1 of 32, the third) and the level is kept
+        // until the full-window rules decide.
+        let (_, log) = run(&|c| if c == 2 { 1.0 / 32.0 } else { 0.0 }, n + 6);
+        assert_eq!(log.len(), 1, "{log:?}");
+        // A level the run started at (not promoted into) is left only by the window rules.
+        let cfg0 = FlexDiffConfig::calibrated();
+        let mut st = FlexDiffState::new(&cfg0);
+        for i in 0..n - 1 {
+            let (s, r) = step(&cfg0, &st, i, 0.0, 0.2);
+            assert_eq!(r.decision, Decision::WindowFilling);
+            st = s;
+        }
+        let (st, r) = step(&cfg0, &st, n - 1, 0.0, 0.2);
+        assert_eq!(r.decision, Decision::Demote);
+        assert!(r.reason.contains("full window"), "{}", r.reason);
+        // ...and a demotion is not a promotion: at 4, zeros again wait for a full window.
+        assert!(!st.promoted_into);
+        let mut st = st;
+        for i in n..n + 3 {
+            let (s, r) = step(&cfg0, &st, i, 0.0, 0.2);
+            assert_eq!(r.decision, Decision::WindowFilling);
+            st = s;
+        }
+        // The paper never reverts.
+        assert_eq!(FlexDiffConfig::paper().revert_after, 0);
     }
 
     #[test]
