@@ -3,6 +3,7 @@
 mod arena_cmds;
 mod bench;
 pub mod dashboard;
+mod flexdiff_cmds;
 /// Helpers the tests and benchmarks share (synthetic batches).
 pub mod bench_support {
     pub use super::bench::{synthetic_buffer, synthetic_buffer_with_lengths};
@@ -55,41 +56,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::RecordSamples { out } => replay_cmd::record_samples(&out),
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Report(args) => report::report(&args),
-        Command::FlexdiffStudy { seeds, json } => {
-            let rows = crate::train::flexdiff_study::table(seeds);
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rows)?);
-            } else {
-                print_study(&rows);
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-    }
-}
-
-fn print_study(rows: &[crate::train::flexdiff_study::StudyRow]) {
-    let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
-    let two = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
-    println!(
-        "| preset | stream | cycles | promotions | demotions | first promotion (median cycle) | demotion delay after collapse | switches / 1000 cycles | max m_t | final d | reaches 7 at | share above the ceiling | level-7 test, last 100 cycles |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
-    for r in rows {
-        println!(
-            "| {} | {:?} | {} | {:.2} | {:.2} | {} | {} | {:.2} | {:.3} | {:.1} | {} | {} | {} |",
-            r.preset,
-            r.stream,
-            r.cycles,
-            r.promotions_mean,
-            r.demotions_mean,
-            o(r.first_promotion_median),
-            o(r.demotion_delay_median),
-            r.switches_per_1000,
-            r.max_momentum,
-            r.final_difficulty_mean,
-            o(r.reach7_median),
-            two(r.above_ceiling_share),
-            two(r.test7_late),
-        );
+        Command::FlexdiffStudy { seeds, json } => flexdiff_cmds::study(seeds, json),
+        Command::FlexdiffReplay(args) => flexdiff_cmds::replay(&args),
     }
 }

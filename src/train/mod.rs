@@ -8,6 +8,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod fastmath;
 pub mod flexdiff;
+pub mod flexdiff_replay;
 pub mod flexdiff_study;
 pub mod fused_cgrpa;
 pub mod gemm;
