@@ -2,22 +2,9 @@
 //! reproduces every recorded decision, and the session-10 calibrated preset reverts the
 //! failed promotion of 8m cl-marl seed 3 seven cycles before the session-9 rule would.
 
-use std::process::{Command, Output};
+mod common;
 
-fn clmarl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_clmarl"))
-        .args(args)
-        .output()
-        .expect("clmarl runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use common::{clmarl, text};
 
 const SEED3: &str = "docs/results/runs/curriculum-1m/8m/cl-marl/base/seed3";
 

@@ -2,23 +2,11 @@
 //! `--index`, as a batch scheduler would launch them), skipping, resuming, a failing
 //! run that does not stop the others, and the report's files.
 
+mod common;
+
+use common::{clmarl, text};
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn clmarl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_clmarl"))
-        .args(args)
-        .output()
-        .expect("run clmarl")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use std::process::Command;
 
 // Two methods x two learning rates, one seed; lr = 1e30 passes validation and blows the
 // weights up, so those runs stop on a non-finite loss: real failures.
