@@ -14,7 +14,7 @@ out=docs/results
 report() { "$bin" report "$@" > /dev/null; }
 
 report $runs/curriculum-1m $runs/baselines-1m --out $out/curriculum-1m \
-    --title "8m and 2s3z: the curricula at 1M env steps, with VDN, IQL and 8m QMIX seed 3 (sessions 6-10; QMIX seeds 1-2 on 8m and 1-3 on 2s3z: results/baselines-1m-qmix)"
+    --title "8m and 2s3z: the curricula at 1M env steps, with VDN, IQL and 8m QMIX seed 3 (sessions 6-10, 8m qmix+cgrpa session 10; QMIX seeds 1-2 on 8m and 1-3 on 2s3z: results/baselines-1m-qmix)"
 report $runs/baselines-1m --out $out/baselines-1m-vdn \
     --title "VDN and IQL on 8m and 2s3z at level 7, 1M env steps (sessions 7-10; the archived baselines-1m runs, with 8m QMIX seed 3; QMIX seeds 1-2: results/baselines-1m-qmix)"
 report $runs/curriculum-3m --out $out/curriculum-3m \
