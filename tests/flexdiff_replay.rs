@@ -80,7 +80,7 @@ fn bad_input_is_refused_with_what_to_do() {
     );
     let missing = clmarl(&["flexdiff-replay", "no/such/run"]);
     assert!(
-        text(&missing).contains("is no/such/run a run directory?"),
+        text(&missing).contains("no/such/run is not a clmarl run directory"),
         "{}",
         text(&missing)
     );

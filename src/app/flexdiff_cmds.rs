@@ -47,16 +47,7 @@ fn run_rule(cfg: &TrainConfig) -> Result<FlexDiffConfig> {
 }
 
 pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
-    let path = args.run.join("config.toml");
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "cannot read {} (is {} a run directory?)",
-            path.display(),
-            args.run.display()
-        )
-    })?;
-    let mut cfg = TrainConfig::pymarl();
-    cfg.merge_run_toml(&text)?;
+    let mut cfg = TrainConfig::of_run(&args.run)?;
     let own = run_rule(&cfg)?;
     let mut rule = match &args.preset {
         Some(p) => FlexDiffConfig {

@@ -243,10 +243,7 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
     torch_env::configure(threads);
     crate::arena::Difficulty::new(args.difficulty as i64)?;
     let (run, ckpt) = checkpoint_dir(&args.checkpoint)?;
-    let text = std::fs::read_to_string(run.join("config.toml"))
-        .with_context(|| format!("{} has no config.toml", run.display()))?;
-    let mut cfg = TrainConfig::pymarl();
-    cfg.merge_run_toml(&text)?;
+    let mut cfg = TrainConfig::of_run(&run)?;
     cfg.seed = args.seed;
     let scratch = tempfile_dir()?;
     let mut t = Trainer::new(

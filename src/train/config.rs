@@ -189,6 +189,23 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// The resolved config of the run in `dir`: its `config.toml` read with
+    /// `merge_run_toml`, what resume, eval and the FlexDiff replay start from.
+    pub fn of_run(dir: &std::path::Path) -> Result<TrainConfig> {
+        let path = dir.join("config.toml");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "{} is not a clmarl run directory (cannot read {})",
+                dir.display(),
+                path.display()
+            )
+        })?;
+        let mut cfg = TrainConfig::pymarl();
+        cfg.merge_run_toml(&text)
+            .with_context(|| format!("{} is not a valid run config", path.display()))?;
+        Ok(cfg)
+    }
+
     /// A run directory's `config.toml` (resume, eval). A resolved config lists every
     /// field, so a FlexDiff field it lacks was added after the run was written: it takes
     /// `FlexDiffConfig`'s serde default (the paper's, where later rules are off), not

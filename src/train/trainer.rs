@@ -130,14 +130,7 @@ impl Trainer {
 
     /// Continue the run in `run_dir` from its latest checkpoint.
     pub fn resume(run_dir: &Path, mut opts: RunOptions) -> Result<Trainer> {
-        let text = std::fs::read_to_string(run_dir.join("config.toml")).with_context(|| {
-            format!(
-                "{} is not a clmarl run directory (no config.toml)",
-                run_dir.display()
-            )
-        })?;
-        let mut cfg = TrainConfig::pymarl();
-        cfg.merge_run_toml(&text)?;
+        let cfg = TrainConfig::of_run(run_dir)?;
         cfg.validate()?;
         let ckpt = checkpoint::latest(run_dir)?;
         let state: TrainerState = serde_json::from_str(
