@@ -3,6 +3,31 @@
 use clmarl::train::flexdiff::{DemoteGate, FlexDiffConfig};
 use clmarl::train::flexdiff_study::{Stream, run, study};
 
+/// The calibrated preset as session 9 left it: stuck demotion and back-off, no revert.
+fn session9_rule() -> FlexDiffConfig {
+    FlexDiffConfig {
+        revert_after: 0,
+        ..FlexDiffConfig::calibrated()
+    }
+}
+
+/// Session 8's: demotion only on a falling momentum, no back-off, no revert.
+fn session8_rule() -> FlexDiffConfig {
+    FlexDiffConfig {
+        demote_gate: DemoteGate::Falling,
+        retry_backoff: 1,
+        ..session9_rule()
+    }
+}
+
+/// Session 9's rule without the retry back-off.
+fn without_backoff() -> FlexDiffConfig {
+    FlexDiffConfig {
+        retry_backoff: 1,
+        ..session9_rule()
+    }
+}
+
 #[test]
 fn the_paper_preset_cannot_promote_from_the_win_rate_slope() {
     // Mastered, rising, and a learner that improves: the momentum never reaches the
@@ -64,21 +89,12 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     // 0.9 up to level 7, nothing above. The session-8 rule (demotion only on a falling
     // momentum, no back-off) promotes to 8 and stays there: the cleared window fills
     // with zeros, flat, so the momentum never falls.
-    let old = FlexDiffConfig {
-        demote_gate: DemoteGate::Falling,
-        retry_backoff: 1,
-        revert_after: 0,
-        ..FlexDiffConfig::calibrated()
-    };
+    let old = session8_rule();
     let stuck = study("calibrated (session 8)", &old, Stream::Ceiling, 20);
     assert_eq!(stuck.demotions_mean, 0.0, "{stuck:?}");
     assert!(stuck.above_ceiling_share.unwrap() > 0.9, "{stuck:?}");
     // A flat, low window demotes; without the back-off 8 is retried every 2N cycles.
-    let no_backoff = FlexDiffConfig {
-        retry_backoff: 1,
-        revert_after: 0,
-        ..FlexDiffConfig::calibrated()
-    };
+    let no_backoff = without_backoff();
     let retried = study("no back-off", &no_backoff, Stream::Ceiling, 20);
     assert!(retried.above_ceiling_share.unwrap() > 0.4, "{retried:?}");
     // With it (the preset: x2 per failure) the time above the ceiling is a tenth or less.
@@ -93,10 +109,7 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     assert_eq!(cal.final_difficulty_mean, 7.0, "{cal:?}");
     // Each failed visit lasts 3 cycles instead of a full window (N = 10): the session-9
     // rule (no quick revert) spends 8% of the cycles above the ceiling, this one 2.5%.
-    let session9 = FlexDiffConfig {
-        revert_after: 0,
-        ..FlexDiffConfig::calibrated()
-    };
+    let session9 = session9_rule();
     let s9 = study("calibrated (session 9)", &session9, Stream::Ceiling, 20);
     assert_eq!(s9.demotions_mean, cal.demotions_mean, "{s9:?}");
     assert!(
@@ -110,12 +123,7 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
 fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
     // The ceiling again, with a learner that loses skill while it trains at a level it
     // never wins (8m cl-marl seed 3: level-7 test 1.00 -> 0.19 while stuck at 8).
-    let session8 = FlexDiffConfig {
-        demote_gate: DemoteGate::Falling,
-        retry_backoff: 1,
-        revert_after: 0,
-        ..FlexDiffConfig::calibrated()
-    };
+    let session8 = session8_rule();
     let stuck = study("calibrated (session 8)", &session8, Stream::Forgetting, 20);
     assert_eq!(
         (stuck.demotions_mean, stuck.final_difficulty_mean),
@@ -135,11 +143,7 @@ fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
     assert!(cal.test7_late.unwrap() > 0.8, "{cal:?}");
     assert!(cal.above_ceiling_share.unwrap() < 0.1, "{cal:?}");
     // Without the back-off, 8 is retried every 2N cycles and each visit costs skill.
-    let no_backoff = FlexDiffConfig {
-        retry_backoff: 1,
-        revert_after: 0,
-        ..FlexDiffConfig::calibrated()
-    };
+    let no_backoff = without_backoff();
     let retried = study("no back-off", &no_backoff, Stream::Forgetting, 20);
     assert!(retried.above_ceiling_share.unwrap() > 0.3, "{retried:?}");
     assert!(

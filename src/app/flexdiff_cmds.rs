@@ -54,7 +54,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
             d_start: own.d_start,
             ..FlexDiffConfig::preset(p).map_err(anyhow::Error::msg)?
         },
-        None => own.clone(),
+        None => own,
     };
     if !args.sets.is_empty() {
         cfg.flexdiff = rule;

@@ -346,44 +346,36 @@ mod tests {
         assert!(e.merge_toml("unknown_field = 1").is_err());
     }
 
+    /// `text` as a run written before `fields` existed would hold it: without their lines.
+    fn written_before(text: &str, fields: &[&str]) -> String {
+        let old: String = text
+            .lines()
+            .filter(|l| !fields.iter().any(|f| l.starts_with(f)))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(old, text, "{fields:?} were in the config");
+        old
+    }
+
     #[test]
     fn a_run_written_before_a_field_existed_resumes_with_its_own_rule() {
         let text = TrainConfig::pymarl().to_toml().unwrap();
         let mut now = TrainConfig::pymarl();
         now.merge_run_toml(&text).unwrap();
         assert_eq!(now, TrainConfig::pymarl());
-        assert_eq!(now.flexdiff.demote_gate, DemoteGate::FallingOrStuck);
-        // A session-8 run directory: no demote_gate or retry_backoff lines.
-        let old: String = text
-            .lines()
-            .filter(|l| !l.starts_with("demote_gate") && !l.starts_with("retry_backoff"))
-            .map(|l| format!("{l}\n"))
-            .collect();
-        assert_ne!(old, text);
-        let mut then = TrainConfig::pymarl();
-        then.merge_run_toml(&old).unwrap();
-        assert_eq!(
-            (then.flexdiff.demote_gate, then.flexdiff.retry_backoff),
-            (DemoteGate::Falling, 1)
-        );
+        let fd = |t: &str| {
+            let mut then = TrainConfig::pymarl();
+            then.merge_run_toml(t).unwrap();
+            let f = then.flexdiff;
+            (f.demote_gate, f.retry_backoff, f.revert_after)
+        };
+        assert_eq!(fd(&text), (DemoteGate::FallingOrStuck, 2, 3));
+        // A session-8 run directory: none of the three lines.
+        let s8 = written_before(&text, &["demote_gate", "retry_backoff", "revert_after"]);
+        assert_eq!(fd(&s8), (DemoteGate::Falling, 1, 0));
         // A session-9 run: the stuck demotion and back-off, no quick revert.
-        assert_eq!(now.flexdiff.revert_after, 3);
-        let s9: String = text
-            .lines()
-            .filter(|l| !l.starts_with("revert_after"))
-            .map(|l| format!("{l}\n"))
-            .collect();
-        assert_ne!(s9, text);
-        let mut then = TrainConfig::pymarl();
-        then.merge_run_toml(&s9).unwrap();
-        assert_eq!(
-            (
-                then.flexdiff.demote_gate,
-                then.flexdiff.retry_backoff,
-                then.flexdiff.revert_after
-            ),
-            (DemoteGate::FallingOrStuck, 2, 0)
-        );
+        let s9 = written_before(&text, &["revert_after"]);
+        assert_eq!(fd(&s9), (DemoteGate::FallingOrStuck, 2, 0));
     }
 
     #[test]
