@@ -413,6 +413,33 @@ fn avail_actions(
     }
 }
 
+/// One visible unit `v` in `u`'s observation, SMAC's order for enemies and allies alike:
+/// `first` (attackable / visible), distance, relative x and y, health, then the shield
+/// and a one-hot unit type where the map has them.
+fn seen_unit(
+    f: &mut [f32],
+    first: f32,
+    d: f32,
+    u: &UnitView,
+    v: &UnitView,
+    shield: bool,
+    type_id: Option<usize>,
+) {
+    f[0] = first;
+    f[1] = d / SIGHT_RANGE;
+    f[2] = (v.x - u.x) / SIGHT_RANGE;
+    f[3] = (v.y - u.y) / SIGHT_RANGE;
+    f[4] = v.health / v.health_max;
+    let mut ind = 5;
+    if shield {
+        f[ind] = v.shield / max_shield(v.kind);
+        ind += 1;
+    }
+    if let Some(t) = type_id {
+        f[ind + t] = 1.0;
+    }
+}
+
 fn observations(
     layout: &FeatureLayout,
     allies: &[UnitView],
@@ -440,19 +467,9 @@ fn observations(
             let d = dist[na + e];
             if d < SIGHT_RANGE && v.alive() {
                 // For a Medivac this reads the heal availability of *ally* e (SMAC quirk).
-                f[0] = f32::from(av[N_ACTIONS_NO_ATTACK + e]);
-                f[1] = d / SIGHT_RANGE;
-                f[2] = (v.x - u.x) / SIGHT_RANGE;
-                f[3] = (v.y - u.y) / SIGHT_RANGE;
-                f[4] = v.health / v.health_max;
-                let mut ind = 5;
-                if layout.shield_bits_enemy == 1 {
-                    f[ind] = v.shield / max_shield(v.kind);
-                    ind += 1;
-                }
-                if utb > 0 {
-                    f[ind + layout.map_type.enemy_type_id(v.kind)] = 1.0;
-                }
+                let type_id = (utb > 0).then(|| layout.map_type.enemy_type_id(v.kind));
+                let first = f32::from(av[N_ACTIONS_NO_ATTACK + e]);
+                seen_unit(f, first, d, u, v, layout.shield_bits_enemy == 1, type_id);
             }
         }
         base += layout.n_enemies * layout.enemy_feats;
@@ -466,19 +483,8 @@ fn observations(
                 &mut obs[base + slot * layout.ally_feats..base + (slot + 1) * layout.ally_feats];
             let d = dist[t];
             if d < SIGHT_RANGE && v.alive() {
-                f[0] = 1.0;
-                f[1] = d / SIGHT_RANGE;
-                f[2] = (v.x - u.x) / SIGHT_RANGE;
-                f[3] = (v.y - u.y) / SIGHT_RANGE;
-                f[4] = v.health / v.health_max;
-                let mut ind = 5;
-                if layout.shield_bits_ally == 1 {
-                    f[ind] = v.shield / max_shield(v.kind);
-                    ind += 1;
-                }
-                if utb > 0 {
-                    f[ind + layout.map_type.ally_type_id(v.kind)] = 1.0;
-                }
+                let type_id = (utb > 0).then(|| layout.map_type.ally_type_id(v.kind));
+                seen_unit(f, 1.0, d, u, v, layout.shield_bits_ally == 1, type_id);
             }
         }
         base += (na - 1) * layout.ally_feats;
