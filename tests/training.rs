@@ -216,6 +216,25 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["episodes"], 8);
     assert!(v["mean_return"].as_f64().unwrap() > first.test_return);
+    // Several levels: one object per level, and level 7's the same as evaluated alone.
+    let out = Proc::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(["eval", "--checkpoint", dir.path().to_str().unwrap()])
+        .args(["--episodes", "8", "--difficulty", "7,1-2", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let many: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let levels: Vec<_> = many.iter().map(|m| m["difficulty"].as_u64()).collect();
+    assert_eq!(levels, [Some(1), Some(2), Some(7)]);
+    assert_eq!(many[2], v);
+    assert!(
+        many[0]["mean_return"] != v["mean_return"],
+        "levels 1 and 7 gave the same episodes"
+    );
 }
 
 #[test]
@@ -240,6 +259,16 @@ fn bad_input_is_refused_before_training() {
             "unknown FlexDiff preset",
         ),
         (&["eval", "--checkpoint", "/nonexistent"], "no checkpoint"),
+        (
+            &[
+                "eval",
+                "--checkpoint",
+                "/nonexistent",
+                "--difficulty",
+                "6-11",
+            ],
+            "out of range",
+        ),
         (&["train", "--ui-nice", "20", "--headless"], "0..=19"),
     ];
     for (args, needle) in cases {

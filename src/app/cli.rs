@@ -266,12 +266,23 @@ pub struct EvalArgs {
     /// A checkpoint directory (RUN/checkpoints/cycle_N) or a run directory (its latest).
     #[arg(long)]
     pub checkpoint: PathBuf,
-    #[arg(long, default_value_t = 7)]
-    pub difficulty: u8,
+    /// The level or levels to evaluate at: 7, 6-8, 1,7,10 or all. Each level gets the
+    /// same episode seeds, so a level's numbers do not depend on which others are listed.
+    #[arg(long, default_value = "7", value_parser = level_list)]
+    pub difficulty: LevelList,
     #[arg(long, default_value_t = 32)]
     pub episodes: usize,
     #[arg(long, default_value_t = 12345)]
     pub seed: u64,
+    /// One JSON object (one level) or an array of them (several).
     #[arg(long)]
     pub json: bool,
+}
+
+/// `clmarl eval --difficulty`'s levels, parsed and checked by the arena.
+#[derive(Debug, Clone)]
+pub struct LevelList(pub Vec<crate::arena::Difficulty>);
+
+fn level_list(s: &str) -> Result<LevelList, String> {
+    crate::arena::parse_levels(s).map(LevelList)
 }

@@ -241,32 +241,41 @@ fn checkpoint_dir(path: &Path) -> Result<(PathBuf, PathBuf)> {
 
 pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
     torch_env::configure(threads);
-    crate::arena::Difficulty::new(args.difficulty as i64)?;
     let (run, ckpt) = checkpoint_dir(&args.checkpoint)?;
     let mut cfg = TrainConfig::of_run(&run)?;
     cfg.seed = args.seed;
     let scratch = tempfile_dir()?;
-    let mut t = Trainer::new(
-        cfg,
-        RunOptions {
-            run_dir: scratch.clone(),
-            ..RunOptions::default()
-        },
-    )?;
-    checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-    let s = t.evaluate(args.difficulty, args.episodes, false)?;
+    let mut results = Vec::new();
+    for level in &args.difficulty.0 {
+        // A fresh trainer per level: every level sees the same episode seeds.
+        let mut t = Trainer::new(
+            cfg.clone(),
+            RunOptions {
+                run_dir: scratch.join(level.level().to_string()),
+                ..RunOptions::default()
+            },
+        )?;
+        checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
+        results.push(t.evaluate(level.level(), args.episodes, false)?);
+    }
     let _ = std::fs::remove_dir_all(&scratch);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        let json = match results.as_slice() {
+            [one] => serde_json::to_string_pretty(one)?,
+            many => serde_json::to_string_pretty(many)?,
+        };
+        println!("{json}");
     } else {
-        println!(
-            "{}: {} greedy episodes at difficulty {}: win rate {:.3}, mean return {:.2}",
-            ckpt.display(),
-            s.episodes,
-            s.difficulty,
-            s.win_rate,
-            s.mean_return
-        );
+        for s in &results {
+            println!(
+                "{}: {} greedy episodes at difficulty {}: win rate {:.3}, mean return {:.2}",
+                ckpt.display(),
+                s.episodes,
+                s.difficulty,
+                s.win_rate,
+                s.mean_return
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -30,6 +30,36 @@ impl fmt::Display for DifficultyError {
 
 impl std::error::Error for DifficultyError {}
 
+/// Levels named on a command line: `7`, `6-8`, `1,7,10`, `all`, or a mix (`1-3,7`).
+/// Sorted and without repeats, so a table over them reads from easy to hard.
+pub fn parse_levels(spec: &str) -> Result<Vec<Difficulty>, String> {
+    let level = |t: &str| -> Result<Difficulty, String> {
+        let n: i64 = t
+            .trim()
+            .parse()
+            .map_err(|_| format!("'{t}' is not a level: use e.g. 7, 6-8, 1,7,10 or all"))?;
+        Difficulty::new(n).map_err(|e| e.to_string())
+    };
+    let mut out = Vec::new();
+    for part in spec.split(',') {
+        let part = part.trim();
+        if part == "all" {
+            out.extend((1..=10).map(Difficulty));
+        } else if let Some((a, b)) = part.split_once('-') {
+            let (a, b) = (level(a)?, level(b)?);
+            if a > b {
+                return Err(format!("'{part}': a range goes from the easier level up"));
+            }
+            out.extend((a.0..=b.0).map(Difficulty));
+        } else {
+            out.push(level(part)?);
+        }
+    }
+    out.sort();
+    out.dedup();
+    Ok(out)
+}
+
 impl Difficulty {
     pub const MIN: Difficulty = Difficulty(1);
     pub const MAX: Difficulty = Difficulty(10);
@@ -157,6 +187,21 @@ pub static LEVELS: [LevelProfile; 10] = [
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn level_lists_parse_sorted_and_checked() {
+        let lv = |s: &str| parse_levels(s).map(|v| v.iter().map(|d| d.level()).collect::<Vec<_>>());
+        assert_eq!(lv("7"), Ok(vec![7]));
+        assert_eq!(lv("6-8"), Ok(vec![6, 7, 8]));
+        assert_eq!(lv("10, 1,7,7"), Ok(vec![1, 7, 10]));
+        assert_eq!(lv("1-3,2-4"), Ok(vec![1, 2, 3, 4]));
+        assert_eq!(lv("all").unwrap().len(), 10);
+        assert!(lv("0").unwrap_err().contains("out of range"));
+        assert!(lv("7-11").unwrap_err().contains("out of range"));
+        assert!(lv("8-6").unwrap_err().contains("easier level up"));
+        assert!(lv("seven").unwrap_err().contains("not a level"));
+        assert!(lv("").unwrap_err().contains("not a level"));
+    }
 
     #[test]
     fn range_is_checked() {
