@@ -34,11 +34,8 @@ impl std::error::Error for DifficultyError {}
 /// Sorted and without repeats, so a table over them reads from easy to hard.
 pub fn parse_levels(spec: &str) -> Result<Vec<Difficulty>, String> {
     let level = |t: &str| -> Result<Difficulty, String> {
-        let n: i64 = t
-            .trim()
-            .parse()
-            .map_err(|_| format!("'{t}' is not a level: use e.g. 7, 6-8, 1,7,10 or all"))?;
-        Difficulty::new(n).map_err(|e| e.to_string())
+        t.parse()
+            .map_err(|e| format!("{e}: use e.g. 7, 6-8, 1,7,10 or all"))
     };
     let mut out = Vec::new();
     for part in spec.split(',') {
@@ -199,8 +196,8 @@ mod tests {
         assert!(lv("0").unwrap_err().contains("out of range"));
         assert!(lv("7-11").unwrap_err().contains("out of range"));
         assert!(lv("8-6").unwrap_err().contains("easier level up"));
-        assert!(lv("seven").unwrap_err().contains("not a level"));
-        assert!(lv("").unwrap_err().contains("not a level"));
+        assert!(lv("seven").unwrap_err().contains("not a number"));
+        assert!(lv("").unwrap_err().contains("not a number"));
     }
 
     #[test]

@@ -38,11 +38,8 @@ pub struct ScheduleStep {
 }
 
 fn level(s: &str, what: &str) -> Result<u8> {
-    let v: i64 = s
-        .trim()
-        .parse()
-        .map_err(|_| anyhow::anyhow!("{what}: '{s}' is not a level number"))?;
-    Ok(crate::arena::Difficulty::new(v)?.level())
+    let d: crate::arena::Difficulty = s.parse().map_err(|e| anyhow::anyhow!("{what}: {e}"))?;
+    Ok(d.level())
 }
 
 impl Schedule {
@@ -173,6 +170,18 @@ mod tests {
         let fd = FlexDiffConfig::calibrated();
         assert_eq!(Schedule::parse("fixed:7", &fd, 10).unwrap().difficulty(), 7);
         assert!(Schedule::parse("fixed:11", &fd, 10).is_err());
+        let err = Schedule::parse("fixed:x", &fd, 10).unwrap_err().to_string();
+        assert_eq!(
+            err,
+            "fixed:D: difficulty 'x' is not a number between 1 and 10"
+        );
+        let err = Schedule::parse("linear:3..12", &fd, 10)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("linear: difficulty 12 is out of range"),
+            "{err}"
+        );
         assert!(Schedule::parse("linear:1", &fd, 10).is_err());
         assert!(Schedule::parse("flexdiff:nope", &fd, 10).is_err());
         assert!(Schedule::parse("curriculum", &fd, 10).is_err());
