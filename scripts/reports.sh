@@ -26,6 +26,11 @@ report $runs/flexdiff-presets-3m $runs/curriculum-3m/3m/qmix $runs/curriculum-3m
 report $runs/lambda-3m $runs/curriculum-3m/3m/qmix $runs/curriculum-3m/3m/qmix+flexdiff \
     --out $out/lambda-3m \
     --title "CGRPA lambda sweep (cl-marl) on 3m, 300k env steps, seeds 1-3, with qmix and qmix+flexdiff from curriculum-3m"
+# The 2s3z curricula again under today's calibrated preset, beside the level-7 methods
+# whose runs are archived (QMIX's 2s3z runs were lost: results/baselines-1m-qmix).
+report $runs/curricula-2s3z-1m $runs/curriculum-1m/2s3z/qmix+cgrpa $runs/baselines-1m/2s3z \
+    --out $out/curricula-2s3z-1m \
+    --title "2s3z: qmix+flexdiff and cl-marl under today's calibrated preset (session 11), with qmix+cgrpa, VDN and IQL at level 7; 1M env steps, seeds 1-3 (QMIX: results/baselines-1m-qmix)"
 # QMIX seed 1 on 5m_vs_6m is the 2M run, cut at 1M like the others.
 report $runs/5m_vs_6m-1m $out/5m_vs_6m-qmix-2M --budget 1000000 --out $out/5m_vs_6m-1m \
     --compare "qmix+flexdiff,qmix" --compare "cl-marl,qmix" --compare "qmix+cgrpa,qmix" \
