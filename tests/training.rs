@@ -1,10 +1,13 @@
 //! The training loop end to end: determinism, kill-and-resume, NaN handling, learning,
 //! evaluation of a checkpoint, and the pinned difficulty reaching the arena.
 
+mod common;
+
 use clmarl::train::config::TrainConfig;
 use clmarl::train::metrics::{CycleRecord, read_jsonl};
 use clmarl::train::telemetry::{Command, Sink};
 use clmarl::train::trainer::{RunOptions, Trainer};
+use common::{clmarl, text};
 use std::path::Path;
 use std::process::Command as Proc;
 use std::sync::{Arc, Mutex};
@@ -110,15 +113,8 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
         killed.len() < reference.len(),
         "the child was killed before the end"
     );
-    let out = Proc::new(exe)
-        .args(["train", "--quiet", "--resume", run_dir.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = clmarl(&["train", "--quiet", "--resume", run_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
     let resumed = read_jsonl(&run_dir.join("metrics.jsonl")).unwrap();
     assert_eq!(comparable(&resumed), comparable(&reference));
     let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
@@ -197,36 +193,24 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         "no clear improvement: {:?}",
         recs.iter().map(|r| r.test_return).collect::<Vec<_>>()
     );
-    let out = Proc::new(env!("CARGO_BIN_EXE_clmarl"))
-        .args([
-            "eval",
-            "--checkpoint",
-            dir.path().to_str().unwrap(),
-            "--episodes",
-            "8",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let ckpt = dir.path().to_str().unwrap();
+    let out = clmarl(&["eval", "--checkpoint", ckpt, "--episodes", "8", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["episodes"], 8);
     assert!(v["mean_return"].as_f64().unwrap() > first.test_return);
     // Several levels: one object per level, and level 7's the same as evaluated alone.
-    let out = Proc::new(env!("CARGO_BIN_EXE_clmarl"))
-        .args(["eval", "--checkpoint", dir.path().to_str().unwrap()])
-        .args(["--episodes", "8", "--difficulty", "7,1-2", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = clmarl(&[
+        "eval",
+        "--checkpoint",
+        ckpt,
+        "--episodes",
+        "8",
+        "--difficulty",
+        "7,1-2",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
     let many: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
     let levels: Vec<_> = many.iter().map(|m| m["difficulty"].as_u64()).collect();
     assert_eq!(levels, [Some(1), Some(2), Some(7)]);
@@ -239,7 +223,6 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
 
 #[test]
 fn bad_input_is_refused_before_training() {
-    let exe = env!("CARGO_BIN_EXE_clmarl");
     let cases: &[(&[&str], &str)] = &[
         (&["train", "--map", "9x9", "--headless"], "unknown map"),
         (
@@ -272,7 +255,7 @@ fn bad_input_is_refused_before_training() {
         (&["train", "--ui-nice", "20", "--headless"], "0..=19"),
     ];
     for (args, needle) in cases {
-        let out = Proc::new(exe).args(*args).output().unwrap();
+        let out = clmarl(args);
         assert!(!out.status.success(), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{args:?}: {err}");
