@@ -35,7 +35,7 @@ impl std::error::Error for DifficultyError {}
 pub fn parse_levels(spec: &str) -> Result<Vec<Difficulty>, String> {
     let level = |t: &str| -> Result<Difficulty, String> {
         t.parse()
-            .map_err(|e| format!("{e}: use e.g. 7, 6-8, 1,7,10 or all"))
+            .map_err(|e| format!("{e} (a list of levels reads e.g. 7, 6-8, 1,7,10 or all)"))
     };
     let mut out = Vec::new();
     for part in spec.split(',') {
