@@ -41,7 +41,7 @@ pub fn parse_levels(spec: &str) -> Result<Vec<Difficulty>, String> {
     for part in spec.split(',') {
         let part = part.trim();
         if part == "all" {
-            out.extend((1..=10).map(Difficulty));
+            out.extend(Difficulty::all());
         } else if let Some((a, b)) = part.split_once('-') {
             let (a, b) = (level(a)?, level(b)?);
             if a > b {
