@@ -112,6 +112,9 @@ struct LearnerFigure {
     run_env_steps: u64,
     run_env_steps_per_s: Option<f64>,
     hours_per_2m_steps: Option<f64>,
+    /// The replay buffer's heap at the end of that run (episodes at their own length), MB.
+    #[serde(default)]
+    run_buffer_mb: Option<f64>,
 }
 
 /// (VmRSS, VmHWM) in kB from the text of `/proc/self/status`.
@@ -226,8 +229,12 @@ pub fn played_buffer(
     Ok((buf, info))
 }
 
-/// Env steps per second of a real training run (in a scratch run directory).
-fn whole_run_rate(cfg: &crate::train::config::TrainConfig, steps: u64) -> anyhow::Result<f64> {
+/// Env steps per second of a real training run (in a scratch run directory), and the
+/// heap its replay buffer holds at the end (MB, reserved room included).
+fn whole_run_rate(
+    cfg: &crate::train::config::TrainConfig,
+    steps: u64,
+) -> anyhow::Result<(f64, f64)> {
     use crate::train::trainer::{RunOptions, Trainer};
     let dir = std::env::temp_dir().join(format!("clmarl-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -243,8 +250,9 @@ fn whole_run_rate(cfg: &crate::train::config::TrainConfig, steps: u64) -> anyhow
     let start = Instant::now();
     t.run()?;
     let rate = t.metrics().last().map_or(0, |r| r.env_steps) as f64 / start.elapsed().as_secs_f64();
+    let buffer_mb = t.buffer.reserved_bytes() as f64 / (1024.0 * 1024.0);
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(rate)
+    Ok((rate, buffer_mb))
 }
 
 fn bench_learner_map(
@@ -302,10 +310,11 @@ fn bench_learner_map(
         actor.act(&learner.agent, &env, 0.0, i % 50 == 0, &mut rng);
     }
     let acting = start.elapsed().as_secs_f64() * 1e6 / n as f64;
-    let run_rate = if run_steps > 0 {
-        Some(whole_run_rate(&cfg, run_steps)?)
+    let (run_rate, run_buffer_mb) = if run_steps > 0 {
+        let (rate, mb) = whole_run_rate(&cfg, run_steps)?;
+        (Some(rate), Some(mb))
     } else {
-        None
+        (None, None)
     };
     Ok(LearnerFigure {
         map: map.to_string(),
@@ -328,6 +337,7 @@ fn bench_learner_map(
         run_env_steps: run_steps,
         run_env_steps_per_s: run_rate,
         hours_per_2m_steps: run_rate.map(|r| 2e6 / r / 3600.0),
+        run_buffer_mb,
     })
 }
 
@@ -377,8 +387,9 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
             f.acting_us_per_env_step,
             match (f.run_env_steps_per_s, f.hours_per_2m_steps) {
                 (Some(r), Some(h)) => format!(
-                    ", whole run ({} steps) {r:.0} env steps/s = {h:.2} h per 2M",
-                    f.run_env_steps
+                    ", whole run ({} steps) {r:.0} env steps/s = {h:.2} h per 2M, replay buffer {:.1} MB",
+                    f.run_env_steps,
+                    f.run_buffer_mb.unwrap_or(0.0)
                 ),
                 _ => String::new(),
             }

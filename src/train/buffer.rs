@@ -77,6 +77,38 @@ impl Episode {
         self.len += 1;
     }
 
+    /// Whether every array has the length `len` and `d` give it (a buffer file read
+    /// back must not hold an episode that would index out of its arrays).
+    pub fn has_shape(&self, d: &Dims) -> bool {
+        let (n, l) = (d.n_agents, self.len);
+        self.obs.len() == (l + 1) * n * d.obs
+            && self.state.len() == (l + 1) * d.state
+            && self.avail.len() == (l + 1) * n * d.n_actions
+            && self.actions.len() == l * n
+            && self.reward.len() == l
+            && self.terminated.len() == l
+    }
+
+    /// Give back the room reserved for the episode limit that the episode did not use.
+    pub fn shrink_to_fit(&mut self) {
+        self.obs.shrink_to_fit();
+        self.state.shrink_to_fit();
+        self.avail.shrink_to_fit();
+        self.actions.shrink_to_fit();
+        self.reward.shrink_to_fit();
+        self.terminated.shrink_to_fit();
+    }
+
+    /// Heap bytes the episode holds, reserved room included.
+    pub fn reserved_bytes(&self) -> usize {
+        self.obs.capacity() * 4
+            + self.state.capacity() * 4
+            + self.avail.capacity()
+            + self.actions.capacity() * 2
+            + self.reward.capacity() * 4
+            + self.terminated.capacity()
+    }
+
     pub fn bytes(&self) -> usize {
         self.obs.len() * 4
             + self.state.len() * 4
@@ -149,7 +181,11 @@ impl ReplayBuffer {
         &self.episodes[i]
     }
 
-    pub fn insert(&mut self, ep: Episode) {
+    /// Store an episode at its own length: an episode collected into room for the
+    /// whole episode limit gives the rest back here (on 3m that room was most of the
+    /// buffer's memory).
+    pub fn insert(&mut self, mut ep: Episode) {
+        ep.shrink_to_fit();
         if self.episodes.len() == self.capacity {
             self.episodes.pop_front();
         }
@@ -158,6 +194,11 @@ impl ReplayBuffer {
 
     pub fn bytes(&self) -> usize {
         self.episodes.iter().map(Episode::bytes).sum()
+    }
+
+    /// Heap bytes of the stored episodes, reserved room included (what `bench` reports).
+    pub fn reserved_bytes(&self) -> usize {
+        self.episodes.iter().map(Episode::reserved_bytes).sum()
     }
 
     /// `batch` distinct episodes, uniformly.
@@ -248,6 +289,31 @@ mod tests {
             }
         }
         e
+    }
+
+    #[test]
+    fn an_episode_is_stored_at_its_own_length_not_the_limit() {
+        let d = dims();
+        let mut e = Episode::new(&d, 120);
+        for s in 0..=3 {
+            e.push_obs(&[0.0; 4], &[s as f32], &[1; 6]);
+            if s < 3 {
+                e.push_transition(&[0, 1], 1.0, s == 2);
+            }
+        }
+        assert!(e.has_shape(&d));
+        let room = e.reserved_bytes();
+        let mut buf = ReplayBuffer::new(d, 4);
+        buf.insert(e);
+        // 4 observations of 2 agents x 2 floats, ... against room for 121 of them.
+        assert_eq!(
+            buf.reserved_bytes(),
+            4 * 16 + 4 * 4 + 4 * 6 + 3 * 4 + 3 * 4 + 3
+        );
+        assert!(room > 20 * buf.reserved_bytes(), "{room}");
+        let mut torn = episode(2, 1.0);
+        torn.reward.pop();
+        assert!(!torn.has_shape(&d));
     }
 
     #[test]
