@@ -112,11 +112,27 @@ pub fn parse(text: &str) -> Result<VectorFile, String> {
 }
 
 /// Check every case of every map in the file.
+/// A file with no map, or a map with no case, is an error: "all maps match" must never
+/// be said of nothing.
 pub fn check(file: &VectorFile) -> Result<Vec<MapReport>, String> {
-    file.maps
+    if file.maps.is_empty() {
+        return Err(
+            "the conformance file holds no maps: nothing to compare (expected the format of shared/vectors/smac_featurisation.json)"
+                .into(),
+        );
+    }
+    let reports: Vec<MapReport> = file
+        .maps
         .iter()
         .map(|(name, m)| check_map(name, m))
-        .collect()
+        .collect::<Result<_, _>>()?;
+    if let Some(empty) = reports.iter().find(|r| r.cases == 0) {
+        return Err(format!(
+            "map {} in the conformance file has no cases: nothing to compare",
+            empty.map
+        ));
+    }
+    Ok(reports)
 }
 
 fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
@@ -260,5 +276,22 @@ mod tests {
         assert!(check(&f).unwrap_err().contains("unknown map 'nope'"));
         let f = parse(r#"{"maps":{"3m":{"n_agents":3,"n_enemies":3,"n_actions":9,"obs_shape":31,"state_shape":48,"cases":[]}}}"#).unwrap();
         assert!(check(&f).unwrap_err().contains("differ"));
+    }
+
+    #[test]
+    fn a_file_with_nothing_to_compare_is_an_error() {
+        let none = parse(r#"{"maps":{}}"#).unwrap();
+        assert!(check(&none).unwrap_err().contains("holds no maps"));
+        let info = crate::arena::Env::new(
+            map_by_name("3m").unwrap(),
+            crate::arena::EnvConfig::default(),
+        )
+        .info();
+        let empty = parse(&format!(
+            r#"{{"maps":{{"3m":{{"n_agents":{},"n_enemies":3,"n_actions":{},"obs_shape":{},"state_shape":{},"cases":[]}}}}}}"#,
+            info.n_agents, info.n_actions, info.obs_shape, info.state_shape
+        ))
+        .unwrap();
+        assert!(check(&empty).unwrap_err().contains("has no cases"));
     }
 }
