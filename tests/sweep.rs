@@ -157,7 +157,7 @@ fn bad_experiments_are_refused_before_anything_runs() {
                 "lr.toml",
                 &format!("{base}maps = ['3m']\n[grid]\nlr = [-1]"),
             ),
-            "lr must be a positive number",
+            "lr = -1 is out of range: it must be a finite number in (0, 1e30]",
         ),
     ];
     for (path, want) in cases {

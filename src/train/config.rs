@@ -80,8 +80,11 @@ pub struct TrainConfig {
     pub schedule: String,
     pub flexdiff: FlexDiffConfig,
     pub cgrpa: CgrpaConfig,
-    /// Checkpoint every this many evaluation cycles (and at the end).
+    /// Checkpoint every this many evaluation cycles (and at the end); 0: only at the end.
     pub save_every_cycles: u64,
+    /// Checkpoint also when this many seconds of wall time passed since the last one, so
+    /// that a kill never costs more than a few minutes (0: by cycles only).
+    pub save_every_secs: u64,
     pub env: EnvConfig,
 }
 
@@ -132,6 +135,7 @@ impl TrainConfig {
             flexdiff: FlexDiffConfig::calibrated(),
             cgrpa: CgrpaConfig::default(),
             save_every_cycles: 10,
+            save_every_secs: 300,
             env: EnvConfig::default(),
         }
     }
@@ -181,8 +185,18 @@ impl TrainConfig {
     }
 
     /// Load a TOML file over `self` (fields not in the file keep their values).
+    /// A `method` in the file is applied as `--method` is (mixer, schedule and CGRPA
+    /// variant), before the file's other fields, so that a file can name a method and
+    /// still change any of its fields.
     pub fn merge_toml(&mut self, text: &str) -> Result<()> {
-        let over: toml::Table = toml::from_str(text).context("malformed config file")?;
+        let mut over: toml::Table = toml::from_str(text).context("malformed config file")?;
+        if let Some(m) = over.remove("method") {
+            let m = m
+                .as_str()
+                .context("method must be a string such as \"qmix\"")?
+                .to_string();
+            self.apply_method(&m)?;
+        }
         let mut base = toml::Table::try_from(&*self)?;
         merge(&mut base, over);
         *self = base.try_into().context("config file")?;
@@ -230,6 +244,10 @@ impl TrainConfig {
             .split_once('=')
             .with_context(|| format!("--set expects key=value, got '{assignment}'"))?;
         let (key, value) = (key.trim(), value.trim());
+        if key == "method" {
+            // The method is a bundle of fields, never a bare label.
+            return self.apply_method(value.trim_matches('"'));
+        }
         let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
             .ok()
             .and_then(|mut t| t.remove("v"))
@@ -260,35 +278,227 @@ impl TrainConfig {
         Ok(toml::to_string_pretty(self)?)
     }
 
-    /// Checks that need no arena or tensors; run before anything starts.
+    /// Checks that need no arena or tensors; run before anything starts. Every numeric
+    /// field is checked against its range, and the message gives the range, so that no
+    /// input reaches a panic or a NaN hundreds of steps later (docs/training.md lists
+    /// the ranges and the values with a special meaning, such as 0 = never).
     pub fn validate(&self) -> Result<()> {
         crate::arena::map_by_name(&self.map)?;
-        crate::arena::Difficulty::new(self.test_difficulty as i64)?;
+        crate::arena::Difficulty::new(self.test_difficulty as i64).context("test_difficulty")?;
         crate::train::schedule::Schedule::parse(&self.schedule, &self.flexdiff, 1)?;
-        if self.batch_size == 0 || self.buffer_size < self.batch_size {
+        self.flexdiff.validate().map_err(anyhow::Error::msg)?;
+        let mut r = Ranges::default();
+        r.int("t_max", self.t_max, 1, MAX_STEPS as i128);
+        r.int("rnn_hidden_dim", self.rnn_hidden_dim, 1, MAX_WIDTH);
+        r.int("mixing_embed_dim", self.mixing_embed_dim, 1, MAX_WIDTH);
+        r.int("hypernet_layers", self.hypernet_layers, 1, 2);
+        r.int("hypernet_embed", self.hypernet_embed, 1, MAX_WIDTH);
+        r.int("batch_size", self.batch_size, 1, 4096);
+        r.int(
+            "buffer_size",
+            self.buffer_size,
+            self.batch_size.max(1) as i128,
+            1_000_000,
+        );
+        // Up to absurd values on purpose: a diverging lr is how the NaN guard is tested.
+        r.real("lr", self.lr, Open(0.0), Closed(1e30));
+        r.real("optim_alpha", self.optim_alpha, Closed(0.0), Open(1.0));
+        r.real("optim_eps", self.optim_eps, Open(0.0), Closed(1.0));
+        r.real("adam_beta1", self.adam_beta1, Closed(0.0), Open(1.0));
+        r.real("adam_beta2", self.adam_beta2, Closed(0.0), Open(1.0));
+        r.real("weight_decay", self.weight_decay, Closed(0.0), Closed(1.0));
+        r.real("gamma", self.gamma, Closed(0.0), Closed(1.0));
+        r.real(
+            "grad_norm_clip",
+            self.grad_norm_clip,
+            Open(0.0),
+            Closed(1e9),
+        );
+        if let Some(l) = self.td_lambda {
+            r.real("td_lambda", l, Closed(0.0), Closed(1.0));
+        }
+        r.real(
+            "epsilon_start",
+            self.epsilon_start,
+            Closed(0.0),
+            Closed(1.0),
+        );
+        r.real(
+            "epsilon_finish",
+            self.epsilon_finish,
+            Closed(0.0),
+            Closed(1.0),
+        );
+        r.int(
+            "epsilon_anneal_time",
+            self.epsilon_anneal_time,
+            0,
+            MAX_STEPS as i128,
+        );
+        r.int(
+            "target_update_interval",
+            self.target_update_interval,
+            1,
+            MAX_STEPS as i128,
+        );
+        r.int(
+            "train_steps_per_episode",
+            self.train_steps_per_episode,
+            1,
+            64,
+        );
+        r.int("learner_threads", self.learner_threads, 1, 2);
+        r.int("test_interval", self.test_interval, 1, MAX_STEPS as i128);
+        r.int("test_nepisode", self.test_nepisode, 1, 100_000);
+        r.int(
+            "save_every_cycles",
+            self.save_every_cycles,
+            0,
+            MAX_STEPS as i128,
+        );
+        r.int("save_every_secs", self.save_every_secs, 0, 7 * 24 * 3600);
+        let f = &self.flexdiff;
+        r.int("flexdiff.window", f.window, 3, 1000);
+        r.real("flexdiff.gamma_m", f.gamma_m, Closed(0.0), Open(1.0));
+        for (name, v) in [
+            ("flexdiff.zeta", f.zeta),
+            ("flexdiff.l_toler", f.l_toler),
+            ("flexdiff.r_toler", f.r_toler),
+            ("flexdiff.stab_w", f.stab_w),
+            ("flexdiff.stab_r_frac", f.stab_r_frac),
+        ] {
+            r.real(name, v, Closed(0.0), Closed(1e6));
+        }
+        for (name, v) in [
+            ("flexdiff.tau_h_anchor", f.tau_h_anchor),
+            ("flexdiff.tau_l_anchor", f.tau_l_anchor),
+            ("flexdiff.phi_max", f.phi_max),
+            ("flexdiff.phi_min", f.phi_min),
+        ] {
+            r.real(name, v, Closed(0.0), Closed(1.0));
+        }
+        for (name, v) in [
+            ("flexdiff.tau_h_scale", f.tau_h_scale),
+            ("flexdiff.tau_l_scale", f.tau_l_scale),
+        ] {
+            r.real(name, v, Closed(-1.0), Closed(1.0));
+        }
+        r.int("flexdiff.retry_backoff", f.retry_backoff, 1, 8);
+        r.int("flexdiff.revert_after", f.revert_after, 0, 1000);
+        let c = &self.cgrpa;
+        // Negative lambda is the paper's own ablation point (-1).
+        r.real("cgrpa.lambda", c.lambda, Closed(-1e3), Closed(1e3));
+        r.real("cgrpa.temperature", c.temperature, Open(0.0), Closed(1e6));
+        r.real("cgrpa.alpha", c.alpha, Closed(0.0), Closed(1e3));
+        r.real("cgrpa.beta", c.beta, Closed(0.0), Closed(1e3));
+        r.real("cgrpa.pg_coef", c.pg_coef, Closed(0.0), Closed(1e3));
+        r.real("cgrpa.kl_epsilon", c.kl_epsilon, Open(0.0), Open(1.0));
+        let e = &self.env;
+        for (name, v) in [
+            ("env.reward_death_value", e.reward_death_value),
+            ("env.reward_win", e.reward_win),
+            ("env.reward_defeat", e.reward_defeat),
+            ("env.reward_negative_scale", e.reward_negative_scale),
+        ] {
+            r.real(name, v as f64, Closed(-1e6), Closed(1e6));
+        }
+        r.real(
+            "env.reward_scale_rate",
+            e.reward_scale_rate as f64,
+            Open(0.0),
+            Closed(1e6),
+        );
+        if let Some(l) = e.episode_limit {
+            r.int("env.episode_limit", l, 1, 100_000);
+        }
+        r.finish()?;
+        if self.flexdiff.phi_min > self.flexdiff.phi_max {
             bail!(
-                "buffer_size ({}) must be at least batch_size ({})",
-                self.buffer_size,
-                self.batch_size
+                "flexdiff.phi_min ({}) must not exceed flexdiff.phi_max ({})",
+                self.flexdiff.phi_min,
+                self.flexdiff.phi_max
             );
-        }
-        if !(0.0..=1.0).contains(&self.epsilon_finish) || !(0.0..=1.0).contains(&self.epsilon_start)
-        {
-            bail!("epsilon_start and epsilon_finish must lie in [0, 1]");
-        }
-        if let Some(l) = self.td_lambda
-            && !(0.0..=1.0).contains(&l)
-        {
-            bail!("td_lambda must lie in [0, 1], got {l}");
-        }
-        if self.test_interval == 0 {
-            bail!("test_interval must be positive");
-        }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            bail!("lr must be a positive number, got {}", self.lr);
         }
         self.cgrpa.validate().map_err(anyhow::Error::msg)?;
         Ok(())
+    }
+}
+
+/// The most env steps (and step counts) a config may name: far beyond any real run,
+/// small enough that no counter derived from it overflows.
+pub const MAX_STEPS: u64 = 1_000_000_000_000;
+/// The widest layer a config may ask for.
+const MAX_WIDTH: i128 = 65_536;
+
+/// One end of a range of reals.
+#[derive(Clone, Copy)]
+enum Bound {
+    Open(f64),
+    Closed(f64),
+}
+use Bound::{Closed, Open};
+
+/// A bound as a person writes it: 10, 0.5, 1e30.
+fn short(x: f64) -> String {
+    if x != 0.0 && x.abs() >= 1e5 {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
+/// Collects every out-of-range field, so one run of `validate` names all of them.
+#[derive(Default)]
+struct Ranges {
+    errors: Vec<String>,
+}
+
+impl Ranges {
+    fn int<T: TryInto<i128> + Copy + std::fmt::Display>(
+        &mut self,
+        name: &str,
+        v: T,
+        lo: i128,
+        hi: i128,
+    ) {
+        let value = v.try_into().unwrap_or(i128::MAX);
+        if !(lo..=hi).contains(&value) {
+            self.errors.push(format!(
+                "{name} = {v} is out of range: it must be in {lo}..={hi}"
+            ));
+        }
+    }
+
+    fn real(&mut self, name: &str, v: f64, lo: Bound, hi: Bound) {
+        let above = match lo {
+            Open(l) => v > l,
+            Closed(l) => v >= l,
+        };
+        let below = match hi {
+            Open(h) => v < h,
+            Closed(h) => v <= h,
+        };
+        if !(v.is_finite() && above && below) {
+            let (lb, l) = match lo {
+                Open(l) => ('(', l),
+                Closed(l) => ('[', l),
+            };
+            let (hb, h) = match hi {
+                Open(h) => (')', h),
+                Closed(h) => (']', h),
+            };
+            let (l, h) = (short(l), short(h));
+            self.errors.push(format!(
+                "{name} = {v} is out of range: it must be a finite number in {lb}{l}, {h}{hb}"
+            ));
+        }
+    }
+
+    fn finish(self) -> Result<()> {
+        if self.errors.is_empty() {
+            return Ok(());
+        }
+        bail!("invalid config: {}", self.errors.join("; "))
     }
 }
 

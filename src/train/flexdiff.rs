@@ -196,6 +196,12 @@ impl FlexDiffConfig {
                 self.window
             ));
         }
+        if self.window > MAX_WINDOW {
+            return Err(format!(
+                "FlexDiff window N = {} is too long: at most {MAX_WINDOW} cycles",
+                self.window
+            ));
+        }
         for (name, d) in [
             ("d_min", self.d_min),
             ("d_start", self.d_start),
@@ -233,6 +239,9 @@ impl FlexDiffConfig {
             .max(self.tau_l_anchor - self.tau_l_scale * d as f64)
     }
 }
+
+/// The longest window a config may ask for (far beyond any run's number of cycles).
+pub const MAX_WINDOW: usize = 1000;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FlexDiffState {
