@@ -1,10 +1,14 @@
 //! Checkpoints: networks, targets, optimizer moments, counters, RNG, schedule state and
-//! the replay buffer, written to a temporary directory and renamed into place so a
-//! SIGKILL never leaves a half-written checkpoint behind.
+//! the replay buffer, written to a temporary directory with a manifest of checksums and
+//! swapped into place, so a SIGKILL, a full disk or a scribbled file never passes for a
+//! good checkpoint, and a resume always finds the newest complete one.
 
 use crate::train::buffer::{Dims, Episode, ReplayBuffer};
+use crate::train::durable;
 use crate::train::learner::Learner;
 use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use tch::Tensor;
@@ -12,7 +16,9 @@ use tch::Tensor;
 pub const MODEL_FILE: &str = "model.safetensors";
 pub const STATE_FILE: &str = "state.json";
 pub const BUFFER_FILE: &str = "buffer.bin";
+pub const MANIFEST_FILE: &str = "manifest.json";
 const LATEST: &str = "latest";
+const TMP_PREFIX: &str = ".tmp-";
 const BUFFER_MAGIC: &[u8; 6] = b"CLMB01";
 
 pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
@@ -48,6 +54,19 @@ pub fn save_model(l: &Learner, path: &Path) -> Result<()> {
 pub fn load_model(l: &mut Learner, path: &Path, optimizer_steps: i64) -> Result<()> {
     let loaded =
         Tensor::read_safetensors(path).with_context(|| format!("reading {}", path.display()))?;
+    for (name, t) in &loaded {
+        let bad = t
+            .isfinite()
+            .logical_not()
+            .sum(tch::Kind::Int64)
+            .int64_value(&[]);
+        if bad > 0 {
+            bail!(
+                "{} is damaged: tensor {name} holds {bad} non-finite values (NaN or inf); resume from an earlier checkpoint",
+                path.display()
+            );
+        }
+    }
     let mut by_name: std::collections::HashMap<String, Tensor> = loaded.into_iter().collect();
     for (prefix, vs) in [
         ("agent", &mut l.agent_vs),
@@ -107,56 +126,158 @@ fn read_slice<T, const N: usize>(r: &mut impl Read, from: impl Fn([u8; N]) -> T)
 }
 
 pub fn save_buffer(buf: &ReplayBuffer, episodes: &[&Episode], path: &Path) -> Result<()> {
-    let mut w = BufWriter::new(std::fs::File::create(path)?);
-    w.write_all(BUFFER_MAGIC)?;
-    let header = serde_json::to_vec(&(buf.dims, buf.capacity))?;
-    write_slice(&mut w, &header, |b| [b])?;
-    w.write_all(&(episodes.len() as u64).to_le_bytes())?;
-    for e in episodes {
-        w.write_all(&(e.len as u64).to_le_bytes())?;
-        write_slice(&mut w, &e.obs, f32::to_le_bytes)?;
-        write_slice(&mut w, &e.state, f32::to_le_bytes)?;
-        write_slice(&mut w, &e.avail, |b| [b])?;
-        write_slice(&mut w, &e.actions, u16::to_le_bytes)?;
-        write_slice(&mut w, &e.reward, f32::to_le_bytes)?;
-        write_slice(&mut w, &e.terminated, |b| [b])?;
-    }
-    w.flush()?;
-    Ok(())
+    let run = || -> Result<()> {
+        let mut w = BufWriter::new(durable::CountedFile::create(path)?);
+        w.write_all(BUFFER_MAGIC)?;
+        let header = serde_json::to_vec(&(buf.dims, buf.capacity))?;
+        write_slice(&mut w, &header, |b| [b])?;
+        w.write_all(&(episodes.len() as u64).to_le_bytes())?;
+        for e in episodes {
+            w.write_all(&(e.len as u64).to_le_bytes())?;
+            write_slice(&mut w, &e.obs, f32::to_le_bytes)?;
+            write_slice(&mut w, &e.state, f32::to_le_bytes)?;
+            write_slice(&mut w, &e.avail, |b| [b])?;
+            write_slice(&mut w, &e.actions, u16::to_le_bytes)?;
+            write_slice(&mut w, &e.reward, f32::to_le_bytes)?;
+            write_slice(&mut w, &e.terminated, |b| [b])?;
+        }
+        w.into_inner().map_err(|e| e.into_error())?.sync()?;
+        Ok(())
+    };
+    run().with_context(|| format!("writing {}", path.display()))
 }
 
 pub fn load_buffer(path: &Path) -> Result<ReplayBuffer> {
-    let mut r = BufReader::new(
-        std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?,
-    );
-    let mut magic = [0u8; 6];
-    r.read_exact(&mut magic)?;
-    if &magic != BUFFER_MAGIC {
-        bail!("{} is not a clmarl replay buffer", path.display());
+    let read = || -> Result<ReplayBuffer> {
+        let mut r = BufReader::new(std::fs::File::open(path)?);
+        let mut magic = [0u8; 6];
+        r.read_exact(&mut magic)?;
+        if &magic != BUFFER_MAGIC {
+            bail!("not a clmarl replay buffer");
+        }
+        let header: Vec<u8> = read_slice(&mut r, |b: [u8; 1]| b[0])?;
+        let (dims, capacity): (Dims, usize) = serde_json::from_slice(&header)?;
+        let mut buf = ReplayBuffer::new(dims, capacity);
+        let mut n = [0u8; 8];
+        r.read_exact(&mut n)?;
+        for _ in 0..u64::from_le_bytes(n) {
+            let mut len = [0u8; 8];
+            r.read_exact(&mut len)?;
+            let e = Episode {
+                len: u64::from_le_bytes(len) as usize,
+                obs: read_slice(&mut r, f32::from_le_bytes)?,
+                state: read_slice(&mut r, f32::from_le_bytes)?,
+                avail: read_slice(&mut r, |b: [u8; 1]| b[0])?,
+                actions: read_slice(&mut r, u16::from_le_bytes)?,
+                reward: read_slice(&mut r, f32::from_le_bytes)?,
+                terminated: read_slice(&mut r, |b: [u8; 1]| b[0])?,
+            };
+            if !e.has_shape(&dims) {
+                bail!("an episode's arrays do not match its length");
+            }
+            buf.insert(e);
+        }
+        Ok(buf)
+    };
+    read().with_context(|| format!("{} is damaged or not a replay buffer", path.display()))
+}
+
+/// Every file of a checkpoint with its size and CRC-32, written last: a checkpoint
+/// directory is complete exactly when its manifest is there and matches.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub files: BTreeMap<String, FileSum>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FileSum {
+    pub bytes: u64,
+    pub crc32: u32,
+}
+
+fn file_sum(path: &Path) -> Result<FileSum> {
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut h = crc32fast::Hasher::new();
+    let mut chunk = vec![0u8; 1 << 16];
+    let mut bytes = 0u64;
+    loop {
+        let n = f
+            .read(&mut chunk)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&chunk[..n]);
+        bytes += n as u64;
     }
-    let header: Vec<u8> = read_slice(&mut r, |b: [u8; 1]| b[0])?;
-    let (dims, capacity): (Dims, usize) = serde_json::from_slice(&header)?;
-    let mut buf = ReplayBuffer::new(dims, capacity);
-    let mut n = [0u8; 8];
-    r.read_exact(&mut n)?;
-    for _ in 0..u64::from_le_bytes(n) {
-        let mut len = [0u8; 8];
-        r.read_exact(&mut len)?;
-        buf.insert(Episode {
-            len: u64::from_le_bytes(len) as usize,
-            obs: read_slice(&mut r, f32::from_le_bytes)?,
-            state: read_slice(&mut r, f32::from_le_bytes)?,
-            avail: read_slice(&mut r, |b: [u8; 1]| b[0])?,
-            actions: read_slice(&mut r, u16::from_le_bytes)?,
-            reward: read_slice(&mut r, f32::from_le_bytes)?,
-            terminated: read_slice(&mut r, |b: [u8; 1]| b[0])?,
-        });
+    Ok(FileSum {
+        bytes,
+        crc32: h.finalize(),
+    })
+}
+
+fn write_manifest(dir: &Path, names: &[&str]) -> Result<()> {
+    let mut m = Manifest::default();
+    for n in names {
+        m.files.insert(n.to_string(), file_sum(&dir.join(n))?);
     }
-    Ok(buf)
+    durable::write_atomic(
+        &dir.join(MANIFEST_FILE),
+        serde_json::to_string_pretty(&m)?.as_bytes(),
+    )
+}
+
+/// Check every file of a checkpoint against its manifest. A checkpoint written before
+/// manifests existed (no manifest, but a model and a state) is accepted as it is.
+pub fn verify(dir: &Path) -> Result<()> {
+    let mpath = dir.join(MANIFEST_FILE);
+    if !mpath.exists() {
+        for f in [MODEL_FILE, STATE_FILE] {
+            if !dir.join(f).exists() {
+                bail!(
+                    "checkpoint {} is incomplete: it has no {f} and no {MANIFEST_FILE}",
+                    dir.display()
+                );
+            }
+        }
+        return Ok(());
+    }
+    let m: Manifest = serde_json::from_str(
+        &std::fs::read_to_string(&mpath)
+            .with_context(|| format!("cannot read {}", mpath.display()))?,
+    )
+    .with_context(|| format!("{} is damaged", mpath.display()))?;
+    for (name, want) in &m.files {
+        let p = dir.join(name);
+        let got = file_sum(&p)?;
+        if got.bytes != want.bytes {
+            bail!(
+                "checkpoint file {} is truncated or overwritten: {} bytes, the checkpoint wrote {}",
+                p.display(),
+                got.bytes,
+                want.bytes
+            );
+        }
+        if got.crc32 != want.crc32 {
+            bail!(
+                "checkpoint file {} is damaged: its CRC-32 is {:08x}, the checkpoint wrote {:08x}",
+                p.display(),
+                got.crc32,
+                want.crc32
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Write a checkpoint named `name` atomically and point `latest` at it. Older
 /// checkpoints keep their model and state; only the newest keeps the buffer.
+///
+/// Every file is fsynced and summed into the manifest, then the directory takes its
+/// name by an atomic exchange (a checkpoint of the same name is replaced without a
+/// moment where neither exists), and `latest` moves last. Any failure removes what this
+/// call wrote and leaves the previous checkpoints as they were.
 pub fn save(
     run_dir: &Path,
     name: &str,
@@ -165,40 +286,199 @@ pub fn save(
     buffer: Option<&ReplayBuffer>,
 ) -> Result<PathBuf> {
     let dir = checkpoints_dir(run_dir);
-    std::fs::create_dir_all(&dir)?;
-    let tmp = dir.join(format!(".tmp-{name}"));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let tmp = dir.join(format!("{TMP_PREFIX}{name}"));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp)?;
     }
-    std::fs::create_dir_all(&tmp)?;
-    save_model(learner, &tmp.join(MODEL_FILE))?;
-    std::fs::write(tmp.join(STATE_FILE), state_json)?;
-    if let Some(b) = buffer {
-        save_buffer(b, &b.episodes_ref(), &tmp.join(BUFFER_FILE))?;
+    let write = || -> Result<()> {
+        std::fs::create_dir_all(&tmp)?;
+        let model = tmp.join(MODEL_FILE);
+        save_model(learner, &model)?;
+        durable::charge_written(&model)?;
+        std::fs::File::open(&model)?.sync_all()?;
+        let state = tmp.join(STATE_FILE);
+        let mut f = durable::CountedFile::create(&state)?;
+        f.write_all(state_json.as_bytes())
+            .and_then(|()| f.sync())
+            .with_context(|| format!("writing {}", state.display()))?;
+        let mut files = vec![MODEL_FILE, STATE_FILE];
+        if let Some(b) = buffer {
+            save_buffer(b, &b.episodes_ref(), &tmp.join(BUFFER_FILE))?;
+            files.push(BUFFER_FILE);
+        }
+        write_manifest(&tmp, &files)?;
+        durable::sync_dir(&tmp)
+    };
+    if let Err(e) = write() {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e.context(format!("saving checkpoint {name}")));
     }
+    durable::fault_point("checkpoint-written");
     let fin = dir.join(name);
     if fin.exists() {
-        std::fs::remove_dir_all(&fin)?;
+        durable::exchange(&tmp, &fin)?;
+        durable::fault_point("checkpoint-exchanged");
+        std::fs::remove_dir_all(&tmp)?;
+    } else {
+        std::fs::rename(&tmp, &fin)?;
     }
-    std::fs::rename(&tmp, &fin)?;
+    durable::sync_dir(&dir)?;
     let previous = latest(run_dir).ok();
-    let ptr_tmp = dir.join(".latest.tmp");
-    std::fs::write(&ptr_tmp, name)?;
-    std::fs::rename(&ptr_tmp, dir.join(LATEST))?;
+    durable::write_atomic(&dir.join(LATEST), name.as_bytes())?;
+    durable::fault_point("checkpoint-latest");
     if let Some(prev) = previous
         && prev != fin
+        && prev.join(BUFFER_FILE).exists()
     {
-        let _ = std::fs::remove_file(prev.join(BUFFER_FILE));
+        drop_buffer(&prev)?;
     }
     Ok(fin)
 }
 
-/// The newest complete checkpoint of a run.
+/// Remove an older checkpoint's buffer, its manifest first so it stays complete.
+fn drop_buffer(ckpt: &Path) -> Result<()> {
+    let mpath = ckpt.join(MANIFEST_FILE);
+    if mpath.exists() {
+        let mut m: Manifest = serde_json::from_str(&std::fs::read_to_string(&mpath)?)?;
+        m.files.remove(BUFFER_FILE);
+        durable::write_atomic(&mpath, serde_json::to_string_pretty(&m)?.as_bytes())?;
+    }
+    std::fs::remove_file(ckpt.join(BUFFER_FILE))?;
+    Ok(())
+}
+
+/// The checkpoint `latest` points at (not verified: for messages and eval of a named
+/// checkpoint; resume goes through `resume_point`).
 pub fn latest(run_dir: &Path) -> Result<PathBuf> {
     let dir = checkpoints_dir(run_dir);
     let name = std::fs::read_to_string(dir.join(LATEST))
         .with_context(|| format!("{} has no checkpoint yet", run_dir.display()))?;
     Ok(dir.join(name.trim()))
+}
+
+/// Whether a run directory holds any checkpoint at all, complete or not.
+pub fn has_any(run_dir: &Path) -> bool {
+    std::fs::read_dir(checkpoints_dir(run_dir))
+        .map(|mut d| d.any(|e| e.is_ok()))
+        .unwrap_or(false)
+}
+
+/// The checkpoint to continue from, and what was done to find it when `latest` was not
+/// usable (for the user).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResumePoint {
+    pub dir: PathBuf,
+    pub note: Option<String>,
+}
+
+/// The newest complete checkpoint of a run. `latest` is trusted when it verifies;
+/// otherwise (a crash mid-save, a damaged file) every complete checkpoint, and a complete
+/// `.tmp-*` one that never got its name, is a candidate, the one with the most env
+/// steps wins (with its buffer before one without), a `.tmp-*` winner is moved into
+/// place, and `latest` is pointed at it.
+pub fn resume_point(run_dir: &Path) -> Result<ResumePoint> {
+    let dir = checkpoints_dir(run_dir);
+    let pointed = latest(run_dir);
+    let why = match &pointed {
+        Ok(p) => match verify(p) {
+            Ok(()) => {
+                return Ok(ResumePoint {
+                    dir: p.clone(),
+                    note: None,
+                });
+            }
+            Err(e) => format!("{e:#}"),
+        },
+        Err(_) if !has_any(run_dir) => {
+            bail!("{} has no checkpoint yet", run_dir.display())
+        }
+        Err(e) => format!("{e:#}"),
+    };
+    let mut found: Vec<(bool, u64, bool, PathBuf)> = vec![];
+    let mut rejected = vec![];
+    for entry in
+        std::fs::read_dir(&dir).with_context(|| format!("cannot read {}", dir.display()))?
+    {
+        let path = entry?.path();
+        let name = path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        let is_tmp = name.starts_with(TMP_PREFIX);
+        if !path.is_dir() || !(name.starts_with("cycle_") || is_tmp) {
+            continue;
+        }
+        // A .tmp-* directory is complete only with its manifest (it is written last).
+        if is_tmp && !path.join(MANIFEST_FILE).exists() {
+            continue;
+        }
+        match verify(&path).and_then(|()| read_state_steps(&path)) {
+            Ok(t_env) => found.push((path.join(BUFFER_FILE).exists(), t_env, is_tmp, path)),
+            Err(e) => rejected.push(format!("{e:#}")),
+        }
+    }
+    found.sort_by_key(|(buffer, t_env, tmp, _)| (*buffer, *t_env, *tmp));
+    let Some((buffer, t_env, is_tmp, mut best)) = found.pop() else {
+        bail!(
+            "{} has no complete checkpoint: {why}{}",
+            run_dir.display(),
+            rejected
+                .iter()
+                .map(|r| format!("; {r}"))
+                .collect::<String>()
+        );
+    };
+    let mut did = vec![format!("the latest checkpoint is not usable ({why})")];
+    if is_tmp {
+        let name = best
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .trim_start_matches(TMP_PREFIX)
+            .to_string();
+        let fin = dir.join(&name);
+        if fin.exists() {
+            durable::exchange(&best, &fin)?;
+            std::fs::remove_dir_all(&best)?;
+        } else {
+            std::fs::rename(&best, &fin)?;
+        }
+        did.push(format!(
+            "adopted the complete checkpoint that a crash left unnamed as {name}"
+        ));
+        best = fin;
+    }
+    let name = best
+        .file_name()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .to_string();
+    durable::write_atomic(&dir.join(LATEST), name.as_bytes())?;
+    did.push(format!(
+        "resuming from {name} (env step {t_env}){}",
+        if buffer {
+            ""
+        } else {
+            "; it has no replay buffer, so training goes on with an empty one and is not identical to an uninterrupted run"
+        }
+    ));
+    Ok(ResumePoint {
+        dir: best,
+        note: Some(did.join("; ")),
+    })
+}
+
+fn read_state_steps(ckpt: &Path) -> Result<u64> {
+    let p = ckpt.join(STATE_FILE);
+    let v: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?,
+    )
+    .with_context(|| format!("{} is damaged", p.display()))?;
+    v["t_env"]
+        .as_u64()
+        .with_context(|| format!("{} has no t_env", p.display()))
 }
 
 impl ReplayBuffer {

@@ -2,11 +2,11 @@
 //! (one JSON object a line) and `metrics.csv` (the same columns). Field names are stable
 //! and documented in `docs/training.md`.
 
+use crate::train::durable;
 use crate::train::flexdiff::FlexDiffReport;
 use crate::train::learner::TrainStats;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -173,44 +173,41 @@ impl MetricsWriter {
         &self.records
     }
 
+    /// Append a record: one fsynced line of metrics.jsonl, then metrics.csv anew.
     pub fn append(&mut self, r: CycleRecord) -> Result<()> {
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&self.jsonl)?;
-        writeln!(f, "{}", serde_json::to_string(&r)?)?;
-        f.sync_data().ok();
+        durable::append_line(&self.jsonl, &serde_json::to_string(&r)?)?;
         self.records.push(r);
         self.write_csv()
     }
 
+    /// Write metrics.jsonl whole (a resume drops the cycles after its checkpoint): to a
+    /// temporary file renamed over the old one, so a kill at any moment leaves either
+    /// every old record or the kept ones, never a truncated file.
     fn rewrite(&self) -> Result<()> {
-        let mut f = std::fs::File::create(&self.jsonl)?;
+        let mut text = String::new();
         for r in &self.records {
-            writeln!(f, "{}", serde_json::to_string(r)?)?;
+            text.push_str(&serde_json::to_string(r)?);
+            text.push('\n');
         }
+        durable::write_atomic(&self.jsonl, text.as_bytes())?;
         self.write_csv()
     }
 
     fn write_csv(&self) -> Result<()> {
-        let tmp = self.csv.with_extension("csv.tmp");
-        {
-            let mut w = csv::Writer::from_path(&tmp)?;
-            if self.records.is_empty() {
-                w.serialize(CycleRecord::default())?;
-            }
-            for r in &self.records {
-                w.serialize(r)?;
-            }
-            w.flush()?;
+        let mut w = csv::Writer::from_writer(vec![]);
+        if self.records.is_empty() {
+            w.serialize(CycleRecord::default())?;
         }
+        for r in &self.records {
+            w.serialize(r)?;
+        }
+        let mut bytes = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
         if self.records.is_empty() {
             // Header only: drop the placeholder row.
-            let text = std::fs::read_to_string(&tmp)?;
-            std::fs::write(&tmp, text.lines().next().unwrap_or("").to_string() + "\n")?;
+            let header = bytes.iter().position(|&b| b == b'\n').map_or(0, |i| i + 1);
+            bytes.truncate(header);
         }
-        std::fs::rename(tmp, &self.csv)?;
-        Ok(())
+        durable::write_atomic(&self.csv, &bytes)
     }
 }
 

@@ -6,6 +6,7 @@ use crate::arena::{Difficulty, Env, map_by_name};
 use crate::train::buffer::{Dims, Episode, ReplayBuffer};
 use crate::train::checkpoint;
 use crate::train::config::TrainConfig;
+use crate::train::durable;
 use crate::train::learner::Learner;
 use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
 use crate::train::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
@@ -15,7 +16,6 @@ use anyhow::{Context, Result, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tch::Device;
@@ -74,6 +74,62 @@ pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// A run directory's own files (removed again when a new run cannot start).
+const RUN_FILES: [&str; 4] = [CONFIG_FILE, "metrics.jsonl", "metrics.csv", "events.jsonl"];
+const CONFIG_FILE: &str = "config.toml";
+/// Where `--restart` keeps the files of an attempt that had no checkpoint.
+pub const ABORTED_PREFIX: &str = "aborted-";
+
+fn is_aside(path: &Path) -> bool {
+    path.file_name()
+        .is_some_and(|n| n.to_string_lossy().starts_with(ABORTED_PREFIX))
+}
+
+/// Whether `dir` holds a run of ours (its config, metrics, events or checkpoints).
+pub fn is_run_dir(dir: &Path) -> bool {
+    RUN_FILES.iter().any(|f| dir.join(f).exists()) || checkpoint::has_any(dir)
+}
+
+/// A new run may only go into a new or empty directory (kept-aside attempts aside).
+fn refuse_occupied(dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    if !dir.is_dir() {
+        bail!(
+            "{} exists and is not a directory: choose another --run-dir",
+            dir.display()
+        );
+    }
+    if is_run_dir(dir) {
+        if checkpoint::resume_point(dir).is_ok() {
+            bail!(
+                "{} already holds a run: continue it with `clmarl train --resume {}`, or choose another --run-dir",
+                dir.display(),
+                dir.display()
+            );
+        }
+        bail!(
+            "{} holds a run that has no checkpoint yet (stopped before its first one): start it again from step 0 with `clmarl train --resume {} --restart` (its files are kept aside in {}/{ABORTED_PREFIX}*), or choose another --run-dir",
+            dir.display(),
+            dir.display(),
+            dir.display()
+        );
+    }
+    let others = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| !is_aside(&e.path()))
+        .count();
+    if others > 0 {
+        bail!(
+            "{} is not empty and is not a clmarl run directory: nothing was written to it; choose a new or empty --run-dir",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
 /// Summary of an evaluation at one level.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct EvalSummary {
@@ -102,41 +158,130 @@ pub struct Trainer {
     record_next: bool,
     stop_requested: bool,
     started: Instant,
+    /// When the last checkpoint was written (or the run started), for `save_every_secs`.
+    last_save: Instant,
     wall_offset: f64,
     reward_scale_rate: f64,
 }
 
 impl Trainer {
-    /// A new run in `opts.run_dir` (created; an existing non-empty run is refused).
+    /// A new run in `opts.run_dir`: a new or empty directory (a run's own directory is
+    /// refused with the command that continues it, any other non-empty directory is
+    /// refused untouched). A run that cannot start leaves no file behind.
     pub fn new(cfg: TrainConfig, opts: RunOptions) -> Result<Trainer> {
+        install_interrupt_handler();
         cfg.validate()?;
-        let dir = &opts.run_dir;
-        if dir.join("metrics.jsonl").exists() {
+        let dir = opts.run_dir.clone();
+        refuse_occupied(&dir)?;
+        let created = !dir.exists();
+        let start = || -> Result<Trainer> {
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+            durable::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
+            let mut t = Self::build(cfg, opts, None)?;
+            if let Some(pin) = t.opts.pin {
+                t.pin(Some(pin))?;
+            }
+            Ok(t)
+        };
+        start().inspect_err(|_| {
+            if created {
+                let _ = std::fs::remove_dir_all(&dir);
+            } else {
+                for f in RUN_FILES {
+                    let _ = std::fs::remove_file(dir.join(f));
+                }
+            }
+        })
+    }
+
+    /// Start the run in `run_dir` again from step 0 (`--restart`): only a run that was
+    /// killed before its first complete checkpoint, whose files move to
+    /// `run_dir/aborted-TIMESTAMP/` (nothing is deleted). `cfg` replaces the run's own
+    /// config when given.
+    pub fn restart(run_dir: &Path, cfg: Option<TrainConfig>, opts: RunOptions) -> Result<Trainer> {
+        install_interrupt_handler();
+        if !is_run_dir(run_dir) {
+            // Nothing to start again: a new run, where a new one may go.
+            let cfg = cfg.with_context(|| {
+                format!(
+                    "{} is not a clmarl run directory: --restart --resume starts a run that was killed before its first checkpoint again",
+                    run_dir.display()
+                )
+            })?;
+            let opts = RunOptions {
+                run_dir: run_dir.to_path_buf(),
+                ..opts
+            };
+            return Trainer::new(cfg, opts);
+        }
+        if let Ok(p) = checkpoint::resume_point(run_dir) {
             bail!(
-                "{} already holds a run: resume it with `clmarl train --resume {}` or choose another --run-dir",
-                dir.display(),
-                dir.display()
+                "{} has a complete checkpoint ({}): continue it with `clmarl train --resume {}` (without --restart)",
+                run_dir.display(),
+                p.dir.display(),
+                run_dir.display()
             );
         }
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create run directory {}", dir.display()))?;
-        std::fs::write(dir.join("config.toml"), cfg.to_toml()?)?;
-        let mut t = Self::build(cfg, opts, None)?;
-        if let Some(pin) = t.opts.pin {
-            t.pin(Some(pin))?;
+        let cfg = match cfg {
+            Some(c) => c,
+            None => TrainConfig::of_run(run_dir)?,
+        };
+        cfg.validate()?;
+        let aside = run_dir.join(format!("{ABORTED_PREFIX}{}", crate::train::stamp::now()));
+        std::fs::create_dir(&aside)
+            .with_context(|| format!("cannot create {}", aside.display()))?;
+        for entry in std::fs::read_dir(run_dir)? {
+            let path = entry?.path();
+            if path == aside || is_aside(&path) {
+                continue;
+            }
+            let to = aside.join(path.file_name().unwrap_or_default());
+            std::fs::rename(&path, &to)
+                .with_context(|| format!("cannot move {} to {}", path.display(), to.display()))?;
         }
+        let mut t = Trainer::new(
+            cfg,
+            RunOptions {
+                run_dir: run_dir.to_path_buf(),
+                ..opts
+            },
+        )?;
+        t.event(
+            "restart",
+            format!(
+                "started again from step 0; the files of the attempt that had no checkpoint are in {}",
+                aside.display()
+            ),
+        )?;
         Ok(t)
     }
 
-    /// Continue the run in `run_dir` from its latest checkpoint.
+    /// Continue the run in `run_dir` from its newest complete checkpoint.
     pub fn resume(run_dir: &Path, mut opts: RunOptions) -> Result<Trainer> {
+        install_interrupt_handler();
         let cfg = TrainConfig::of_run(run_dir)?;
         cfg.validate()?;
-        let ckpt = checkpoint::latest(run_dir)?;
+        durable::remove_stray_temps(run_dir);
+        durable::remove_stray_temps(&checkpoint::checkpoints_dir(run_dir));
+        let point = checkpoint::resume_point(run_dir).map_err(|e| {
+            if checkpoint::has_any(run_dir) {
+                e
+            } else {
+                e.context(format!(
+                    "start it again from step 0 with `clmarl train --resume {} --restart` (its files are kept aside in {}/{ABORTED_PREFIX}*)",
+                    run_dir.display(),
+                    run_dir.display()
+                ))
+            }
+        })?;
+        let ckpt = &point.dir;
+        let state_path = ckpt.join(checkpoint::STATE_FILE);
         let state: TrainerState = serde_json::from_str(
-            &std::fs::read_to_string(ckpt.join(checkpoint::STATE_FILE))
-                .context("checkpoint state")?,
-        )?;
+            &std::fs::read_to_string(&state_path)
+                .with_context(|| format!("cannot read {}", state_path.display()))?,
+        )
+        .with_context(|| format!("{} is damaged", state_path.display()))?;
         opts.run_dir = run_dir.to_path_buf();
         let mut t = Self::build(cfg, opts, Some(state))?;
         checkpoint::load_model(
@@ -148,11 +293,19 @@ impl Trainer {
         if buf_path.exists() {
             t.buffer = checkpoint::load_buffer(&buf_path)?;
         }
+        if let Some(note) = &point.note {
+            t.event("recover", note.clone())?;
+        }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
         if let Some(pin) = t.opts.pin {
             t.pin(Some(pin))?;
         }
         Ok(t)
+    }
+
+    /// Whether the run reached its budget (false after a stop or an interrupt).
+    pub fn finished(&self) -> bool {
+        self.state.t_env >= self.cfg.t_max
     }
 
     fn build(cfg: TrainConfig, opts: RunOptions, state: Option<TrainerState>) -> Result<Trainer> {
@@ -210,6 +363,7 @@ impl Trainer {
             record_next: false,
             stop_requested: false,
             started: Instant::now(),
+            last_save: Instant::now(),
         })
     }
 
@@ -250,11 +404,10 @@ impl Trainer {
             kind: kind.to_string(),
             message,
         };
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(self.opts.run_dir.join("events.jsonl"))?;
-        writeln!(f, "{}", serde_json::to_string(&ev)?)?;
+        durable::append_line(
+            &self.opts.run_dir.join("events.jsonl"),
+            &serde_json::to_string(&ev)?,
+        )?;
         if self.opts.progress {
             eprintln!("[{}] {}", ev.kind, ev.message);
         }
@@ -391,8 +544,22 @@ impl Trainer {
                 continue;
             }
             self.train_episode()?;
+            durable::fault_point("after-episode");
             if self.step_episodes > 0 {
                 self.step_episodes -= 1;
+            }
+            if self.cfg.save_every_secs > 0
+                && self.last_save.elapsed().as_secs() >= self.cfg.save_every_secs
+            {
+                let p = self.checkpoint()?;
+                self.event(
+                    "checkpoint",
+                    format!(
+                        "saved {} ({} s of wall time since the last one)",
+                        p.display(),
+                        self.cfg.save_every_secs
+                    ),
+                )?;
             }
             if let Some(b) = &bar {
                 b.set_position(self.state.t_env);
@@ -649,6 +816,7 @@ impl Trainer {
             s.on_cycle(&rec);
         }
         self.metrics.append(rec)?;
+        durable::fault_point("after-cycle");
         self.state.last_test_t = Some(self.state.t_env);
         self.state.cycle += 1;
         self.state.stats = StatsMean::default();
@@ -676,6 +844,7 @@ impl Trainer {
             &json,
             Some(&self.buffer),
         )?;
+        self.last_save = Instant::now();
         for s in &mut self.sinks {
             s.flush();
         }
