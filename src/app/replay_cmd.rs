@@ -3,53 +3,81 @@
 use super::cli::ReplayArgs;
 use crate::viz::read::Recording;
 use crate::viz::replay::battles;
-use anyhow::Result;
-use std::path::Path;
+use anyhow::{Result, bail};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+/// The recording files behind `clmarl replay PATH`: the file itself, or every part of a
+/// run directory's recording (a resumed run adds a part).
+fn recording_files(path: &Path) -> Result<Vec<PathBuf>> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let parts = crate::viz::parts::existing(&path.join("recording.rrd"));
+    if parts.is_empty() {
+        bail!(
+            "{} holds no recording (recording.rrd): was the run started with --no-rrd or --rrd FILE?",
+            path.display()
+        );
+    }
+    Ok(parts)
+}
+
+/// Where `--repair` puts the closed copy of `file`.
+pub fn repaired_path(file: &Path) -> PathBuf {
+    let stem = file
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "recording".into());
+    file.with_file_name(format!("{stem}.repaired.rrd"))
+}
+
 pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
-    let rec = Recording::open(&args.file)?;
-    let list = battles(&rec);
-    if args.json {
-        let rows: Vec<_> = list
-            .iter()
-            .map(|b| {
-                serde_json::json!({
-                    "episode": b.episode, "difficulty": b.difficulty, "outcome": b.outcome(),
-                    "return": b.episode_return, "steps": b.frames.len(),
+    let files = recording_files(&args.file)?;
+    let mut all = vec![];
+    let mut json_files = vec![];
+    for file in &files {
+        let rec = Recording::open(file)?;
+        let list = battles(&rec);
+        let repaired = if args.repair && (rec.truncated.is_some() || rec.corrupted.is_some()) {
+            let out = repaired_path(file);
+            let n = rec.write_closed_copy(&out)?;
+            Some((out, n))
+        } else {
+            None
+        };
+        if args.json {
+            let rows: Vec<_> = list
+                .iter()
+                .map(|b| {
+                    serde_json::json!({
+                        "episode": b.episode, "difficulty": b.difficulty, "outcome": b.outcome(),
+                        "return": b.episode_return, "steps": b.frames.len(),
+                    })
                 })
-            })
-            .collect();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-                "file": args.file, "truncated": rec.truncated, "entities": rec.entity_paths().len(), "battles": rows
-            }))?
-        );
-    } else {
-        println!(
-            "{}: {} entities, timelines {:?}, {} battles",
-            args.file.display(),
-            rec.entity_paths().len(),
-            rec.timelines(),
-            list.len()
-        );
-        if let Some(cut) = &rec.truncated {
-            println!(
-                "note: the recording was not closed by its writer (killed or still running): showing everything it flushed ({cut})"
-            );
+                .collect();
+            json_files.push(serde_json::json!({
+                "file": file, "truncated": rec.truncated, "corrupted": rec.corrupted,
+                "repaired": repaired.as_ref().map(|(p, _)| p),
+                "entities": rec.entity_paths().len(), "battles": rows
+            }));
+        } else {
+            print_summary(file, &rec, &list);
+            if let Some((out, n)) = &repaired {
+                println!(
+                    "repaired: wrote {} ({n} messages, closed with Rerun's footer; the original is unchanged)",
+                    out.display()
+                );
+            }
         }
-        for (i, b) in list.iter().enumerate() {
-            println!(
-                "  battle {i}: episode {}, difficulty {}, {}, return {}, {} steps",
-                b.episode,
-                b.difficulty,
-                b.outcome(),
-                b.episode_return
-                    .map_or("-".to_string(), |r| format!("{r:.2}")),
-                b.frames.len()
-            );
-        }
+        all.extend(list);
+    }
+    if args.json {
+        let value = match json_files.as_slice() {
+            [one] => one.clone(),
+            many => serde_json::json!({ "files": many }),
+        };
+        println!("{}", serde_json::to_string_pretty(&value)?);
     }
     if args.list || args.json {
         return Ok(ExitCode::SUCCESS);
@@ -60,8 +88,42 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    super::dashboard::replay_window(&args.file, list)?;
+    super::dashboard::replay_window(&files, all)?;
     Ok(ExitCode::SUCCESS)
+}
+
+fn plural(n: usize, one: &str, many: &str) -> String {
+    format!("{n} {}", if n == 1 { one } else { many })
+}
+
+fn print_summary(file: &Path, rec: &Recording, list: &[crate::viz::replay::ReplayBattle]) {
+    println!(
+        "{}: {}, timelines {:?}, {}",
+        file.display(),
+        plural(rec.entity_paths().len(), "entity", "entities"),
+        rec.timelines(),
+        plural(list.len(), "battle", "battles")
+    );
+    if let Some(damage) = &rec.corrupted {
+        println!(
+            "note: the recording is damaged ({damage}): showing everything before that point; `clmarl replay --repair` writes a readable copy of it"
+        );
+    } else if let Some(cut) = &rec.truncated {
+        println!(
+            "note: the recording was not closed by its writer (killed or still running; {cut}): showing everything it flushed; Rerun's `rrd verify` reports the missing footer, and `clmarl replay --repair` writes a closed copy"
+        );
+    }
+    for (i, b) in list.iter().enumerate() {
+        println!(
+            "  battle {i}: episode {}, difficulty {}, {}, return {}, {} steps",
+            b.episode,
+            b.difficulty,
+            b.outcome(),
+            b.episode_return
+                .map_or("-".to_string(), |r| format!("{r:.2}")),
+            b.frames.len()
+        );
+    }
 }
 
 pub fn record_samples(out: &Path) -> Result<ExitCode> {

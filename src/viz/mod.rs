@@ -2,6 +2,7 @@
 
 pub mod battle;
 pub mod blueprint;
+pub mod parts;
 pub mod read;
 pub mod replay;
 pub mod sink;

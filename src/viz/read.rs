@@ -18,9 +18,14 @@ pub struct Recording {
     pub blueprint_chunks: Vec<Arc<Chunk>>,
     /// Application ids seen in the file.
     pub application_ids: BTreeSet<String>,
-    /// Set when the file was not closed by its writer (killed, or still being written)
-    /// or ends in the middle of a message.
+    /// Set when the file was not closed by its writer (killed, or still being written):
+    /// no end-of-stream footer, possibly cut in the middle of a message.
     pub truncated: Option<String>,
+    /// Set when a message in the file does not decode: the file is damaged there, and
+    /// only the messages before it are here.
+    pub corrupted: Option<String>,
+    /// Every message up to the first that does not decode (for `repair`).
+    messages: Vec<LogMsg>,
 }
 
 impl Recording {
@@ -36,34 +41,39 @@ impl Recording {
             blueprint_chunks: vec![],
             application_ids: BTreeSet::new(),
             truncated: None,
+            corrupted: None,
+            messages: vec![],
         };
-        let mut messages = 0usize;
         let mut decoder = DecoderApp::decode_lazy(reader);
         for msg in decoder.by_ref() {
+            let n = rec.messages.len();
             let msg = match msg {
                 Ok(m) => m,
+                Err(e) if n == 0 => {
+                    bail!(
+                        "{} is not a readable Rerun recording (.rrd): {e}",
+                        path.display()
+                    );
+                }
                 Err(e) => {
-                    if messages == 0 {
-                        bail!(
-                            "{} is not a readable Rerun recording (.rrd): {e}",
-                            path.display()
-                        );
-                    }
-                    rec.truncated = Some(e.to_string());
+                    rec.corrupted = Some(format!("message {} does not decode: {e}", n + 1));
                     break;
                 }
             };
-            messages += 1;
-            match msg {
+            match &msg {
                 LogMsg::SetStoreInfo(info) => {
                     rec.application_ids
                         .insert(info.info.store_id.application_id().to_string());
                 }
                 LogMsg::ArrowMsg(store_id, arrow) => {
-                    let chunk =
-                        Arc::new(Chunk::from_arrow_msg(&arrow).with_context(|| {
-                            format!("{}: a chunk does not decode", path.display())
-                        })?);
+                    let chunk = match Chunk::from_arrow_msg(arrow) {
+                        Ok(c) => Arc::new(c),
+                        Err(e) => {
+                            rec.corrupted =
+                                Some(format!("message {}'s data does not decode: {e}", n + 1));
+                            break;
+                        }
+                    };
                     match store_id.kind() {
                         StoreKind::Recording => rec.chunks.push(chunk),
                         StoreKind::Blueprint => rec.blueprint_chunks.push(chunk),
@@ -71,17 +81,31 @@ impl Recording {
                 }
                 LogMsg::BlueprintActivationCommand(_) => {}
             }
+            rec.messages.push(msg);
         }
-        if messages == 0 {
+        if rec.messages.is_empty() {
             bail!("{} is empty: not a Rerun recording", path.display());
         }
         // A writer that closed its file wrote an end-of-stream footer; a killed one did not
         // (everything it flushed is still here).
-        if rec.truncated.is_none() && decoder.rrd_manifests().map_or(true, |m| m.is_empty()) {
-            rec.truncated =
-                Some("no end-of-stream footer: the writer did not close the file".into());
+        if decoder.rrd_manifests().map_or(true, |m| m.is_empty()) {
+            rec.truncated = Some(
+                "no end-of-stream footer: the writer did not close the file (killed, or still recording)"
+                    .into(),
+            );
         }
         Ok(rec)
+    }
+
+    /// Write every message read from the file to `out` as a closed recording (with
+    /// Rerun's end-of-stream footer, so `rerun rrd verify` accepts it); returns how
+    /// many messages it holds. The original file is left as it is.
+    pub fn write_closed_copy(&self, out: &Path) -> Result<usize> {
+        use rerun::external::re_log_encoding::Encoder;
+        let bytes = Encoder::encode(self.messages.iter().map(Ok))
+            .with_context(|| format!("encoding {}", out.display()))?;
+        crate::train::durable::write_atomic(out, &bytes)?;
+        Ok(self.messages.len())
     }
 
     /// Every entity path with data, sorted.

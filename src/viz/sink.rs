@@ -50,16 +50,7 @@ struct FileTarget {
 
 impl FileTarget {
     fn path(&self) -> PathBuf {
-        if self.index == 0 {
-            return self.base.clone();
-        }
-        let stem = self
-            .base
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("recording");
-        self.base
-            .with_file_name(format!("{stem}-{:03}.rrd", self.index))
+        crate::viz::parts::part_path(&self.base, self.index)
     }
 }
 
@@ -96,11 +87,23 @@ impl RerunSink {
         battles: BattleSelection,
         l_toler: f64,
     ) -> Result<RerunSink> {
+        Self::new_at(rrd.map(|p| (p, 0)), rollover_cycles, live, battles, l_toler)
+    }
+
+    /// `new`, recording from part `index` of `rrd` on (a resumed run starts the part
+    /// after the last one, `crate::viz::parts`).
+    pub fn new_at(
+        rrd: Option<(&Path, u32)>,
+        rollover_cycles: Option<u64>,
+        live: Option<RecordingStream>,
+        battles: BattleSelection,
+        l_toler: f64,
+    ) -> Result<RerunSink> {
         let file = match rrd {
-            Some(p) => {
+            Some((p, index)) => {
                 let target = FileTarget {
                     base: p.to_path_buf(),
-                    index: 0,
+                    index,
                     rollover_cycles,
                 };
                 let rec = open_file(&target.path())?;

@@ -520,10 +520,13 @@ pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> an
 /// `clmarl replay` with a display: the Rerun viewer on the file (when installed) and our
 /// window with the replay tab.
 pub fn replay_window(
-    path: &std::path::Path,
+    paths: &[std::path::PathBuf],
     battles: Vec<crate::viz::replay::ReplayBattle>,
 ) -> anyhow::Result<()> {
-    let _viewer = match crate::viz::viewer::ViewerProcess::spawn(&[path.to_path_buf()], 0) {
+    let Some(path) = paths.first() else {
+        anyhow::bail!("no recording to show");
+    };
+    let _viewer = match crate::viz::viewer::ViewerProcess::spawn(paths, 0) {
         Ok(v) => Some(v),
         Err(e) => {
             eprintln!("{e:#}; scrubbing in the dashboard only");
