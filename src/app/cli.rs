@@ -198,18 +198,28 @@ pub struct TrainArgs {
     /// Run directory (default runs/MAP/METHOD/seedS-TIMESTAMP).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the run in this directory from its latest checkpoint.
+    /// Continue the run in this directory from its newest complete checkpoint.
     #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "set", "run_dir"])]
     pub resume: Option<PathBuf>,
+    /// Start a run that stopped before its first checkpoint again from step 0 (with
+    /// --resume RUN_DIR, or --run-dir RUN_DIR and a new config); its files are kept in
+    /// RUN_DIR/aborted-TIMESTAMP/.
+    #[arg(long)]
+    pub restart: bool,
     /// Pin the training difficulty (1..10) from the start.
     #[arg(long)]
     pub pin_difficulty: Option<u8>,
     /// Never open the dashboard.
     #[arg(long)]
     pub headless: bool,
-    /// Record telemetry and battles to this .rrd file (default RUN_DIR/recording.rrd).
+    /// Record telemetry and battles to this .rrd file (default RUN_DIR/recording.rrd; a
+    /// resumed run records to the next part, RUN_DIR/recording-001.rrd, ...). An existing
+    /// file is never overwritten without --replace-rrd.
     #[arg(long)]
     pub rrd: Option<PathBuf>,
+    /// Let --rrd overwrite an existing file.
+    #[arg(long, requires = "rrd")]
+    pub replace_rrd: bool,
     /// Do not write a recording file.
     #[arg(long, conflicts_with = "rrd")]
     pub no_rrd: bool,
@@ -253,10 +263,16 @@ pub struct TrainArgs {
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
+    /// A recording (.rrd), or a run directory (all parts of its recording, in order).
     pub file: PathBuf,
     /// Only list the battles; never open a window.
     #[arg(long)]
     pub list: bool,
+    /// Write a closed copy (FILE.repaired.rrd, with Rerun's end-of-stream footer) of
+    /// each recording that a killed writer left open or that is damaged, holding every
+    /// message that decodes; the original is kept.
+    #[arg(long)]
+    pub repair: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -270,8 +286,8 @@ pub struct EvalArgs {
     /// same episode seeds, so a level's numbers do not depend on which others are listed.
     #[arg(long, default_value = "7", value_parser = level_list)]
     pub difficulty: LevelList,
-    #[arg(long, default_value_t = 32)]
-    pub episodes: usize,
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub episodes: u32,
     #[arg(long, default_value_t = 12345)]
     pub seed: u64,
     /// One JSON object (one level) or an array of them (several).

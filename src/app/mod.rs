@@ -14,7 +14,7 @@ pub mod priority;
 mod replay_cmd;
 pub mod report;
 pub mod sweep;
-mod train_cmd;
+pub mod train_cmd;
 
 use clap::Parser;
 use cli::{BenchWhat, Cli, Command};

@@ -10,13 +10,40 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// The resolved config of `clmarl train` (preset, method, file, --set, flags).
+///
+/// The method is chosen once, from the most specific source (`--set method=`, then
+/// `--method`, then the file's `method`, then cl-marl), and applied before every other
+/// field, so a method named anywhere trains that method and any field can still be set.
 pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     let mut cfg = TrainConfig::preset(&args.preset)?;
-    cfg.apply_method(args.method.as_deref().unwrap_or("cl-marl"))?;
-    if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
-        cfg.merge_toml(&text)
+    let file = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
+            let table: toml::Table = toml::from_str(&text)
+                .with_context(|| format!("{} is not valid TOML", path.display()))?;
+            Some((path, table))
+        }
+        None => None,
+    };
+    let is_method = |s: &&String| s.split_once('=').is_some_and(|(k, _)| k.trim() == "method");
+    let set_method = args.set.iter().rfind(is_method).map(|s| {
+        s.split_once('=')
+            .map_or("", |(_, v)| v.trim())
+            .trim_matches('"')
+            .to_string()
+    });
+    let file_method = file
+        .as_ref()
+        .and_then(|(_, t)| t.get("method").and_then(|m| m.as_str()).map(String::from));
+    let method = set_method
+        .or_else(|| args.method.clone())
+        .or(file_method)
+        .unwrap_or_else(|| "cl-marl".into());
+    cfg.apply_method(&method)?;
+    if let Some((path, mut table)) = file {
+        table.remove("method");
+        cfg.merge_toml(&toml::to_string(&table)?)
             .with_context(|| format!("in {}", path.display()))?;
     }
     if let Some(m) = &args.map {
@@ -28,7 +55,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    for s in &args.set {
+    for s in args.set.iter().filter(|s| !is_method(s)) {
         cfg.set(s)?;
     }
     cfg.validate()?;
@@ -36,15 +63,16 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
 }
 
 fn default_run_dir(cfg: &TrainConfig) -> PathBuf {
-    let stamp = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    let stamp = crate::train::stamp::now();
     PathBuf::from("runs")
         .join(&cfg.map)
         .join(cfg.method.replace('+', "_"))
         .join(format!("seed{}-{stamp}", cfg.seed))
 }
+
+/// `clmarl train`'s exit status when a run stopped before its budget (Ctrl-C, SIGTERM,
+/// the dashboard's Stop) with a checkpoint to resume from: EX_TEMPFAIL, "try again".
+pub const EXIT_INTERRUPTED: u8 = 75;
 
 pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     torch_env::configure(threads);
@@ -56,17 +84,33 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
         progress: !args.quiet,
         ..RunOptions::default()
     };
-    // Before anything is written: a flag this build cannot honour is an error.
+    // Before anything is written: a flag this build cannot honour is an error, and so is
+    // a recording that would overwrite another.
     let (embedded_stream, window) = embedded_window(args)?;
-    let mut trainer = match &args.resume {
-        Some(dir) => Trainer::resume(dir, opts)?,
-        None => {
+    if let Some(p) = &args.rrd
+        && p.exists()
+        && !args.replace_rrd
+    {
+        anyhow::bail!(
+            "{} already exists: a recording is never overwritten silently; pass --replace-rrd to replace it, or choose another --rrd",
+            p.display()
+        );
+    }
+    let mut trainer = match (&args.resume, args.restart) {
+        (Some(dir), false) => Trainer::resume(dir, opts)?,
+        (Some(dir), true) => Trainer::restart(dir, None, opts)?,
+        (None, restart) => {
             let cfg = resolve_config(args)?;
-            let run_dir = args
-                .run_dir
-                .clone()
-                .unwrap_or_else(|| default_run_dir(&cfg));
-            Trainer::new(cfg, RunOptions { run_dir, ..opts })?
+            match (&args.run_dir, restart) {
+                (Some(dir), true) => Trainer::restart(dir, Some(cfg), opts)?,
+                (None, true) => anyhow::bail!(
+                    "--restart needs the run to start again: --resume RUN_DIR (its own config) or --run-dir RUN_DIR (this command's config)"
+                ),
+                (dir, false) => {
+                    let run_dir = dir.clone().unwrap_or_else(|| default_run_dir(&cfg));
+                    Trainer::new(cfg, RunOptions { run_dir, ..opts })?
+                }
+            }
         }
     };
     let viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
@@ -80,8 +124,9 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             trainer.opts.run_dir.display()
         );
     }
-    let last = if use_dashboard(args) {
-        let dir = trainer.opts.run_dir.clone();
+    let dir = trainer.opts.run_dir.clone();
+    let t_max = trainer.cfg.t_max;
+    if use_dashboard(args) {
         let ui = super::dashboard::UiOptions {
             fps: args.ui_fps,
             nice: args.ui_nice,
@@ -89,35 +134,48 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             viewer_pid: viewer.as_ref().map(|v| v.pid()),
         };
         super::dashboard::train_with_dashboard(trainer, window, ui)?;
-        crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
-            .last()
-            .cloned()
-            .map(|r| (r, dir))
     } else {
         // On a thread of its own, as under the dashboard (measured faster here than
         // the main thread: glibc gives the main thread its sbrk arena).
-        let trainer = std::thread::Builder::new()
+        std::thread::Builder::new()
             .name("trainer".into())
-            .spawn(move || trainer.run().map(|()| trainer))?
+            .spawn(move || trainer.run())?
             .join()
             .map_err(|_| anyhow::anyhow!("the training thread panicked"))??;
-        trainer
-            .metrics()
-            .last()
-            .cloned()
-            .map(|r| (r, trainer.opts.run_dir.clone()))
-    };
-    if let Some((r, dir)) = last {
+    }
+    report_end(&dir, t_max)
+}
+
+/// The terminal's last word on a run: where it ended, from the run's own files (the
+/// same numbers as its `end` event and checkpoint), and how to go on if it stopped early.
+fn report_end(dir: &Path, t_max: u64) -> Result<ExitCode> {
+    let last = crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
+        .last()
+        .cloned();
+    let reached = checkpoint::resume_point(dir)
+        .ok()
+        .and_then(|p| std::fs::read_to_string(p.dir.join(checkpoint::STATE_FILE)).ok())
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["t_env"].as_u64())
+        .unwrap_or(0);
+    let test = last.as_ref().map_or(String::new(), |r| {
+        format!(
+            "; last test win rate at {} = {:.3}, return {:.2}",
+            r.test_difficulty, r.test_win_rate, r.test_return
+        )
+    });
+    if reached >= t_max {
         println!(
-            "done: {} env steps, test win rate at {} = {:.3}, return {:.2}; metrics in {}",
-            r.env_steps,
-            r.test_difficulty,
-            r.test_win_rate,
-            r.test_return,
+            "done: {reached} env steps{test}; metrics in {}",
             dir.join("metrics.jsonl").display()
         );
+        return Ok(ExitCode::SUCCESS);
     }
-    Ok(ExitCode::SUCCESS)
+    println!(
+        "stopped at env step {reached} of {t_max}{test}; everything up to there is saved; continue with `clmarl train --resume {}`",
+        dir.display()
+    );
+    Ok(ExitCode::from(EXIT_INTERRUPTED))
 }
 
 /// `--embedded-viewer`: the in-process stream for the viewer and the window to open.
@@ -164,14 +222,16 @@ fn attach_rerun(
     use crate::viz::sink::{BattleSelection, RerunSink};
     use crate::viz::viewer::{ViewerProcess, connect, has_display};
     let battles: BattleSelection = args.record_battles.parse().map_err(anyhow::Error::msg)?;
-    let rrd = if args.no_rrd {
-        None
-    } else {
-        Some(
-            args.rrd
-                .clone()
-                .unwrap_or_else(|| trainer.opts.run_dir.join("recording.rrd")),
-        )
+    // The run's own recording goes on in its next part (a resume never overwrites what
+    // was recorded before); an --rrd file was checked before the run started.
+    let rrd = match (&args.rrd, args.no_rrd) {
+        (_, true) => None,
+        (Some(p), false) => Some((p.clone(), 0)),
+        (None, false) => {
+            let base = trainer.opts.run_dir.join("recording.rrd");
+            let index = crate::viz::parts::next_index(&base);
+            Some((base, index))
+        }
     };
     let mut viewer = None;
     if !args.headless && !has_display() && !args.quiet {
@@ -219,7 +279,13 @@ fn attach_rerun(
         return Ok(None);
     }
     let l_toler = trainer.cfg.flexdiff.l_toler;
-    let sink = RerunSink::new(rrd.as_deref(), args.rrd_rollover, live, battles, l_toler)?;
+    let sink = RerunSink::new_at(
+        rrd.as_ref().map(|(p, i)| (p.as_path(), *i)),
+        args.rrd_rollover,
+        live,
+        battles,
+        l_toler,
+    )?;
     if let (Some(p), false) = (sink.file_path(), args.quiet) {
         eprintln!("recording to {}", p.display());
     }
@@ -227,16 +293,20 @@ fn attach_rerun(
     Ok(viewer)
 }
 
-/// A checkpoint directory, or a run directory's latest checkpoint.
+/// A checkpoint directory, or a run directory's latest checkpoint, verified against its
+/// checksums (a damaged file is an error that names it).
 fn checkpoint_dir(path: &Path) -> Result<(PathBuf, PathBuf)> {
     if path.join(checkpoint::MODEL_FILE).exists() {
         let run = path
             .parent()
             .and_then(Path::parent)
             .context("a checkpoint directory lives in RUN/checkpoints/")?;
+        checkpoint::verify(path)?;
         return Ok((run.to_path_buf(), path.to_path_buf()));
     }
-    Ok((path.to_path_buf(), checkpoint::latest(path)?))
+    let ckpt = checkpoint::latest(path)?;
+    checkpoint::verify(&ckpt)?;
+    Ok((path.to_path_buf(), ckpt))
 }
 
 pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
@@ -256,7 +326,7 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
             },
         )?;
         checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-        results.push(t.evaluate(level.level(), args.episodes, false)?);
+        results.push(t.evaluate(level.level(), args.episodes as usize, false)?);
     }
     let _ = std::fs::remove_dir_all(&scratch);
     if args.json {

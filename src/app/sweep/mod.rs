@@ -399,9 +399,11 @@ fn run_one(exe: &Path, out: &Path, run: &PlannedRun, children: &Mutex<Vec<u32>>)
         .expect("child list")
         .retain(|&p| p != child.id());
     let code = status.as_ref().ok().and_then(|s| s.code());
+    let interrupted = code == Some(i32::from(crate::app::train_cmd::EXIT_INTERRUPTED));
     match (status.map(|s| s.success()), run_state(&dir)) {
         (Ok(true), RunState::Finished) => outcome("finished", code),
         (Ok(true), _) => outcome("interrupted", code),
+        _ if interrupted => outcome("interrupted", code),
         _ => outcome("failed", code),
     }
 }
