@@ -261,3 +261,45 @@ fn bad_input_is_refused_before_training() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
 }
+
+/// The state of the first step of cycle 0's recorded evaluation battles, in order.
+#[derive(Clone, Default)]
+struct FirstSteps(Arc<Mutex<Vec<Vec<f32>>>>);
+impl Sink for FirstSteps {
+    fn wants_battle(&self, cycle: u64, _kind: clmarl::train::telemetry::BattleKind) -> bool {
+        cycle == 0
+    }
+    fn on_battle_step(&mut self, f: &clmarl::train::telemetry::StepFrame) {
+        if f.label == "eval" && f.result.episode_step == 1 {
+            self.0.lock().unwrap().push(f.env.state().to_vec());
+        }
+    }
+}
+
+/// The scheduler never decides on the test's episodes: at a curriculum level equal to
+/// the test level, the curriculum evaluation plays seeds of its own (a run directory
+/// from before reads as `test`, and replays the test's seeds, as it did).
+#[test]
+fn the_curriculum_evaluation_never_replays_the_test_episodes() {
+    use clmarl::train::config::CurriculumSeeds;
+    let first_battles = |seeds: CurriculumSeeds| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = small("qmix+flexdiff", 1);
+        cfg.flexdiff.d_start = 7;
+        cfg.curriculum_eval_seeds = seeds;
+        let mut t = trainer(cfg, dir.path());
+        let seen = FirstSteps::default();
+        t.add_sink(Box::new(seen.clone()));
+        t.run().unwrap();
+        let recs = read_jsonl(&dir.path().join("metrics.jsonl")).unwrap();
+        assert_eq!((recs[0].difficulty, recs[0].test_difficulty), (7, 7));
+        let s = seen.0.lock().unwrap().clone();
+        assert_eq!(s.len(), 2, "the test's and the curriculum's first battle");
+        s
+    };
+    let own = first_battles(CurriculumSeeds::Own);
+    assert_ne!(own[0], own[1], "the curriculum replayed the test's episode");
+    let shared = first_battles(CurriculumSeeds::Test);
+    assert_eq!(shared[0], shared[1]);
+    assert_eq!(own[0], shared[0], "the test's own episodes are unchanged");
+}

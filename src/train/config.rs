@@ -23,6 +23,18 @@ pub enum OptimizerKind {
     Adam,
 }
 
+/// Which episode seeds the curriculum's own evaluation plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CurriculumSeeds {
+    /// A seed stream of its own at every level: the scheduler never sees the test's
+    /// episodes, even when the curriculum stands at the test level.
+    Own,
+    /// The test's seeds at the same level (how runs were evaluated before `own`
+    /// existed: at level 7 the scheduler then decided on the test's own 32 episodes).
+    Test,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -76,6 +88,9 @@ pub struct TrainConfig {
     pub test_nepisode: usize,
     /// The fixed level of the headline numbers.
     pub test_difficulty: u8,
+    /// The curriculum evaluation's seeds (`own`; a run directory written before the
+    /// field existed reads as `test`, which is what it ran).
+    pub curriculum_eval_seeds: CurriculumSeeds,
     /// `fixed:D`, `flexdiff`, `threshold`, `linear:A..B`.
     pub schedule: String,
     pub flexdiff: FlexDiffConfig,
@@ -131,6 +146,7 @@ impl TrainConfig {
             test_interval: 10_000,
             test_nepisode: 32,
             test_difficulty: 7,
+            curriculum_eval_seeds: CurriculumSeeds::Own,
             schedule: "fixed:7".into(),
             flexdiff: FlexDiffConfig::calibrated(),
             cgrpa: CgrpaConfig::default(),
@@ -197,6 +213,15 @@ impl TrainConfig {
                 .to_string();
             self.apply_method(&m)?;
         }
+        if let Some(rule) = over
+            .get("schedule")
+            .and_then(|v| v.as_str())
+            .and_then(preset_of_schedule)
+        {
+            // The preset's fields first, so that the file's [flexdiff] fields refine it.
+            self.flexdiff = rule?;
+            over.insert("schedule".into(), toml::Value::String("flexdiff".into()));
+        }
         let mut base = toml::Table::try_from(&*self)?;
         merge(&mut base, over);
         *self = base.try_into().context("config file")?;
@@ -228,11 +253,24 @@ impl TrainConfig {
     pub fn merge_run_toml(&mut self, text: &str) -> Result<()> {
         self.merge_toml(text)?;
         let file: toml::Table = toml::from_str(text)?;
+        // A run written while `flexdiff:PRESET` ignored the [flexdiff] section ran the
+        // preset as it is, whatever the section says.
+        let ran_preset = file
+            .get("schedule")
+            .and_then(|v| v.as_str())
+            .and_then(preset_of_schedule)
+            .transpose()?;
+        if !file.contains_key("curriculum_eval_seeds") {
+            self.curriculum_eval_seeds = CurriculumSeeds::Test;
+        }
         if let Some(fd) = file.get("flexdiff") {
             self.flexdiff = fd
                 .clone()
                 .try_into()
                 .context("the run's [flexdiff] section")?;
+        }
+        if let Some(rule) = ran_preset {
+            self.flexdiff = rule;
         }
         Ok(())
     }
@@ -247,6 +285,15 @@ impl TrainConfig {
         if key == "method" {
             // The method is a bundle of fields, never a bare label.
             return self.apply_method(value.trim_matches('"'));
+        }
+        if key == "schedule"
+            && let Some(rule) = preset_of_schedule(value.trim_matches('"'))
+        {
+            // `flexdiff:PRESET` is the preset's fields under `flexdiff`: the saved config
+            // then says field by field what runs, and `flexdiff.*` overrides apply.
+            self.flexdiff = rule?;
+            self.schedule = "flexdiff".into();
+            return Ok(());
         }
         let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
             .ok()
@@ -502,6 +549,12 @@ impl Ranges {
     }
 }
 
+/// The FlexDiff rule a `flexdiff:PRESET` schedule names (None for any other schedule).
+pub fn preset_of_schedule(schedule: &str) -> Option<Result<FlexDiffConfig>> {
+    let name = schedule.strip_prefix("flexdiff:")?;
+    Some(FlexDiffConfig::preset(name).map_err(anyhow::Error::msg))
+}
+
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
@@ -586,6 +639,54 @@ mod tests {
         // A session-9 run: the stuck demotion and back-off, no quick revert.
         let s9 = written_before(&text, &["revert_after"]);
         assert_eq!(fd(&s9), (DemoteGate::FallingOrStuck, 2, 0));
+        // A run from before the curriculum evaluation had seeds of its own.
+        let shared = written_before(&text, &["curriculum_eval_seeds"]);
+        let mut then = TrainConfig::pymarl();
+        then.merge_run_toml(&shared).unwrap();
+        assert_eq!(then.curriculum_eval_seeds, CurriculumSeeds::Test);
+        assert_eq!(now.curriculum_eval_seeds, CurriculumSeeds::Own);
+    }
+
+    #[test]
+    fn a_flexdiff_preset_is_its_fields_and_overrides_apply() {
+        let mut c = TrainConfig::pymarl();
+        c.apply_method("qmix+flexdiff").unwrap();
+        c.set("schedule=flexdiff:paper").unwrap();
+        c.set("flexdiff.window=15").unwrap();
+        assert_eq!(c.schedule, "flexdiff");
+        let paper = FlexDiffConfig {
+            window: 15,
+            ..FlexDiffConfig::paper()
+        };
+        assert_eq!(c.flexdiff, paper);
+        // The saved config states that rule, and reads back as it.
+        let text = c.to_toml().unwrap();
+        assert!(text.contains("schedule = \"flexdiff\"") && text.contains("window = 15"));
+        let mut back = TrainConfig::pymarl();
+        back.merge_run_toml(&text).unwrap();
+        assert_eq!(back.flexdiff, paper);
+        // In a file: the preset first, then the file's own [flexdiff] fields.
+        let mut f = TrainConfig::pymarl();
+        f.merge_toml("schedule = \"flexdiff:reference-code\"\n[flexdiff]\nzeta = 0.05\n")
+            .unwrap();
+        assert_eq!(
+            f.flexdiff,
+            FlexDiffConfig {
+                zeta: 0.05,
+                ..FlexDiffConfig::reference_code()
+            }
+        );
+        assert!(c.set("schedule=flexdiff:nope").is_err());
+        // A run directory written when the preset ignored [flexdiff]: it ran the preset.
+        let mut old = TrainConfig::pymarl();
+        old.schedule = "flexdiff:paper".into();
+        let text = toml::to_string(&old).unwrap();
+        let mut then = TrainConfig::pymarl();
+        then.merge_run_toml(&text).unwrap();
+        assert_eq!(
+            (then.schedule.as_str(), &then.flexdiff),
+            ("flexdiff", &FlexDiffConfig::paper())
+        );
     }
 
     #[test]

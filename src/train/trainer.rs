@@ -5,7 +5,7 @@
 use crate::arena::{Difficulty, Env, map_by_name};
 use crate::train::buffer::{Dims, Episode, ReplayBuffer};
 use crate::train::checkpoint;
-use crate::train::config::TrainConfig;
+use crate::train::config::{CurriculumSeeds, TrainConfig};
 use crate::train::durable;
 use crate::train::learner::Learner;
 use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
@@ -129,6 +129,18 @@ fn refuse_occupied(dir: &Path) -> Result<()> {
     }
     Ok(())
 }
+
+/// Whose episodes an evaluation plays: the fixed test's (the headline numbers) or the
+/// curriculum's (what the scheduler decides on). They never share seeds
+/// (`CurriculumSeeds::Own`), so no decision of the scheduler is taken on test data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvalStream {
+    Test,
+    Curriculum,
+}
+
+/// The first seed-stream index of the curriculum evaluation (the test's are 1 + level).
+const CURRICULUM_STREAM: u64 = 101;
 
 /// Summary of an evaluation at one level.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -264,17 +276,15 @@ impl Trainer {
         cfg.validate()?;
         durable::remove_stray_temps(run_dir);
         durable::remove_stray_temps(&checkpoint::checkpoints_dir(run_dir));
-        let point = checkpoint::resume_point(run_dir).map_err(|e| {
-            if checkpoint::has_any(run_dir) {
-                e
-            } else {
-                e.context(format!(
-                    "start it again from step 0 with `clmarl train --resume {} --restart` (its files are kept aside in {}/{ABORTED_PREFIX}*)",
-                    run_dir.display(),
-                    run_dir.display()
-                ))
-            }
-        })?;
+        if !checkpoint::has_any(run_dir) {
+            bail!(
+                "{} has no checkpoint yet (stopped before its first one): start it again from step 0 with `clmarl train --resume {} --restart` (its files are kept aside in {}/{ABORTED_PREFIX}*)",
+                run_dir.display(),
+                run_dir.display(),
+                run_dir.display()
+            );
+        }
+        let point = checkpoint::resume_point(run_dir)?;
         let ckpt = &point.dir;
         let state_path = ckpt.join(checkpoint::STATE_FILE);
         let state: TrainerState = serde_json::from_str(
@@ -677,15 +687,31 @@ impl Trainer {
         Ok(out)
     }
 
-    /// Greedy evaluation at `level`, `n` episodes, seeds fixed per cycle and level.
+    /// Greedy evaluation at `level` on the test's seeds (fixed per cycle and level):
+    /// the headline numbers and `clmarl eval`.
     pub fn evaluate(&mut self, level: u8, n: usize, record_first: bool) -> Result<EvalSummary> {
+        self.evaluate_on(EvalStream::Test, level, n, record_first)
+    }
+
+    /// Greedy evaluation at `level` on one seed stream.
+    pub fn evaluate_on(
+        &mut self,
+        stream: EvalStream,
+        level: u8,
+        n: usize,
+        record_first: bool,
+    ) -> Result<EvalSummary> {
         self.eval_env.set_difficulty(Difficulty::new(level as i64)?);
         let (mut wins, mut ret) = (0usize, 0.0f64);
         let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let stream_id = match (stream, self.cfg.curriculum_eval_seeds) {
+            (EvalStream::Curriculum, CurriculumSeeds::Own) => CURRICULUM_STREAM + level as u64,
+            _ => 1 + level as u64,
+        };
         for k in 0..n {
             self.eval_env.reset(mix_seed(
                 self.cfg.seed,
-                1 + level as u64,
+                stream_id,
                 self.state.cycle * 1000 + k as u64,
             ));
             let record = record_first && k == 0;
@@ -739,7 +765,7 @@ impl Trainer {
         let test = self.evaluate(self.cfg.test_difficulty, k, record_test)?;
         let level = self.state.schedule.difficulty();
         let current = if curriculum {
-            Some(self.evaluate(level, k, record_current)?)
+            Some(self.evaluate_on(EvalStream::Curriculum, level, k, record_current)?)
         } else {
             None
         };
