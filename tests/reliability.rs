@@ -765,3 +765,45 @@ fn replay_tells_damage_from_a_missing_footer_and_repairs_both() {
         "only {damaged_seen} of 4 scribbles read as damage"
     );
 }
+
+/// `--set schedule=flexdiff:PRESET` is the preset's fields, and `--set flexdiff.*`
+/// refines them whichever comes first on the command line: no override is dropped.
+#[test]
+fn a_flexdiff_preset_and_its_overrides_apply_in_any_order() {
+    use clap::Parser;
+    use clmarl::app::cli::{Cli, Command as Cmd};
+    use clmarl::train::flexdiff::FlexDiffConfig;
+    let resolve = |args: &[&str]| {
+        let mut all = vec!["clmarl", "train", "--method", "qmix+flexdiff"];
+        all.extend_from_slice(args);
+        let Cmd::Train(t) = Cli::try_parse_from(all).unwrap().command else {
+            panic!("not train")
+        };
+        clmarl::app::train_cmd::resolve_config(&t).unwrap()
+    };
+    let want = FlexDiffConfig {
+        window: 15,
+        ..FlexDiffConfig::paper()
+    };
+    for args in [
+        [
+            "--set",
+            "flexdiff.window=15",
+            "--set",
+            "schedule=flexdiff:paper",
+        ],
+        [
+            "--set",
+            "schedule=flexdiff:paper",
+            "--set",
+            "flexdiff.window=15",
+        ],
+    ] {
+        let c = resolve(&args);
+        assert_eq!(
+            (c.schedule.as_str(), &c.flexdiff),
+            ("flexdiff", &want),
+            "{args:?}"
+        );
+    }
+}

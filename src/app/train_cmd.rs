@@ -55,7 +55,16 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    for s in args.set.iter().filter(|s| !is_method(s)) {
+    // A schedule first: `flexdiff:PRESET` sets every FlexDiff field, which the other
+    // `--set flexdiff.*` then refine, in whatever order they were given.
+    let is_schedule = |s: &&String| {
+        s.split_once('=')
+            .is_some_and(|(k, _)| k.trim() == "schedule")
+    };
+    for s in args.set.iter().filter(is_schedule) {
+        cfg.set(s)?;
+    }
+    for s in args.set.iter().filter(|s| !is_method(s) && !is_schedule(s)) {
         cfg.set(s)?;
     }
     cfg.validate()?;
