@@ -14,6 +14,11 @@ use serde::Serialize;
 pub struct Point {
     pub cycle: u64,
     pub env_steps: u64,
+    /// Gradient updates so far (curricula can play more of them per env step).
+    pub updates: u64,
+    /// Greedy episodes the curriculum's own evaluation played in this cycle (0 without
+    /// a curriculum): env steps that no training counter shows.
+    pub curriculum_eval_episodes: u64,
     pub test_win_rate: f64,
     pub test_return: f64,
     /// Level trained during the cycle.
@@ -57,6 +62,9 @@ pub struct RunFigures {
     pub mean_difficulty: f64,
     pub final_difficulty: f64,
     pub env_steps: u64,
+    pub updates: u64,
+    /// The curriculum evaluation's episodes over the whole run.
+    pub curriculum_eval_episodes: u64,
     pub evaluations: usize,
 }
 
@@ -86,6 +94,8 @@ pub fn run_figures(points: &[Point], reach: f64) -> Option<RunFigures> {
         mean_difficulty: mean(&points.iter().map(|p| p.difficulty).collect::<Vec<_>>()),
         final_difficulty: last.difficulty,
         env_steps: last.env_steps,
+        updates: last.updates,
+        curriculum_eval_episodes: points.iter().map(|p| p.curriculum_eval_episodes).sum(),
         evaluations: points.len(),
     })
 }
@@ -295,6 +305,8 @@ mod tests {
                 .map(|(i, &w)| Point {
                     cycle: i as u64,
                     env_steps: i as u64 * 10_000 + seed,
+                    updates: i as u64 * 300,
+                    curriculum_eval_episodes: if method.contains("flexdiff") { 32 } else { 0 },
                     test_win_rate: w,
                     test_return: 10.0 * w,
                     difficulty: 5.0 + i as f64,
@@ -326,6 +338,9 @@ mod tests {
         let want = (5..25).map(|i| i as f64 / 24.0).sum::<f64>() / 20.0;
         assert!((f.top20 - want).abs() < 1e-12);
         assert!(run_figures(&[], 0.8).is_none());
+        assert_eq!((f.updates, f.curriculum_eval_episodes), (24 * 300, 0));
+        let c = run_figures(&run("qmix+flexdiff", 1, &[0.1, 0.2, 0.3]).points, 0.8).unwrap();
+        assert_eq!((c.updates, c.curriculum_eval_episodes), (600, 96));
     }
 
     #[test]

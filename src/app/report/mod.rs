@@ -90,6 +90,10 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
     let map = field("map")?.as_str().unwrap_or_default().to_string();
     let method = field("method")?.as_str().unwrap_or_default().to_string();
     let seed = field("seed")?.as_integer().unwrap_or_default() as u64;
+    let k = cfg
+        .get("test_nepisode")
+        .and_then(|v| v.as_integer())
+        .unwrap_or(32) as u64;
     let parts: Vec<String> = dir
         .components()
         .rev()
@@ -112,6 +116,8 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
         .map(|r| Point {
             cycle: r.cycle,
             env_steps: r.env_steps,
+            updates: r.updates,
+            curriculum_eval_episodes: if r.cur_win_rate.is_some() { k } else { 0 },
             test_win_rate: r.test_win_rate,
             test_return: r.test_return,
             difficulty: r.difficulty as f64,
@@ -150,8 +156,20 @@ pub fn markdown(
     let _ = writeln!(s, "# {title}\n");
     let _ = writeln!(
         s,
-        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final).\n"
+        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final); updates: gradient updates (median); curriculum evals: greedy episodes the curriculum's own evaluation played (median), env steps outside the training budget.\n"
     );
+    let short: Vec<String> = groups
+        .iter()
+        .filter(|g| g.runs.iter().any(|r| r.evaluations < 20))
+        .map(|g| format!("{} on {}", g.label, g.map))
+        .collect();
+    if !short.is_empty() {
+        let _ = writeln!(
+            s,
+            "**Note:** TOP-20 is the mean of all evaluations where a run has fewer than 20 (then it is close to the mean of the whole curve, not of the best 20): {}.\n",
+            short.join(", ")
+        );
+    }
     let mut maps: Vec<&str> = vec![];
     for g in groups {
         if !maps.contains(&g.map.as_str()) {
@@ -162,14 +180,14 @@ pub fn markdown(
         let _ = writeln!(s, "## {map}\n");
         let _ = writeln!(
             s,
-            "| method | seeds | env steps | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final |"
+            "| method | seeds | env steps | updates | curriculum evals | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final |"
         );
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for g in groups.iter().filter(|g| g.map == map) {
             let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
             let _ = writeln!(
                 s,
-                "| {} | {} | {:.0}k | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {} ({}/{}) | {:.2} | {:.1} / {:.1} |",
+                "| {} | {} | {:.0}k | {:.0}k | {:.0} | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {} ({}/{}) | {:.2} | {:.1} / {:.1} |",
                 g.label,
                 g.seeds
                     .iter()
@@ -177,6 +195,8 @@ pub fn markdown(
                     .collect::<Vec<_>>()
                     .join(","),
                 g.median_of(|r| r.env_steps as f64) / 1000.0,
+                g.median_of(|r| r.updates as f64) / 1000.0,
+                g.median_of(|r| r.curriculum_eval_episodes as f64),
                 aggregate::mean(&finals),
                 aggregate::std_dev(&finals),
                 g.median_of(|r| r.final_win_rate),
@@ -226,6 +246,8 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
         "final_return_mean",
         "mean_difficulty",
         "final_difficulty",
+        "updates_median",
+        "curriculum_eval_episodes_median",
     ])?;
     for g in groups {
         let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
@@ -248,6 +270,8 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
             format!("{:.4}", g.mean_of(|r| r.final_return)),
             format!("{:.3}", g.mean_of(|r| r.mean_difficulty)),
             format!("{:.3}", g.mean_of(|r| r.final_difficulty)),
+            format!("{:.0}", g.median_of(|r| r.updates as f64)),
+            format!("{:.0}", g.median_of(|r| r.curriculum_eval_episodes as f64)),
         ])?;
     }
     agg.flush()?;
@@ -325,6 +349,17 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         );
     }
     let groups = aggregate::summarise(&runs, args.reach);
+    for g in &groups {
+        let few = g.runs.iter().filter(|r| r.evaluations < 20).count();
+        if few > 0 {
+            eprintln!(
+                "warning: {} on {}: {few} of {} runs have fewer than 20 evaluations, so their TOP-20 is the mean of all of them",
+                g.label,
+                g.map,
+                g.runs.len()
+            );
+        }
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut figures = vec![];
@@ -388,6 +423,8 @@ mod tests {
             .map(|(i, &t)| Point {
                 cycle: i as u64,
                 env_steps: t,
+                updates: 0,
+                curriculum_eval_episodes: 0,
                 test_win_rate: 0.0,
                 test_return: 0.0,
                 difficulty: 7.0,
