@@ -110,7 +110,7 @@ fn print_summary(file: &Path, rec: &Recording, list: &[crate::viz::replay::Repla
         );
     } else if let Some(cut) = &rec.truncated {
         println!(
-            "note: the recording was not closed by its writer (killed or still running; {cut}): showing everything it flushed; Rerun's `rrd verify` reports the missing footer, and `clmarl replay --repair` writes a closed copy"
+            "note: the recording was not closed by its writer ({cut}: killed, or still recording): showing everything it flushed; Rerun's `rrd verify` reports the missing footer, and `clmarl replay --repair` writes a closed copy"
         );
     }
     for (i, b) in list.iter().enumerate() {

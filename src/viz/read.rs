@@ -89,10 +89,7 @@ impl Recording {
         // A writer that closed its file wrote an end-of-stream footer; a killed one did not
         // (everything it flushed is still here).
         if decoder.rrd_manifests().map_or(true, |m| m.is_empty()) {
-            rec.truncated = Some(
-                "no end-of-stream footer: the writer did not close the file (killed, or still recording)"
-                    .into(),
-            );
+            rec.truncated = Some("no end-of-stream footer".into());
         }
         Ok(rec)
     }
