@@ -303,3 +303,29 @@ fn the_curriculum_evaluation_never_replays_the_test_episodes() {
     assert_eq!(shared[0], shared[1]);
     assert_eq!(own[0], shared[0], "the test's own episodes are unchanged");
 }
+
+/// CGRPA's size against the utilities and the KL term's share are logged every cycle,
+/// so that a run says whether CGRPA could change learning at all.
+#[test]
+fn cgrpa_runs_log_how_far_they_move_the_utilities() {
+    let dir = tempfile::tempdir().unwrap();
+    let recs = run(small("qmix+cgrpa", 1500), dir.path());
+    let trained: Vec<&CycleRecord> = recs.iter().filter(|r| r.loss.is_some()).collect();
+    assert!(!trained.is_empty());
+    for r in &trained {
+        let (shift, kl) = (r.cgrpa_shift_rel.unwrap(), r.kl_share.unwrap());
+        let want = 0.5 * (r.adv_mean.unwrap().powi(2) + r.adv_std.unwrap().powi(2)).sqrt()
+            / r.q_taken_mean.unwrap().abs();
+        assert!(
+            (shift - want).abs() <= 1e-9 * want.max(1.0),
+            "{shift} vs {want}"
+        );
+        assert!(shift > 0.0 && (0.0..=1.0).contains(&kl), "{shift} {kl}");
+    }
+    let plain = run(small("qmix", 1500), tempfile::tempdir().unwrap().path());
+    assert!(
+        plain
+            .iter()
+            .all(|r| r.cgrpa_shift_rel.is_none() && r.kl_share.is_none())
+    );
+}

@@ -40,6 +40,13 @@ pub struct CycleRecord {
     pub adv_std: Option<f64>,
     pub kl_mean: Option<f64>,
     pub td_fraction: Option<f64>,
+    /// CGRPA's shift of the utilities against their scale: lambda * rms(A_i) over
+    /// |mean Q_tot| (None without CGRPA). Near 0, CGRPA is QMIX in all but name.
+    #[serde(default)]
+    pub cgrpa_shift_rel: Option<f64>,
+    /// The KL regulariser's share of the loss (1 - td_fraction; None without CGRPA).
+    #[serde(default)]
+    pub kl_share: Option<f64>,
     /// The level from the next training episode on.
     pub next_difficulty: u8,
     pub pinned: Option<u8>,
@@ -80,11 +87,17 @@ impl CycleRecord {
         self.fd_stable = Some(r.stable);
     }
 
-    pub fn set_train(&mut self, s: &StatsMean) {
+    /// The cycle's mean training statistics; `cgrpa_lambda` is Some when CGRPA runs.
+    pub fn set_train(&mut self, s: &StatsMean, cgrpa_lambda: Option<f64>) {
         if s.n == 0 {
             return;
         }
         let m = s.mean();
+        if let Some(lambda) = cgrpa_lambda {
+            let rms = (m.adv_mean * m.adv_mean + m.adv_std * m.adv_std).sqrt();
+            self.cgrpa_shift_rel = Some(lambda.abs() * rms / m.q_taken_mean.abs().max(1e-9));
+            self.kl_share = Some(1.0 - m.td_fraction);
+        }
         self.loss = Some(m.loss);
         self.td_loss = Some(m.td_loss);
         self.grad_norm = Some(m.grad_norm);

@@ -790,7 +790,8 @@ impl Trainer {
                 Some(self.state.cycle_wins as f64 / self.state.cycle_episodes as f64);
             rec.train_return = Some(self.state.cycle_return / self.state.cycle_episodes as f64);
         }
-        rec.set_train(&self.state.stats);
+        let cgrpa_on = self.cfg.cgrpa.variant != crate::train::cgrpa::CgrpaVariant::Off;
+        rec.set_train(&self.state.stats, cgrpa_on.then_some(self.cfg.cgrpa.lambda));
         if let Some(c) = current {
             rec.cur_win_rate = Some(c.win_rate);
             rec.cur_return = Some(c.mean_return);

@@ -205,6 +205,8 @@ impl RerunSink {
             opt("cgrpa/adv_std", r.adv_std)?;
             opt("cgrpa/kl_mean", r.kl_mean)?;
             opt("cgrpa/td_fraction", r.td_fraction)?;
+            opt("cgrpa/shift_rel", r.cgrpa_shift_rel)?;
+            opt("cgrpa/kl_share", r.kl_share)?;
         }
         Ok(())
     }
