@@ -329,3 +329,26 @@ fn cgrpa_runs_log_how_far_they_move_the_utilities() {
             .all(|r| r.cgrpa_shift_rel.is_none() && r.kl_share.is_none())
     );
 }
+
+/// The paper's method as written (policy-gradient term, target-network argmax, the
+/// paper's FlexDiff rule with the zeta gate) trains end to end and says so in its config.
+#[test]
+fn cl_marl_paper_trains_and_its_config_names_its_rule() {
+    let dir = tempfile::tempdir().unwrap();
+    let recs = run(small("cl-marl-paper", 1500), dir.path());
+    assert!(recs.iter().any(|r| r.loss.is_some_and(f64::is_finite)));
+    assert!(
+        recs.iter()
+            .all(|r| r.cgrpa_shift_rel.is_some() || r.loss.is_none())
+    );
+    let cfg = std::fs::read_to_string(dir.path().join("config.toml")).unwrap();
+    for line in [
+        "method = \"cl-marl-paper\"",
+        "zeta_gate = true",
+        "pg_coef = 1.0",
+        "target_argmax = \"target\"",
+        "window = 20",
+    ] {
+        assert!(cfg.contains(line), "{line} not in\n{cfg}");
+    }
+}

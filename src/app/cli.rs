@@ -178,7 +178,12 @@ pub struct TrainArgs {
     /// Map name (`clmarl maps` lists them).
     #[arg(long)]
     pub map: Option<String>,
-    /// qmix, vdn, iql, qmix+flexdiff, qmix+cgrpa, cl-marl, cl-marl-ref.
+    /// The method [default: cl-marl]. qmix, vdn, iql: level 7 throughout, no CGRPA.
+    /// qmix+flexdiff: the curriculum alone; qmix+cgrpa: CGRPA alone. cl-marl: the
+    /// project's calibrated FlexDiff rule and CGRPA without the policy-gradient term.
+    /// cl-marl-paper: the paper as written (its FlexDiff rule with the zeta gate, CGRPA as
+    /// Algorithm 2: the policy-gradient term and the target network's argmax).
+    /// cl-marl-ref: the authors' public FlexDiff and CGRPA on this pymarl backbone.
     #[arg(long)]
     pub method: Option<String>,
     /// Total env steps (t_max).

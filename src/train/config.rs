@@ -103,6 +103,22 @@ pub struct TrainConfig {
     pub env: EnvConfig,
 }
 
+/// Every method `apply_method` knows, as `--method` takes them.
+pub const METHODS: [&str; 8] = [
+    "qmix",
+    "vdn",
+    "iql",
+    "qmix+flexdiff",
+    "qmix+cgrpa",
+    "cl-marl",
+    "cl-marl-paper",
+    "cl-marl-ref",
+];
+
+/// The policy-gradient coefficient of `cl-marl-paper`: Algorithm 2 adds the term with
+/// no coefficient of its own, read as 1 (a project choice, labelled so).
+pub const PAPER_PG_COEF: f64 = 1.0;
+
 impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig::pymarl()
@@ -185,13 +201,23 @@ impl TrainConfig {
             "qmix+flexdiff" => (MixerKind::Qmix, "flexdiff", CgrpaVariant::Off),
             "qmix+cgrpa" => (MixerKind::Qmix, "fixed:7", CgrpaVariant::Paper),
             "cl-marl" => (MixerKind::Qmix, "flexdiff", CgrpaVariant::Paper),
+            "cl-marl-paper" => {
+                // The paper as it is written: its FlexDiff rule with the zeta gate, and
+                // CGRPA as Algorithm 2 has it (the policy-gradient term, the target
+                // network's argmax).
+                self.flexdiff = FlexDiffConfig {
+                    zeta_gate: true,
+                    ..FlexDiffConfig::paper()
+                };
+                self.cgrpa.pg_coef = PAPER_PG_COEF;
+                self.cgrpa.target_argmax = crate::train::cgrpa::TargetArgmax::Target;
+                (MixerKind::Qmix, "flexdiff", CgrpaVariant::Paper)
+            }
             "cl-marl-ref" => {
                 self.flexdiff = FlexDiffConfig::reference_code();
                 (MixerKind::Qmix, "flexdiff", CgrpaVariant::ReferenceCode)
             }
-            other => bail!(
-                "unknown method '{other}': use qmix, vdn, iql, qmix+flexdiff, qmix+cgrpa, cl-marl or cl-marl-ref"
-            ),
+            other => bail!("unknown method '{other}': use {}", METHODS.join(", ")),
         };
         self.method = method.to_string();
         self.mixer = mixer;
@@ -707,7 +733,25 @@ mod tests {
         c.schedule = "fixed:0".into();
         assert!(c.validate().is_err());
         let mut c = TrainConfig::pymarl();
-        assert!(c.apply_method("dqn").is_err());
+        let err = c.apply_method("dqn").unwrap_err().to_string();
+        assert!(err.contains("cl-marl-paper"), "{err}");
+        c.apply_method("cl-marl-paper").unwrap();
+        assert_eq!(
+            c.flexdiff,
+            FlexDiffConfig {
+                zeta_gate: true,
+                ..FlexDiffConfig::paper()
+            }
+        );
+        assert_eq!(
+            (c.cgrpa.variant, c.cgrpa.pg_coef, c.cgrpa.target_argmax),
+            (
+                crate::train::cgrpa::CgrpaVariant::Paper,
+                PAPER_PG_COEF,
+                crate::train::cgrpa::TargetArgmax::Target
+            )
+        );
+        let mut c = TrainConfig::pymarl();
         c.apply_method("qmix+flexdiff").unwrap();
         assert_eq!(c.schedule, "flexdiff");
     }

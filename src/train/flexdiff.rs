@@ -102,6 +102,14 @@ pub struct FlexDiffConfig {
     /// episodes happens by chance only at a win rate of a few percent.
     pub revert_after: u32,
     pub after_switch: AfterSwitch,
+    /// The paper's ablation reading of zeta ("the momentum threshold zeta that gates the
+    /// slope-based promotion signal beta_w"): a promotion also needs the improving
+    /// regime, beta_w > zeta. Off in every preset (the paper's main text uses zeta only
+    /// to name the regime); on in the `cl-marl-paper` method. With the paper's
+    /// N = 20 a learning curve's slope is a few hundredths per cycle, so zeta = 0.1
+    /// blocks every promotion (docs/flexdiff.md, "Ablations that can act").
+    #[serde(default)]
+    pub zeta_gate: bool,
     pub d_min: u8,
     pub d_start: u8,
     pub d_max: u8,
@@ -137,6 +145,7 @@ impl FlexDiffConfig {
             retry_backoff: 1,
             revert_after: 0,
             after_switch: AfterSwitch::ClearWindow,
+            zeta_gate: false,
             d_min: 1,
             d_start: 5,
             d_max: 10,
@@ -420,13 +429,14 @@ pub fn step(
         PromoteGate::Rising => m > cfg.l_toler,
         PromoteGate::NotFalling => m > -cfg.l_toler,
     };
+    let slope_up = !cfg.zeta_gate || beta_w > cfg.zeta;
     let full = n >= cfg.window;
     // Cycles spent at this level (since the last switch, or since the start).
     let here = s
         .last_switch
         .map_or(eval_index + 1, |l| eval_index.saturating_sub(l));
     let needed = s.cycles_to_promote(cfg, d);
-    let promote = mu_w > tau_h && stable && gate_up;
+    let promote = mu_w > tau_h && stable && gate_up && slope_up;
     let backing_off = promote && here < needed;
     let promote = promote && !backing_off;
     let falling = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
@@ -485,6 +495,9 @@ pub fn step(
         }
         if !gate_up {
             why.push(format!("m {m:.3} below the promotion gate"));
+        }
+        if !slope_up {
+            why.push(format!("beta_w {beta_w:.3} <= zeta {}", cfg.zeta));
         }
         (Decision::Hold, why.join(", "))
     };
@@ -669,6 +682,36 @@ mod tests {
         assert_eq!((r.difficulty_before, r.difficulty), (5, 6));
         assert!(st.window.is_empty(), "the paper preset clears the window");
         assert_eq!(st.last_switch, Some(6));
+    }
+
+    #[test]
+    fn the_zeta_gate_needs_a_slope_above_zeta() {
+        // RISING's window has beta_w = 0.02: it promotes without the gate (above),
+        // passes a gate of 0.019 and is held by one of 0.021, with the reason.
+        let gated = |zeta| FlexDiffConfig {
+            zeta_gate: true,
+            zeta,
+            ..cfg3()
+        };
+        let (_, r) = step(&gated(0.019), &with_window(&cfg3(), &RISING), 6, 0.82, 0.8);
+        assert_eq!(r.decision, Decision::Promote, "{}", r.reason);
+        let (_, r) = step(&gated(0.021), &with_window(&cfg3(), &RISING), 6, 0.82, 0.8);
+        assert_eq!(r.decision, Decision::Hold);
+        assert!(
+            r.reason.contains("beta_w 0.020 <= zeta 0.021"),
+            "{}",
+            r.reason
+        );
+        // Without the gate zeta only names the regime: no value changes a decision.
+        let named = FlexDiffConfig {
+            zeta: 0.5,
+            ..cfg3()
+        };
+        let (_, r) = step(&named, &with_window(&cfg3(), &RISING), 6, 0.82, 0.8);
+        assert_eq!(
+            (r.decision, r.regime),
+            (Decision::Promote, Regime::Stationary)
+        );
     }
 
     #[test]
