@@ -157,3 +157,65 @@ fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
     assert_eq!(paper.promotions_mean, 0.0);
     assert!((paper.test7_late.unwrap() - cal.test7_late.unwrap()).abs() < 0.02);
 }
+
+/// Every FlexDiff ablation in experiments/ must be able to act: its grid points, each
+/// resolved as the sweep resolves it (preset, method, [set], grid), fed one synthetic
+/// stream (the toy learner, seed 1), do not all move the level alike. A knob that no
+/// grid value lets bind would make the sweep run identical copies that look like
+/// robustness (docs/flexdiff.md, "Ablations that can act").
+#[test]
+fn every_flexdiff_ablation_grid_can_act() {
+    use clmarl::app::sweep::plan::{Experiment, plan};
+    use clmarl::train::config::TrainConfig;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("flexdiff-")
+        })
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    let mut ablations = 0;
+    for file in &files {
+        let exp = Experiment::parse(&std::fs::read_to_string(file).unwrap()).unwrap();
+        if !exp.grid.keys().any(|k| k.starts_with("flexdiff.")) {
+            continue;
+        }
+        ablations += 1;
+        let runs = plan(&exp, false).unwrap();
+        let (map, seed) = (runs[0].map.clone(), runs[0].seed);
+        let mut traces = std::collections::BTreeMap::new();
+        for r in runs.iter().filter(|r| r.map == map && r.seed == seed) {
+            let mut cfg = TrainConfig::preset(&r.preset).unwrap();
+            cfg.apply_method(&r.method).unwrap();
+            for s in &r.sets {
+                cfg.set(s).unwrap();
+            }
+            cfg.validate().unwrap();
+            let trace = run(&cfg.flexdiff, Stream::ToyLearner, 1);
+            eprintln!(
+                "{}: {} -> {} promotions, {} demotions, final level {}",
+                exp.name,
+                r.variant,
+                trace.promotions.len(),
+                trace.demotions.len(),
+                trace.difficulty.last().unwrap()
+            );
+            traces.insert(r.variant.clone(), trace.difficulty);
+        }
+        assert!(traces.len() > 1, "{}: one grid point", file.display());
+        let distinct: std::collections::BTreeSet<_> = traces.values().collect();
+        assert!(
+            distinct.len() > 1,
+            "{}: all {} grid points move the level alike",
+            file.display(),
+            traces.len()
+        );
+    }
+    assert_eq!(ablations, 3, "window, zeta and band");
+}

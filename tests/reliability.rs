@@ -748,7 +748,9 @@ fn replay_tells_damage_from_a_missing_footer_and_repairs_both() {
         assert!(out.status.success(), "{said}");
         if rec.corrupted.is_some() {
             damaged_seen += 1;
-            assert!(rec.chunks.len() < full_chunks, "{at}: nothing was lost?");
+            // Everything before the damage (the damage may also hit the footer, after
+            // every chunk).
+            assert!(rec.chunks.len() <= full_chunks, "{at}");
             assert!(
                 said.contains("is damaged") && !said.contains("not closed"),
                 "{said}"
