@@ -116,6 +116,8 @@ fn listing(dir: &Path) -> BTreeMap<PathBuf, u64> {
             let p = e.unwrap().path();
             if p.is_dir() {
                 stack.push(p);
+            } else if p.ends_with(".lock") {
+                // The run lock holds the pid of whoever opened the run last.
             } else {
                 let len = std::fs::metadata(&p).unwrap().len();
                 out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), len);
@@ -808,4 +810,33 @@ fn a_flexdiff_preset_and_its_overrides_apply_in_any_order() {
             "{args:?}"
         );
     }
+}
+
+/// Two processes never train in one run directory: the second is refused with the pid
+/// of the first (a sweep lane and a hand-started resume, say), and a crash leaves no
+/// stale lock behind (the kernel drops it; every kill test above resumes).
+#[test]
+fn one_run_directory_trains_in_one_process_at_a_time() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let mut first = Trainer::new(
+        small(500),
+        RunOptions {
+            run_dir: dir.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    first.run().unwrap();
+    let err = resume_err(&dir);
+    assert!(
+        err.contains("in use by another clmarl process")
+            && err.contains(&std::process::id().to_string()),
+        "{err}"
+    );
+    let out = resume(&dir, &["--no-rrd"], &[]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("in use"), "{}", text(&out));
+    drop(first);
+    Trainer::resume(&dir, RunOptions::default()).unwrap();
 }

@@ -50,6 +50,45 @@ pub fn fault_point(name: &str) {
     }
 }
 
+/// A run directory's lock file: one clmarl process at a time trains in a directory.
+pub const LOCK_FILE: &str = ".lock";
+
+/// An exclusive `flock` on `RUN_DIR/.lock`, held while a run trains. The kernel drops
+/// it when the process ends, even by SIGKILL, so a crash never leaves a stale lock.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Take the lock of `run_dir` (which must exist), or say who holds it.
+pub fn lock_run(run_dir: &Path) -> Result<RunLock> {
+    use std::io::Read;
+    use std::os::unix::io::AsRawFd;
+    let path = run_dir.join(LOCK_FILE);
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    // SAFETY: flock on a descriptor this function owns.
+    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if rc != 0 {
+        let mut holder = String::new();
+        let _ = file.read_to_string(&mut holder);
+        anyhow::bail!(
+            "{} is in use by another clmarl process (pid {}): one run directory trains in one process at a time; wait for it, or stop it first",
+            run_dir.display(),
+            holder.trim()
+        );
+    }
+    file.set_len(0)
+        .and_then(|()| write!(file, "{}", std::process::id()))
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(RunLock { _file: file })
+}
+
 /// Bytes the disk-full hook still lets through (u64::MAX without the hook).
 fn disk_budget() -> &'static AtomicU64 {
     static BUDGET: std::sync::OnceLock<AtomicU64> = std::sync::OnceLock::new();

@@ -119,7 +119,7 @@ fn refuse_occupied(dir: &Path) -> Result<()> {
     let others = std::fs::read_dir(dir)
         .with_context(|| format!("cannot read {}", dir.display()))?
         .filter_map(|e| e.ok())
-        .filter(|e| !is_aside(&e.path()))
+        .filter(|e| !is_aside(&e.path()) && e.file_name() != durable::LOCK_FILE)
         .count();
     if others > 0 {
         bail!(
@@ -169,6 +169,8 @@ pub struct Trainer {
     step_cycle: bool,
     record_next: bool,
     stop_requested: bool,
+    /// Held while this trainer owns its run directory.
+    _lock: durable::RunLock,
     started: Instant,
     /// When the last checkpoint was written (or the run started), for `save_every_secs`.
     last_save: Instant,
@@ -189,8 +191,13 @@ impl Trainer {
         let start = || -> Result<Trainer> {
             std::fs::create_dir_all(&dir)
                 .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+            let lock = durable::lock_run(&dir)?;
+            // Checked again under the lock: another process may have started here.
+            if is_run_dir(&dir) {
+                bail!("{} was taken by another run meanwhile", dir.display());
+            }
             durable::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
-            let mut t = Self::build(cfg, opts, None)?;
+            let mut t = Self::build(cfg, opts, None, lock)?;
             if let Some(pin) = t.opts.pin {
                 t.pin(Some(pin))?;
             }
@@ -240,18 +247,20 @@ impl Trainer {
             None => TrainConfig::of_run(run_dir)?,
         };
         cfg.validate()?;
+        let lock = durable::lock_run(run_dir)?;
         let aside = run_dir.join(format!("{ABORTED_PREFIX}{}", crate::train::stamp::now()));
         std::fs::create_dir(&aside)
             .with_context(|| format!("cannot create {}", aside.display()))?;
         for entry in std::fs::read_dir(run_dir)? {
             let path = entry?.path();
-            if path == aside || is_aside(&path) {
+            if path == aside || is_aside(&path) || path.ends_with(durable::LOCK_FILE) {
                 continue;
             }
             let to = aside.join(path.file_name().unwrap_or_default());
             std::fs::rename(&path, &to)
                 .with_context(|| format!("cannot move {} to {}", path.display(), to.display()))?;
         }
+        drop(lock);
         let mut t = Trainer::new(
             cfg,
             RunOptions {
@@ -274,6 +283,7 @@ impl Trainer {
         install_interrupt_handler();
         let cfg = TrainConfig::of_run(run_dir)?;
         cfg.validate()?;
+        let lock = durable::lock_run(run_dir)?;
         durable::remove_stray_temps(run_dir);
         durable::remove_stray_temps(&checkpoint::checkpoints_dir(run_dir));
         if !checkpoint::has_any(run_dir) {
@@ -293,7 +303,7 @@ impl Trainer {
         )
         .with_context(|| format!("{} is damaged", state_path.display()))?;
         opts.run_dir = run_dir.to_path_buf();
-        let mut t = Self::build(cfg, opts, Some(state))?;
+        let mut t = Self::build(cfg, opts, Some(state), lock)?;
         checkpoint::load_model(
             &mut t.learner,
             &ckpt.join(checkpoint::MODEL_FILE),
@@ -318,7 +328,12 @@ impl Trainer {
         self.state.t_env >= self.cfg.t_max
     }
 
-    fn build(cfg: TrainConfig, opts: RunOptions, state: Option<TrainerState>) -> Result<Trainer> {
+    fn build(
+        cfg: TrainConfig,
+        opts: RunOptions,
+        state: Option<TrainerState>,
+        lock: durable::RunLock,
+    ) -> Result<Trainer> {
         crate::train::torch_env::ensure_configured();
         let map = map_by_name(&cfg.map)?;
         let env = Env::new(map.clone(), cfg.env.clone());
@@ -372,6 +387,7 @@ impl Trainer {
             step_cycle: false,
             record_next: false,
             stop_requested: false,
+            _lock: lock,
             started: Instant::now(),
             last_save: Instant::now(),
         })
