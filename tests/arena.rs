@@ -1,6 +1,7 @@
 //! The arena's contract: SMAC's shapes, reward, episode ends, determinism, errors, and a
 //! difficulty ladder that really gets harder.
 
+use clmarl::arena::Ladder;
 use clmarl::arena::calibrate::{ScriptedPolicy, non_increasing_within_noise, run_level};
 use clmarl::arena::policy::{HeuristicPolicy, random_actions};
 use clmarl::arena::sim::{Event, StartPositions};
@@ -254,35 +255,36 @@ fn smacv2_generated_teams_and_random_starts() {
 
 #[test]
 fn difficulty_ladder_is_monotone_on_two_maps() {
-    for name in ["3m", "2s3z"] {
+    for (name, ladder) in [
+        ("3m", Ladder::V1),
+        ("2s3z", Ladder::V1),
+        ("3m", Ladder::V2),
+        ("2s3z", Ladder::V2),
+    ] {
         let map = map_by_name(name).unwrap();
+        let cfg = EnvConfig {
+            ladder,
+            ..EnvConfig::default()
+        };
         let results: Vec<_> = Difficulty::all()
-            .map(|d| {
-                run_level(
-                    &map,
-                    &EnvConfig::default(),
-                    d,
-                    ScriptedPolicy::Heuristic,
-                    400,
-                    7,
-                )
-            })
+            .map(|d| run_level(&map, &cfg, d, ScriptedPolicy::Heuristic, 400, 7))
             .collect();
         let rates: Vec<f64> = results.iter().map(|r| r.win_rate).collect();
         non_increasing_within_noise(&results, 2.5)
-            .unwrap_or_else(|e| panic!("{name}: {e} {rates:?}"));
-        assert!(rates[0] >= 0.8, "{name}: level 1 win rate {}", rates[0]);
-        assert!(rates[9] <= 0.2, "{name}: level 10 win rate {}", rates[9]);
-        // A real spread, not noise around one value.
-        assert!(rates[0] - rates[9] >= 0.6, "{name}: {rates:?}");
-        let random = run_level(
-            &map,
-            &EnvConfig::default(),
-            Difficulty::TEST,
-            ScriptedPolicy::Random,
-            100,
-            7,
+            .unwrap_or_else(|e| panic!("{name} {ladder}: {e} {rates:?}"));
+        assert!(
+            rates[0] >= 0.8,
+            "{name} {ladder}: level 1 win rate {}",
+            rates[0]
         );
+        assert!(
+            rates[9] <= 0.2,
+            "{name} {ladder}: level 10 win rate {}",
+            rates[9]
+        );
+        // A real spread, not noise around one value.
+        assert!(rates[0] - rates[9] >= 0.6, "{name} {ladder}: {rates:?}");
+        let random = run_level(&map, &cfg, Difficulty::TEST, ScriptedPolicy::Random, 100, 7);
         assert!(random.win_rate < results[6].win_rate.max(0.01));
     }
 }

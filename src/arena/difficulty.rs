@@ -8,8 +8,53 @@
 //! (slower reactions, random target choice, attention lapses), stronger play and the
 //! cheats to 8-10 (focus fire by threat, global vision, kiting, stat bonuses).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::fmt;
+
+/// Which table of ten levels the opponent plays. Level 7 is the same in every ladder
+/// (SMAC's opponent), so level-7 results compare across ladders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ladder {
+    /// The first ladder: 1-4 random targets and lapses, 5-6 slower reactions, 8-10 team
+    /// focus fire with global vision (a cliff for learned policies, docs/arena.md).
+    #[default]
+    V1,
+    /// A draft graded for learners: 1-6 are level 7 against weaker units (the same game,
+    /// easier), 8-10 add in-reach focus fire, then v1's level 8 (docs/arena.md).
+    V2,
+}
+
+impl Ladder {
+    pub const ALL: [Ladder; 2] = [Ladder::V1, Ladder::V2];
+
+    pub fn levels(self) -> &'static [LevelProfile; 10] {
+        match self {
+            Ladder::V1 => &LEVELS,
+            Ladder::V2 => &LEVELS_V2,
+        }
+    }
+}
+
+impl fmt::Display for Ladder {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Ladder::V1 => "v1",
+            Ladder::V2 => "v2",
+        })
+    }
+}
+
+impl std::str::FromStr for Ladder {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "v1" => Ok(Ladder::V1),
+            "v2" => Ok(Ladder::V2),
+            other => Err(format!("unknown ladder '{other}': use v1 or v2")),
+        }
+    }
+}
 
 /// A validated difficulty level, 1..=10.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
@@ -79,8 +124,13 @@ impl Difficulty {
         (1..=10).map(Difficulty)
     }
 
+    /// The level on the first ladder (v1).
     pub fn profile(self) -> &'static LevelProfile {
-        &LEVELS[self.0 as usize - 1]
+        self.profile_on(Ladder::V1)
+    }
+
+    pub fn profile_on(self, ladder: Ladder) -> &'static LevelProfile {
+        &ladder.levels()[self.0 as usize - 1]
     }
 
     /// SC2's names for the API difficulty levels.
@@ -113,6 +163,10 @@ pub enum TargetRule {
     Random,
     /// The nearest candidate, kept until it dies or escapes (SMAC's attack-move).
     Nearest,
+    /// SMAC's attack-move, except that a unit with the team's focus target (as
+    /// `FocusThreat` ranks them) within its reach fires at it: coordination where it
+    /// costs nothing, no chasing across the map.
+    FocusInReach,
     /// The team picks one target for everyone who can reach it: healers first, then the
     /// highest damage per remaining hit point, then the lowest health.
     FocusThreat,
@@ -134,8 +188,13 @@ pub struct LevelProfile {
     pub kite: bool,
     /// The opponent knows where every agent is (marches on the nearest, not the spawn).
     pub global_vision: bool,
-    /// Multiplier on the opponent's health, shields and damage ("resources").
+    /// Multiplier on the opponent's health and shields ("resources").
     pub stat_bonus: f32,
+    /// Multiplier on the opponent's damage (v1: the same as `stat_bonus`).
+    pub damage_bonus: f32,
+    /// With `FocusThreat`: the share of the enemy's fighting units that take the team's
+    /// focus target (spread over the unit list); the others attack-move as at level 7.
+    pub focus_share: f32,
     pub summary: &'static str,
 }
 
@@ -150,6 +209,7 @@ const fn level(
     kite: bool,
     global_vision: bool,
     stat_bonus: f32,
+    focus_share: f32,
     summary: &'static str,
 ) -> LevelProfile {
     LevelProfile {
@@ -161,6 +221,8 @@ const fn level(
         kite,
         global_vision,
         stat_bonus,
+        damage_bonus: stat_bonus,
+        focus_share,
         summary,
     }
 }
@@ -169,16 +231,37 @@ use TargetRule::*;
 
 #[rustfmt::skip]
 pub static LEVELS: [LevelProfile; 10] = [
-    level(1, "VeryEasy", 4, Random, 0.30, false, false, 1.0, "slow to react, random targets, often idle"),
-    level(2, "Easy", 3, Random, 0.20, false, false, 1.0, "slow, random targets, sometimes idle"),
-    level(3, "Medium", 3, Random, 0.10, false, false, 1.0, "random targets, occasional lapses"),
-    level(4, "MediumHard", 2, Random, 0.05, false, false, 1.0, "random targets, quicker"),
-    level(5, "Hard", 2, Nearest, 0.0, false, false, 1.0, "attack-move to nearest, 2-step reactions"),
-    level(6, "Harder", 1, Nearest, 0.0, false, false, 1.0, "attack-move to nearest, 1-step reactions"),
-    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, "SMAC's opponent: attack-move, nearest attacker, keep target"),
-    level(8, "CheatVision", 0, FocusThreat, 0.0, false, true, 1.0, "global vision, coordinated focus fire by threat"),
-    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, true, 1.1, "focus fire, kiting and retreat, +10% stats"),
-    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, true, 1.25, "focus fire, kiting and retreat, +25% stats"),
+    level(1, "VeryEasy", 4, Random, 0.30, false, false, 1.0, 0.0, "slow to react, random targets, often idle"),
+    level(2, "Easy", 3, Random, 0.20, false, false, 1.0, 0.0, "slow, random targets, sometimes idle"),
+    level(3, "Medium", 3, Random, 0.10, false, false, 1.0, 0.0, "random targets, occasional lapses"),
+    level(4, "MediumHard", 2, Random, 0.05, false, false, 1.0, 0.0, "random targets, quicker"),
+    level(5, "Hard", 2, Nearest, 0.0, false, false, 1.0, 0.0, "attack-move to nearest, 2-step reactions"),
+    level(6, "Harder", 1, Nearest, 0.0, false, false, 1.0, 0.0, "attack-move to nearest, 1-step reactions"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, 0.0, "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, FocusThreat, 0.0, false, true, 1.0, 1.0, "global vision, coordinated focus fire by threat"),
+    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, true, 1.1, 1.0, "focus fire, kiting and retreat, +10% stats"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, true, 1.25, 1.0, "focus fire, kiting and retreat, +25% stats"),
+];
+
+/// The second ladder, a draft (docs/arena.md has what it does to trained policies and
+/// why it is not the default yet). Below 7: SMAC's opponent (nearest target, kept, no
+/// delay, no lapses) with weaker units, so an easier level is the same game with less
+/// at stake. Above 7 it adds, one at a time, the two behaviours trained policies are
+/// measured to break on: firing at the team's focus target when it is in reach (the
+/// hard 5m_vs_6m policies), on 3% of a unit's steps at 8 and 30% at 9; then, at 10, the
+/// focus fire of v1's level 8, which chases its target (what the 8m policies break on).
+#[rustfmt::skip]
+pub static LEVELS_V2: [LevelProfile; 10] = [
+    level(1, "VeryEasy", 0, Nearest, 0.0, false, false, 0.6, 0.0, "level 7 against units at 60% health, shields and damage"),
+    level(2, "Easy", 0, Nearest, 0.0, false, false, 0.7, 0.0, "level 7 against units at 70%"),
+    level(3, "Medium", 0, Nearest, 0.0, false, false, 0.8, 0.0, "level 7 against units at 80%"),
+    level(4, "MediumHard", 0, Nearest, 0.0, false, false, 0.85, 0.0, "level 7 against units at 85%"),
+    level(5, "Hard", 0, Nearest, 0.0, false, false, 0.9, 0.0, "level 7 against units at 90%"),
+    level(6, "Harder", 0, Nearest, 0.0, false, false, 0.95, 0.0, "level 7 against units at 95%"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, 0.0, "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, FocusInReach, 0.0, false, false, 1.0, 0.03, "level 7, but on 3% of steps a unit fires at the team's focus target when it is in reach"),
+    level(9, "CheatMoney", 0, FocusInReach, 0.0, false, false, 1.0, 0.3, "level 7, but on 30% of steps a unit fires at the team's focus target when it is in reach"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, false, true, 1.0, 1.0, "v1's level 8: team focus fire by threat at full strength"),
 ];
 
 #[cfg(test)]
@@ -222,6 +305,42 @@ mod tests {
         for (i, p) in LEVELS.iter().enumerate() {
             assert_eq!(p.level as usize, i + 1);
         }
+    }
+
+    #[test]
+    fn level_seven_is_the_same_on_every_ladder() {
+        for l in Ladder::ALL {
+            let (a, b) = (Difficulty::TEST.profile_on(l), Difficulty::TEST.profile());
+            assert_eq!(
+                (a.reaction_delay, a.target_rule, a.lapse),
+                (b.reaction_delay, b.target_rule, b.lapse)
+            );
+            assert_eq!(
+                (a.kite, a.stat_bonus, a.focus_share),
+                (b.kite, b.stat_bonus, b.focus_share)
+            );
+        }
+        assert_eq!("v2".parse::<Ladder>(), Ok(Ladder::V2));
+        assert!("v3".parse::<Ladder>().unwrap_err().contains("v1 or v2"));
+        // v2 below 7: one lever, the units' strength, and SMAC's own targeting.
+        let v2 = Ladder::V2.levels();
+        for w in v2[..7].windows(2) {
+            assert!(w[0].stat_bonus < w[1].stat_bonus && w[0].target_rule == TargetRule::Nearest);
+        }
+        // v2's 10 is v1's 8.
+        let (a, b) = (&v2[9], &LEVELS[7]);
+        assert_eq!(
+            (a.target_rule, a.focus_share, a.kite),
+            (b.target_rule, b.focus_share, b.kite)
+        );
+        assert!(
+            v2.iter()
+                .all(|l| l.lapse == 0.0 && l.reaction_delay == 0 && !l.kite)
+        );
+        assert_eq!(
+            (v2[9].stat_bonus, v2[9].damage_bonus),
+            (LEVELS[7].stat_bonus, LEVELS[7].damage_bonus)
+        );
     }
 
     #[test]

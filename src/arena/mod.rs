@@ -15,6 +15,6 @@ pub mod policy;
 pub mod sim;
 pub mod units;
 
-pub use difficulty::{Difficulty, parse_levels};
+pub use difficulty::{Difficulty, Ladder, parse_levels};
 pub use maps::{MapSpec, map_by_name};
 pub use sim::{ActionError, Env, EnvConfig, EnvInfo, StepResult};

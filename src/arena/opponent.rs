@@ -2,9 +2,10 @@
 //!
 //! Levels 1-7 attack-move toward the agents' start and let the simulator acquire targets
 //! (random or nearest, after the level's reaction delay, with attention lapses at the
-//! low levels). Levels 8-10 give explicit orders every step: one focus target for
-//! everyone who can reach it (healers first, then the most dangerous per remaining hit
-//! point), and at 9-10 ranged units kite while reloading and hurt units fall back.
+//! low levels). Focus-fire levels give the level's share of the units explicit orders
+//! every step: one focus target for everyone who can reach it (healers first, then the
+//! most dangerous per remaining hit point), and where the level kites, ranged units
+//! step back while reloading and hurt units fall back; the others attack-move as at 7.
 
 use super::difficulty::{LevelProfile, TargetRule};
 use super::sim::{LOOPS_PER_STEP, Order, Team, Unit, dist2};
@@ -45,12 +46,21 @@ impl Opponent {
         }
         if p.target_rule == TargetRule::FocusThreat {
             self.focus(p, units, na, enemy_home);
-            return;
+            if p.focus_share >= 1.0 {
+                return;
+            }
         }
-        for u in units[na..]
+        if p.target_rule == TargetRule::FocusInReach {
+            self.rank(units, na);
+        }
+        for (j, u) in units[na..]
             .iter_mut()
-            .filter(|u| u.alive() && u.kind != UnitKind::Medivac)
+            .enumerate()
+            .filter(|(_, u)| u.alive() && u.kind != UnitKind::Medivac)
         {
+            if p.target_rule == TargetRule::FocusThreat && focuses(p.focus_share, j) {
+                continue;
+            }
             u.wait = u.wait.saturating_sub(1);
             u.order = if p.lapse > 0.0 && rng.random::<f64>() < p.lapse {
                 Order::Idle
@@ -61,11 +71,32 @@ impl Opponent {
                 }
             };
         }
+        if p.target_rule == TargetRule::FocusInReach {
+            for i in na..units.len() {
+                let u = units[i];
+                if !u.alive()
+                    || u.kind == UnitKind::Medivac
+                    || u.wait > 0
+                    || (p.focus_share < 1.0 && rng.random::<f32>() >= p.focus_share)
+                {
+                    continue;
+                }
+                let s = u.stats();
+                let in_reach = self.priority.iter().map(|&(a, _)| a).find(|&a| {
+                    let v = &units[a];
+                    let reach = s.range + s.radius + v.stats().radius + FOCUS_SLACK;
+                    can_target(&u, v) && dist2(&u, v) <= reach * reach
+                });
+                if let Some(target) = in_reach {
+                    units[i].order = Order::Attack { target };
+                }
+            }
+        }
     }
 
-    fn focus(&mut self, p: &LevelProfile, units: &mut [Unit], na: usize, enemy_home: (f32, f32)) {
-        // Team priority over living agents: healers first, then least time-to-kill per
-        // unit of damage the agent deals (threat), lowest effective health breaking ties.
+    /// The team's priority over living agents: healers first, then least time-to-kill per
+    /// unit of damage the agent deals, lowest effective health breaking ties.
+    fn rank(&mut self, units: &[Unit], na: usize) {
         self.priority.clear();
         for (i, a) in units[..na].iter().enumerate().filter(|(_, a)| a.alive()) {
             let s = a.stats();
@@ -79,12 +110,16 @@ impl Opponent {
             self.priority.push((i, key));
         }
         self.priority.sort_by(|a, b| a.1.total_cmp(&b.1));
+    }
+
+    fn focus(&mut self, p: &LevelProfile, units: &mut [Unit], na: usize, enemy_home: (f32, f32)) {
+        self.rank(units, na);
         if self.priority.is_empty() {
             return;
         }
         for i in na..units.len() {
             let u = units[i];
-            if !u.alive() || u.kind == UnitKind::Medivac {
+            if !u.alive() || u.kind == UnitKind::Medivac || !focuses(p.focus_share, i - na) {
                 continue;
             }
             let s = u.stats();
@@ -135,6 +170,17 @@ impl Opponent {
             units[i].order = Order::Attack { target };
         }
     }
+}
+
+/// Whether enemy unit `j` (its index among the enemy units) takes the team's focus
+/// target at this share: spread over the list (share 1/3: units 2, 5, 8, ...), so that on
+/// a mixed map every kind has focusers, and fixed for the episode.
+fn focuses(share: f32, j: usize) -> bool {
+    if share >= 1.0 {
+        return true;
+    }
+    let at = |k: usize| (k as f32 * share + 1e-4).floor();
+    at(j + 1) > at(j)
 }
 
 fn can_target(u: &Unit, v: &Unit) -> bool {

@@ -72,6 +72,8 @@ pub struct Unit {
     pub cooldown: f32,
     pub energy: f32,
     pub damage_scale: f32,
+    /// The level's multiplier on this unit's health and shields (1 for agents).
+    pub hp_scale: f32,
     pub order: Order,
     /// Current engagement of an attack-moving unit.
     pub target: Option<usize>,
@@ -155,6 +157,8 @@ pub struct EnvConfig {
     pub reward_scale_rate: f32,
     /// Override the map's episode limit (the paper's episode-limit ablation).
     pub episode_limit: Option<u32>,
+    /// The opponent's ladder of levels (a run directory without the field ran v1).
+    pub ladder: crate::arena::Ladder,
 }
 
 impl Default for EnvConfig {
@@ -171,6 +175,7 @@ impl Default for EnvConfig {
             reward_scale: true,
             reward_scale_rate: 20.0,
             episode_limit: None,
+            ladder: crate::arena::Ladder::V1,
         }
     }
 }
@@ -387,7 +392,7 @@ impl Env {
         self.events.clear();
         self.last_actions.iter_mut().for_each(|a| *a = 0);
         let (allies, enemies) = self.draw_teams();
-        let profile = *self.difficulty.profile();
+        let profile = *self.difficulty.profile_on(self.cfg.ladder);
         self.spawn(&allies, &enemies, &profile);
         if self.max_reward.is_none() {
             // SMAC computes the normaliser once, from the first episode's enemies, at
@@ -471,6 +476,7 @@ impl Env {
         for (i, &k) in enemies.iter().enumerate() {
             let (x, y) = self.jitter(ex[i], ey[i]);
             let mut u = new_unit(k, Team::Enemy, x, y, profile.stat_bonus);
+            u.damage_scale = profile.damage_bonus;
             u.wait = profile.reaction_delay;
             self.units.push(u);
         }
@@ -589,7 +595,7 @@ impl Env {
             self.apply_agent_action(agent, action);
         }
         self.last_actions.copy_from_slice(actions);
-        let profile = *self.difficulty.profile();
+        let profile = *self.difficulty.profile_on(self.cfg.ladder);
         self.opponent.decide(
             &profile,
             &mut self.units,
@@ -1126,7 +1132,7 @@ impl Unit {
     /// level.
     fn nominal_hp_divisor(&self) -> f32 {
         if self.team == Team::Enemy {
-            self.damage_scale
+            self.hp_scale
         } else {
             1.0
         }
@@ -1147,6 +1153,7 @@ fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -> Unit {
         cooldown: 0.0,
         energy: s.start_energy,
         damage_scale: bonus,
+        hp_scale: bonus,
         order: Order::Idle,
         target: None,
         wait: 0,
