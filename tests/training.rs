@@ -219,6 +219,23 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         many[0]["mean_return"] != v["mean_return"],
         "levels 1 and 7 gave the same episodes"
     );
+    // The run played ladder v1; graded on v2, level 7 is the same level, level 1 is not.
+    let out = clmarl(&[
+        "eval",
+        "--checkpoint",
+        ckpt,
+        "--episodes",
+        "8",
+        "--difficulty",
+        "1,7",
+        "--ladder",
+        "v2",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let v2: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v2[1], v);
+    assert_ne!(v2[0], many[0]);
 }
 
 #[test]

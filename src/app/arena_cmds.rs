@@ -94,7 +94,10 @@ struct CalibrationReport {
 pub fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
     let map = map_by_name(&args.map)?;
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    let cfg = EnvConfig::default();
+    let cfg = EnvConfig {
+        ladder: args.ladder,
+        ..EnvConfig::default()
+    };
     let run = |p| -> Vec<LevelResult> {
         Difficulty::all()
             .map(|d| run_level(&map, &cfg, d, p, args.episodes, args.seed))
@@ -112,8 +115,8 @@ pub fn calibrate(args: &CalibrateArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     println!(
-        "{} — {} episodes per level and policy, seed {}",
-        report.map, report.episodes, report.seed
+        "{} — ladder {}, {} episodes per level and policy, seed {}",
+        report.map, args.ladder, report.episodes, report.seed
     );
     println!(
         "{:>3} {:<12} | {:^26} | {:^26}",

@@ -77,6 +77,9 @@ pub enum Command {
 pub struct CalibrateArgs {
     #[arg(long)]
     pub map: String,
+    /// The ladder of levels: v1 (the first) or v2 (graded for learners, docs/arena.md).
+    #[arg(long, default_value = "v1")]
+    pub ladder: crate::arena::Ladder,
     /// Episodes per level and policy.
     #[arg(long, default_value_t = 200)]
     pub episodes: usize,
@@ -293,6 +296,10 @@ pub struct EvalArgs {
     pub difficulty: LevelList,
     #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
     pub episodes: u32,
+    /// The ladder to play the levels on (default: the run's own; level 7 is the same on
+    /// every ladder, so a policy trained at 7 can be graded on any).
+    #[arg(long)]
+    pub ladder: Option<crate::arena::Ladder>,
     #[arg(long, default_value_t = 12345)]
     pub seed: u64,
     /// One JSON object (one level) or an array of them (several).

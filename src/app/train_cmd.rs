@@ -323,6 +323,9 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
     let (run, ckpt) = checkpoint_dir(&args.checkpoint)?;
     let mut cfg = TrainConfig::of_run(&run)?;
     cfg.seed = args.seed;
+    if let Some(l) = args.ladder {
+        cfg.env.ladder = l;
+    }
     let scratch = tempfile_dir()?;
     let mut results = Vec::new();
     for level in &args.difficulty.0 {
@@ -345,14 +348,26 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         };
         println!("{json}");
     } else {
+        println!(
+            "{}: {} greedy episodes per level, ladder {}, seed {}",
+            ckpt.display(),
+            args.episodes,
+            cfg.env.ladder,
+            args.seed
+        );
+        println!(
+            "{:>5}  {:<12} {:>8}  {:<15} {:>11}",
+            "level", "name", "win rate", "95% interval", "mean return"
+        );
         for s in &results {
+            let wins = (s.win_rate * s.episodes as f64).round() as usize;
+            let (lo, hi) = crate::arena::calibrate::wilson(wins, s.episodes);
+            let name = crate::arena::Difficulty::new(s.difficulty as i64)
+                .map(|d| d.profile_on(cfg.env.ladder).name)
+                .unwrap_or("?");
             println!(
-                "{}: {} greedy episodes at difficulty {}: win rate {:.3}, mean return {:.2}",
-                ckpt.display(),
-                s.episodes,
-                s.difficulty,
-                s.win_rate,
-                s.mean_return
+                "{:>5}  {:<12} {:>8.3}  [{lo:.2}, {hi:.2}]    {:>11.2}",
+                s.difficulty, name, s.win_rate, s.mean_return
             );
         }
     }

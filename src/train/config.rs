@@ -289,6 +289,14 @@ impl TrainConfig {
         if !file.contains_key("curriculum_eval_seeds") {
             self.curriculum_eval_seeds = CurriculumSeeds::Test;
         }
+        // Every run before ladders were named played the first one.
+        if !file
+            .get("env")
+            .and_then(|e| e.as_table())
+            .is_some_and(|e| e.contains_key("ladder"))
+        {
+            self.env.ladder = crate::arena::Ladder::V1;
+        }
         if let Some(fd) = file.get("flexdiff") {
             self.flexdiff = fd
                 .clone()
