@@ -163,10 +163,6 @@ pub enum TargetRule {
     Random,
     /// The nearest candidate, kept until it dies or escapes (SMAC's attack-move).
     Nearest,
-    /// SMAC's attack-move, except that a unit with the team's focus target (as
-    /// `FocusThreat` ranks them) within its reach fires at it: coordination where it
-    /// costs nothing, no chasing across the map.
-    FocusInReach,
     /// The team picks one target for everyone who can reach it: healers first, then the
     /// highest damage per remaining hit point, then the lowest health.
     FocusThreat,
@@ -192,9 +188,12 @@ pub struct LevelProfile {
     pub stat_bonus: f32,
     /// Multiplier on the opponent's damage (v1: the same as `stat_bonus`).
     pub damage_bonus: f32,
-    /// With `FocusThreat`: the share of the enemy's fighting units that take the team's
-    /// focus target (spread over the unit list); the others attack-move as at level 7.
-    pub focus_share: f32,
+    /// Per unit and step: the probability of playing v1's focus fire (the team's target
+    /// in reach, else chase the nearest agent), on levels that attack-move otherwise.
+    pub chase_focus: f64,
+    /// Per unit and step (when not chasing): the probability of firing at the team's
+    /// focus target when it is in reach.
+    pub reach_focus: f64,
     pub summary: &'static str,
 }
 
@@ -209,7 +208,7 @@ const fn level(
     kite: bool,
     global_vision: bool,
     stat_bonus: f32,
-    focus_share: f32,
+    (chase_focus, reach_focus): (f64, f64),
     summary: &'static str,
 ) -> LevelProfile {
     LevelProfile {
@@ -222,7 +221,8 @@ const fn level(
         global_vision,
         stat_bonus,
         damage_bonus: stat_bonus,
-        focus_share,
+        chase_focus,
+        reach_focus,
         summary,
     }
 }
@@ -231,16 +231,16 @@ use TargetRule::*;
 
 #[rustfmt::skip]
 pub static LEVELS: [LevelProfile; 10] = [
-    level(1, "VeryEasy", 4, Random, 0.30, false, false, 1.0, 0.0, "slow to react, random targets, often idle"),
-    level(2, "Easy", 3, Random, 0.20, false, false, 1.0, 0.0, "slow, random targets, sometimes idle"),
-    level(3, "Medium", 3, Random, 0.10, false, false, 1.0, 0.0, "random targets, occasional lapses"),
-    level(4, "MediumHard", 2, Random, 0.05, false, false, 1.0, 0.0, "random targets, quicker"),
-    level(5, "Hard", 2, Nearest, 0.0, false, false, 1.0, 0.0, "attack-move to nearest, 2-step reactions"),
-    level(6, "Harder", 1, Nearest, 0.0, false, false, 1.0, 0.0, "attack-move to nearest, 1-step reactions"),
-    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, 0.0, "SMAC's opponent: attack-move, nearest attacker, keep target"),
-    level(8, "CheatVision", 0, FocusThreat, 0.0, false, true, 1.0, 1.0, "global vision, coordinated focus fire by threat"),
-    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, true, 1.1, 1.0, "focus fire, kiting and retreat, +10% stats"),
-    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, true, 1.25, 1.0, "focus fire, kiting and retreat, +25% stats"),
+    level(1, "VeryEasy", 4, Random, 0.30, false, false, 1.0, (0.0, 0.0), "slow to react, random targets, often idle"),
+    level(2, "Easy", 3, Random, 0.20, false, false, 1.0, (0.0, 0.0), "slow, random targets, sometimes idle"),
+    level(3, "Medium", 3, Random, 0.10, false, false, 1.0, (0.0, 0.0), "random targets, occasional lapses"),
+    level(4, "MediumHard", 2, Random, 0.05, false, false, 1.0, (0.0, 0.0), "random targets, quicker"),
+    level(5, "Hard", 2, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "attack-move to nearest, 2-step reactions"),
+    level(6, "Harder", 1, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "attack-move to nearest, 1-step reactions"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, FocusThreat, 0.0, false, true, 1.0, (1.0, 0.0), "global vision, coordinated focus fire by threat"),
+    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, true, 1.1, (1.0, 0.0), "focus fire, kiting and retreat, +10% stats"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, true, 1.25, (1.0, 0.0), "focus fire, kiting and retreat, +25% stats"),
 ];
 
 /// The second ladder, a draft (docs/arena.md has what it does to trained policies and
@@ -252,16 +252,16 @@ pub static LEVELS: [LevelProfile; 10] = [
 /// focus fire of v1's level 8, which chases its target (what the 8m policies break on).
 #[rustfmt::skip]
 pub static LEVELS_V2: [LevelProfile; 10] = [
-    level(1, "VeryEasy", 0, Nearest, 0.0, false, false, 0.6, 0.0, "level 7 against units at 60% health, shields and damage"),
-    level(2, "Easy", 0, Nearest, 0.0, false, false, 0.7, 0.0, "level 7 against units at 70%"),
-    level(3, "Medium", 0, Nearest, 0.0, false, false, 0.8, 0.0, "level 7 against units at 80%"),
-    level(4, "MediumHard", 0, Nearest, 0.0, false, false, 0.85, 0.0, "level 7 against units at 85%"),
-    level(5, "Hard", 0, Nearest, 0.0, false, false, 0.9, 0.0, "level 7 against units at 90%"),
-    level(6, "Harder", 0, Nearest, 0.0, false, false, 0.95, 0.0, "level 7 against units at 95%"),
-    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, 0.0, "SMAC's opponent: attack-move, nearest attacker, keep target"),
-    level(8, "CheatVision", 0, FocusInReach, 0.0, false, false, 1.0, 0.03, "level 7, but on 3% of steps a unit fires at the team's focus target when it is in reach"),
-    level(9, "CheatMoney", 0, FocusInReach, 0.0, false, false, 1.0, 0.3, "level 7, but on 30% of steps a unit fires at the team's focus target when it is in reach"),
-    level(10, "CheatInsane", 0, FocusThreat, 0.0, false, true, 1.0, 1.0, "v1's level 8: team focus fire by threat at full strength"),
+    level(1, "VeryEasy", 0, Nearest, 0.0, false, false, 0.6, (0.0, 0.0), "level 7 against units at 60% health, shields and damage"),
+    level(2, "Easy", 0, Nearest, 0.0, false, false, 0.7, (0.0, 0.0), "level 7 against units at 70%"),
+    level(3, "Medium", 0, Nearest, 0.0, false, false, 0.8, (0.0, 0.0), "level 7 against units at 80%"),
+    level(4, "MediumHard", 0, Nearest, 0.0, false, false, 0.85, (0.0, 0.0), "level 7 against units at 85%"),
+    level(5, "Hard", 0, Nearest, 0.0, false, false, 0.9, (0.0, 0.0), "level 7 against units at 90%"),
+    level(6, "Harder", 0, Nearest, 0.0, false, false, 0.95, (0.0, 0.0), "level 7 against units at 95%"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.03), "level 7, but on 3% of its steps a unit fires at the team's focus target when it is in reach"),
+    level(9, "CheatMoney", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.3), "level 7, but on 30% of its steps a unit fires at the team's focus target when it is in reach"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, false, true, 1.0, (1.0, 0.0), "v1's level 8: every unit plays the team's focus fire, every step"),
 ];
 
 #[cfg(test)]
@@ -316,8 +316,8 @@ mod tests {
                 (b.reaction_delay, b.target_rule, b.lapse)
             );
             assert_eq!(
-                (a.kite, a.stat_bonus, a.focus_share),
-                (b.kite, b.stat_bonus, b.focus_share)
+                (a.kite, a.stat_bonus, a.chase_focus),
+                (b.kite, b.stat_bonus, b.chase_focus)
             );
         }
         assert_eq!("v2".parse::<Ladder>(), Ok(Ladder::V2));
@@ -330,8 +330,8 @@ mod tests {
         // v2's 10 is v1's 8.
         let (a, b) = (&v2[9], &LEVELS[7]);
         assert_eq!(
-            (a.target_rule, a.focus_share, a.kite),
-            (b.target_rule, b.focus_share, b.kite)
+            (a.target_rule, a.chase_focus, a.kite),
+            (b.target_rule, b.chase_focus, b.kite)
         );
         assert!(
             v2.iter()

@@ -2,10 +2,13 @@
 //!
 //! Levels 1-7 attack-move toward the agents' start and let the simulator acquire targets
 //! (random or nearest, after the level's reaction delay, with attention lapses at the
-//! low levels). Focus-fire levels give the level's share of the units explicit orders
-//! every step: one focus target for everyone who can reach it (healers first, then the
-//! most dangerous per remaining hit point), and where the level kites, ranged units
-//! step back while reloading and hurt units fall back; the others attack-move as at 7.
+//! low levels). v1's focus-fire levels give every unit explicit orders every step: one
+//! focus target for everyone who can reach it (healers first, then the most dangerous
+//! per remaining hit point), the nearest agent anywhere for the others (they chase), and
+//! where the level kites, ranged units step back while reloading and hurt units fall
+//! back. v2's upper levels mix the two: on each step a unit plays v1's focus fire with
+//! probability `chase_focus`, else fires at the focus target if it is in reach with
+//! probability `reach_focus`, else attack-moves as at 7.
 
 use super::difficulty::{LevelProfile, TargetRule};
 use super::sim::{LOOPS_PER_STEP, Order, Team, Unit, dist2};
@@ -45,22 +48,25 @@ impl Opponent {
             }
         }
         if p.target_rule == TargetRule::FocusThreat {
-            self.focus(p, units, na, enemy_home);
-            if p.focus_share >= 1.0 {
-                return;
+            // v1's cheat levels: every unit takes the team's focus order, every step.
+            self.rank(units, na);
+            for i in na..units.len() {
+                if let Some(order) = self.focus_order(p, units, na, i, enemy_home) {
+                    units[i].order = order;
+                }
             }
+            return;
         }
-        if p.target_rule == TargetRule::FocusInReach {
+        let mixed = p.reach_focus > 0.0 || p.chase_focus > 0.0;
+        if mixed {
             self.rank(units, na);
         }
-        for (j, u) in units[na..]
-            .iter_mut()
-            .enumerate()
-            .filter(|(_, u)| u.alive() && u.kind != UnitKind::Medivac)
-        {
-            if p.target_rule == TargetRule::FocusThreat && focuses(p.focus_share, j) {
+        for i in na..units.len() {
+            if !units[i].alive() || units[i].kind == UnitKind::Medivac {
                 continue;
             }
+            // SMAC's attack-move, after the level's reaction delay, with its lapses.
+            let u = &mut units[i];
             u.wait = u.wait.saturating_sub(1);
             u.order = if p.lapse > 0.0 && rng.random::<f64>() < p.lapse {
                 Order::Idle
@@ -70,26 +76,19 @@ impl Opponent {
                     y: ally_home.1,
                 }
             };
-        }
-        if p.target_rule == TargetRule::FocusInReach {
-            for i in na..units.len() {
-                let u = units[i];
-                if !u.alive()
-                    || u.kind == UnitKind::Medivac
-                    || u.wait > 0
-                    || (p.focus_share < 1.0 && rng.random::<f32>() >= p.focus_share)
-                {
-                    continue;
+            if !mixed || u.wait > 0 {
+                continue;
+            }
+            // On some steps, a unit plays as the focus-fire levels do.
+            if p.chase_focus > 0.0 && rng.random::<f64>() < p.chase_focus {
+                if let Some(order) = self.focus_order(p, units, na, i, enemy_home) {
+                    units[i].order = order;
                 }
-                let s = u.stats();
-                let in_reach = self.priority.iter().map(|&(a, _)| a).find(|&a| {
-                    let v = &units[a];
-                    let reach = s.range + s.radius + v.stats().radius + FOCUS_SLACK;
-                    can_target(&u, v) && dist2(&u, v) <= reach * reach
-                });
-                if let Some(target) = in_reach {
-                    units[i].order = Order::Attack { target };
-                }
+            } else if p.reach_focus > 0.0
+                && rng.random::<f64>() < p.reach_focus
+                && let Some(target) = self.focus_in_reach(units, i)
+            {
+                units[i].order = Order::Attack { target };
             }
         }
     }
@@ -112,75 +111,67 @@ impl Opponent {
         self.priority.sort_by(|a, b| a.1.total_cmp(&b.1));
     }
 
-    fn focus(&mut self, p: &LevelProfile, units: &mut [Unit], na: usize, enemy_home: (f32, f32)) {
-        self.rank(units, na);
-        if self.priority.is_empty() {
-            return;
-        }
-        for i in na..units.len() {
-            let u = units[i];
-            if !u.alive() || u.kind == UnitKind::Medivac || !focuses(p.focus_share, i - na) {
-                continue;
-            }
-            let s = u.stats();
-            let nearest = self
-                .priority
-                .iter()
-                .map(|&(a, _)| a)
-                .filter(|&a| can_target(&u, &units[a]))
-                .min_by(|&a, &b| dist2(&u, &units[a]).total_cmp(&dist2(&u, &units[b])));
-            let Some(nearest) = nearest else { continue };
-            if p.kite {
-                let threat = &units[nearest];
-                let d = dist2(&u, threat).sqrt();
-                let hurt = u.health / u.health_max < RETREAT_HEALTH;
-                let healthy_friend = units[na..].iter().any(|f| {
-                    f.alive() && f.kind != UnitKind::Medivac && f.health / f.health_max > 0.6
-                });
-                let threat_reach = threat.stats().range + threat.stats().radius + s.radius + 0.5;
-                let reloading = u.cooldown > LOOPS_PER_STEP as f32 && s.range >= 4.0;
-                if (hurt && healthy_friend && d < threat_reach + 2.0)
-                    || (reloading && d < threat_reach)
-                {
-                    let (dx, dy) = (u.x - threat.x, u.y - threat.y);
-                    let (hx, hy) = (enemy_home.0 - u.x, enemy_home.1 - u.y);
-                    // Away from the threat, biased toward home so units do not pin
-                    // themselves against the map edge.
-                    let n = dx.hypot(dy).max(1e-3);
-                    let hn = hx.hypot(hy).max(1e-3);
-                    let (mx, my) = (dx / n + 0.5 * hx / hn, dy / n + 0.5 * hy / hn);
-                    let m = mx.hypot(my).max(1e-3);
-                    units[i].order = Order::Move {
-                        x: u.x + mx / m * KITE_DISTANCE,
-                        y: u.y + my / m * KITE_DISTANCE,
-                    };
-                    continue;
-                }
-            }
-            let target = self
-                .priority
-                .iter()
-                .map(|&(a, _)| a)
-                .find(|&a| {
-                    let v = &units[a];
-                    let reach = s.range + s.radius + v.stats().radius + FOCUS_SLACK;
-                    can_target(&u, v) && dist2(&u, v) <= reach * reach
-                })
-                .unwrap_or(nearest);
-            units[i].order = Order::Attack { target };
-        }
+    /// The first agent of the team's priority that unit `i` can fire at from where it is.
+    fn focus_in_reach(&self, units: &[Unit], i: usize) -> Option<usize> {
+        let u = &units[i];
+        let s = u.stats();
+        self.priority.iter().map(|&(a, _)| a).find(|&a| {
+            let v = &units[a];
+            let reach = s.range + s.radius + v.stats().radius + FOCUS_SLACK;
+            can_target(u, v) && dist2(u, v) <= reach * reach
+        })
     }
-}
 
-/// Whether enemy unit `j` (its index among the enemy units) takes the team's focus
-/// target at this share: spread over the list (share 1/3: units 2, 5, 8, ...), so that on
-/// a mixed map every kind has focusers, and fixed for the episode.
-fn focuses(share: f32, j: usize) -> bool {
-    if share >= 1.0 {
-        return true;
+    /// v1's focus fire for unit `i`: the priority target in reach, else the nearest agent
+    /// anywhere (it chases); where the level kites, ranged units step back while
+    /// reloading and hurt units fall back. None: nothing to fight (the order stays).
+    fn focus_order(
+        &self,
+        p: &LevelProfile,
+        units: &[Unit],
+        na: usize,
+        i: usize,
+        enemy_home: (f32, f32),
+    ) -> Option<Order> {
+        let u = units[i];
+        if !u.alive() || u.kind == UnitKind::Medivac {
+            return None;
+        }
+        let s = u.stats();
+        let nearest = self
+            .priority
+            .iter()
+            .map(|&(a, _)| a)
+            .filter(|&a| can_target(&u, &units[a]))
+            .min_by(|&a, &b| dist2(&u, &units[a]).total_cmp(&dist2(&u, &units[b])))?;
+        if p.kite {
+            let threat = &units[nearest];
+            let d = dist2(&u, threat).sqrt();
+            let hurt = u.health / u.health_max < RETREAT_HEALTH;
+            let healthy_friend = units[na..]
+                .iter()
+                .any(|f| f.alive() && f.kind != UnitKind::Medivac && f.health / f.health_max > 0.6);
+            let threat_reach = threat.stats().range + threat.stats().radius + s.radius + 0.5;
+            let reloading = u.cooldown > LOOPS_PER_STEP as f32 && s.range >= 4.0;
+            if (hurt && healthy_friend && d < threat_reach + 2.0) || (reloading && d < threat_reach)
+            {
+                let (dx, dy) = (u.x - threat.x, u.y - threat.y);
+                let (hx, hy) = (enemy_home.0 - u.x, enemy_home.1 - u.y);
+                // Away from the threat, biased toward home so units do not pin
+                // themselves against the map edge.
+                let n = dx.hypot(dy).max(1e-3);
+                let hn = hx.hypot(hy).max(1e-3);
+                let (mx, my) = (dx / n + 0.5 * hx / hn, dy / n + 0.5 * hy / hn);
+                let m = mx.hypot(my).max(1e-3);
+                return Some(Order::Move {
+                    x: u.x + mx / m * KITE_DISTANCE,
+                    y: u.y + my / m * KITE_DISTANCE,
+                });
+            }
+        }
+        let target = self.focus_in_reach(units, i).unwrap_or(nearest);
+        Some(Order::Attack { target })
     }
-    let at = |k: usize| (k as f32 * share + 1e-4).floor();
-    at(j + 1) > at(j)
 }
 
 fn can_target(u: &Unit, v: &Unit) -> bool {
