@@ -166,7 +166,6 @@ fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
 #[test]
 fn every_flexdiff_ablation_grid_can_act() {
     use clmarl::app::sweep::plan::{Experiment, plan};
-    use clmarl::train::config::TrainConfig;
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
@@ -191,12 +190,7 @@ fn every_flexdiff_ablation_grid_can_act() {
         let (map, seed) = (runs[0].map.clone(), runs[0].seed);
         let mut traces = std::collections::BTreeMap::new();
         for r in runs.iter().filter(|r| r.map == map && r.seed == seed) {
-            let mut cfg = TrainConfig::preset(&r.preset).unwrap();
-            cfg.apply_method(&r.method).unwrap();
-            for s in &r.sets {
-                cfg.set(s).unwrap();
-            }
-            cfg.validate().unwrap();
+            let cfg = r.config().unwrap();
             let trace = run(&cfg.flexdiff, Stream::ToyLearner, 1);
             eprintln!(
                 "{}: {} -> {} promotions, {} demotions, final level {}",

@@ -98,24 +98,14 @@ pub struct Outcome {
 /// Check every run's config before anything starts: an unknown map, method or key, or a
 /// bad value, is an error that names the run.
 fn validate(runs: &[PlannedRun]) -> Result<()> {
-    use crate::train::config::TrainConfig;
     let mut seen = std::collections::BTreeSet::new();
     for r in runs {
         let key = (&r.map, &r.method, &r.preset, &r.sets);
         if !seen.insert(key) {
             continue;
         }
-        let check = || -> Result<()> {
-            crate::arena::map_by_name(&r.map)?;
-            let mut cfg = TrainConfig::preset(&r.preset)?;
-            cfg.apply_method(&r.method)?;
-            cfg.map = r.map.clone();
-            for s in &r.sets {
-                cfg.set(s)?;
-            }
-            cfg.validate()
-        };
-        check().with_context(|| format!("run {} is not valid", r.id))?;
+        r.config()
+            .with_context(|| format!("run {} is not valid", r.id))?;
     }
     Ok(())
 }

@@ -175,6 +175,19 @@ pub fn plan(exp: &Experiment, full: bool) -> Result<Vec<PlannedRun>> {
 }
 
 impl PlannedRun {
+    /// The run's resolved and checked config, as `clmarl train` builds it from
+    /// `train_args` (preset, method, map, then the `--set`s).
+    pub fn config(&self) -> anyhow::Result<crate::train::config::TrainConfig> {
+        let mut cfg = crate::train::config::TrainConfig::preset(&self.preset)?;
+        cfg.apply_method(&self.method)?;
+        cfg.map = self.map.clone();
+        for s in &self.sets {
+            cfg.set(s)?;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// The `clmarl` arguments that start this run in `run_dir`.
     pub fn train_args(&self, run_dir: &str) -> Vec<String> {
         let mut a: Vec<String> = [
