@@ -330,8 +330,10 @@ pub fn save(
     if let Some(prev) = previous
         && prev != fin
         && prev.join(BUFFER_FILE).exists()
+        && let Err(e) = drop_buffer(&prev)
     {
-        drop_buffer(&prev)?;
+        // The new checkpoint is complete; an old buffer left behind only costs disk.
+        log::warn!("could not remove the replay buffer of {}: {e:#}", prev.display());
     }
     Ok(fin)
 }
