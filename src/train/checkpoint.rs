@@ -333,7 +333,10 @@ pub fn save(
         && let Err(e) = drop_buffer(&prev)
     {
         // The new checkpoint is complete; an old buffer left behind only costs disk.
-        log::warn!("could not remove the replay buffer of {}: {e:#}", prev.display());
+        log::warn!(
+            "could not remove the replay buffer of {}: {e:#}",
+            prev.display()
+        );
     }
     Ok(fin)
 }
