@@ -839,4 +839,19 @@ fn one_run_directory_trains_in_one_process_at_a_time() {
     assert!(text(&out).contains("in use"), "{}", text(&out));
     drop(first);
     Trainer::resume(&dir, RunOptions::default()).unwrap();
+    // A run starting in a directory that another process has locked but not written to
+    // yet is refused, and takes nothing of the other's away.
+    let fresh = tmp.path().join("fresh");
+    std::fs::create_dir(&fresh).unwrap();
+    let held = clmarl::train::durable::lock_run(&fresh).unwrap();
+    let refused = Trainer::new(
+        small(500),
+        RunOptions {
+            run_dir: fresh.clone(),
+            ..Default::default()
+        },
+    );
+    assert!(format!("{:#}", refused.err().unwrap()).contains("in use"));
+    assert!(fresh.join(".lock").exists() && !fresh.join("config.toml").exists());
+    drop(held);
 }

@@ -188,14 +188,26 @@ impl Trainer {
         let dir = opts.run_dir.clone();
         refuse_occupied(&dir)?;
         let created = !dir.exists();
-        let start = || -> Result<Trainer> {
-            std::fs::create_dir_all(&dir)
-                .with_context(|| format!("cannot create run directory {}", dir.display()))?;
-            let lock = durable::lock_run(&dir)?;
-            // Checked again under the lock: another process may have started here.
-            if is_run_dir(&dir) {
-                bail!("{} was taken by another run meanwhile", dir.display());
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+        // Under the lock nobody else writes here; before it, nothing here is ours to
+        // clean up (another process may be starting in the same directory).
+        let lock = match durable::lock_run(&dir) {
+            Ok(lock) => lock,
+            Err(e) => {
+                if created {
+                    let _ = std::fs::remove_dir(&dir); // only if it is still empty
+                }
+                return Err(e);
             }
+        };
+        if is_run_dir(&dir) {
+            bail!(
+                "{} was taken by another run meanwhile: choose another --run-dir",
+                dir.display()
+            );
+        }
+        let start = || -> Result<Trainer> {
             durable::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
             let mut t = Self::build(cfg, opts, None, lock)?;
             if let Some(pin) = t.opts.pin {
@@ -203,10 +215,12 @@ impl Trainer {
             }
             Ok(t)
         };
+        // A run that cannot start leaves nothing of its own behind.
         start().inspect_err(|_| {
             if created {
                 let _ = std::fs::remove_dir_all(&dir);
             } else {
+                // The lock file stays: a new run may take it (refuse_occupied ignores it).
                 for f in RUN_FILES {
                     let _ = std::fs::remove_file(dir.join(f));
                 }
