@@ -162,10 +162,7 @@ fn report_end(dir: &Path, t_max: u64) -> Result<ExitCode> {
         .last()
         .cloned();
     let reached = checkpoint::resume_point(dir)
-        .ok()
-        .and_then(|p| std::fs::read_to_string(p.dir.join(checkpoint::STATE_FILE)).ok())
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["t_env"].as_u64())
+        .and_then(|p| checkpoint::read_state_steps(&p.dir))
         .unwrap_or(0);
     let test = last.as_ref().map_or(String::new(), |r| {
         format!(

@@ -475,7 +475,8 @@ pub fn resume_point(run_dir: &Path) -> Result<ResumePoint> {
     })
 }
 
-fn read_state_steps(ckpt: &Path) -> Result<u64> {
+/// The env steps a checkpoint was taken at (its `state.json`).
+pub fn read_state_steps(ckpt: &Path) -> Result<u64> {
     let p = ckpt.join(STATE_FILE);
     let v: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?,

@@ -337,11 +337,6 @@ impl Trainer {
         Ok(t)
     }
 
-    /// Whether the run reached its budget (false after a stop or an interrupt).
-    pub fn finished(&self) -> bool {
-        self.state.t_env >= self.cfg.t_max
-    }
-
     fn build(
         cfg: TrainConfig,
         opts: RunOptions,
