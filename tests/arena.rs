@@ -260,6 +260,8 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
         ("2s3z", Ladder::V1),
         ("3m", Ladder::V2),
         ("2s3z", Ladder::V2),
+        ("3m", Ladder::V3),
+        ("2s3z", Ladder::V3),
     ] {
         let map = map_by_name(name).unwrap();
         let cfg = EnvConfig {

@@ -23,15 +23,19 @@ pub enum Ladder {
     /// A draft graded for learners: 1-6 are level 7 against weaker units (the same game,
     /// easier), 8-10 add in-reach focus fire, then v1's level 8 (docs/arena.md).
     V2,
+    /// One lever, the enemy's damage per shot in expectation: every level is level 7
+    /// (SMAC's opponent) with its shots landing less (1-6) or more (8-10) often.
+    V3,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 2] = [Ladder::V1, Ladder::V2];
+    pub const ALL: [Ladder; 3] = [Ladder::V1, Ladder::V2, Ladder::V3];
 
     pub fn levels(self) -> &'static [LevelProfile; 10] {
         match self {
             Ladder::V1 => &LEVELS,
             Ladder::V2 => &LEVELS_V2,
+            Ladder::V3 => &LEVELS_V3,
         }
     }
 }
@@ -41,6 +45,7 @@ impl fmt::Display for Ladder {
         f.write_str(match self {
             Ladder::V1 => "v1",
             Ladder::V2 => "v2",
+            Ladder::V3 => "v3",
         })
     }
 }
@@ -51,7 +56,8 @@ impl std::str::FromStr for Ladder {
         match s {
             "v1" => Ok(Ladder::V1),
             "v2" => Ok(Ladder::V2),
-            other => Err(format!("unknown ladder '{other}': use v1 or v2")),
+            "v3" => Ok(Ladder::V3),
+            other => Err(format!("unknown ladder '{other}': use v1, v2 or v3")),
         }
     }
 }
@@ -194,6 +200,14 @@ pub struct LevelProfile {
     /// Per unit and step (when not chasing): the probability of firing at the team's
     /// focus target when it is in reach.
     pub reach_focus: f64,
+    /// Expected landings of an enemy shot: below 1 that share of shots lands (the rest
+    /// miss), above 1 every shot lands and the excess is the chance of landing twice.
+    /// Drawn per shot, so the enemy's damage moves in steps of any size, not in the
+    /// whole shots a kill takes (45 marine health at 6 damage is 8 shots at 95-100%).
+    pub hits_per_shot: f32,
+    /// The same for the agents' shots: above 1 the enemy dies sooner while it still
+    /// deals the damage of level 7.
+    pub ally_hits_per_shot: f32,
     pub summary: &'static str,
 }
 
@@ -223,8 +237,27 @@ const fn level(
         damage_bonus: stat_bonus,
         chase_focus,
         reach_focus,
+        hits_per_shot: 1.0,
+        ally_hits_per_shot: 1.0,
         summary,
     }
+}
+
+/// A v3 row: level 7 exactly, with the agents' and the enemy's shots landing
+/// `ally_hits` and `enemy_hits` times per shot in expectation.
+const fn level7_landing(
+    level: u8,
+    name: &'static str,
+    (ally_hits, enemy_hits): (f32, f32),
+    summary: &'static str,
+) -> LevelProfile {
+    let mut p = LEVELS[6];
+    p.level = level;
+    p.name = name;
+    p.ally_hits_per_shot = ally_hits;
+    p.hits_per_shot = enemy_hits;
+    p.summary = summary;
+    p
 }
 
 use TargetRule::*;
@@ -262,6 +295,24 @@ pub static LEVELS_V2: [LevelProfile; 10] = [
     level(8, "CheatVision", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.03), "level 7, but on 3% of its steps a unit fires at the team's focus target when it is in reach"),
     level(9, "CheatMoney", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.3), "level 7, but on 30% of its steps a unit fires at the team's focus target when it is in reach"),
     level(10, "CheatInsane", 0, FocusThreat, 0.0, false, true, 1.0, (1.0, 0.0), "v1's level 8: every unit plays the team's focus fire, every step"),
+];
+
+/// The third ladder: every level is level 7 (SMAC's opponent, unchanged behaviour) with
+/// one lever, how often a shot lands. Below 7 the agents' shots land twice on a share of
+/// shots (the enemy dies sooner but hits as at 7, so a policy meets the fights it knows,
+/// only shorter); above 7 the enemy's do. Drawn per shot, so a step can be any size.
+#[rustfmt::skip]
+pub static LEVELS_V3: [LevelProfile; 10] = [
+    level7_landing(1, "VeryEasy", (1.8, 1.0), "level 7, but 80% of the agents' shots land twice"),
+    level7_landing(2, "Easy", (1.6, 1.0), "level 7, 60% of the agents' shots land twice"),
+    level7_landing(3, "Medium", (1.45, 1.0), "level 7, 45% of the agents' shots land twice"),
+    level7_landing(4, "MediumHard", (1.3, 1.0), "level 7, 30% of the agents' shots land twice"),
+    level7_landing(5, "Hard", (1.15, 1.0), "level 7, 15% of the agents' shots land twice"),
+    level7_landing(6, "Harder", (1.07, 1.0), "level 7, 7% of the agents' shots land twice"),
+    level7_landing(7, "VeryHard", (1.0, 1.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level7_landing(8, "CheatVision", (1.0, 1.25), "level 7, but 25% of the enemy's shots land twice"),
+    level7_landing(9, "CheatMoney", (1.0, 1.45), "level 7, 45% of the enemy's shots land twice"),
+    level7_landing(10, "CheatInsane", (1.0, 1.8), "level 7, 80% of the enemy's shots land twice"),
 ];
 
 #[cfg(test)]
@@ -321,7 +372,7 @@ mod tests {
             );
         }
         assert_eq!("v2".parse::<Ladder>(), Ok(Ladder::V2));
-        assert!("v3".parse::<Ladder>().unwrap_err().contains("v1 or v2"));
+        assert!("v4".parse::<Ladder>().unwrap_err().contains("v1, v2 or v3"));
         // v2 below 7: one lever, the units' strength, and SMAC's own targeting.
         let v2 = Ladder::V2.levels();
         for w in v2[..7].windows(2) {
@@ -341,6 +392,34 @@ mod tests {
             (v2[9].stat_bonus, v2[9].damage_bonus),
             (LEVELS[7].stat_bonus, LEVELS[7].damage_bonus)
         );
+    }
+
+    #[test]
+    fn v3_is_level_seven_with_one_lever() {
+        let v3 = Ladder::V3.levels();
+        let seven = Difficulty::TEST.profile();
+        for (i, l) in v3.iter().enumerate() {
+            assert_eq!(l.level as usize, i + 1);
+            // Everything but the landings is level 7's.
+            let mut same = *l;
+            (same.level, same.name, same.summary) = (7, seven.name, seven.summary);
+            (same.hits_per_shot, same.ally_hits_per_shot) = (1.0, 1.0);
+            assert_eq!(same, *seven, "level {}", l.level);
+        }
+        // Easier below 7 (the agents' shots land more), harder above (the enemy's do).
+        for w in v3[..7].windows(2) {
+            assert!(w[0].ally_hits_per_shot > w[1].ally_hits_per_shot);
+            assert_eq!(w[0].hits_per_shot, 1.0);
+        }
+        for w in v3[6..].windows(2) {
+            assert!(w[0].hits_per_shot < w[1].hits_per_shot);
+            assert_eq!(w[1].ally_hits_per_shot, 1.0);
+        }
+        assert_eq!(v3[6], LevelProfile { level: 7, ..*seven });
+        // The earlier ladders never draw a landing.
+        for l in LEVELS.iter().chain(LEVELS_V2.iter()) {
+            assert_eq!((l.hits_per_shot, l.ally_hits_per_shot), (1.0, 1.0));
+        }
     }
 
     #[test]

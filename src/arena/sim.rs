@@ -72,6 +72,9 @@ pub struct Unit {
     pub cooldown: f32,
     pub energy: f32,
     pub damage_scale: f32,
+    /// Expected landings per shot (the level's `hits_per_shot`; 1 for agents): a shot
+    /// lands `floor` times, and once more with the fractional part's probability.
+    pub hits_per_shot: f32,
     /// The level's multiplier on this unit's health and shields (1 for agents).
     pub hp_scale: f32,
     pub order: Order,
@@ -471,12 +474,15 @@ impl Env {
         };
         for (i, &k) in allies.iter().enumerate() {
             let (x, y) = self.jitter(ax[i], ay[i]);
-            self.units.push(new_unit(k, Team::Ally, x, y, 1.0));
+            let mut u = new_unit(k, Team::Ally, x, y, 1.0);
+            u.hits_per_shot = profile.ally_hits_per_shot;
+            self.units.push(u);
         }
         for (i, &k) in enemies.iter().enumerate() {
             let (x, y) = self.jitter(ex[i], ey[i]);
             let mut u = new_unit(k, Team::Enemy, x, y, profile.stat_bonus);
             u.damage_scale = profile.damage_bonus;
+            u.hits_per_shot = profile.hits_per_shot;
             u.wait = profile.reaction_delay;
             self.units.push(u);
         }
@@ -857,10 +863,11 @@ impl Env {
         let jitter = self.rng.random_range(0.0..RELOAD_JITTER);
         self.units[from].cooldown = s.cooldown + jitter;
         self.events.push(Event::Attack { from, to });
+        let hits = s.attacks * self.landings(a.hits_per_shot);
         match s.splash {
-            Splash::None => self.hit(from, to, s.attacks),
+            Splash::None => self.hit(from, to, hits),
             Splash::Line { length, width } => {
-                self.hit(from, to, s.attacks);
+                self.hit(from, to, hits);
                 let t = self.units[to];
                 let (dx, dy) = (t.x - a.x, t.y - a.y);
                 let d = dx.hypot(dy).max(1e-6);
@@ -876,7 +883,7 @@ impl Env {
                     let across = (wx * ux + wy * uy).abs();
                     let r = v.stats().radius;
                     if along <= length / 2.0 + r && across <= width / 2.0 + r {
-                        self.hit(from, k, s.attacks);
+                        self.hit(from, k, hits);
                     }
                 }
                 self.events.push(Event::Splash {
@@ -895,7 +902,7 @@ impl Env {
                     }
                     let r = radius + v.stats().radius;
                     if dist2(&a, &v) <= r * r {
-                        self.hit(from, k, s.attacks);
+                        self.hit(from, k, hits);
                     }
                 }
                 self.units[from].health = 0.0;
@@ -910,7 +917,21 @@ impl Env {
         }
     }
 
+    /// How many times a shot lands, for a unit landing `expected` times per shot. No
+    /// draw at exactly 1, so levels without the lever replay as before it existed.
+    fn landings(&mut self, expected: f32) -> u8 {
+        if expected == 1.0 {
+            return 1;
+        }
+        let whole = expected.floor();
+        let extra = self.rng.random::<f32>() < expected - whole;
+        whole as u8 + u8::from(extra)
+    }
+
     fn hit(&mut self, from: usize, to: usize, hits: u8) {
+        if hits == 0 {
+            return; // a miss: no damage, and the target does not learn who fired
+        }
         let a = self.units[from];
         let per_hit = hit_damage(a.stats(), self.units[to].stats(), a.damage_scale);
         let v = &mut self.units[to];
@@ -1153,6 +1174,7 @@ fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -> Unit {
         cooldown: 0.0,
         energy: s.start_energy,
         damage_scale: bonus,
+        hits_per_shot: 1.0,
         hp_scale: bonus,
         order: Order::Idle,
         target: None,
@@ -1207,4 +1229,42 @@ fn formation(kinds: &[UnitKind], centre: (f32, f32), facing: f32) -> (Vec<f32>, 
         ys[i] = y;
     }
     (xs, ys)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    fn env() -> Env {
+        let mut e = Env::new(
+            crate::arena::map_by_name("3m").unwrap(),
+            EnvConfig::default(),
+        );
+        e.reset(5);
+        e
+    }
+
+    #[test]
+    fn landings_average_to_the_level_lever() {
+        let mut e = env();
+        let n = 40_000;
+        for expected in [0.6f32, 1.07, 1.45, 1.8] {
+            let draws: Vec<u8> = (0..n).map(|_| e.landings(expected)).collect();
+            let (lo, hi) = (expected.floor() as u8, expected.ceil() as u8);
+            assert!(draws.iter().all(|&d| d == lo || d == hi), "{expected}");
+            let mean = draws.iter().map(|&d| d as f64).sum::<f64>() / n as f64;
+            // Binomial sd at n = 40k is at most 0.0025.
+            assert!((mean - expected as f64).abs() < 0.01, "{expected}: {mean}");
+        }
+    }
+
+    #[test]
+    fn a_lever_of_one_draws_nothing() {
+        // Levels without the lever replay exactly as before it existed.
+        let mut e = env();
+        let mut before = e.rng.clone();
+        assert_eq!(e.landings(1.0), 1);
+        assert_eq!(before.random::<u64>(), e.rng.random::<u64>());
+    }
 }
