@@ -236,6 +236,27 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
     let v2: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v2[1], v);
     assert_ne!(v2[0], many[0]);
+    // The same on v3, whose level 1 is level 7 with the agents' shots landing twice on
+    // 80% of shots: the same episode seeds end sooner there.
+    let out = clmarl(&[
+        "eval",
+        "--checkpoint",
+        ckpt,
+        "--episodes",
+        "8",
+        "--difficulty",
+        "1,7",
+        "--ladder",
+        "v3",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    let v3: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v3[1], v);
+    assert!(
+        v3[0]["mean_steps"].as_f64() < v["mean_steps"].as_f64(),
+        "{v3:?} against {v}"
+    );
 }
 
 #[test]
@@ -270,6 +291,10 @@ fn bad_input_is_refused_before_training() {
             "out of range",
         ),
         (&["train", "--ui-nice", "20", "--headless"], "0..=19"),
+        (
+            &["train", "--init-from", "/nonexistent", "--headless"],
+            "init_from = /nonexistent: no such checkpoint or run directory",
+        ),
     ];
     for (args, needle) in cases {
         let out = clmarl(args);
@@ -368,4 +393,72 @@ fn cl_marl_paper_trains_and_its_config_names_its_rule() {
     ] {
         assert!(cfg.contains(line), "{line} not in\n{cfg}");
     }
+}
+
+/// Every tensor of a learner's agent and mixer, by name.
+fn weights(t: &Trainer) -> Vec<(String, Vec<f32>)> {
+    let mut out = Vec::new();
+    for (prefix, vs) in [
+        ("agent", &t.learner.agent_vs),
+        ("mixer", &t.learner.mixer_vs),
+    ] {
+        for (name, v) in vs.variables() {
+            let flat: Vec<f32> = Vec::try_from(v.flatten(0, -1)).unwrap();
+            out.push((format!("{prefix}.{name}"), flat));
+        }
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
+}
+
+#[test]
+fn a_run_can_start_from_another_runs_model() {
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    let mut src = trainer(small("qmix", 1_000), a.path());
+    src.run().unwrap();
+    let trained = weights(&src);
+    drop(src);
+    // A fresh run at level 8 from that run's latest checkpoint starts with its weights.
+    let mut cfg = small("qmix", 1_000);
+    cfg.seed = 12;
+    cfg.schedule = "fixed:8".into();
+    cfg.init_from = Some(a.path().to_path_buf());
+    let t = trainer(cfg.clone(), b.path());
+    assert_eq!(weights(&t), trained);
+    let events = std::fs::read_to_string(b.path().join("events.jsonl")).unwrap();
+    assert!(
+        events.contains(r#""kind":"init""#) && events.contains("trained 10"),
+        "{events}"
+    );
+    let saved = TrainConfig::of_run(b.path()).unwrap();
+    assert_eq!(saved.init_from.as_deref(), Some(a.path()));
+    drop(t);
+    // Without init_from the same seed starts elsewhere.
+    cfg.init_from = None;
+    let fresh = trainer(cfg.clone(), c.path());
+    assert_ne!(weights(&fresh), trained);
+    drop(fresh);
+    // Another map's model is refused, with the reason, and leaves no run behind.
+    let d = tempfile::tempdir().unwrap();
+    let mut other = cfg;
+    other.map = "2s3z".into();
+    other.init_from = Some(a.path().to_path_buf());
+    let err = Trainer::new(
+        other,
+        RunOptions {
+            run_dir: d.path().join("run"),
+            ..Default::default()
+        },
+    )
+    .err()
+    .unwrap();
+    assert!(
+        format!("{err:#}").contains("carries over only to the same map"),
+        "{err:#}"
+    );
+    assert!(!d.path().join("run").exists());
 }

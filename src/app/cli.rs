@@ -50,6 +50,9 @@ pub enum Command {
     Train(Box<TrainArgs>),
     /// Evaluate a saved model greedily.
     Eval(EvalArgs),
+    /// Evaluate listed checkpoints at every level of a ladder and check that it grades
+    /// them (docs/arena.md); exit status 1 when a check fails.
+    GradeLadder(GradeLadderArgs),
     /// Open a recording: list its battles, and show it in the viewer where possible.
     Replay(ReplayArgs),
     /// Feed FlexDiff's presets synthetic evaluation streams and tabulate what they do.
@@ -77,7 +80,8 @@ pub enum Command {
 pub struct CalibrateArgs {
     #[arg(long)]
     pub map: String,
-    /// The ladder of levels: v1 (the first) or v2 (graded for learners, docs/arena.md).
+    /// The ladder of levels: v1 (the first), v2 (a draft) or v3 (graded for learned
+    /// policies: level 7 with the enemy's shots landing less or more often; docs/arena.md).
     #[arg(long, default_value = "v1")]
     pub ladder: crate::arena::Ladder,
     /// Episodes per level and policy.
@@ -207,13 +211,18 @@ pub struct TrainArgs {
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
     /// Continue the run in this directory from its newest complete checkpoint.
-    #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "set", "run_dir"])]
+    #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "set", "run_dir", "init_from"])]
     pub resume: Option<PathBuf>,
     /// Start a run that stopped before its first checkpoint again from step 0 (with
     /// --resume RUN_DIR, or --run-dir RUN_DIR and a new config); its files are kept in
     /// RUN_DIR/aborted-TIMESTAMP/.
     #[arg(long)]
     pub restart: bool,
+    /// Start from the model of this checkpoint (RUN/checkpoints/cycle_N, or a run
+    /// directory's latest), e.g. to train a level-7 policy further at level 8 with
+    /// `--set schedule=fixed:8`; recorded in the run's config as `init_from`.
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
     /// Pin the training difficulty (1..10) from the start.
     #[arg(long)]
     pub pin_difficulty: Option<u8>,
@@ -281,6 +290,22 @@ pub struct ReplayArgs {
     /// message that decodes; the original is kept.
     #[arg(long)]
     pub repair: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct GradeLadderArgs {
+    /// A policies file: `[[policy]]` tables with `checkpoint` (relative to the file),
+    /// `early` (true for a run's first checkpoint with a level-7 test win rate of
+    /// 0.2-0.5) and an optional `note` (docs/results/ladder-policies.toml).
+    pub file: PathBuf,
+    #[arg(long, default_value = "v3")]
+    pub ladder: crate::arena::Ladder,
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub episodes: u32,
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
     #[arg(long)]
     pub json: bool,
 }

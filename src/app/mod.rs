@@ -10,6 +10,7 @@ pub mod bench_support {
 }
 pub mod cli;
 mod info;
+mod ladder_cmd;
 pub mod priority;
 mod replay_cmd;
 pub mod report;
@@ -52,6 +53,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         },
         Command::Train(args) => train_cmd::train(&args, threads),
         Command::Eval(args) => train_cmd::eval(&args, threads),
+        Command::GradeLadder(args) => ladder_cmd::grade_ladder(&args),
         Command::Replay(args) => replay_cmd::replay(&args),
         Command::RecordSamples { out } => replay_cmd::record_samples(&out),
         Command::Sweep(args) => sweep::sweep(&args),

@@ -67,6 +67,19 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     for s in args.set.iter().filter(|s| !is_method(s) && !is_schedule(s)) {
         cfg.set(s)?;
     }
+    if let Some(p) = &args.init_from {
+        cfg.init_from = Some(p.clone());
+    }
+    // The config records where the model came from wherever the run is later read.
+    if let Some(p) = &cfg.init_from {
+        let abs = p.canonicalize().with_context(|| {
+            format!(
+                "init_from = {}: no such checkpoint or run directory",
+                p.display()
+            )
+        })?;
+        cfg.init_from = Some(abs);
+    }
     cfg.validate()?;
     Ok(cfg)
 }
@@ -299,33 +312,31 @@ fn attach_rerun(
     Ok(viewer)
 }
 
-/// A checkpoint directory, or a run directory's latest checkpoint, verified against its
-/// checksums (a damaged file is an error that names it).
-fn checkpoint_dir(path: &Path) -> Result<(PathBuf, PathBuf)> {
-    if path.join(checkpoint::MODEL_FILE).exists() {
-        let run = path
-            .parent()
-            .and_then(Path::parent)
-            .context("a checkpoint directory lives in RUN/checkpoints/")?;
-        checkpoint::verify(path)?;
-        return Ok((run.to_path_buf(), path.to_path_buf()));
-    }
-    let ckpt = checkpoint::latest(path)?;
-    checkpoint::verify(&ckpt)?;
-    Ok((path.to_path_buf(), ckpt))
-}
-
-pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
-    torch_env::configure(threads);
-    let (run, ckpt) = checkpoint_dir(&args.checkpoint)?;
-    let mut cfg = TrainConfig::of_run(&run)?;
-    cfg.seed = args.seed;
-    if let Some(l) = args.ladder {
+/// A checkpoint's greedy evaluation at `levels` (`ladder`: the run's own unless given),
+/// with the run's own config. Every level sees the same episode seeds.
+pub fn evaluate_checkpoint(
+    path: &Path,
+    levels: &[crate::arena::Difficulty],
+    episodes: usize,
+    seed: u64,
+    ladder: Option<crate::arena::Ladder>,
+) -> Result<(
+    TrainConfig,
+    PathBuf,
+    Vec<crate::train::trainer::EvalSummary>,
+)> {
+    let (run, ckpt) = checkpoint::resolve(path)?;
+    let run_cfg = TrainConfig::of_run(&run)?;
+    let mut cfg = run_cfg.clone();
+    cfg.seed = seed;
+    // The model is the checkpoint's own; the run it started from is not needed.
+    cfg.init_from = None;
+    if let Some(l) = ladder {
         cfg.env.ladder = l;
     }
     let scratch = tempfile_dir()?;
     let mut results = Vec::new();
-    for level in &args.difficulty.0 {
+    for level in levels {
         // A fresh trainer per level: every level sees the same episode seeds.
         let mut t = Trainer::new(
             cfg.clone(),
@@ -335,9 +346,22 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
             },
         )?;
         checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-        results.push(t.evaluate(level.level(), args.episodes as usize, false)?);
+        results.push(t.evaluate(level.level(), episodes, false)?);
     }
     let _ = std::fs::remove_dir_all(&scratch);
+    Ok((run_cfg, ckpt, results))
+}
+
+pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
+    torch_env::configure(threads);
+    let (run_cfg, ckpt, results) = evaluate_checkpoint(
+        &args.checkpoint,
+        &args.difficulty.0,
+        args.episodes as usize,
+        args.seed,
+        args.ladder,
+    )?;
+    let ladder = args.ladder.unwrap_or(run_cfg.env.ladder);
     if args.json {
         let json = match results.as_slice() {
             [one] => serde_json::to_string_pretty(one)?,
@@ -349,22 +373,22 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
             "{}: {} greedy episodes per level, ladder {}, seed {}",
             ckpt.display(),
             args.episodes,
-            cfg.env.ladder,
+            ladder,
             args.seed
         );
         println!(
-            "{:>5}  {:<12} {:>8}  {:<15} {:>11}",
-            "level", "name", "win rate", "95% interval", "mean return"
+            "{:>5}  {:<12} {:>8}  {:<15} {:>11} {:>9} {:>10}",
+            "level", "name", "win rate", "95% interval", "mean return", "timeouts", "mean steps"
         );
         for s in &results {
             let wins = (s.win_rate * s.episodes as f64).round() as usize;
             let (lo, hi) = crate::arena::calibrate::wilson(wins, s.episodes);
             let name = crate::arena::Difficulty::new(s.difficulty as i64)
-                .map(|d| d.profile_on(cfg.env.ladder).name)
+                .map(|d| d.profile_on(ladder).name)
                 .unwrap_or("?");
             println!(
-                "{:>5}  {:<12} {:>8.3}  [{lo:.2}, {hi:.2}]    {:>11.2}",
-                s.difficulty, name, s.win_rate, s.mean_return
+                "{:>5}  {:<12} {:>8.3}  [{lo:.2}, {hi:.2}]    {:>11.2} {:>9.3} {:>10.1}",
+                s.difficulty, name, s.win_rate, s.mean_return, s.timeout_rate, s.mean_steps
             );
         }
     }

@@ -2,13 +2,15 @@
 //!
 //! Pure and deterministic: no tensors, threads or I/O. `maps` and `units` are data,
 //! `features` is SMAC's featurisation as a pure function, `sim` is the environment,
-//! `opponent` and `difficulty` the scripted enemy and its ten levels, `policy` the
+//! `opponent` and `difficulty` the scripted enemy and its ten levels (`ladder_grade`
+//! checks a ladder against learned policies' win rates), `policy` the
 //! scripted agents used for calibration.
 
 pub mod calibrate;
 pub mod conformance;
 pub mod difficulty;
 pub mod features;
+pub mod ladder_grade;
 pub mod maps;
 pub mod opponent;
 pub mod policy;

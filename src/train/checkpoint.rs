@@ -353,6 +353,22 @@ fn drop_buffer(ckpt: &Path) -> Result<()> {
     Ok(())
 }
 
+/// A checkpoint directory, or a run directory's latest checkpoint, verified against its
+/// checksums (a damaged file is an error that names it): `(run directory, checkpoint)`.
+pub fn resolve(path: &Path) -> Result<(PathBuf, PathBuf)> {
+    if path.join(MODEL_FILE).exists() {
+        let run = path
+            .parent()
+            .and_then(Path::parent)
+            .context("a checkpoint directory lives in RUN/checkpoints/")?;
+        verify(path)?;
+        return Ok((run.to_path_buf(), path.to_path_buf()));
+    }
+    let ckpt = latest(path)?;
+    verify(&ckpt)?;
+    Ok((path.to_path_buf(), ckpt))
+}
+
 /// The checkpoint `latest` points at (not verified: for messages and eval of a named
 /// checkpoint; resume goes through `resume_point`).
 pub fn latest(run_dir: &Path) -> Result<PathBuf> {

@@ -100,8 +100,16 @@ pub struct TrainConfig {
     /// Checkpoint also when this many seconds of wall time passed since the last one, so
     /// that a kill never costs more than a few minutes (0: by cycles only).
     pub save_every_secs: u64,
+    /// Start from the model of this checkpoint (`RUN/checkpoints/cycle_N`, or a run
+    /// directory's latest) instead of fresh weights: a policy trained further, e.g. at
+    /// another level. Replay buffer, optimizer and exploration start afresh; a resume
+    /// continues from the run's own checkpoints.
+    pub init_from: Option<std::path::PathBuf>,
     pub env: EnvConfig,
 }
+
+/// Fields that may be absent (None) from a config file, yet `--set` accepts.
+const OPTIONAL_KEYS: [&str; 3] = ["td_lambda", "episode_limit", "init_from"];
 
 /// Every method `apply_method` knows, as `--method` takes them.
 pub const METHODS: [&str; 8] = [
@@ -168,6 +176,7 @@ impl TrainConfig {
             cgrpa: CgrpaConfig::default(),
             save_every_cycles: 10,
             save_every_secs: 300,
+            init_from: None,
             env: EnvConfig::default(),
         }
     }
@@ -338,7 +347,7 @@ impl TrainConfig {
         let parts: Vec<&str> = key.split('.').collect();
         for (i, part) in parts.iter().enumerate() {
             if i + 1 == parts.len() {
-                if !table.contains_key(*part) && *part != "td_lambda" && *part != "episode_limit" {
+                if !table.contains_key(*part) && !OPTIONAL_KEYS.contains(part) {
                     bail!("unknown config key '{key}'");
                 }
                 table.insert(part.to_string(), parsed.clone());

@@ -150,6 +150,13 @@ pub struct EvalSummary {
     pub win_rate: f64,
     pub mean_return: f64,
     pub norm_return: f64,
+    /// Episodes that hit the limit with both sides standing: a policy that stalls
+    /// reads apart from one that loses the fight.
+    #[serde(default)]
+    pub timeout_rate: f64,
+    /// Mean episode length in env steps.
+    #[serde(default)]
+    pub mean_steps: f64,
 }
 
 pub struct Trainer {
@@ -210,6 +217,9 @@ impl Trainer {
         let start = || -> Result<Trainer> {
             durable::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
             let mut t = Self::build(cfg, opts, None, lock)?;
+            if let Some(src) = t.cfg.init_from.clone() {
+                t.load_initial_model(&src)?;
+            }
             if let Some(pin) = t.opts.pin {
                 t.pin(Some(pin))?;
             }
@@ -430,6 +440,45 @@ impl Trainer {
 
     fn wall(&self) -> f64 {
         self.wall_offset + self.started.elapsed().as_secs_f64()
+    }
+
+    /// The model a run starts from (`init_from`): only a run of the same map and network
+    /// can give it; the buffer, optimizer and exploration stay fresh.
+    fn load_initial_model(&mut self, src: &Path) -> Result<()> {
+        let (run, ckpt) =
+            checkpoint::resolve(src).with_context(|| format!("init_from = {}", src.display()))?;
+        let theirs = TrainConfig::of_run(&run)?;
+        let net = |c: &TrainConfig| {
+            (
+                c.map.clone(),
+                c.mixer,
+                c.rnn_hidden_dim,
+                c.mixing_embed_dim,
+                c.hypernet_layers,
+                c.hypernet_embed,
+                c.env.features,
+            )
+        };
+        if net(&theirs) != net(&self.cfg) {
+            bail!(
+                "init_from = {}: that run's network ({} with the {:?} mixer, rnn {}, mixing {}) is not this run's ({} with the {:?} mixer, rnn {}, mixing {}): a model carries over only to the same map, features and network",
+                src.display(),
+                theirs.map,
+                theirs.mixer,
+                theirs.rnn_hidden_dim,
+                theirs.mixing_embed_dim,
+                self.cfg.map,
+                self.cfg.mixer,
+                self.cfg.rnn_hidden_dim,
+                self.cfg.mixing_embed_dim
+            );
+        }
+        checkpoint::load_model(&mut self.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
+        let steps = checkpoint::read_state_steps(&ckpt)?;
+        self.event(
+            "init",
+            format!("model from {} (trained {steps} env steps)", ckpt.display()),
+        )
     }
 
     fn event(&mut self, kind: &str, message: String) -> Result<()> {
@@ -728,6 +777,8 @@ impl Trainer {
     ) -> Result<EvalSummary> {
         self.eval_env.set_difficulty(Difficulty::new(level as i64)?);
         let (mut wins, mut ret) = (0usize, 0.0f64);
+        let (mut timeouts, mut steps) = (0usize, 0u64);
+        let n_allies = self.eval_env.n_agents();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let stream_id = match (stream, self.cfg.curriculum_eval_seeds) {
             (EvalStream::Curriculum, CurriculumSeeds::Own) => CURRICULUM_STREAM + level as u64,
@@ -765,6 +816,8 @@ impl Trainer {
                 },
             )?;
             wins += usize::from(out.won);
+            timeouts += usize::from(!out.won && out.dead_allies < n_allies);
+            steps += u64::from(out.steps);
             ret += out.episode_return;
         }
         let nf = n.max(1) as f64;
@@ -775,6 +828,8 @@ impl Trainer {
             win_rate: wins as f64 / nf,
             mean_return,
             norm_return: (mean_return / self.reward_scale_rate).clamp(0.0, 1.0),
+            timeout_rate: timeouts as f64 / nf,
+            mean_steps: steps as f64 / nf,
         })
     }
 
