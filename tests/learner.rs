@@ -332,8 +332,13 @@ fn lambda_zero_cgrpa_equals_plain_qmix_bit_for_bit() {
     let mut cg2 = cg.clone();
     cg2.cgrpa.beta = 0.01;
     let (l3, _) = batch_for(&cg2);
-    let (c, _) = l3.loss(&bt);
+    let (c, with_kl) = l3.loss(&bt);
     assert!(c.double_value(&[]) > a.double_value(&[]));
+    // The statistics keep the two apart: the TD part is plain QMIX's loss, and the rest
+    // is the regulariser (a share that `kl_share` reports per cycle).
+    assert_eq!(with_kl.td_loss.to_bits(), a.double_value(&[]).to_bits());
+    assert_eq!(with_kl.loss.to_bits(), c.double_value(&[]).to_bits());
+    assert!(with_kl.td_fraction < 1.0, "{with_kl:?}");
 }
 
 /// Two threads on two halves of the batch take the same step as one thread on the whole

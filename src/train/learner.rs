@@ -732,12 +732,14 @@ fn loss_on(
     .detach();
     let td = (&q_tot - &y) * &m;
     let td_loss = td.pow_tensor_scalar(2).sum(Kind::Float) / norms.valid;
+    // Terms are added out of place: `+=` on a shallow clone would write into `td_loss`
+    // too, and the statistics would then count the regulariser as TD loss.
     let mut loss = td_loss.shallow_clone();
     if let Some(terms) = &cg {
         let steps = mask.reshape([nb, 1]);
         let kl_term = (&terms.kl * &steps).sum(Kind::Float) / norms.steps;
         if spec.cgrpa.beta != 0.0 {
-            loss += &kl_term * spec.cgrpa.beta;
+            loss = loss + &kl_term * spec.cgrpa.beta;
         }
         if spec.cgrpa.pg_coef != 0.0
             && let Some(log_pi) = &terms.log_pi
@@ -747,7 +749,7 @@ fn loss_on(
                 .squeeze_dim(2);
             let pg = -(terms.advantage.detach() * lp * &terms.alive * &steps).sum(Kind::Float)
                 / norms.cells;
-            loss += pg * spec.cgrpa.pg_coef;
+            loss = loss + pg * spec.cgrpa.pg_coef;
         }
         // Statistics only: no autograd bookkeeping.
         tch::no_grad(|| {
