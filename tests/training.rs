@@ -438,6 +438,15 @@ fn a_run_can_start_from_another_runs_model() {
     let saved = TrainConfig::of_run(b.path()).unwrap();
     assert_eq!(saved.init_from.as_deref(), Some(a.path()));
     drop(t);
+    // A checkpoint named from inside RUN/checkpoints (a relative `cycle_N`) evaluates.
+    let ckpts = a.path().join("checkpoints");
+    let name = std::fs::read_to_string(ckpts.join("latest")).unwrap();
+    let out = Proc::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args(["eval", "--episodes", "2", "--checkpoint", name.trim()])
+        .current_dir(&ckpts)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
     // Without init_from the same seed starts elsewhere.
     cfg.init_from = None;
     let fresh = trainer(cfg.clone(), c.path());

@@ -356,6 +356,8 @@ fn drop_buffer(ckpt: &Path) -> Result<()> {
 /// A checkpoint directory, or a run directory's latest checkpoint, verified against its
 /// checksums (a damaged file is an error that names it): `(run directory, checkpoint)`.
 pub fn resolve(path: &Path) -> Result<(PathBuf, PathBuf)> {
+    // Absolute, so that `cycle_N` named from inside RUN/checkpoints finds its run.
+    let path = &path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
     if path.join(MODEL_FILE).exists() {
         let run = path
             .parent()
