@@ -23,6 +23,10 @@ pub struct Point {
     pub test_return: f64,
     /// Level trained during the cycle.
     pub difficulty: f64,
+    /// CGRPA's |lambda| * rms(A) / |Q_tot| over the cycle's updates (None without CGRPA).
+    pub cgrpa_shift_rel: Option<f64>,
+    /// The KL regulariser's share of the loss (None without CGRPA).
+    pub kl_share: Option<f64>,
 }
 
 /// A run: what it is and its evaluations in order.
@@ -66,6 +70,16 @@ pub struct RunFigures {
     /// The curriculum evaluation's episodes over the whole run.
     pub curriculum_eval_episodes: u64,
     pub evaluations: usize,
+    /// Mean over the run's cycles of CGRPA's size against the utilities, and of the KL
+    /// term's share of the loss: whether CGRPA could change learning at all.
+    pub cgrpa_shift_rel: Option<f64>,
+    pub kl_share: Option<f64>,
+}
+
+/// The mean of the values that are there (None when none is).
+fn mean_present(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let present: Vec<f64> = v.flatten().collect();
+    (!present.is_empty()).then(|| mean(&present))
 }
 
 pub fn run_figures(points: &[Point], reach: f64) -> Option<RunFigures> {
@@ -97,6 +111,8 @@ pub fn run_figures(points: &[Point], reach: f64) -> Option<RunFigures> {
         updates: last.updates,
         curriculum_eval_episodes: points.iter().map(|p| p.curriculum_eval_episodes).sum(),
         evaluations: points.len(),
+        cgrpa_shift_rel: mean_present(points.iter().map(|p| p.cgrpa_shift_rel)),
+        kl_share: mean_present(points.iter().map(|p| p.kl_share)),
     })
 }
 
@@ -182,6 +198,11 @@ impl GroupSummary {
     }
     pub fn mean_of<F: Fn(&RunFigures) -> f64>(&self, f: F) -> f64 {
         mean(&stat(&self.runs, f))
+    }
+    /// The median over the runs that have the figure (None when none has).
+    pub fn median_present<F: Fn(&RunFigures) -> Option<f64>>(&self, f: F) -> Option<f64> {
+        let v: Vec<f64> = self.runs.iter().filter_map(f).collect();
+        (!v.is_empty()).then(|| quantile(&v, 0.5))
     }
     /// Median env steps to the threshold, a run that never got there counting as beyond
     /// the budget; None when the median is such a run.
@@ -310,6 +331,8 @@ mod tests {
                     test_win_rate: w,
                     test_return: 10.0 * w,
                     difficulty: 5.0 + i as f64,
+                    cgrpa_shift_rel: method.contains("cgrpa").then_some(0.01 * i as f64),
+                    kl_share: method.contains("cgrpa").then_some(0.05),
                 })
                 .collect(),
         }
@@ -341,6 +364,11 @@ mod tests {
         assert_eq!((f.updates, f.curriculum_eval_episodes), (24 * 300, 0));
         let c = run_figures(&run("qmix+flexdiff", 1, &[0.1, 0.2, 0.3]).points, 0.8).unwrap();
         assert_eq!((c.updates, c.curriculum_eval_episodes), (600, 96));
+        // CGRPA's figures are means over the run's cycles, absent without CGRPA.
+        assert_eq!((c.cgrpa_shift_rel, c.kl_share), (None, None));
+        let g = run_figures(&run("qmix+cgrpa", 1, &[0.1, 0.2, 0.3, 0.4]).points, 0.8).unwrap();
+        assert!((g.cgrpa_shift_rel.unwrap() - 0.015).abs() < 1e-12);
+        assert!((g.kl_share.unwrap() - 0.05).abs() < 1e-12);
     }
 
     #[test]

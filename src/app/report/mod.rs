@@ -121,6 +121,8 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
             test_win_rate: r.test_win_rate,
             test_return: r.test_return,
             difficulty: r.difficulty as f64,
+            cgrpa_shift_rel: r.cgrpa_shift_rel,
+            kl_share: r.kl_share,
         })
         .collect();
     Ok(RunSeries {
@@ -156,7 +158,7 @@ pub fn markdown(
     let _ = writeln!(s, "# {title}\n");
     let _ = writeln!(
         s,
-        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final); updates: gradient updates (median); curriculum evals: greedy episodes the curriculum's own evaluation played (median), env steps outside the training budget.\n"
+        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final); updates: gradient updates (median); curriculum evals: greedy episodes the curriculum's own evaluation played (median), env steps outside the training budget; CGRPA shift / KL share: CGRPA's |lambda| * rms(A) against |Q_tot| and the KL term's share of the loss, each the mean over a run's cycles (median over runs; - without CGRPA), i.e. whether CGRPA could change learning at all.\n"
     );
     let short: Vec<String> = groups
         .iter()
@@ -180,14 +182,17 @@ pub fn markdown(
         let _ = writeln!(s, "## {map}\n");
         let _ = writeln!(
             s,
-            "| method | seeds | env steps | updates | curriculum evals | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final |"
+            "| method | seeds | env steps | updates | curriculum evals | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final | CGRPA shift / KL share |"
         );
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(
+            s,
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        );
         for g in groups.iter().filter(|g| g.map == map) {
             let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
             let _ = writeln!(
                 s,
-                "| {} | {} | {:.0}k | {:.0}k | {:.0} | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {} ({}/{}) | {:.2} | {:.1} / {:.1} |",
+                "| {} | {} | {:.0}k | {:.0}k | {:.0} | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {} ({}/{}) | {:.2} | {:.1} / {:.1} | {} |",
                 g.label,
                 g.seeds
                     .iter()
@@ -210,6 +215,7 @@ pub fn markdown(
                 g.mean_of(|r| r.final_return),
                 g.mean_of(|r| r.mean_difficulty),
                 g.mean_of(|r| r.final_difficulty),
+                cgrpa_cell(g),
             );
         }
         for (m, file) in figures.iter().filter(|(m, _)| m == map) {
@@ -224,6 +230,18 @@ pub fn markdown(
         }
     }
     s
+}
+
+/// "shift / share" as percentages, or "-" for a group without CGRPA.
+fn cgrpa_cell(g: &GroupSummary) -> String {
+    let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v));
+    match (
+        g.median_present(|r| r.cgrpa_shift_rel),
+        g.median_present(|r| r.kl_share),
+    ) {
+        (None, None) => "-".into(),
+        (a, b) => format!("{} / {}", pct(a), pct(b)),
+    }
 }
 
 fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
@@ -248,6 +266,8 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
         "final_difficulty",
         "updates_median",
         "curriculum_eval_episodes_median",
+        "cgrpa_shift_rel_median",
+        "kl_share_median",
     ])?;
     for g in groups {
         let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
@@ -272,6 +292,10 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
             format!("{:.3}", g.mean_of(|r| r.final_difficulty)),
             format!("{:.0}", g.median_of(|r| r.updates as f64)),
             format!("{:.0}", g.median_of(|r| r.curriculum_eval_episodes as f64)),
+            g.median_present(|r| r.cgrpa_shift_rel)
+                .map_or(String::new(), |x| format!("{x:.5}")),
+            g.median_present(|r| r.kl_share)
+                .map_or(String::new(), |x| format!("{x:.5}")),
         ])?;
     }
     agg.flush()?;
@@ -428,6 +452,8 @@ mod tests {
                 test_win_rate: 0.0,
                 test_return: 0.0,
                 difficulty: 7.0,
+                cgrpa_shift_rel: None,
+                kl_share: None,
             })
             .collect();
         let mut all = pts.clone();
