@@ -739,7 +739,7 @@ fn loss_on(
         let steps = mask.reshape([nb, 1]);
         let kl_term = (&terms.kl * &steps).sum(Kind::Float) / norms.steps;
         if spec.cgrpa.beta != 0.0 {
-            loss = loss + &kl_term * spec.cgrpa.beta;
+            loss = &loss + &kl_term * spec.cgrpa.beta;
         }
         if spec.cgrpa.pg_coef != 0.0
             && let Some(log_pi) = &terms.log_pi
@@ -749,7 +749,7 @@ fn loss_on(
                 .squeeze_dim(2);
             let pg = -(terms.advantage.detach() * lp * &terms.alive * &steps).sum(Kind::Float)
                 / norms.cells;
-            loss = loss + pg * spec.cgrpa.pg_coef;
+            loss = &loss + pg * spec.cgrpa.pg_coef;
         }
         // Statistics only: no autograd bookkeeping.
         tch::no_grad(|| {
