@@ -172,14 +172,24 @@ fn dead_agents_can_only_noop_and_observe_zeros() {
 }
 
 #[test]
-fn stat_bonuses_apply_at_nine_and_ten() {
-    let mut e = env("3m");
-    for (level, hp) in [(7, 45.0), (9, 45.0 * 1.1), (10, 45.0 * 1.25)] {
-        e.set_difficulty(Difficulty::new(level).unwrap());
-        e.reset(0);
-        let enemy = &e.units()[3];
-        assert!((enemy.health_max - hp).abs() < 1e-4, "level {level}");
-        assert_eq!(e.units()[0].health_max, 45.0, "agents are never buffed");
+fn stat_bonuses_apply_at_nine_and_ten_of_v1() {
+    let map = map_by_name("3m").unwrap();
+    for (ladder, bonus) in [(Ladder::V1, [1.0, 1.1, 1.25]), (Ladder::V3, [1.0; 3])] {
+        let cfg = EnvConfig {
+            ladder,
+            ..EnvConfig::default()
+        };
+        let mut e = Env::new(map.clone(), cfg);
+        for (level, b) in [7, 9, 10].into_iter().zip(bonus) {
+            e.set_difficulty(Difficulty::new(level).unwrap());
+            e.reset(0);
+            let enemy = &e.units()[3];
+            assert!(
+                (enemy.health_max - 45.0 * b).abs() < 1e-4,
+                "{ladder} {level}"
+            );
+            assert_eq!(e.units()[0].health_max, 45.0, "agents are never buffed");
+        }
     }
 }
 

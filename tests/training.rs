@@ -219,7 +219,8 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         many[0]["mean_return"] != v["mean_return"],
         "levels 1 and 7 gave the same episodes"
     );
-    // The run played ladder v1; graded on v2, level 7 is the same level, level 1 is not.
+    // The run played ladder v3 (the default); graded on v2, level 7 is the same level,
+    // level 1 is not.
     let out = clmarl(&[
         "eval",
         "--checkpoint",
@@ -236,8 +237,8 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
     let v2: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v2[1], v);
     assert_ne!(v2[0], many[0]);
-    // The same on v3, whose level 1 is level 7 with the agents' shots landing twice on
-    // 80% of shots: the same episode seeds end sooner there.
+    // The same on v1; on the run's own v3, level 1 (level 7 with the agents' shots
+    // landing twice on 80% of shots) deals the enemy more damage on the same seeds.
     let out = clmarl(&[
         "eval",
         "--checkpoint",
@@ -247,15 +248,16 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         "--difficulty",
         "1,7",
         "--ladder",
-        "v3",
+        "v1",
         "--json",
     ]);
     assert!(out.status.success(), "{}", text(&out));
-    let v3: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v3[1], v);
+    let v1: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v1[1], v);
+    assert_ne!(v1[0], many[0]);
     assert!(
-        v3[0]["mean_steps"].as_f64() < v["mean_steps"].as_f64(),
-        "{v3:?} against {v}"
+        many[0]["mean_return"].as_f64() > v["mean_return"].as_f64(),
+        "{many:?} against {v}"
     );
 }
 

@@ -80,9 +80,9 @@ pub enum Command {
 pub struct CalibrateArgs {
     #[arg(long)]
     pub map: String,
-    /// The ladder of levels: v1 (the first), v2 (a draft) or v3 (graded for learned
-    /// policies: level 7 with the enemy's shots landing less or more often; docs/arena.md).
-    #[arg(long, default_value = "v1")]
+    /// The ladder of levels: v3 (the default: level 7 with the agents' or the enemy's
+    /// shots landing twice on a share of shots; docs/arena.md), v2 (a draft) or v1.
+    #[arg(long, default_value = "v3")]
     pub ladder: crate::arena::Ladder,
     /// Episodes per level and policy.
     #[arg(long, default_value_t = 200)]

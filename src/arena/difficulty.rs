@@ -18,13 +18,14 @@ use std::fmt;
 pub enum Ladder {
     /// The first ladder: 1-4 random targets and lapses, 5-6 slower reactions, 8-10 team
     /// focus fire with global vision (a cliff for learned policies, docs/arena.md).
-    #[default]
     V1,
     /// A draft graded for learners: 1-6 are level 7 against weaker units (the same game,
     /// easier), 8-10 add in-reach focus fire, then v1's level 8 (docs/arena.md).
     V2,
-    /// One lever, the enemy's damage per shot in expectation: every level is level 7
-    /// (SMAC's opponent) with its shots landing less (1-6) or more (8-10) often.
+    /// The default for new runs: every level is level 7 (SMAC's opponent) with one
+    /// lever, the agents' shots (1-6) or the enemy's (8-10) landing twice on a share of
+    /// shots; graded on learned policies in docs/arena.md.
+    #[default]
     V3,
 }
 

@@ -160,7 +160,8 @@ pub struct EnvConfig {
     pub reward_scale_rate: f32,
     /// Override the map's episode limit (the paper's episode-limit ablation).
     pub episode_limit: Option<u32>,
-    /// The opponent's ladder of levels (a run directory without the field ran v1).
+    /// The opponent's ladder of levels: v3 for new runs (a run directory without the
+    /// field ran v1, and reads so).
     pub ladder: crate::arena::Ladder,
 }
 
@@ -178,7 +179,7 @@ impl Default for EnvConfig {
             reward_scale: true,
             reward_scale_rate: 20.0,
             episode_limit: None,
-            ladder: crate::arena::Ladder::V1,
+            ladder: crate::arena::Ladder::V3,
         }
     }
 }
