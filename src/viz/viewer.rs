@@ -247,8 +247,13 @@ mod tests {
 
     #[test]
     fn free_ports_can_be_listened_on() {
-        let port = free_local_port().unwrap();
-        assert_ne!(port, 0);
-        std::net::TcpListener::bind(("127.0.0.1", port)).unwrap();
+        // Another process (a parallel test starting a viewer) may take a port between
+        // the two calls; that race is the caller's to handle, so allow a few tries.
+        let bound = (0..5).any(|_| {
+            let port = free_local_port().unwrap();
+            assert_ne!(port, 0);
+            std::net::TcpListener::bind(("127.0.0.1", port)).is_ok()
+        });
+        assert!(bound, "five free ports in a row could not be listened on");
     }
 }
