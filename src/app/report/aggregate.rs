@@ -37,6 +37,9 @@ pub struct RunSeries {
     /// The sweep's grid point (`base` without one).
     pub variant: String,
     pub seed: u64,
+    /// The opponent's ladder the run played (`v1` for runs written before ladders
+    /// were named): level 7 is the same on every ladder, the levels above are not.
+    pub ladder: String,
     pub points: Vec<Point>,
 }
 
@@ -184,6 +187,9 @@ pub struct GroupSummary {
     pub method: String,
     pub variant: String,
     pub seeds: Vec<u64>,
+    /// The ladders its runs played, sorted (more than one: runs of different games
+    /// above level 7 were pooled, and the report says so).
+    pub ladders: Vec<String>,
     pub runs: Vec<RunFigures>,
     pub curve: Vec<CurvePoint>,
 }
@@ -284,7 +290,11 @@ pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
                 .filter(|r| r.map == map && r.label() == label)
                 .collect();
             members.sort_by_key(|r| r.seed);
+            let mut ladders: Vec<String> = members.iter().map(|r| r.ladder.clone()).collect();
+            ladders.sort();
+            ladders.dedup();
             GroupSummary {
+                ladders,
                 method: members[0].method.clone(),
                 variant: members[0].variant.clone(),
                 seeds: members.iter().map(|r| r.seed).collect(),
@@ -316,6 +326,7 @@ mod tests {
 
     fn run(method: &str, seed: u64, wins: &[f64]) -> RunSeries {
         RunSeries {
+            ladder: "v1".into(),
             map: "3m".into(),
             method: method.into(),
             variant: "base".into(),

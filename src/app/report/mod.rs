@@ -90,6 +90,13 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
     let map = field("map")?.as_str().unwrap_or_default().to_string();
     let method = field("method")?.as_str().unwrap_or_default().to_string();
     let seed = field("seed")?.as_integer().unwrap_or_default() as u64;
+    // A run written before ladders were named played v1.
+    let ladder = cfg
+        .get("env")
+        .and_then(|e| e.get("ladder"))
+        .and_then(|l| l.as_str())
+        .unwrap_or("v1")
+        .to_string();
     let k = cfg
         .get("test_nepisode")
         .and_then(|v| v.as_integer())
@@ -130,6 +137,7 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
         method,
         variant,
         seed,
+        ladder,
         points,
     })
 }
@@ -180,6 +188,7 @@ pub fn markdown(
     }
     for map in maps {
         let _ = writeln!(s, "## {map}\n");
+        let _ = writeln!(s, "{}\n", ladder_line(groups, map));
         let _ = writeln!(
             s,
             "| method | seeds | env steps | updates | curriculum evals | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final | CGRPA shift / KL share |"
@@ -230,6 +239,43 @@ pub fn markdown(
         }
     }
     s
+}
+
+/// Which ladder the map's runs played: one line, and a warning where a group pools
+/// runs of different ladders (the same level 7, different levels above it).
+fn ladder_line(groups: &[GroupSummary], map: &str) -> String {
+    let on_map: Vec<&GroupSummary> = groups.iter().filter(|g| g.map == map).collect();
+    let mut all: Vec<&str> = on_map
+        .iter()
+        .flat_map(|g| g.ladders.iter().map(String::as_str))
+        .collect();
+    all.sort();
+    all.dedup();
+    let mut line = match all.as_slice() {
+        [one] => format!("Opponent ladder: {one} for every run."),
+        _ => {
+            let per: Vec<String> = on_map
+                .iter()
+                .map(|g| format!("{} {}", g.label, g.ladders.join("+")))
+                .collect();
+            format!(
+                "Opponent ladders differ (level 7 is the same on every ladder, the levels a curriculum trains above it are not): {}.",
+                per.join(", ")
+            )
+        }
+    };
+    let mixed: Vec<&str> = on_map
+        .iter()
+        .filter(|g| g.ladders.len() > 1)
+        .map(|g| g.label.as_str())
+        .collect();
+    if !mixed.is_empty() {
+        line.push_str(&format!(
+            " **Warning:** {} pool runs of different ladders.",
+            mixed.join(", ")
+        ));
+    }
+    line
 }
 
 /// "shift / share" as percentages, or "-" for a group without CGRPA.
@@ -373,6 +419,14 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         );
     }
     let groups = aggregate::summarise(&runs, args.reach);
+    for g in groups.iter().filter(|g| g.ladders.len() > 1) {
+        eprintln!(
+            "warning: {} on {} pools runs of ladders {}: their levels above 7 differ",
+            g.label,
+            g.map,
+            g.ladders.join(" and ")
+        );
+    }
     for g in &groups {
         let few = g.runs.iter().filter(|r| r.evaluations < 20).count();
         if few > 0 {
@@ -488,5 +542,39 @@ mod tests {
         let ra = load_run(&a).unwrap();
         assert_eq!((ra.variant.as_str(), ra.seed), ("cgrpa.lambda=0", 2));
         assert_eq!(load_run(&b).unwrap().variant, "base");
+        // No ladder in the config: the run played v1.
+        assert_eq!(ra.ladder, "v1");
+        let c = tmp.path().join("loose/run-2");
+        write(&c, "qmix", 2);
+        let text = std::fs::read_to_string(c.join("config.toml")).unwrap();
+        std::fs::write(
+            c.join("config.toml"),
+            format!("{text}[env]\nladder = \"v3\"\n"),
+        )
+        .unwrap();
+        assert_eq!(load_run(&c).unwrap().ladder, "v3");
+    }
+
+    #[test]
+    fn the_report_says_which_ladder_and_warns_when_a_group_pools_two() {
+        let group = |label: &str, ladders: &[&str]| GroupSummary {
+            map: "8m".into(),
+            label: label.into(),
+            method: label.into(),
+            variant: "base".into(),
+            seeds: vec![1],
+            ladders: ladders.iter().map(|l| l.to_string()).collect(),
+            runs: vec![],
+            curve: vec![],
+        };
+        let one = [group("qmix", &["v1"]), group("cl-marl", &["v1"])];
+        assert_eq!(
+            ladder_line(&one, "8m"),
+            "Opponent ladder: v1 for every run."
+        );
+        let two = [group("qmix", &["v1"]), group("cl-marl", &["v1", "v3"])];
+        let line = ladder_line(&two, "8m");
+        assert!(line.contains("qmix v1, cl-marl v1+v3"), "{line}");
+        assert!(line.ends_with("**Warning:** cl-marl pool runs of different ladders."));
     }
 }
