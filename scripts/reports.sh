@@ -14,9 +14,9 @@ out=docs/results
 report() { "$bin" report "$@" > /dev/null; }
 
 report $runs/curriculum-1m $runs/baselines-1m --out $out/curriculum-1m \
-    --title "8m and 2s3z: the curricula at 1M env steps, with VDN, IQL and 8m QMIX seed 3 (sessions 6-10, 8m qmix+cgrpa session 10; QMIX seeds 1-2 on 8m and 1-3 on 2s3z: results/baselines-1m-qmix)"
+    --title "8m and 2s3z: the curricula at 1M env steps, with VDN, IQL and 8m QMIX seed 3 (the curricula under the first calibrated FlexDiff rule; QMIX seeds 1-2 on 8m and 1-3 on 2s3z: results/baselines-1m-qmix)"
 report $runs/baselines-1m --out $out/baselines-1m-vdn \
-    --title "VDN and IQL on 8m and 2s3z at level 7, 1M env steps (sessions 7-10; the archived baselines-1m runs, with 8m QMIX seed 3; QMIX seeds 1-2: results/baselines-1m-qmix)"
+    --title "VDN and IQL on 8m and 2s3z at level 7, 1M env steps (the archived baselines-1m runs, with 8m QMIX seed 3; QMIX seeds 1-2: results/baselines-1m-qmix)"
 report $runs/curriculum-3m --out $out/curriculum-3m \
     --compare "cl-marl,qmix" --compare "qmix+flexdiff,qmix" --compare "qmix+cgrpa,qmix" \
     --title "qmix, qmix+flexdiff, qmix+cgrpa and cl-marl on 3m, 300k env steps, seeds 1-3"
@@ -30,7 +30,7 @@ report $runs/lambda-3m $runs/curriculum-3m/3m/qmix $runs/curriculum-3m/3m/qmix+f
 # whose runs are archived (QMIX's 2s3z runs were lost: results/baselines-1m-qmix).
 report $runs/curricula-2s3z-1m $runs/curriculum-1m/2s3z/qmix+cgrpa $runs/baselines-1m/2s3z \
     --out $out/curricula-2s3z-1m \
-    --title "2s3z: qmix+flexdiff and cl-marl under today's calibrated preset (session 11), with qmix+cgrpa, VDN and IQL at level 7; 1M env steps, seeds 1-3 (QMIX: results/baselines-1m-qmix)"
+    --title "2s3z: qmix+flexdiff and cl-marl under the calibrated preset with the quick revert, with qmix+cgrpa, VDN and IQL at level 7; 1M env steps, seeds 1-3 (QMIX: results/baselines-1m-qmix)"
 # QMIX seed 1 on 5m_vs_6m is the 2M run, cut at 1M like the others.
 report $runs/5m_vs_6m-1m $out/5m_vs_6m-qmix-2M --budget 1000000 --out $out/5m_vs_6m-1m \
     --compare "qmix+flexdiff,qmix" --compare "cl-marl,qmix" --compare "qmix+cgrpa,qmix" \

@@ -1,6 +1,7 @@
 //! `clmarl flexdiff-replay` on archived runs (docs/results/runs): the run's own rule
-//! reproduces every recorded decision, and the session-10 calibrated preset reverts the
-//! failed promotion of 8m cl-marl seed 3 seven cycles before the session-9 rule would.
+//! reproduces every recorded decision, and the calibrated preset (with the quick revert)
+//! reverts the failed promotion of 8m cl-marl seed 3 seven cycles before the rule the run
+//! played (without it) would.
 
 mod common;
 
@@ -38,7 +39,7 @@ fn the_quick_revert_leaves_a_level_that_wins_nothing_after_three_cycles() {
         d["reason"].as_str().unwrap().contains("promotion failed"),
         "{d}"
     );
-    // Without it (the session-9 rule) the full window decides, at the last cycle.
+    // Without it (the rule the run played) the full window decides, at the last cycle.
     let o = clmarl(&[
         "flexdiff-replay",
         SEED3,

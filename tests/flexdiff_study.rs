@@ -3,28 +3,29 @@
 use clmarl::train::flexdiff::{DemoteGate, FlexDiffConfig};
 use clmarl::train::flexdiff_study::{Stream, run, study};
 
-/// The calibrated preset as session 9 left it: stuck demotion and back-off, no revert.
-fn session9_rule() -> FlexDiffConfig {
+/// The calibrated rule without the quick revert: stuck demotion and back-off only.
+fn no_quick_revert_rule() -> FlexDiffConfig {
     FlexDiffConfig {
         revert_after: 0,
         ..FlexDiffConfig::calibrated()
     }
 }
 
-/// Session 8's: demotion only on a falling momentum, no back-off, no revert.
-fn session8_rule() -> FlexDiffConfig {
+/// The first calibrated rule: demotion only on a falling momentum, no back-off, no
+/// revert.
+fn falling_demotion_rule() -> FlexDiffConfig {
     FlexDiffConfig {
         demote_gate: DemoteGate::Falling,
         retry_backoff: 1,
-        ..session9_rule()
+        ..no_quick_revert_rule()
     }
 }
 
-/// Session 9's rule without the retry back-off.
+/// The rule without the quick revert, and without the retry back-off.
 fn without_backoff() -> FlexDiffConfig {
     FlexDiffConfig {
         retry_backoff: 1,
-        ..session9_rule()
+        ..no_quick_revert_rule()
     }
 }
 
@@ -86,11 +87,16 @@ fn the_calibrated_preset_promotes_demotes_and_ignores_noise() {
 
 #[test]
 fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often() {
-    // 0.9 up to level 7, nothing above. The session-8 rule (demotion only on a falling
+    // 0.9 up to level 7, nothing above. The first calibrated rule (demotion only on a falling
     // momentum, no back-off) promotes to 8 and stays there: the cleared window fills
     // with zeros, flat, so the momentum never falls.
-    let old = session8_rule();
-    let stuck = study("calibrated (session 8)", &old, Stream::Ceiling, 20);
+    let old = falling_demotion_rule();
+    let stuck = study(
+        "calibrated, falling demotion only",
+        &old,
+        Stream::Ceiling,
+        20,
+    );
     assert_eq!(stuck.demotions_mean, 0.0, "{stuck:?}");
     assert!(stuck.above_ceiling_share.unwrap() > 0.9, "{stuck:?}");
     // A flat, low window demotes; without the back-off 8 is retried every 2N cycles.
@@ -107,14 +113,19 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
     assert!(cal.above_ceiling_share.unwrap() < 0.1, "{cal:?}");
     assert!(cal.demotions_mean >= 3.0, "{cal:?}");
     assert_eq!(cal.final_difficulty_mean, 7.0, "{cal:?}");
-    // Each failed visit lasts 3 cycles instead of a full window (N = 10): the session-9
-    // rule (no quick revert) spends 8% of the cycles above the ceiling, this one 2.5%.
-    let session9 = session9_rule();
-    let s9 = study("calibrated (session 9)", &session9, Stream::Ceiling, 20);
-    assert_eq!(s9.demotions_mean, cal.demotions_mean, "{s9:?}");
+    // Each failed visit lasts 3 cycles instead of a full window (N = 10): the rule
+    // without the quick revert spends 8% of the cycles above the ceiling, this one 2.5%.
+    let no_revert = no_quick_revert_rule();
+    let nr = study(
+        "calibrated, no quick revert",
+        &no_revert,
+        Stream::Ceiling,
+        20,
+    );
+    assert_eq!(nr.demotions_mean, cal.demotions_mean, "{nr:?}");
     assert!(
-        s9.above_ceiling_share.unwrap() > 2.0 * cal.above_ceiling_share.unwrap(),
-        "{s9:?} vs {cal:?}"
+        nr.above_ceiling_share.unwrap() > 2.0 * cal.above_ceiling_share.unwrap(),
+        "{nr:?} vs {cal:?}"
     );
     assert!(cal.above_ceiling_share.unwrap() < 0.04, "{cal:?}");
 }
@@ -123,8 +134,13 @@ fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often()
 fn leaving_a_level_beyond_reach_keeps_what_a_forgetting_learner_had_learned() {
     // The ceiling again, with a learner that loses skill while it trains at a level it
     // never wins (8m cl-marl seed 3: level-7 test 1.00 -> 0.19 while stuck at 8).
-    let session8 = session8_rule();
-    let stuck = study("calibrated (session 8)", &session8, Stream::Forgetting, 20);
+    let falling_only = falling_demotion_rule();
+    let stuck = study(
+        "calibrated, falling demotion only",
+        &falling_only,
+        Stream::Forgetting,
+        20,
+    );
     assert_eq!(
         (stuck.demotions_mean, stuck.final_difficulty_mean),
         (0.0, 8.0),

@@ -283,8 +283,9 @@ impl TrainConfig {
     /// A run directory's `config.toml` (resume, eval). A resolved config lists every
     /// field, so a FlexDiff field it lacks was added after the run was written: it takes
     /// `FlexDiffConfig`'s serde default (the paper's, where later rules are off), not
-    /// the calibrated preset's, so that the run goes on with its own rule (a session-8
-    /// run has no `demote_gate` or `retry_backoff`, a session-9 run no `revert_after`).
+    /// the calibrated preset's, so that the run goes on with its own rule (a run of the
+    /// first calibrated rule has no `demote_gate` or `retry_backoff`, one of the rule
+    /// before the quick revert no `revert_after`).
     pub fn merge_run_toml(&mut self, text: &str) -> Result<()> {
         self.merge_toml(text)?;
         let file: toml::Table = toml::from_str(text)?;
@@ -676,10 +677,10 @@ mod tests {
             (f.demote_gate, f.retry_backoff, f.revert_after)
         };
         assert_eq!(fd(&text), (DemoteGate::FallingOrStuck, 2, 3));
-        // A session-8 run directory: none of the three lines.
+        // A run of the first calibrated rule: none of the three lines.
         let s8 = written_before(&text, &["demote_gate", "retry_backoff", "revert_after"]);
         assert_eq!(fd(&s8), (DemoteGate::Falling, 1, 0));
-        // A session-9 run: the stuck demotion and back-off, no quick revert.
+        // A run of the rule before the quick revert: stuck demotion and back-off.
         let s9 = written_before(&text, &["revert_after"]);
         assert_eq!(fd(&s9), (DemoteGate::FallingOrStuck, 2, 0));
         // A run from before the curriculum evaluation had seeds of its own.

@@ -115,7 +115,7 @@ mod tests {
 
     #[test]
     fn another_rule_is_followed_to_its_first_different_move() {
-        // Recorded under the session-9 rule (no quick revert): 5 -> 6 -> 7 -> 8 at
+        // Recorded under the calibrated rule without the quick revert: 5 -> 6 -> 7 -> 8 at
         // cycles 9, 19, 29, nothing won at 8, demoted by the full window at 39.
         let s9 = FlexDiffConfig {
             revert_after: 0,
