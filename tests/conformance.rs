@@ -1,17 +1,17 @@
-//! The arena's featurisation equals SMAC's own on the shared ground-truth vectors.
+//! The arena's featurisation equals SMAC's own on the ground-truth vectors (tests/data).
 
 use clmarl::arena::conformance::{check, parse};
 use std::path::PathBuf;
 use std::process::Command;
 
 fn vectors() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/vectors/smac_featurisation.json")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/smac_featurisation.json")
 }
 
 #[test]
 fn every_map_in_the_shared_vectors_matches_exactly() {
     let text =
-        std::fs::read_to_string(vectors()).expect("shared/ beside the clone holds the vectors");
+        std::fs::read_to_string(vectors()).expect("tests/data holds the ground-truth vectors");
     let file = parse(&text).unwrap();
     let reports = check(&file).unwrap();
     let maps: Vec<_> = reports.iter().map(|r| r.map.as_str()).collect();

@@ -36,7 +36,7 @@ pub enum Command {
     Calibrate(CalibrateArgs),
     /// Featurise SMAC ground-truth vectors with the arena and compare.
     Conformance {
-        /// A file in the format of shared/vectors/smac_featurisation.json.
+        /// A file in the format of tests/data/smac_featurisation.json (SMAC's own outputs).
         file: PathBuf,
         #[arg(long)]
         json: bool,

@@ -1,6 +1,6 @@
 //! SMAC conformance: featurise recorded unit configurations with the arena's own code and
 //! compare with the observations, state and available actions SMAC computed for them
-//! (the format of `shared/vectors/smac_featurisation.json`).
+//! (the format of `tests/data/smac_featurisation.json`, produced by SMAC's own code).
 
 use super::features::{FeatureFlags, FeatureLayout, Features, Geometry, UnitView, featurise};
 use super::maps::map_by_name;
@@ -117,7 +117,7 @@ pub fn parse(text: &str) -> Result<VectorFile, String> {
 pub fn check(file: &VectorFile) -> Result<Vec<MapReport>, String> {
     if file.maps.is_empty() {
         return Err(
-            "the conformance file holds no maps: nothing to compare (expected the format of shared/vectors/smac_featurisation.json)"
+            "the conformance file holds no maps: nothing to compare (expected the format of tests/data/smac_featurisation.json)"
                 .into(),
         );
     }
