@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Copies the small, report-ready part of finished runs into the repository, so that runs
 # made on one machine survive it and later reports can pool them with new ones:
-#   scripts/archive-runs.sh sweeps/curriculum-1m docs/results/runs/curriculum-1m
+#   scripts/archive-runs.sh sweeps/curriculum-1m results/runs/curriculum-1m
 # For every run directory under SRC (one with config.toml and metrics.jsonl) whose
 # events.jsonl holds its `end` event, it copies config.toml, metrics.jsonl and
 # events.jsonl to the same relative path under DEST (checkpoints and logs stay behind;

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerates every report in docs/results/ that comes from archived runs
-# (docs/results/runs/, scripts/archive-runs.sh), so that a new run or a new report column
+# (results/runs/, scripts/archive-runs.sh), so that a new run or a new report column
 # reaches all of them the same way:
 #   scripts/reports.sh [CLMARL]     (default: the release binary in the cargo target dir)
 # Reports whose runs were lost before the archive existed (3m-300k, quick-*,
@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${1:-${CARGO_TARGET_DIR:-${CLMARL_CACHE:-$HOME/.cache/clmarl}/target}/release/clmarl}
 [[ -x $bin ]] || { echo "no clmarl binary at $bin: run 'make build' or pass its path" >&2; exit 2; }
-runs=docs/results/runs
+runs=results/runs
 out=docs/results
 report() { "$bin" report "$@" > /dev/null; }
 

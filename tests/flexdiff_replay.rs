@@ -1,4 +1,4 @@
-//! `clmarl flexdiff-replay` on archived runs (docs/results/runs): the run's own rule
+//! `clmarl flexdiff-replay` on archived runs (results/runs): the run's own rule
 //! reproduces every recorded decision, and the calibrated preset (with the quick revert)
 //! reverts the failed promotion of 8m cl-marl seed 3 seven cycles before the rule the run
 //! played (without it) would.
@@ -7,7 +7,7 @@ mod common;
 
 use common::{clmarl, text};
 
-const SEED3: &str = "docs/results/runs/curriculum-1m/8m/cl-marl/base/seed3";
+const SEED3: &str = "results/runs/curriculum-1m/8m/cl-marl/base/seed3";
 
 #[test]
 fn a_run_replayed_through_its_own_rule_agrees_on_every_cycle() {
@@ -64,7 +64,7 @@ fn the_quick_revert_leaves_a_level_that_wins_nothing_after_three_cycles() {
 fn bad_input_is_refused_with_what_to_do() {
     let fixed = clmarl(&[
         "flexdiff-replay",
-        "docs/results/runs/baselines-1m/8m/qmix/base/seed3",
+        "results/runs/baselines-1m/8m/qmix/base/seed3",
     ]);
     assert!(!fixed.status.success());
     assert!(

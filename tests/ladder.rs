@@ -1,5 +1,5 @@
 //! Ladder v3 graded on the archived checkpoints of real training runs
-//! (docs/results/ladder-policies.toml, docs/arena.md "Ladders"): the checks that hold
+//! (results/ladder-policies.toml, docs/arena.md "Ladders"): the checks that hold
 //! for it stay held. Which policies fail which check is in docs/arena.md.
 
 mod common;
@@ -10,7 +10,7 @@ use common::{clmarl, text};
 fn ladder_v3_grades_the_archived_policies() {
     let file = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/docs/results/ladder-policies.toml"
+        "/results/ladder-policies.toml"
     );
     let out = clmarl(&["grade-ladder", file, "--ladder", "v3", "--json"]);
     // Exit status 1 is a failed check, and some do fail (see below); anything else is

@@ -298,7 +298,7 @@ pub struct ReplayArgs {
 pub struct GradeLadderArgs {
     /// A policies file: `[[policy]]` tables with `checkpoint` (relative to the file),
     /// `early` (true for a run's first checkpoint with a level-7 test win rate of
-    /// 0.2-0.5) and an optional `note` (docs/results/ladder-policies.toml).
+    /// 0.2-0.5) and an optional `note` (results/ladder-policies.toml).
     pub file: PathBuf,
     #[arg(long, default_value = "v3")]
     pub ladder: crate::arena::Ladder,
