@@ -37,4 +37,6 @@ report $runs/5m_vs_6m-1m $out/5m_vs_6m-qmix-2M --budget 1000000 --out $out/5m_vs
     --title "5m_vs_6m at 1M env steps (experiments/5m_vs_6m-1m.toml; QMIX seed 1: the 2M run cut at 1M)"
 report $out/5m_vs_6m-qmix-2M --out $out/5m_vs_6m-qmix-2M \
     --title "QMIX on 5m_vs_6m, 2M env steps, seed 1"
+report $runs/cgrpa-screen --out $out/cgrpa-screen \
+    --title "Can CGRPA change learning at all? QMIX, CGRPA's defaults and one knob at a time on 3m and 5m_vs_6m, 100k env steps (experiments/cgrpa-screen-*.toml)"
 echo "reports regenerated under $out/"
