@@ -24,7 +24,7 @@ fn ladder_v3_grades_the_archived_policies() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let checks = v["checks"].as_array().unwrap();
     let policies = v["policies"].as_array().unwrap();
-    assert!(policies.len() >= 25, "{} policies", policies.len());
+    assert!(policies.len() >= 28, "{} policies", policies.len());
     let what = |c: &serde_json::Value| c["what"].as_str().unwrap().to_string();
     let failed: Vec<String> = checks
         .iter()
