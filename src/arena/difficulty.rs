@@ -1,12 +1,15 @@
 //! The opponent's ten difficulty levels, as data.
 //!
 //! SC2's built-in AI levels barely change micro (SMAC's maintainers saw no difference
-//! between 7 and 10), so a curriculum over them has no lever. Ours change behaviour for
+//! between 7 and 10), so a curriculum over them has no lever. Ours change the game for
 //! real. Level 7, the test level, plays like the opponent on SMAC's maps (attack-move
 //! toward the agents, acquire the nearest attacker, keep it, no coordinated focus fire,
-//! no kiting), so results at 7 stay comparable with SMAC's. Weaker play goes to 1-6
-//! (slower reactions, random target choice, attention lapses), stronger play and the
-//! cheats to 8-10 (focus fire by threat, global vision, kiting, stat bonuses).
+//! no kiting), so results at 7 stay comparable with SMAC's. The levels around it come
+//! in ladders: v3, the default, keeps level 7's behaviour everywhere and moves one
+//! lever, how often a shot lands (the agents' below 7, the enemy's above), because
+//! behaviours a trained policy never met play as a different game, not a harder one;
+//! v1 (slower reactions, random targets and lapses at 1-6, focus fire, global vision,
+//! kiting and stat bonuses at 8-10) and the v2 draft stay selectable (docs/arena.md).
 
 use serde::{Deserialize, Serialize};
 use std::fmt;

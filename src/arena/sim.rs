@@ -72,8 +72,9 @@ pub struct Unit {
     pub cooldown: f32,
     pub energy: f32,
     pub damage_scale: f32,
-    /// Expected landings per shot (the level's `hits_per_shot`; 1 for agents): a shot
-    /// lands `floor` times, and once more with the fractional part's probability.
+    /// Expected landings per shot (the level's `hits_per_shot` for enemies,
+    /// `ally_hits_per_shot` for agents): a shot lands `floor` times, and once more with
+    /// the fractional part's probability.
     pub hits_per_shot: f32,
     /// The level's multiplier on this unit's health and shields (1 for agents).
     pub hp_scale: f32,
