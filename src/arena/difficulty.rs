@@ -194,10 +194,8 @@ pub struct LevelProfile {
     pub kite: bool,
     /// The opponent knows where every agent is (marches on the nearest, not the spawn).
     pub global_vision: bool,
-    /// Multiplier on the opponent's health and shields ("resources").
+    /// Multiplier on the opponent's health, shields and damage ("resources").
     pub stat_bonus: f32,
-    /// Multiplier on the opponent's damage (v1: the same as `stat_bonus`).
-    pub damage_bonus: f32,
     /// Per unit and step: the probability of playing v1's focus fire (the team's target
     /// in reach, else chase the nearest agent), on levels that attack-move otherwise.
     pub chase_focus: f64,
@@ -238,7 +236,6 @@ const fn level(
         kite,
         global_vision,
         stat_bonus,
-        damage_bonus: stat_bonus,
         chase_focus,
         reach_focus,
         hits_per_shot: 1.0,
@@ -392,10 +389,7 @@ mod tests {
             v2.iter()
                 .all(|l| l.lapse == 0.0 && l.reaction_delay == 0 && !l.kite)
         );
-        assert_eq!(
-            (v2[9].stat_bonus, v2[9].damage_bonus),
-            (LEVELS[7].stat_bonus, LEVELS[7].damage_bonus)
-        );
+        assert_eq!(v2[9].stat_bonus, LEVELS[7].stat_bonus);
     }
 
     #[test]

@@ -71,13 +71,13 @@ pub struct Unit {
     /// Weapon cooldown in game loops.
     pub cooldown: f32,
     pub energy: f32,
+    /// The level's stat multiplier on this unit's damage, health and shields (1 for
+    /// agents): its damage scales with it and the reward divides it out of its health.
     pub damage_scale: f32,
     /// Expected landings per shot (the level's `hits_per_shot` for enemies,
     /// `ally_hits_per_shot` for agents): a shot lands `floor` times, and once more with
     /// the fractional part's probability.
     pub hits_per_shot: f32,
-    /// The level's multiplier on this unit's health and shields (1 for agents).
-    pub hp_scale: f32,
     pub order: Order,
     /// Current engagement of an attack-moving unit.
     pub target: Option<usize>,
@@ -483,7 +483,6 @@ impl Env {
         for (i, &k) in enemies.iter().enumerate() {
             let (x, y) = self.jitter(ex[i], ey[i]);
             let mut u = new_unit(k, Team::Enemy, x, y, profile.stat_bonus);
-            u.damage_scale = profile.damage_bonus;
             u.hits_per_shot = profile.hits_per_shot;
             u.wait = profile.reaction_delay;
             self.units.push(u);
@@ -1155,7 +1154,7 @@ impl Unit {
     /// level.
     fn nominal_hp_divisor(&self) -> f32 {
         if self.team == Team::Enemy {
-            self.hp_scale
+            self.damage_scale
         } else {
             1.0
         }
@@ -1177,7 +1176,6 @@ fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -> Unit {
         energy: s.start_energy,
         damage_scale: bonus,
         hits_per_shot: 1.0,
-        hp_scale: bonus,
         order: Order::Idle,
         target: None,
         wait: 0,
