@@ -16,7 +16,9 @@ use std::fmt;
 
 /// Which table of ten levels the opponent plays. Level 7 is the same in every ladder
 /// (SMAC's opponent), so level-7 results compare across ladders.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Ladder {
     /// The first ladder: 1-4 random targets and lapses, 5-6 slower reactions, 8-10 team

@@ -108,6 +108,19 @@ pub struct TrainConfig {
     pub env: EnvConfig,
 }
 
+/// The ladder a run's `config.toml` says it played: a run written before ladders were
+/// named (no `env.ladder`) played the first one. The report reads it through this too.
+pub fn ladder_of_run(file: &toml::Table) -> Result<crate::arena::Ladder> {
+    match file.get("env").and_then(|e| e.get("ladder")) {
+        None => Ok(crate::arena::Ladder::V1),
+        Some(v) => v
+            .as_str()
+            .with_context(|| format!("env.ladder = {v} is not a ladder's name"))?
+            .parse()
+            .map_err(anyhow::Error::msg),
+    }
+}
+
 /// Fields that may be absent (None) from a config file, yet `--set` accepts.
 const OPTIONAL_KEYS: [&str; 3] = ["td_lambda", "episode_limit", "init_from"];
 
@@ -299,14 +312,7 @@ impl TrainConfig {
         if !file.contains_key("curriculum_eval_seeds") {
             self.curriculum_eval_seeds = CurriculumSeeds::Test;
         }
-        // Every run before ladders were named played the first one.
-        if !file
-            .get("env")
-            .and_then(|e| e.as_table())
-            .is_some_and(|e| e.contains_key("ladder"))
-        {
-            self.env.ladder = crate::arena::Ladder::V1;
-        }
+        self.env.ladder = ladder_of_run(&file)?;
         if let Some(fd) = file.get("flexdiff") {
             self.flexdiff = fd
                 .clone()

@@ -7,6 +7,7 @@
 //!   paper's normalised win rate), env steps to reach its best and to first reach a
 //!   threshold (how the learning targets are stated: "0.8 within 1M"), returns, levels.
 
+use crate::arena::Ladder;
 use serde::Serialize;
 
 /// One evaluation cycle of a run.
@@ -39,7 +40,7 @@ pub struct RunSeries {
     pub seed: u64,
     /// The opponent's ladder the run played (`v1` for runs written before ladders
     /// were named): level 7 is the same on every ladder, the levels above are not.
-    pub ladder: String,
+    pub ladder: Ladder,
     pub points: Vec<Point>,
 }
 
@@ -189,7 +190,7 @@ pub struct GroupSummary {
     pub seeds: Vec<u64>,
     /// The ladders its runs played, sorted (more than one: runs of different games
     /// above level 7 were pooled, and the report says so).
-    pub ladders: Vec<String>,
+    pub ladders: Vec<Ladder>,
     pub runs: Vec<RunFigures>,
     pub curve: Vec<CurvePoint>,
 }
@@ -290,7 +291,7 @@ pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
                 .filter(|r| r.map == map && r.label() == label)
                 .collect();
             members.sort_by_key(|r| r.seed);
-            let mut ladders: Vec<String> = members.iter().map(|r| r.ladder.clone()).collect();
+            let mut ladders: Vec<Ladder> = members.iter().map(|r| r.ladder).collect();
             ladders.sort();
             ladders.dedup();
             GroupSummary {
@@ -326,7 +327,7 @@ mod tests {
 
     fn run(method: &str, seed: u64, wins: &[f64]) -> RunSeries {
         RunSeries {
-            ladder: "v1".into(),
+            ladder: Ladder::V1,
             map: "3m".into(),
             method: method.into(),
             variant: "base".into(),

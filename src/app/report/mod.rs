@@ -4,6 +4,7 @@
 pub mod aggregate;
 pub mod plots;
 
+use crate::arena::Ladder;
 use aggregate::{GroupSummary, Point, RunSeries};
 use anyhow::{Context, Result, bail};
 use std::fmt::Write as _;
@@ -90,13 +91,8 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
     let map = field("map")?.as_str().unwrap_or_default().to_string();
     let method = field("method")?.as_str().unwrap_or_default().to_string();
     let seed = field("seed")?.as_integer().unwrap_or_default() as u64;
-    // A run written before ladders were named played v1.
-    let ladder = cfg
-        .get("env")
-        .and_then(|e| e.get("ladder"))
-        .and_then(|l| l.as_str())
-        .unwrap_or("v1")
-        .to_string();
+    let ladder = crate::train::config::ladder_of_run(&cfg)
+        .with_context(|| format!("{}", cfg_path.display()))?;
     let k = cfg
         .get("test_nepisode")
         .and_then(|v| v.as_integer())
@@ -245,9 +241,9 @@ pub fn markdown(
 /// runs of different ladders (the same level 7, different levels above it).
 fn ladder_line(groups: &[GroupSummary], map: &str) -> String {
     let on_map: Vec<&GroupSummary> = groups.iter().filter(|g| g.map == map).collect();
-    let mut all: Vec<&str> = on_map
+    let mut all: Vec<Ladder> = on_map
         .iter()
-        .flat_map(|g| g.ladders.iter().map(String::as_str))
+        .flat_map(|g| g.ladders.iter().copied())
         .collect();
     all.sort();
     all.dedup();
@@ -256,7 +252,7 @@ fn ladder_line(groups: &[GroupSummary], map: &str) -> String {
         _ => {
             let per: Vec<String> = on_map
                 .iter()
-                .map(|g| format!("{} {}", g.label, g.ladders.join("+")))
+                .map(|g| format!("{} {}", g.label, joined(&g.ladders, "+")))
                 .collect();
             format!(
                 "Opponent ladders differ (level 7 is the same on every ladder, the levels a curriculum trains above it are not): {}.",
@@ -276,6 +272,14 @@ fn ladder_line(groups: &[GroupSummary], map: &str) -> String {
         ));
     }
     line
+}
+
+fn joined(ladders: &[Ladder], sep: &str) -> String {
+    ladders
+        .iter()
+        .map(Ladder::to_string)
+        .collect::<Vec<_>>()
+        .join(sep)
 }
 
 /// "shift / share" as percentages, or "-" for a group without CGRPA.
@@ -424,7 +428,7 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
             "warning: {} on {} pools runs of ladders {}: their levels above 7 differ",
             g.label,
             g.map,
-            g.ladders.join(" and ")
+            joined(&g.ladders, " and ")
         );
     }
     for g in &groups {
@@ -543,7 +547,7 @@ mod tests {
         assert_eq!((ra.variant.as_str(), ra.seed), ("cgrpa.lambda=0", 2));
         assert_eq!(load_run(&b).unwrap().variant, "base");
         // No ladder in the config: the run played v1.
-        assert_eq!(ra.ladder, "v1");
+        assert_eq!(ra.ladder, Ladder::V1);
         let c = tmp.path().join("loose/run-2");
         write(&c, "qmix", 2);
         let text = std::fs::read_to_string(c.join("config.toml")).unwrap();
@@ -552,27 +556,28 @@ mod tests {
             format!("{text}[env]\nladder = \"v3\"\n"),
         )
         .unwrap();
-        assert_eq!(load_run(&c).unwrap().ladder, "v3");
+        assert_eq!(load_run(&c).unwrap().ladder, Ladder::V3);
     }
 
     #[test]
     fn the_report_says_which_ladder_and_warns_when_a_group_pools_two() {
-        let group = |label: &str, ladders: &[&str]| GroupSummary {
+        use Ladder::{V1, V3};
+        let group = |label: &str, ladders: &[Ladder]| GroupSummary {
             map: "8m".into(),
             label: label.into(),
             method: label.into(),
             variant: "base".into(),
             seeds: vec![1],
-            ladders: ladders.iter().map(|l| l.to_string()).collect(),
+            ladders: ladders.to_vec(),
             runs: vec![],
             curve: vec![],
         };
-        let one = [group("qmix", &["v1"]), group("cl-marl", &["v1"])];
+        let one = [group("qmix", &[V1]), group("cl-marl", &[V1])];
         assert_eq!(
             ladder_line(&one, "8m"),
             "Opponent ladder: v1 for every run."
         );
-        let two = [group("qmix", &["v1"]), group("cl-marl", &["v1", "v3"])];
+        let two = [group("qmix", &[V1]), group("cl-marl", &[V1, V3])];
         let line = ladder_line(&two, "8m");
         assert!(line.contains("qmix v1, cl-marl v1+v3"), "{line}");
         assert!(line.ends_with("**Warning:** cl-marl pool runs of different ladders."));
