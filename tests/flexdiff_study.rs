@@ -87,9 +87,9 @@ fn the_calibrated_preset_promotes_demotes_and_ignores_noise() {
 
 #[test]
 fn the_calibrated_preset_leaves_a_level_beyond_reach_and_retries_it_less_often() {
-    // 0.9 up to level 7, nothing above. The first calibrated rule (demotion only on a falling
-    // momentum, no back-off) promotes to 8 and stays there: the cleared window fills
-    // with zeros, flat, so the momentum never falls.
+    // 0.9 up to level 7, nothing above. The first calibrated rule (demotion only on a
+    // falling momentum, no back-off) promotes to 8 and stays there: the cleared window
+    // fills with zeros, flat, so the momentum never falls.
     let old = falling_demotion_rule();
     let stuck = study(
         "calibrated, falling demotion only",

@@ -194,25 +194,25 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         recs.iter().map(|r| r.test_return).collect::<Vec<_>>()
     );
     let ckpt = dir.path().to_str().unwrap();
-    let out = clmarl(&["eval", "--checkpoint", ckpt, "--episodes", "8", "--json"]);
-    assert!(out.status.success(), "{}", text(&out));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // `clmarl eval` of the checkpoint, 8 episodes, with more arguments, as JSON.
+    let eval = |more: &[&str]| -> serde_json::Value {
+        let mut args = vec!["eval", "--checkpoint", ckpt, "--episodes", "8", "--json"];
+        args.extend_from_slice(more);
+        let out = clmarl(&args);
+        assert!(out.status.success(), "{}", text(&out));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let v = eval(&[]);
     assert_eq!(v["episodes"], 8);
     assert!(v["mean_return"].as_f64().unwrap() > first.test_return);
     // Several levels: one object per level, and level 7's the same as evaluated alone.
-    let out = clmarl(&[
-        "eval",
-        "--checkpoint",
-        ckpt,
-        "--episodes",
-        "8",
-        "--difficulty",
-        "7,1-2",
-        "--json",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    let many: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
-    let levels: Vec<_> = many.iter().map(|m| m["difficulty"].as_u64()).collect();
+    let many = eval(&["--difficulty", "7,1-2"]);
+    let levels: Vec<_> = many
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["difficulty"].as_u64())
+        .collect();
     assert_eq!(levels, [Some(1), Some(2), Some(7)]);
     assert_eq!(many[2], v);
     assert!(
@@ -221,38 +221,12 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
     );
     // The run played ladder v3 (the default); graded on v2, level 7 is the same level,
     // level 1 is not.
-    let out = clmarl(&[
-        "eval",
-        "--checkpoint",
-        ckpt,
-        "--episodes",
-        "8",
-        "--difficulty",
-        "1,7",
-        "--ladder",
-        "v2",
-        "--json",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    let v2: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let v2 = eval(&["--difficulty", "1,7", "--ladder", "v2"]);
     assert_eq!(v2[1], v);
     assert_ne!(v2[0], many[0]);
     // The same on v1; on the run's own v3, level 1 (level 7 with the agents' shots
     // landing twice on 80% of shots) deals the enemy more damage on the same seeds.
-    let out = clmarl(&[
-        "eval",
-        "--checkpoint",
-        ckpt,
-        "--episodes",
-        "8",
-        "--difficulty",
-        "1,7",
-        "--ladder",
-        "v1",
-        "--json",
-    ]);
-    assert!(out.status.success(), "{}", text(&out));
-    let v1: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let v1 = eval(&["--difficulty", "1,7", "--ladder", "v1"]);
     assert_eq!(v1[1], v);
     assert_ne!(v1[0], many[0]);
     assert!(
