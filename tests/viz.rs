@@ -244,3 +244,85 @@ fn current_level_selection_records_the_training_level_battles() {
             && "current".parse::<BattleSelection>().is_ok()
     );
 }
+
+/// The blueprint chunks as text (view classes, titles, timelines are strings in them).
+fn blueprint_text(rec: &Recording) -> String {
+    rec.blueprint_chunks
+        .iter()
+        .map(|c| format!("{c}"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// The largest magnitude a series takes, or None where the file does not hold it.
+fn magnitude(rec: &Recording, path: &str) -> Option<f64> {
+    let rows = rec.component_rows::<Scalar>(
+        path,
+        "env_step",
+        rerun::Scalars::descriptor_scalars().component,
+    );
+    rows.iter()
+        .flat_map(|r| r.1.iter().map(|s| s.0.0.abs()))
+        .reduce(f64::max)
+}
+
+#[test]
+fn the_layout_plots_every_series_on_env_steps_one_scale_per_plot() {
+    use clmarl::viz::blueprint;
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = recorded_run(dir.path(), "layout", BattleSelection::EveryKthCycle(2));
+    let rec = Recording::open(&path).unwrap();
+    let planned: std::collections::HashSet<String> = blueprint::plots()
+        .flat_map(|p| p.paths.iter().map(|s| format!("/{s}")))
+        .collect();
+    let logged: Vec<String> = rec
+        .entity_paths()
+        .into_iter()
+        .filter(|p| {
+            ["/curriculum/", "/test/", "/learning/", "/cgrpa/"]
+                .iter()
+                .any(|r| p.starts_with(r))
+        })
+        .filter(|p| magnitude(&rec, p).is_some())
+        .collect();
+    assert!(logged.len() >= 15, "{logged:?}");
+    for p in &logged {
+        assert!(
+            planned.contains(p),
+            "{p} is logged but in no plot of the layout"
+        );
+    }
+    // A coarse check of "one scale": within a plot, no series is more than 10x larger
+    // than another (magnitudes floored at 0.05, a win rate of zero beside tau_h passes;
+    // a loss beside a grad norm, or a return beside a win rate, does not).
+    for plot in blueprint::plots() {
+        let mags: Vec<(&str, f64)> = plot
+            .paths
+            .iter()
+            .filter_map(|p| magnitude(&rec, &format!("/{p}")).map(|m| (*p, m.max(0.05))))
+            .collect();
+        let (lo, hi) = mags
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(lo, hi), m| (lo.min(m.1), hi.max(m.1)));
+        assert!(hi <= 10.0 * lo, "{}: {mags:?}", plot.title);
+    }
+    let text = blueprint_text(&rec);
+    assert!(
+        text.contains("TimeSeries") && text.contains("env_step"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_battle_only_recording_has_no_empty_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("battle.rrd");
+    record_scripted_battle("3m", 7, 4, &path).unwrap();
+    let rec = Recording::open(&path).unwrap();
+    let text = blueprint_text(&rec);
+    assert!(text.contains("2D") && text.contains("game_step"), "{text}");
+    assert!(
+        !text.contains("TimeSeries"),
+        "a battle-only layout with plots: {text}"
+    );
+}

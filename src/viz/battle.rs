@@ -14,6 +14,9 @@ const SHIELD_COLOR: [u8; 4] = [80, 200, 255, 255];
 const BEAM_COLOR: [u8; 4] = [120, 255, 120, 200];
 const SPLASH_COLOR: [u8; 4] = [255, 170, 0, 120];
 
+/// Battles with more units than this show unit labels on hover only.
+pub const MAX_LABELLED_UNITS: usize = 12;
+
 /// Timelines battles are logged on.
 pub const GAME_STEP: &str = "game_step";
 pub const EPISODE: &str = "episode";
@@ -126,12 +129,15 @@ pub fn log_step(
             ENEMY_COLOR
         };
         let r = u.stats().radius;
+        // Labels on the canvas only where they do not pile up; on larger maps the
+        // label shows on hover.
         rec.log(
             path.as_str(),
             &rerun::Points2D::new([(u.x, u.y)])
                 .with_radii([r])
                 .with_colors([color])
-                .with_labels([label(u, idx)]),
+                .with_labels([label(u, idx)])
+                .with_show_labels(units.len() <= MAX_LABELLED_UNITS),
         )?;
         // Bars above the unit: health (green) then shield (blue), width 2r at full.
         let y = u.y + r + 0.25;

@@ -5,7 +5,7 @@ use crate::arena::sim::Team;
 use crate::train::metrics::CycleRecord;
 use crate::train::telemetry::{BattleKind, Sink, StepFrame, TrainEvent};
 use crate::viz::battle::{self, ENV_STEP, EPISODE, GAME_STEP};
-use crate::viz::blueprint;
+use crate::viz::blueprint::{self, Layout};
 use anyhow::{Context, Result};
 use rerun::RecordingStream;
 use std::path::{Path, PathBuf};
@@ -65,16 +65,18 @@ pub struct RerunSink {
     battle_return: f64,
     map_logged: bool,
     cycles_in_file: u64,
+    /// The layout each file (and part) opens with.
+    layout: Layout,
 }
 
-fn open_file(path: &Path) -> Result<RecordingStream> {
+fn open_file(path: &Path, layout: Layout) -> Result<RecordingStream> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
     let rec = rerun::RecordingStreamBuilder::new(APP_ID)
         .save(path)
         .with_context(|| format!("cannot write recording {}", path.display()))?;
-    blueprint::send(&rec)?;
+    blueprint::send(&rec, layout)?;
     Ok(rec)
 }
 
@@ -99,6 +101,36 @@ impl RerunSink {
         battles: BattleSelection,
         l_toler: f64,
     ) -> Result<RerunSink> {
+        Self::open(
+            rrd,
+            rollover_cycles,
+            live,
+            battles,
+            l_toler,
+            Layout::Training,
+        )
+    }
+
+    /// A file of battles alone (no curriculum or learning plots in its layout).
+    pub fn battles_only(path: &Path) -> Result<RerunSink> {
+        Self::open(
+            Some((path, 0)),
+            None,
+            None,
+            BattleSelection::EveryKthCycle(1),
+            0.0,
+            Layout::Battles,
+        )
+    }
+
+    fn open(
+        rrd: Option<(&Path, u32)>,
+        rollover_cycles: Option<u64>,
+        live: Option<RecordingStream>,
+        battles: BattleSelection,
+        l_toler: f64,
+        layout: Layout,
+    ) -> Result<RerunSink> {
         let file = match rrd {
             Some((p, index)) => {
                 let target = FileTarget {
@@ -106,13 +138,13 @@ impl RerunSink {
                     index,
                     rollover_cycles,
                 };
-                let rec = open_file(&target.path())?;
+                let rec = open_file(&target.path(), layout)?;
                 Some((target, rec))
             }
             None => None,
         };
         if let Some(l) = &live {
-            blueprint::send(l)?;
+            blueprint::send(l, layout)?;
         }
         Ok(RerunSink {
             file,
@@ -124,6 +156,7 @@ impl RerunSink {
             battle_return: 0.0,
             map_logged: false,
             cycles_in_file: 0,
+            layout,
         })
     }
 
@@ -156,7 +189,7 @@ impl RerunSink {
         }
         rec.flush_blocking().ok();
         target.index += 1;
-        *rec = open_file(&target.path())?;
+        *rec = open_file(&target.path(), self.layout)?;
         self.cycles_in_file = 0;
         self.map_logged = false;
         Ok(())
@@ -315,13 +348,7 @@ pub fn record_scripted_battle(
     let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
     env.set_difficulty(Difficulty::new(difficulty as i64)?);
     env.reset(seed);
-    let mut sink = RerunSink::new(
-        Some(path),
-        None,
-        None,
-        BattleSelection::EveryKthCycle(1),
-        0.2,
-    )?;
+    let mut sink = RerunSink::battles_only(path)?;
     let mut policy = HeuristicPolicy::new(env.n_agents());
     let mut actions = vec![0; env.n_agents()];
     let mut t = 0;
