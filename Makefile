@@ -16,7 +16,7 @@ build: setup
 	cargo build --release --locked
 
 run: build
-	$(BIN) train --map 3m --method cl-marl $(ARGS)
+	$(BIN) train --map 3m --method cl-marl --demo $(ARGS)
 
 test: setup
 	cargo fmt --check

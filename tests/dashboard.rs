@@ -7,7 +7,7 @@ use clmarl::app::dashboard::{Dashboard, RunInfo};
 use clmarl::arena::policy::HeuristicPolicy;
 use clmarl::arena::{Difficulty, Env, EnvConfig, map_by_name};
 use clmarl::train::config::TrainConfig;
-use clmarl::train::telemetry::Command;
+use clmarl::train::telemetry::{Command, Origin, TrainEvent};
 use clmarl::train::trainer::{RunOptions, Trainer};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
@@ -26,7 +26,7 @@ fn wait(h: &mut Harness<'_, Dashboard>, what: &str, cond: impl Fn(&Dashboard) ->
 }
 
 fn acked(d: &Dashboard, c: Command) -> bool {
-    d.acks.iter().any(|a| a.0 == c)
+    d.acks.iter().any(|a| a.cmd == c)
 }
 
 #[test]
@@ -60,6 +60,7 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
         test_difficulty: 7,
         l_toler: 0.2,
         run_dir: dir.path().display().to_string(),
+        note: None,
     };
     let handle = std::thread::spawn(move || {
         let r = trainer.run();
@@ -68,7 +69,7 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
     });
     let mut h = Harness::new_ui_state(
         |ui, d: &mut Dashboard| d.ui(ui),
-        Dashboard::live(info, rx, tx, false),
+        Dashboard::live(info, rx, tx, false, false),
     );
     wait(&mut h, "training to start", |d| {
         d.status.is_some_and(|s| s.episodes >= 3)
@@ -92,6 +93,13 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
         "paused: no env steps"
     );
     assert!(h.query_by_label("Resume").is_some());
+    // Paused, the panel says so where it would otherwise show a rate and an ETA.
+    assert!(
+        h.query_all_by_label("paused").count() >= 3,
+        "state, steps/s and ETA all say paused"
+    );
+    let pause_ack = h.state().acks.last().unwrap().text.clone();
+    assert_eq!(pause_ack, format!("paused at env step {}", frozen.t_env));
 
     h.get_by_label("Step episode").click();
     wait(&mut h, "one stepped episode", |d| {
@@ -106,9 +114,22 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
     );
 
     h.get_by_label("Pin 3").click();
+    let three = clmarl::arena::Difficulty::new(3).unwrap();
     wait(&mut h, "the pin", |d| {
-        acked(d, Command::Pin(3)) && d.difficulty == Some(3)
+        acked(d, Command::Pin(three)) && d.difficulty == Some(3)
     });
+    // One truth: the status, the confirmation and the minimap's line all say pinned.
+    assert_eq!(h.state().level_text(), "3 (pinned)");
+    assert_eq!(
+        h.state().acks.last().unwrap().text,
+        "pinned at 3 from the next episode"
+    );
+    h.step();
+    assert!(h.query_by_label("3 (pinned)").is_some());
+    assert!(
+        h.query_by_label("confirmed: pinned at 3 from the next episode")
+            .is_some()
+    );
     h.get_by_label("Resume").click();
     wait(&mut h, "episodes at level 3", |d| {
         acked(d, Command::Resume)
@@ -123,13 +144,38 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
         Some(5),
         "FlexDiff's own level comes back"
     );
+    assert_eq!(h.state().level_text(), "5", "released: no longer pinned");
 
     h.get_by_label("Stop").click();
     wait(&mut h, "the run to stop", |d| d.finished.is_some());
     assert_eq!(h.state().finished, Some(Ok("done".to_string())));
     handle.join().unwrap();
-    let events = std::fs::read_to_string(dir.path().join("events.jsonl")).unwrap();
-    assert!(events.contains("difficulty pinned to 3") && events.contains("pin released"));
+    // Every intervention is in events.jsonl, in words, with who asked and the env step.
+    let events: Vec<TrainEvent> = std::fs::read_to_string(dir.path().join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let control: Vec<&TrainEvent> = events.iter().filter(|e| e.kind == "control").collect();
+    let said = |words: &str| {
+        control
+            .iter()
+            .find(|e| e.message.starts_with(words))
+            .unwrap_or_else(|| panic!("no control event '{words}' in {control:#?}"))
+    };
+    assert_eq!(said("paused at env step").env_steps, frozen.t_env);
+    said("one training episode from env step");
+    said("pinned at 3 from the next episode");
+    said("resumed at env step");
+    said("pin released: the schedule's level 5 from the next episode");
+    said("stopping at env step");
+    assert_eq!(control.len(), 6, "{control:#?}");
+    assert!(
+        control
+            .iter()
+            .all(|e| e.from == Some(Origin::Panel) && e.message.ends_with("(asked by the panel)")),
+        "{control:#?}"
+    );
     assert!(
         clmarl::train::checkpoint::latest(dir.path()).is_ok(),
         "stop checkpoints"

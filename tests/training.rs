@@ -3,6 +3,7 @@
 
 mod common;
 
+use clmarl::arena::Difficulty;
 use clmarl::train::config::TrainConfig;
 use clmarl::train::metrics::{CycleRecord, read_jsonl};
 use clmarl::train::telemetry::{Command, Sink};
@@ -160,7 +161,8 @@ fn pinned_difficulty_reaches_the_arena_from_the_next_episode() {
     t.set_commands(rx);
     assert_eq!(t.difficulty(), 5, "FlexDiff starts at 5");
     t.train_episode().unwrap();
-    tx.send(Command::Pin(3)).unwrap();
+    tx.send(Command::Pin(Difficulty::new(3).unwrap()).into())
+        .unwrap();
     t.run().unwrap();
     let seen = levels.0.lock().unwrap().clone();
     assert_eq!(seen[0], 5);

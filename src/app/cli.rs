@@ -225,7 +225,7 @@ pub struct TrainArgs {
     pub init_from: Option<PathBuf>,
     /// Pin the training difficulty (1..10) from the start.
     #[arg(long)]
-    pub pin_difficulty: Option<u8>,
+    pub pin_difficulty: Option<crate::arena::Difficulty>,
     /// Never open the dashboard.
     #[arg(long)]
     pub headless: bool,
@@ -276,6 +276,11 @@ pub struct TrainArgs {
     /// No per-cycle lines or progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Settings where the curriculum acts within minutes, for a first look (`make run`):
+    /// a test every 2000 env steps with 8 episodes, a FlexDiff window of 4 cycles,
+    /// 300000 env steps unless --steps; --set still overrides each.
+    #[arg(long)]
+    pub demo: bool,
 }
 
 #[derive(Debug, Args)]

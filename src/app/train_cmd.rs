@@ -46,6 +46,11 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
         cfg.merge_toml(&toml::to_string(&table)?)
             .with_context(|| format!("in {}", path.display()))?;
     }
+    if args.demo {
+        for (key, value) in DEMO {
+            cfg.set(&format!("{key}={value}"))?;
+        }
+    }
     if let Some(m) = &args.map {
         cfg.map = m.clone();
     }
@@ -84,6 +89,23 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     Ok(cfg)
 }
 
+/// `--demo`'s settings, in `--set` form (said on screen as they are).
+pub const DEMO: [(&str, &str); 4] = [
+    ("test_interval", "2000"),
+    ("test_nepisode", "8"),
+    ("flexdiff.window", "4"),
+    ("t_max", "300000"),
+];
+
+/// `--demo`'s settings in words, for the terminal and the panel.
+pub fn demo_note() -> String {
+    let set: Vec<String> = DEMO.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    format!(
+        "demo settings ({}): the curriculum decides every cycle once 4 cycles are in",
+        set.join(", ")
+    )
+}
+
 fn default_run_dir(cfg: &TrainConfig) -> PathBuf {
     let stamp = crate::train::stamp::now();
     PathBuf::from("runs")
@@ -98,9 +120,6 @@ pub const EXIT_INTERRUPTED: u8 = 75;
 
 pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     torch_env::configure(threads);
-    if let Some(d) = args.pin_difficulty {
-        crate::arena::Difficulty::new(d as i64)?;
-    }
     let opts = RunOptions {
         pin: args.pin_difficulty,
         progress: !args.quiet,
@@ -145,6 +164,9 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             trainer.cfg.schedule,
             trainer.opts.run_dir.display()
         );
+        if args.demo {
+            eprintln!("{}", demo_note());
+        }
     }
     let dir = trainer.opts.run_dir.clone();
     let t_max = trainer.cfg.t_max;
@@ -154,6 +176,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             nice: args.ui_nice,
             ab_secs: args.ui_ab_secs,
             viewer_pid: viewer.as_ref().map(|v| v.pid()),
+            note: args.demo.then(demo_note),
         };
         super::dashboard::train_with_dashboard(trainer, window, ui)?;
     } else {

@@ -68,9 +68,17 @@ impl std::str::FromStr for Ladder {
     }
 }
 
-/// A validated difficulty level, 1..=10.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+/// A validated difficulty level, 1..=10 (read back from JSON through the same check).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "i64")]
 pub struct Difficulty(u8);
+
+impl TryFrom<i64> for Difficulty {
+    type Error = DifficultyError;
+    fn try_from(level: i64) -> Result<Difficulty, DifficultyError> {
+        Difficulty::new(level)
+    }
+}
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DifficultyError(pub i64);

@@ -17,6 +17,7 @@ pub mod learner;
 pub mod metrics;
 pub mod nets;
 pub mod optim;
+pub mod progress;
 pub mod runner;
 pub mod schedule;
 pub mod stamp;

@@ -6,7 +6,10 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Schedule {
-    Fixed(u8),
+    /// One level throughout; a pin overrides it until released. A checkpoint written
+    /// before fixed schedules could be pinned holds the bare level.
+    #[serde(deserialize_with = "fixed_fields")]
+    Fixed { d: u8, pinned: Option<u8> },
     /// Boxed: the config and state are far larger than the other variants.
     FlexDiff {
         cfg: Box<FlexDiffConfig>,
@@ -29,6 +32,19 @@ pub enum Schedule {
     },
 }
 
+fn fixed_fields<'de, D: serde::Deserializer<'de>>(de: D) -> Result<(u8, Option<u8>), D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Fixed {
+        Level(u8),
+        Pinnable { d: u8, pinned: Option<u8> },
+    }
+    Ok(match Fixed::deserialize(de)? {
+        Fixed::Level(d) => (d, None),
+        Fixed::Pinnable { d, pinned } => (d, pinned),
+    })
+}
+
 /// What a schedule did after one evaluation cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScheduleStep {
@@ -48,7 +64,10 @@ impl Schedule {
     pub fn parse(spec: &str, flexdiff_cfg: &FlexDiffConfig, cycles: u64) -> Result<Schedule> {
         let (name, arg) = spec.split_once(':').unwrap_or((spec, ""));
         Ok(match name {
-            "fixed" => Schedule::Fixed(level(arg, "fixed:D")?),
+            "fixed" => Schedule::Fixed {
+                d: level(arg, "fixed:D")?,
+                pinned: None,
+            },
             "flexdiff" => {
                 let cfg = if arg.is_empty() {
                     flexdiff_cfg.clone()
@@ -86,15 +105,16 @@ impl Schedule {
     }
 
     pub fn is_curriculum(&self) -> bool {
-        !matches!(self, Schedule::Fixed(_))
+        !matches!(self, Schedule::Fixed { .. })
     }
 
     /// The level training plays now.
     pub fn difficulty(&self) -> u8 {
         match self {
-            Schedule::Fixed(d) => *d,
             Schedule::FlexDiff { state, .. } => state.effective_difficulty(),
-            Schedule::Threshold { d, pinned, .. } => pinned.unwrap_or(*d),
+            Schedule::Fixed { d, pinned } | Schedule::Threshold { d, pinned, .. } => {
+                pinned.unwrap_or(*d)
+            }
             Schedule::Linear {
                 a,
                 b,
@@ -109,24 +129,23 @@ impl Schedule {
         }
     }
 
-    /// Pin (Some) or release (None) the difficulty. Fixed schedules ignore a release.
+    /// Pin (Some) or release (None) the difficulty; a release returns to the schedule's
+    /// own level (a fixed schedule's too).
     pub fn pin(&mut self, level: Option<u8>) {
         match self {
-            Schedule::Fixed(d) => {
-                if let Some(l) = level {
-                    *d = l;
-                }
-            }
             Schedule::FlexDiff { state, .. } => state.pinned = level,
-            Schedule::Threshold { pinned, .. } | Schedule::Linear { pinned, .. } => *pinned = level,
+            Schedule::Fixed { pinned, .. }
+            | Schedule::Threshold { pinned, .. }
+            | Schedule::Linear { pinned, .. } => *pinned = level,
         }
     }
 
     pub fn pinned(&self) -> Option<u8> {
         match self {
-            Schedule::Fixed(_) => None,
             Schedule::FlexDiff { state, .. } => state.pinned,
-            Schedule::Threshold { pinned, .. } | Schedule::Linear { pinned, .. } => *pinned,
+            Schedule::Fixed { pinned, .. }
+            | Schedule::Threshold { pinned, .. }
+            | Schedule::Linear { pinned, .. } => *pinned,
         }
     }
 
@@ -135,7 +154,7 @@ impl Schedule {
         let before = self.difficulty();
         let mut report = None;
         match self {
-            Schedule::Fixed(_) => {}
+            Schedule::Fixed { .. } => {}
             Schedule::FlexDiff { cfg, state } => {
                 let (s, r) = flexdiff::step(cfg, state, eval_index, win_rate, norm_return);
                 **state = s;
@@ -199,9 +218,30 @@ mod tests {
         assert_eq!(th.observe(2, 0.9, 0.5).difficulty, 2);
         th.pin(None);
         assert_eq!(th.difficulty(), 6);
+        let mut fixed = Schedule::parse("fixed:7", &fd, 10).unwrap();
+        fixed.pin(Some(3));
+        assert_eq!(
+            (fixed.observe(0, 1.0, 1.0).difficulty, fixed.pinned()),
+            (3, Some(3))
+        );
+        fixed.pin(None);
+        assert_eq!((fixed.difficulty(), fixed.pinned()), (7, None));
         let mut f = Schedule::parse("flexdiff:paper", &fd, 10).unwrap();
         assert_eq!(f.difficulty(), 5);
         let step = f.observe(0, 1.0, 1.0);
         assert_eq!(step.flexdiff.unwrap().window_len, 1);
+    }
+
+    #[test]
+    fn a_fixed_schedule_reads_back_from_old_and_new_checkpoints() {
+        let old: Schedule = serde_json::from_str(r#"{"Fixed":7}"#).unwrap();
+        assert_eq!(old, Schedule::Fixed { d: 7, pinned: None });
+        let pinned = Schedule::Fixed {
+            d: 7,
+            pinned: Some(2),
+        };
+        let json = serde_json::to_string(&pinned).unwrap();
+        assert_eq!(serde_json::from_str::<Schedule>(&json).unwrap(), pinned);
+        assert_eq!(pinned.difficulty(), 2);
     }
 }

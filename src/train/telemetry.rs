@@ -1,12 +1,12 @@
 //! What the training loop tells the outside world (plain data, no Rerun or egui types),
 //! and the commands it accepts between episodes.
 
-use crate::arena::{Env, StepResult};
+use crate::arena::{Difficulty, Env, StepResult};
 use crate::train::metrics::CycleRecord;
 use crate::train::runner::EpisodeOutcome;
 use serde::{Deserialize, Serialize};
 
-/// Dashboard commands; each takes effect at the next safe point (between episodes).
+/// Interventions in a run; each takes effect at the next safe point (between episodes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Command {
     Pause,
@@ -15,7 +15,7 @@ pub enum Command {
     StepEpisode,
     /// Run until the next evaluation cycle has finished, then pause.
     StepCycle,
-    Pin(u8),
+    Pin(Difficulty),
     Release,
     /// Record the next training episode as a battle.
     RecordBattle,
@@ -24,14 +24,83 @@ pub enum Command {
     Stop,
 }
 
+/// Who asked for an intervention: the run's events say it beside what was done.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Origin {
+    /// The dashboard's buttons.
+    Panel,
+    /// Ctrl-C or SIGTERM.
+    Signal,
+    /// A flag of `clmarl train` (`--pin-difficulty`).
+    CommandLine,
+    /// Code driving the trainer's channel directly (tests, a library user).
+    Program,
+}
+
+impl std::fmt::Display for Origin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Origin::Panel => "the panel",
+            Origin::Signal => "a signal (Ctrl-C or SIGTERM)",
+            Origin::CommandLine => "the command line",
+            Origin::Program => "the program",
+        })
+    }
+}
+
+/// A command and who sent it: what travels on the trainer's command channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Request {
+    pub cmd: Command,
+    pub from: Origin,
+}
+
+impl Command {
+    pub fn by(self, from: Origin) -> Request {
+        Request { cmd: self, from }
+    }
+}
+
+impl From<Command> for Request {
+    fn from(cmd: Command) -> Request {
+        cmd.by(Origin::Program)
+    }
+}
+
 /// The trainer's state right after a command took effect.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AckState {
     pub paused: bool,
+    /// The level training plays from the next episode.
     pub difficulty: u8,
+    /// Whether that level is pinned (it then stays until a release).
+    pub pinned: bool,
     pub t_env: u64,
     pub episodes: u64,
     pub epsilon: f64,
+}
+
+/// What a command did, in words, for the events log and the panel's confirmation line
+/// ("pinned at 3 from the next episode").
+pub fn confirmation(cmd: Command, state: &AckState) -> String {
+    let t = state.t_env;
+    match cmd {
+        Command::Pause => format!("paused at env step {t}"),
+        Command::Resume => format!("resumed at env step {t}"),
+        Command::StepEpisode => format!("one training episode from env step {t}, then paused"),
+        Command::StepCycle => {
+            "training on to the end of the next evaluation cycle, then paused".into()
+        }
+        Command::Pin(d) => format!("pinned at {d} from the next episode"),
+        Command::Release => format!(
+            "pin released: the schedule's level {} from the next episode",
+            state.difficulty
+        ),
+        Command::RecordBattle => "the next training episode goes to the recording".into(),
+        Command::Checkpoint => format!("checkpoint at env step {t}"),
+        Command::Stop => format!("stopping at env step {t}: checkpoint, flush, end"),
+    }
 }
 
 /// Which evaluation battles a cycle plays.
@@ -43,13 +112,16 @@ pub enum BattleKind {
     Current,
 }
 
-/// A difficulty switch, an override, a checkpoint, a stop.
+/// A difficulty switch, an intervention (`control`), a checkpoint, a stop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainEvent {
     pub eval_index: u64,
     pub env_steps: u64,
     pub kind: String,
     pub message: String,
+    /// Who asked, for interventions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<Origin>,
 }
 
 /// One env step of a recorded battle.
@@ -87,7 +159,7 @@ pub trait Sink: Send {
         false
     }
     /// A command was applied; the state after it.
-    fn on_ack(&mut self, _cmd: &Command, _state: &AckState) {}
+    fn on_ack(&mut self, _req: &Request, _state: &AckState) {}
     /// Called while paused, about every 50 ms.
     fn on_idle(&mut self) {}
     fn flush(&mut self) {}

@@ -9,9 +9,12 @@ use crate::train::config::{CurriculumSeeds, TrainConfig};
 use crate::train::durable;
 use crate::train::learner::Learner;
 use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
+use crate::train::progress::Progress;
 use crate::train::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
 use crate::train::schedule::Schedule;
-use crate::train::telemetry::{AckState, BattleKind, Command, Sink, StepFrame, TrainEvent};
+use crate::train::telemetry::{
+    AckState, BattleKind, Command, Origin, Request, Sink, StepFrame, TrainEvent, confirmation,
+};
 use anyhow::{Context, Result, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -60,7 +63,7 @@ pub fn interrupt_requested() -> bool {
 pub struct RunOptions {
     pub run_dir: PathBuf,
     /// Pin the difficulty from the start (`--pin-difficulty`).
-    pub pin: Option<u8>,
+    pub pin: Option<Difficulty>,
     /// Print one line per cycle and show a progress bar on a terminal.
     pub progress: bool,
 }
@@ -170,10 +173,12 @@ pub struct Trainer {
     actor: Actor,
     metrics: MetricsWriter,
     sinks: Vec<Box<dyn Sink>>,
-    commands: Option<crossbeam::channel::Receiver<Command>>,
+    commands: Option<crossbeam::channel::Receiver<Request>>,
     paused: bool,
     step_episodes: u32,
     step_cycle: bool,
+    /// The terminal's progress bar or lines, while `run` runs.
+    progress: Option<Progress>,
     record_next: bool,
     stop_requested: bool,
     /// Held while this trainer owns its run directory.
@@ -221,7 +226,7 @@ impl Trainer {
                 t.load_initial_model(&src)?;
             }
             if let Some(pin) = t.opts.pin {
-                t.pin(Some(pin))?;
+                t.apply(Command::Pin(pin).by(Origin::CommandLine))?;
             }
             Ok(t)
         };
@@ -342,7 +347,7 @@ impl Trainer {
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
         if let Some(pin) = t.opts.pin {
-            t.pin(Some(pin))?;
+            t.apply(Command::Pin(pin).by(Origin::CommandLine))?;
         }
         Ok(t)
     }
@@ -404,6 +409,7 @@ impl Trainer {
             paused: false,
             step_episodes: 0,
             step_cycle: false,
+            progress: None,
             record_next: false,
             stop_requested: false,
             _lock: lock,
@@ -416,7 +422,7 @@ impl Trainer {
         self.sinks.push(sink);
     }
 
-    pub fn set_commands(&mut self, rx: crossbeam::channel::Receiver<Command>) {
+    pub fn set_commands(&mut self, rx: crossbeam::channel::Receiver<Request>) {
         self.commands = Some(rx);
     }
 
@@ -482,18 +488,24 @@ impl Trainer {
     }
 
     fn event(&mut self, kind: &str, message: String) -> Result<()> {
+        self.log_event(kind, message, None)
+    }
+
+    /// Every event goes to events.jsonl (durably), the terminal and every sink.
+    fn log_event(&mut self, kind: &str, message: String, from: Option<Origin>) -> Result<()> {
         let ev = TrainEvent {
             eval_index: self.state.cycle,
             env_steps: self.state.t_env,
             kind: kind.to_string(),
             message,
+            from,
         };
         durable::append_line(
             &self.opts.run_dir.join("events.jsonl"),
             &serde_json::to_string(&ev)?,
         )?;
         if self.opts.progress {
-            eprintln!("[{}] {}", ev.kind, ev.message);
+            self.say(&format!("[{}] {}", ev.kind, ev.message));
         }
         for s in &mut self.sinks {
             s.on_event(&ev);
@@ -501,35 +513,31 @@ impl Trainer {
         Ok(())
     }
 
-    /// Pin (Some) or release (None) the training difficulty; effective from the next
-    /// training episode.
-    pub fn pin(&mut self, level: Option<u8>) -> Result<()> {
-        if let Some(l) = level {
-            Difficulty::new(l as i64)?;
-        }
-        self.state.schedule.pin(level);
-        match level {
-            Some(l) => self.event("override", format!("difficulty pinned to {l}")),
-            None => self.event(
-                "override",
-                format!(
-                    "pin released; schedule at {}",
-                    self.state.schedule.difficulty()
-                ),
-            ),
-        }
+    /// Pin (Some) or release (None) the training difficulty from the next training
+    /// episode, as the program (a `control` event says so).
+    pub fn pin(&mut self, level: Option<Difficulty>) -> Result<()> {
+        let cmd = level.map_or(Command::Release, Command::Pin);
+        self.apply(cmd.into())
     }
 
     pub fn difficulty(&self) -> u8 {
         self.state.schedule.difficulty()
     }
 
+    /// The pinned level, if any.
+    pub fn pinned(&self) -> Option<u8> {
+        self.state.schedule.pinned()
+    }
+
     pub fn is_paused(&self) -> bool {
         self.paused
     }
 
-    fn handle(&mut self, cmd: Command) -> Result<()> {
-        match cmd {
+    /// Carry out one intervention, log it (events.jsonl, the terminal, every sink: who
+    /// asked, at which env step, what it did) and confirm it to the sinks.
+    pub fn apply(&mut self, req: Request) -> Result<()> {
+        let mut saved = None;
+        match req.cmd {
             Command::Pause => self.paused = true,
             Command::Resume => {
                 self.paused = false;
@@ -537,24 +545,27 @@ impl Trainer {
             }
             Command::StepEpisode => self.step_episodes += 1,
             Command::StepCycle => self.step_cycle = true,
-            Command::Pin(d) => self.pin(Some(d))?,
-            Command::Release => self.pin(None)?,
+            Command::Pin(d) => self.state.schedule.pin(Some(d.level())),
+            Command::Release => self.state.schedule.pin(None),
             Command::RecordBattle => self.record_next = true,
-            Command::Checkpoint => {
-                let p = self.checkpoint()?;
-                self.event("checkpoint", format!("saved {}", p.display()))?;
-            }
+            Command::Checkpoint => saved = Some(self.checkpoint()?),
             Command::Stop => self.stop_requested = true,
         }
         let ack = AckState {
             paused: self.paused,
             difficulty: self.state.schedule.difficulty(),
+            pinned: self.state.schedule.pinned().is_some(),
             t_env: self.state.t_env,
             episodes: self.state.episodes,
             epsilon: self.epsilon_now(),
         };
+        let mut message = format!("{} (asked by {})", confirmation(req.cmd, &ack), req.from);
+        if let Some(p) = saved {
+            message = format!("{message}: {}", p.display());
+        }
+        self.log_event("control", message, Some(req.from))?;
         for s in &mut self.sinks {
-            s.on_ack(&cmd, &ack);
+            s.on_ack(&req, &ack);
         }
         Ok(())
     }
@@ -587,7 +598,7 @@ impl Trainer {
                 rx.try_recv().ok()
             };
             match msg {
-                Some(m) => self.handle(m)?,
+                Some(m) => self.apply(m)?,
                 None => return Ok(()),
             }
         }
@@ -603,20 +614,21 @@ impl Trainer {
     /// Run the whole schedule. Returns when t_max is reached or a Stop arrives.
     pub fn run(&mut self) -> Result<()> {
         install_interrupt_handler();
-        let bar = self.progress_bar();
+        if self.opts.progress {
+            self.progress = Some(Progress::start(self.state.t_env, self.cfg.t_max));
+        }
         while self.state.t_env < self.cfg.t_max {
             self.poll_commands()?;
-            if interrupt_requested() {
-                self.event("stop", "interrupted: checkpointing".into())?;
-                self.stop_requested = true;
+            if interrupt_requested() && !self.stop_requested {
+                self.apply(Command::Stop.by(Origin::Signal))?;
             }
             if self.stop_requested {
                 break;
             }
             if self.eval_due() {
                 self.evaluate_cycle()?;
-                if let Some(b) = &bar {
-                    b.set_position(self.state.t_env);
+                if let Some(p) = &mut self.progress {
+                    p.set(self.state.t_env);
                 }
                 if self.step_cycle {
                     self.step_cycle = false;
@@ -645,8 +657,8 @@ impl Trainer {
                     ),
                 )?;
             }
-            if let Some(b) = &bar {
-                b.set_position(self.state.t_env);
+            if let Some(p) = &mut self.progress {
+                p.set(self.state.t_env);
             }
         }
         if !self.stop_requested && self.state.last_test_t != Some(self.state.t_env) {
@@ -664,26 +676,18 @@ impl Trainer {
         for s in &mut self.sinks {
             s.flush();
         }
-        if let Some(b) = bar {
-            b.finish_and_clear();
+        if let Some(p) = self.progress.take() {
+            p.finish(self.state.t_env);
         }
         Ok(())
     }
 
-    fn progress_bar(&self) -> Option<indicatif::ProgressBar> {
-        use std::io::IsTerminal;
-        if !self.opts.progress || !std::io::stderr().is_terminal() {
-            return None;
+    /// A line for the terminal, above the progress bar when there is one.
+    fn say(&self, line: &str) {
+        match &self.progress {
+            Some(p) => p.println(line),
+            None => eprintln!("{line}"),
         }
-        let b = indicatif::ProgressBar::new(self.cfg.t_max);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} env steps  {per_sec}  ETA {eta}  {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b.set_position(self.state.t_env);
-        Some(b)
     }
 
     /// One epsilon-greedy training episode at the schedule's level, then the gradient
@@ -899,8 +903,11 @@ impl Trainer {
             }
         }
         rec.next_difficulty = self.state.schedule.difficulty();
+        if let Some(p) = &mut self.progress {
+            p.set_rate(rec.steps_per_second);
+        }
         if self.opts.progress {
-            eprintln!(
+            self.say(&format!(
                 "cycle {:>3}  t_env {:>8}  ep {:>6}  d {:>2}  test@{} win {:.2} ret {:5.2}{}  eps {:.3}  loss {}  {:.0} steps/s",
                 rec.cycle,
                 rec.env_steps,
@@ -917,7 +924,7 @@ impl Trainer {
                     .map(|l| format!("{l:.4}"))
                     .unwrap_or_else(|| "-".into()),
                 rec.steps_per_second
-            );
+            ));
         }
         for s in &mut self.sinks {
             s.on_cycle(&rec);

@@ -50,6 +50,30 @@ pub fn venv_viewer(venv: &Path) -> Option<PathBuf> {
     native.or_else(|| Some(venv.join("bin/rerun")).filter(|p| p.is_file()))
 }
 
+/// The X screen's size in pixels, where an X display is reachable (None on Wayland
+/// alone or without a display): the viewer and the panel share it side by side.
+pub fn screen_size() -> Option<(u32, u32)> {
+    if std::env::var("DISPLAY").is_err() {
+        return None;
+    }
+    use x11rb::connection::Connection;
+    let (conn, screen) = x11rb::connect(None).ok()?;
+    let root = conn.setup().roots.get(screen)?;
+    Some((
+        u32::from(root.width_in_pixels),
+        u32::from(root.height_in_pixels),
+    ))
+}
+
+/// Side by side on a screen of `(w, h)`: the viewer's window size (it opens at the left,
+/// where a window manager-less X puts it) and the panel's position and size on the right.
+pub fn viewer_window(screen: (u32, u32)) -> ((u32, u32), (u32, u32), (u32, u32)) {
+    let (w, h) = screen;
+    let viewer_w = w * 11 / 20;
+    let height = h * 92 / 100;
+    ((viewer_w, height), (viewer_w, 0), (w - viewer_w, height))
+}
+
 /// A port on the loopback interface that nothing listens on now. A fixed port made a
 /// second run's viewer exit at once while an earlier viewer still held it.
 pub fn free_local_port() -> Result<u16> {
@@ -77,11 +101,18 @@ impl ViewerProcess {
         let exe = find_viewer().context(
             "the Rerun viewer is not installed: run `make setup` (it installs rerun-sdk==0.36.3 into the venv) or set CLMARL_RERUN",
         )?;
-        Self::spawn_exe(&exe, free_local_port()?, files, nice)
+        let size = screen_size().map(|s| viewer_window(s).0);
+        Self::spawn_exe(&exe, free_local_port()?, files, nice, size)
     }
 
-    /// Start `exe --port PORT FILES...` as the viewer.
-    pub fn spawn_exe(exe: &Path, port: u16, files: &[PathBuf], nice: i32) -> Result<ViewerProcess> {
+    /// Start `exe --port PORT FILES... [--window-size WxH]` as the viewer.
+    pub fn spawn_exe(
+        exe: &Path,
+        port: u16,
+        files: &[PathBuf],
+        nice: i32,
+        window: Option<(u32, u32)>,
+    ) -> Result<ViewerProcess> {
         let mut cmd = Command::new(exe);
         #[cfg(unix)]
         {
@@ -105,6 +136,7 @@ impl ViewerProcess {
             .arg("--port")
             .arg(port.to_string())
             .args(files)
+            .args(window.map(|(w, h)| format!("--window-size={w}x{h}")))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -207,8 +239,14 @@ mod tests {
         std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
         let pidfile = dir.join("grandchild.pid");
         let port = free_local_port().unwrap();
-        let mut v =
-            ViewerProcess::spawn_exe(&script, port, std::slice::from_ref(&pidfile), 3).unwrap();
+        let mut v = ViewerProcess::spawn_exe(
+            &script,
+            port,
+            std::slice::from_ref(&pidfile),
+            3,
+            Some((800, 600)),
+        )
+        .unwrap();
         let t0 = Instant::now();
         let grandchild: i32 = loop {
             if let Some(p) = std::fs::read_to_string(&pidfile)
@@ -243,6 +281,15 @@ mod tests {
             std::thread::sleep(Duration::from_millis(10));
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_viewer_and_the_panel_split_the_screen_without_overlap() {
+        let ((vw, vh), (px, py), (pw, ph)) = viewer_window((1600, 1000));
+        assert_eq!((vw, vh), (880, 920));
+        assert_eq!((px, py), (880, 0), "the panel starts where the viewer ends");
+        assert_eq!((pw, ph), (720, 920));
+        assert_eq!(vw + pw, 1600);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use crate::arena::sim::Team;
 use crate::train::metrics::CycleRecord;
 use crate::train::runner::EpisodeOutcome;
-use crate::train::telemetry::{AckState, Command, Sink, StepFrame, TrainEvent};
+use crate::train::telemetry::{AckState, Request, Sink, StepFrame, TrainEvent};
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use std::time::{Duration, Instant};
 
@@ -42,7 +42,7 @@ pub enum UiMsg {
     Event(TrainEvent),
     /// A command took effect; the state after it.
     Ack {
-        cmd: Command,
+        req: Request,
         state: AckState,
     },
     Frame(MiniFrame),
@@ -82,7 +82,7 @@ pub fn ui_channel() -> (UiSink, Receiver<UiMsg>) {
 
 /// Commands from the UI to the trainer (bounded; the UI drops a command it cannot send
 /// and says so).
-pub fn command_channel() -> (Sender<Command>, Receiver<Command>) {
+pub fn command_channel() -> (Sender<Request>, Receiver<Request>) {
     bounded(64)
 }
 
@@ -141,9 +141,9 @@ impl Sink for UiSink {
             }));
         }
     }
-    fn on_ack(&mut self, cmd: &Command, state: &AckState) {
+    fn on_ack(&mut self, req: &Request, state: &AckState) {
         self.send(UiMsg::Ack {
-            cmd: *cmd,
+            req: *req,
             state: *state,
         });
     }

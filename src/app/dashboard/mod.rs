@@ -6,15 +6,24 @@
 pub mod ab_probe;
 pub mod channel;
 mod draw;
+pub mod plots;
 pub mod replay;
 
 use crate::train::metrics::CycleRecord;
-use crate::train::telemetry::Command;
+use crate::train::progress::duration_words;
+use crate::train::telemetry::{AckState, Command, Origin, Request, confirmation};
 use channel::{MiniFrame, Status, UiMsg};
 use crossbeam::channel::{Receiver, Sender};
-use egui_plot::{HLine, Legend, Line, Plot, PlotPoints};
 use std::collections::VecDeque;
 use std::time::Instant;
+
+/// A command the trainer carried out, with its state after it and the words for it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ack {
+    pub cmd: Command,
+    pub state: AckState,
+    pub text: String,
+}
 
 /// Facts about the run that do not change.
 #[derive(Debug, Clone, PartialEq)]
@@ -26,6 +35,8 @@ pub struct RunInfo {
     pub test_difficulty: u8,
     pub l_toler: f64,
     pub run_dir: String,
+    /// Shown under the heading (`--demo`'s settings), if any.
+    pub note: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -37,16 +48,26 @@ pub enum Tab {
 pub struct Dashboard {
     pub info: Option<RunInfo>,
     rx: Option<Receiver<UiMsg>>,
-    cmd: Option<Sender<Command>>,
+    cmd: Option<Sender<Request>>,
     pub status: Option<Status>,
     pub cycles: Vec<CycleRecord>,
     pub events: VecDeque<String>,
     /// Confirmations of commands, newest last.
-    pub acks: Vec<(Command, bool, u8)>,
+    pub acks: Vec<Ack>,
     pub frame: Option<MiniFrame>,
     pub paused: bool,
     pub difficulty: Option<u8>,
+    /// Whether the training level is pinned (from the trainer's confirmations).
+    pub pinned: bool,
     pub finished: Option<Result<String, String>>,
+    /// When the run's end arrived: elapsed time stops there.
+    finished_at: Option<Instant>,
+    /// The learning plot's metric and smoothing.
+    pub plot_choice: plots::PlotChoice,
+    /// Whether the window has been placed on the screen yet.
+    placed: bool,
+    /// A Rerun viewer window was started beside this one: take the right of the screen.
+    pub beside_viewer: bool,
     pub tab: Tab,
     pub replay: replay::ReplayTab,
     started: Instant,
@@ -81,14 +102,16 @@ impl Dashboard {
     pub fn live(
         info: RunInfo,
         rx: Receiver<UiMsg>,
-        cmd: Sender<Command>,
+        cmd: Sender<Request>,
         paused: bool,
+        pinned: bool,
     ) -> Dashboard {
         Dashboard {
             info: Some(info),
             rx: Some(rx),
             cmd: Some(cmd),
             paused,
+            pinned,
             ..Dashboard::empty(Tab::Live)
         }
     }
@@ -113,7 +136,12 @@ impl Dashboard {
             frame: None,
             paused: false,
             difficulty: None,
+            pinned: false,
             finished: None,
+            finished_at: None,
+            plot_choice: plots::PlotChoice::default(),
+            placed: false,
+            beside_viewer: false,
             tab,
             replay: replay::ReplayTab::default(),
             started: Instant::now(),
@@ -142,15 +170,16 @@ impl Dashboard {
                 }
                 UiMsg::Event(e) => {
                     self.events.push_back(format!(
-                        "[{}] cycle {}: {}",
-                        e.kind, e.eval_index, e.message
+                        "[{}] env step {}: {}",
+                        e.kind, e.env_steps, e.message
                     ));
                     while self.events.len() > 200 {
                         self.events.pop_front();
                     }
                 }
-                UiMsg::Ack { cmd, state } => {
+                UiMsg::Ack { req, state } => {
                     self.paused = state.paused;
+                    self.pinned = state.pinned;
                     self.difficulty = Some(state.difficulty);
                     self.status = Some(Status {
                         t_env: state.t_env,
@@ -158,20 +187,50 @@ impl Dashboard {
                         epsilon: state.epsilon,
                         difficulty: state.difficulty,
                     });
-                    self.acks.push((cmd, state.paused, state.difficulty));
+                    self.acks.push(Ack {
+                        cmd: req.cmd,
+                        state,
+                        text: confirmation(req.cmd, &state),
+                    });
                 }
                 UiMsg::Frame(f) => self.frame = Some(f),
-                UiMsg::Finished(r) => self.finished = Some(r),
+                UiMsg::Finished(r) => {
+                    self.finished = Some(r);
+                    self.finished_at = Some(Instant::now());
+                }
             }
         }
     }
 
+    /// Send a command as the panel.
     pub fn send(&mut self, c: Command) {
-        let ok = self.cmd.as_ref().is_some_and(|tx| tx.try_send(c).is_ok());
+        let ok = self
+            .cmd
+            .as_ref()
+            .is_some_and(|tx| tx.try_send(c.by(Origin::Panel)).is_ok());
         if !ok {
             self.events.push_back(format!(
                 "could not send {c:?}: the training thread is not listening"
             ));
+        }
+    }
+
+    /// The level training plays, in words: "3 (pinned)".
+    pub fn level_text(&self) -> String {
+        match self.difficulty {
+            None => "-".into(),
+            Some(d) if self.pinned => format!("{d} (pinned)"),
+            Some(d) => d.to_string(),
+        }
+    }
+
+    /// The state line: finished, stopped, paused or training.
+    pub fn state_text(&self) -> String {
+        match (&self.finished, self.paused) {
+            (Some(Ok(_)), _) => "finished".into(),
+            (Some(Err(e)), _) => format!("stopped: {e}"),
+            (None, true) => "paused".into(),
+            (None, false) => "training".into(),
         }
     }
 
@@ -215,11 +274,37 @@ impl Dashboard {
             }
         });
         ui.separator();
+        self.finished_ui(ui);
         match self.tab {
             Tab::Live => self.live_ui(ui),
             Tab::Replay => self.replay.ui(ui),
         }
         ui.ctx().request_repaint_after(self.refresh);
+    }
+
+    /// When the run has ended: say so, with how to go on, and offer to close.
+    fn finished_ui(&mut self, ui: &mut egui::Ui) {
+        let Some(r) = &self.finished else { return };
+        let t_env = self.status.map_or(0, |s| s.t_env);
+        let (color, text) = match r {
+            Ok(_) => (
+                egui::Color32::from_rgb(52, 168, 83),
+                format!(
+                    "The run has ended at env step {t_env}: its checkpoint, metrics and recording are saved (the terminal has the summary)."
+                ),
+            ),
+            Err(e) => (
+                egui::Color32::LIGHT_RED,
+                format!("The run stopped with an error at env step {t_env}: {e}"),
+            ),
+        };
+        ui.horizontal(|ui| {
+            ui.colored_label(color, text);
+            if ui.button("Close window").clicked() {
+                ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+            }
+        });
+        ui.separator();
     }
 
     fn live_ui(&mut self, ui: &mut egui::Ui) {
@@ -241,10 +326,45 @@ impl Dashboard {
                 });
             });
         egui::CentralPanel::default().show(ui, |ui| {
-            self.plots_ui(ui);
-            ui.separator();
-            ui.label(egui::RichText::new("Current battle").strong());
-            draw::minimap(ui, self.frame.as_ref(), 220.0);
+            // Plots on the left, the battle on the right, both growing with the window.
+            let l_toler = self.info.as_ref().map_or(0.2, |i| i.l_toler);
+            let now = self
+                .status
+                .map(|s| (s.t_env, self.difficulty.unwrap_or(s.difficulty)));
+            let map = self
+                .info
+                .as_ref()
+                .map_or("", |i| i.map.as_str())
+                .to_string();
+            let width = ui.available_width();
+            let battle_w = (width * 0.38).clamp(220.0, 720.0);
+            let plot_h = ((ui.available_height() - 150.0) / 3.6).clamp(90.0, 320.0);
+            ui.horizontal_top(|ui| {
+                ui.allocate_ui(
+                    egui::vec2(width - battle_w - 12.0, ui.available_height()),
+                    |ui| {
+                        ui.vertical(|ui| {
+                            egui::ScrollArea::vertical()
+                                .id_salt("plots")
+                                .show(ui, |ui| {
+                                    plots::live(
+                                        ui,
+                                        &self.cycles,
+                                        now,
+                                        l_toler,
+                                        &mut self.plot_choice,
+                                        plot_h,
+                                    );
+                                });
+                        });
+                    },
+                );
+                ui.separator();
+                ui.vertical(|ui| {
+                    ui.label(egui::RichText::new("Current training battle").strong());
+                    draw::minimap(ui, self.frame.as_ref(), &map, self.pinned, battle_w);
+                });
+            });
         });
     }
 
@@ -253,6 +373,9 @@ impl Dashboard {
             return;
         };
         ui.heading(format!("{} on {}", info.method, info.map));
+        if let Some(note) = &info.note {
+            ui.colored_label(egui::Color32::from_rgb(230, 180, 60), note);
+        }
         let s = self.status.unwrap_or(Status {
             t_env: 0,
             episodes: 0,
@@ -261,12 +384,26 @@ impl Dashboard {
         });
         let last = self.cycles.last();
         let t_env = s.t_env.max(last.map_or(0, |c| c.env_steps));
-        let elapsed = self.started.elapsed().as_secs_f64();
+        let elapsed = self
+            .finished_at
+            .unwrap_or_else(Instant::now)
+            .duration_since(self.started)
+            .as_secs_f64();
         let sps = last.map_or(0.0, |c| c.steps_per_second);
-        let eta = if sps > 0.0 {
-            (info.t_max.saturating_sub(t_env)) as f64 / sps
+        // Rates and ETA only while training runs: paused or ended, they would lie.
+        let moving = self.finished.is_none() && !self.paused;
+        let (rate, eta) = if !moving {
+            let why = if self.finished.is_some() {
+                "ended"
+            } else {
+                "paused"
+            };
+            (why.to_string(), why.to_string())
+        } else if sps > 0.0 {
+            let secs = info.t_max.saturating_sub(t_env) as f64 / sps;
+            (format!("{sps:.0} (last cycle)"), duration_words(secs))
         } else {
-            f64::NAN
+            ("-".into(), "after the first cycle".into())
         };
         egui::Grid::new("status_grid")
             .num_columns(2)
@@ -276,33 +413,22 @@ impl Dashboard {
                     ui.label(v);
                     ui.end_row();
                 };
-                row(
-                    "state",
-                    match (&self.finished, self.paused) {
-                        (Some(Ok(_)), _) => "finished".into(),
-                        (Some(Err(e)), _) => format!("stopped: {e}"),
-                        (None, true) => "paused".into(),
-                        (None, false) => "training".into(),
-                    },
-                );
+                row("state", self.state_text());
                 row("schedule", info.schedule.clone());
-                row("env steps", format!("{t_env} / {}", info.t_max));
+                row(
+                    "env steps",
+                    format!(
+                        "{t_env} / {} ({:.0}%)",
+                        info.t_max,
+                        100.0 * t_env as f64 / info.t_max.max(1) as f64
+                    ),
+                );
                 row("episodes", s.episodes.to_string());
                 row("epsilon", format!("{:.3}", s.epsilon));
-                row(
-                    "difficulty",
-                    self.difficulty.map_or("-".into(), |d| d.to_string()),
-                );
-                row("steps/s", format!("{sps:.0}"));
-                row("elapsed", format!("{elapsed:.0} s"));
-                row(
-                    "ETA",
-                    if eta.is_finite() {
-                        format!("{eta:.0} s")
-                    } else {
-                        "-".into()
-                    },
-                );
+                row("difficulty", self.level_text());
+                row("steps/s", rate);
+                row("elapsed", duration_words(elapsed));
+                row("ETA", eta);
                 if let Some(c) = last {
                     row(
                         &format!("test win @{}", c.test_difficulty),
@@ -334,10 +460,12 @@ impl Dashboard {
             });
             ui.horizontal_wrapped(|ui| {
                 ui.label("Pin difficulty:");
-                for d in 1..=10u8 {
+                for d in crate::arena::Difficulty::all() {
                     if ui
                         .small_button(format!("Pin {d}"))
-                        .on_hover_text(format!("Pin difficulty {d}"))
+                        .on_hover_text(format!(
+                            "Train at level {d} from the next episode until released"
+                        ))
                         .clicked()
                     {
                         self.send(Command::Pin(d));
@@ -359,10 +487,8 @@ impl Dashboard {
                 }
             });
         });
-        if let Some((cmd, paused, d)) = self.acks.last() {
-            ui.small(format!(
-                "confirmed: {cmd:?} (paused {paused}, difficulty {d})"
-            ));
+        if let Some(a) = self.acks.last() {
+            ui.small(format!("confirmed: {}", a.text));
         }
     }
 
@@ -379,7 +505,17 @@ impl Dashboard {
                 ui.label(v);
                 ui.end_row();
             };
-            row("d_t", c.next_difficulty.to_string());
+            if self.pinned {
+                row(
+                    "d_t",
+                    format!(
+                        "{} (FlexDiff's decisions are shown, not applied, until the pin is released)",
+                        self.level_text()
+                    ),
+                );
+            } else {
+                row("d_t", c.next_difficulty.to_string());
+            }
             row(
                 "mu_w ± sigma_w",
                 format!("{} ± {}", f(c.fd_mu_w), f(c.fd_sigma_w)),
@@ -405,50 +541,6 @@ impl Dashboard {
             row("decision", c.fd_decision.clone().unwrap_or_default());
         });
         ui.small(c.fd_reason.clone().unwrap_or_default());
-    }
-
-    fn plots_ui(&self, ui: &mut egui::Ui) {
-        let x = |c: &CycleRecord| c.env_steps as f64;
-        let series = |f: &dyn Fn(&CycleRecord) -> Option<f64>| -> PlotPoints<'static> {
-            self.cycles
-                .iter()
-                .filter_map(|c| f(c).map(|v| [x(c), v]))
-                .collect::<Vec<_>>()
-                .into()
-        };
-        let h = 120.0;
-        ui.label("win rate: window (current level) and test");
-        Plot::new("win")
-            .height(h)
-            .include_y(0.0)
-            .include_y(1.0)
-            .legend(Legend::default())
-            .show(ui, |p| {
-                p.line(Line::new("window mu_w", series(&|c| c.fd_mu_w)));
-                p.line(Line::new("current level", series(&|c| c.cur_win_rate)));
-                p.line(Line::new("test", series(&|c| Some(c.test_win_rate))));
-            });
-        let l = self.info.as_ref().map_or(0.2, |i| i.l_toler);
-        ui.label("momentum m_t and its gates");
-        Plot::new("momentum")
-            .height(h)
-            .legend(Legend::default())
-            .show(ui, |p| {
-                p.line(Line::new("m_t", series(&|c| c.fd_momentum)));
-                p.hline(HLine::new("+L_toler", l));
-                p.hline(HLine::new("-L_toler", -l));
-            });
-        ui.label("difficulty d_t");
-        Plot::new("difficulty")
-            .height(h * 0.8)
-            .include_y(1.0)
-            .include_y(10.0)
-            .show(ui, |p| {
-                p.line(Line::new(
-                    "d_t",
-                    series(&|c| Some(c.next_difficulty as f64)),
-                ));
-            });
     }
 }
 
@@ -491,6 +583,9 @@ impl eframe::App for DashboardApp {
         if crate::train::trainer::interrupt_requested() {
             ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
         }
+        if !self.dash.placed {
+            self.dash.placed = place_window(ui.ctx(), self.dash.beside_viewer);
+        }
         self.dash.ui(ui);
     }
 
@@ -501,11 +596,35 @@ impl eframe::App for DashboardApp {
     }
 }
 
+/// Size the window to the screen once the monitor's size is known (true then): the right
+/// part beside the Rerun viewer's window, else most of the screen.
+fn place_window(ctx: &egui::Context, beside_viewer: bool) -> bool {
+    let Some(m) = ctx.input(|i| i.viewport().monitor_size) else {
+        return false;
+    };
+    let screen = (m.x.max(640.0) as u32, m.y.max(480.0) as u32);
+    let ((pos_x, pos_y), (w, h)) = if beside_viewer {
+        let (_, pos, size) = crate::viz::viewer::viewer_window(screen);
+        (pos, size)
+    } else {
+        let (w, h) = (screen.0 * 9 / 10, screen.1 * 9 / 10);
+        (((screen.0 - w) / 2, (screen.1 - h) / 2), (w, h))
+    };
+    ctx.send_viewport_cmd(egui::ViewportCommand::OuterPosition(egui::pos2(
+        pos_x as f32,
+        pos_y as f32,
+    )));
+    ctx.send_viewport_cmd(egui::ViewportCommand::InnerSize(egui::vec2(
+        w as f32, h as f32,
+    )));
+    true
+}
+
 /// Open a window; `on_close` runs when it closes (stop the run, flush).
 pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> anyhow::Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
-            .with_inner_size([1150.0, 760.0])
+            .with_inner_size([1500.0, 940.0])
             .with_title(title),
         ..Default::default()
     };
@@ -538,7 +657,7 @@ pub fn replay_window(
 }
 
 /// How the dashboard window behaves (from `clmarl train`'s flags).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct UiOptions {
     /// Redraws a second; None: chosen from the renderer ([`auto_ui_fps`]).
     pub fps: Option<f64>,
@@ -548,6 +667,8 @@ pub struct UiOptions {
     pub ab_secs: Option<f64>,
     /// The viewer process (group) the run started, paused with the panel by the probe.
     pub viewer_pid: Option<u32>,
+    /// A line under the run's heading (`--demo`'s settings).
+    pub note: Option<String>,
 }
 
 /// Train with the dashboard: the trainer runs on its own thread, the window on this one.
@@ -570,8 +691,10 @@ pub fn train_with_dashboard(
         test_difficulty: trainer.cfg.test_difficulty,
         l_toler: trainer.cfg.flexdiff.l_toler,
         run_dir: trainer.opts.run_dir.display().to_string(),
+        note: ui.note.clone(),
     };
     let paused = trainer.is_paused();
+    let pinned = trainer.pinned().is_some();
     let handle = std::thread::Builder::new()
         .name("trainer".into())
         .spawn(move || {
@@ -592,7 +715,8 @@ pub fn train_with_dashboard(
         );
     }
     let stop = cmd_tx.clone();
-    let mut dash = Dashboard::live(info, rx, cmd_tx, paused);
+    let mut dash = Dashboard::live(info, rx, cmd_tx, paused, pinned);
+    dash.beside_viewer = ui.viewer_pid.is_some();
     match ui.fps {
         Some(fps) => dash.refresh = std::time::Duration::from_secs_f64(1.0 / fps.clamp(0.5, 120.0)),
         None => dash.refresh_auto = true,
@@ -614,7 +738,7 @@ pub fn train_with_dashboard(
                 ),
             }
         }
-        let _ = stop.send(Command::Stop);
+        let _ = stop.send(Command::Stop.by(Origin::Panel));
     });
     let window = match window {
         Window::Own => run_window("clmarl — CL-MARL dashboard", dash, Some(on_close)),

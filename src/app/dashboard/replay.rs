@@ -128,9 +128,12 @@ impl ReplayTab {
                 }
                 ui.add(egui::Slider::new(&mut self.speed, 1.0..=30.0).text("steps/s"));
             });
-            let mut c = self.cursor;
-            ui.add(egui::Slider::new(&mut c, 0..=n.saturating_sub(1)).text("step"));
-            self.cursor = c;
+            // The slider counts the battle's own steps from 1, as its label does.
+            let mut step = self.cursor + 1;
+            ui.add(
+                egui::Slider::new(&mut step, 1..=n.max(1)).text(format!("battle step (of {n})")),
+            );
+            self.cursor = step - 1;
             if self.playing {
                 self.acc += ui.input(|i| i.stable_dt) * self.speed;
                 while self.acc >= 1.0 {
@@ -145,19 +148,23 @@ impl ReplayTab {
             }
             if let Some(f) = self.current() {
                 ui.small(format!(
-                    "game step {} · {} units alive",
-                    f.game_step,
-                    f.units.len()
+                    "battle step {} of {n} (the recording's game_step {})",
+                    self.cursor + 1,
+                    f.game_step
                 ));
-                let units: Vec<_> = f
+                let units: Vec<draw::Dot> = f
                     .units
                     .iter()
-                    .map(|u| (u.team, u.x, u.y, u.radius, 1.0))
+                    .map(|u| draw::Dot {
+                        team: u.team,
+                        x: u.x,
+                        y: u.y,
+                        radius: u.radius,
+                        health: 1.0,
+                    })
                     .collect();
-                let size = ui
-                    .available_width()
-                    .min(ui.available_height())
-                    .clamp(200.0, 640.0);
+                draw::legend(ui, &units);
+                let size = ui.available_width().min(ui.available_height()).max(200.0);
                 draw::canvas(ui, size, self.map, &units);
             }
         });
