@@ -15,9 +15,10 @@ RERUN_VERSION=0.36.3
 
 mkdir -p "$CACHE/target"
 
-# Debian packages: only what tests/GUI need (fonts for screenshots, xvfb for headless GUI).
+# Debian packages: pkg-config for the build; Mesa's Vulkan drivers, through which the
+# Rerun viewer draws on the CPU where there is no GPU (software OpenGL cannot draw it).
 need_apt=()
-for pkg in pkg-config; do
+for pkg in pkg-config mesa-vulkan-drivers; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
 if [ ${#need_apt[@]} -gt 0 ]; then

@@ -237,3 +237,54 @@ fn embedded_viewer_without_the_feature_is_a_clear_error() {
     assert!(err.contains("--features embedded-viewer"), "{err}");
     assert!(!run.exists(), "nothing was written");
 }
+
+#[test]
+fn a_finished_runs_curves_open_again_with_a_metric_picker() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = TrainConfig::pymarl();
+    cfg.apply_method("qmix+flexdiff").unwrap();
+    cfg.t_max = 3_000;
+    cfg.test_interval = 1_000;
+    cfg.test_nepisode = 2;
+    cfg.batch_size = 4;
+    cfg.save_every_cycles = 0;
+    let mut t = Trainer::new(
+        cfg,
+        RunOptions {
+            run_dir: dir.path().to_path_buf(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    t.run().unwrap();
+    let cycles = clmarl::train::metrics::read_jsonl(&dir.path().join("metrics.jsonl")).unwrap();
+    let last = cycles.last().unwrap().env_steps;
+    let curves = clmarl::app::dashboard::Curves {
+        name: "the run".into(),
+        cycles: cycles.clone(),
+        l_toler: 0.2,
+    };
+    // Tall enough that the learning plot (below three others) is on screen.
+    let mut h = Harness::builder()
+        .with_size((1200.0, 1600.0))
+        .build_ui_state(
+            |ui, d: &mut Dashboard| d.ui(ui),
+            Dashboard::finished_run(curves, ReplayTab::default()),
+        );
+    h.step();
+    let heading = format!(
+        "the run: {} evaluation cycles, to env step {last}",
+        cycles.len()
+    );
+    assert!(h.query_by_label(&heading).is_some(), "no '{heading}'");
+    assert!(h.query_by_label("Training level d_t").is_some());
+    // The picker offers every metric; choosing one changes the learning plot's metric.
+    h.get_by_label("metric").click();
+    h.step();
+    h.get_by_label("epsilon (exploration)").click();
+    h.step();
+    assert_eq!(
+        h.state().plot_choice.metric,
+        clmarl::app::dashboard::plots::Metric::Epsilon
+    );
+}

@@ -24,6 +24,9 @@ use std::process::ExitCode;
 /// Entry point of the `clmarl` binary.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Train(_) | Command::Sweep(_)) {
+        quiet_on_closed_pipe();
+    }
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     match run(cli) {
         Ok(code) => code,
@@ -31,6 +34,16 @@ pub fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `clmarl replay RUN --list | head` ends quietly, as Unix tools do, instead of panicking
+/// on the closed pipe. Training keeps Rust's default: a closed pipe must not kill a run.
+fn quiet_on_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: restores the default disposition of one signal before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

@@ -14,6 +14,10 @@ fn recording_files(path: &Path) -> Result<Vec<PathBuf>> {
         return Ok(vec![path.to_path_buf()]);
     }
     let parts = crate::viz::parts::existing(&path.join("recording.rrd"));
+    if parts.is_empty() && path.join("metrics.jsonl").is_file() {
+        // A run without a recording still has its curves.
+        return Ok(parts);
+    }
     if parts.is_empty() {
         bail!(
             "{} holds no recording (recording.rrd): was the run started with --no-rrd or --rrd FILE?",
@@ -32,8 +36,38 @@ pub fn repaired_path(file: &Path) -> PathBuf {
     file.with_file_name(format!("{stem}.repaired.rrd"))
 }
 
+/// A run directory's curves (metrics.jsonl) and FlexDiff's gate, for the Curves tab.
+fn run_curves(path: &Path) -> Result<Option<super::dashboard::Curves>> {
+    let metrics = path.join("metrics.jsonl");
+    if !path.is_dir() || !metrics.is_file() {
+        return Ok(None);
+    }
+    let cycles = crate::train::metrics::read_jsonl(&metrics)?;
+    let l_toler = crate::train::config::TrainConfig::of_run(path)
+        .map(|c| c.flexdiff.l_toler)
+        .unwrap_or(0.2);
+    Ok(Some(super::dashboard::Curves {
+        name: path.display().to_string(),
+        cycles,
+        l_toler,
+    }))
+}
+
 pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let files = recording_files(&args.file)?;
+    let curves = run_curves(&args.file)?;
+    if let (Some(c), false) = (&curves, args.json) {
+        println!(
+            "{}: {} in metrics.jsonl{}",
+            args.file.display(),
+            plural(c.cycles.len(), "evaluation cycle", "evaluation cycles"),
+            if files.is_empty() {
+                " (no recording)"
+            } else {
+                ""
+            }
+        );
+    }
     let mut all = vec![];
     let mut json_files = vec![];
     for file in &files {
@@ -88,7 +122,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    super::dashboard::replay_window(&files, all)?;
+    super::dashboard::replay_window(&files, all, curves)?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -304,7 +304,8 @@ fn attach_rerun(
                 Some(rec)
             } else {
                 eprintln!(
-                    "the Rerun viewer exited at once (no GPU or OpenGL for it here? run `rerun` by hand to see why): continuing with the dashboard and the .rrd file"
+                    "{}: continuing with the dashboard and the .rrd file",
+                    v.why_it_exited()
                 );
                 None
             }

@@ -39,8 +39,11 @@ fn team_index(env: &Env, i: usize) -> (Team, usize) {
     }
 }
 
-fn label(u: &Unit, index: usize) -> String {
-    format!("{} {} {:.0}hp", u.kind.name(), index, u.health + u.shield)
+/// A short id that does not pile up beside its neighbours: `a0` (ally 0), `e2`, with
+/// hit points; the unit's type is in its entity's hover and its radius.
+fn label(u: &Unit, team: Team, index: usize) -> String {
+    let side = if team == Team::Ally { 'a' } else { 'e' };
+    format!("{side}{index} {:.0}", u.health + u.shield)
 }
 
 /// Map bounds and terrain, static.
@@ -136,7 +139,7 @@ pub fn log_step(
             &rerun::Points2D::new([(u.x, u.y)])
                 .with_radii([r])
                 .with_colors([color])
-                .with_labels([label(u, idx)])
+                .with_labels([label(u, team, idx)])
                 .with_show_labels(units.len() <= MAX_LABELLED_UNITS),
         )?;
         // Bars above the unit: health (green) then shield (blue), width 2r at full.

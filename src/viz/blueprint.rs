@@ -125,6 +125,7 @@ pub fn layout(kind: Layout) -> Blueprint {
                 Horizontal::new([battle().into(), right.into()]).with_column_shares([1.0, 1.3]),
             )
             // Curves over the run, not battle frames: a 60k-step run fills the axis.
+            // (Rerun's "following" play state would narrow every plot to the cursor.)
             .with_time_panel(TimePanel::new().with_timeline(crate::viz::battle::ENV_STEP))
         }
     }

@@ -87,6 +87,57 @@ pub fn free_local_port() -> Result<u16> {
 pub struct ViewerProcess {
     child: Child,
     pub port: u16,
+    /// Where the viewer's own messages go (read back when it exits at once).
+    log: Option<PathBuf>,
+}
+
+/// Whether a Vulkan driver is installed (Mesa's lavapipe draws the viewer on the CPU
+/// where there is no GPU; software OpenGL cannot).
+pub fn has_vulkan_driver() -> bool {
+    ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d"]
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .flatten()
+        .any(|e| e.path().extension().is_some_and(|x| x == "json"))
+}
+
+/// Why a viewer exited at once, from its log and the machine, with what to do.
+pub fn explain_exit(log: &str, vulkan: bool) -> String {
+    let plain = |l: &str| {
+        // Strip ANSI colour codes.
+        let mut out = String::new();
+        let mut skip = false;
+        for c in l.chars() {
+            match (skip, c) {
+                (false, '\u{1b}') => skip = true,
+                (true, 'm') => skip = false,
+                (false, c) => out.push(c),
+                _ => {}
+            }
+        }
+        out.trim().to_string()
+    };
+    let errors: Vec<String> = log
+        .lines()
+        .map(plain)
+        .filter(|l| {
+            l.contains("ERROR")
+                || l.starts_with("error")
+                || l.contains("panicked")
+                || l.contains("does not support")
+        })
+        .collect();
+    let said = match errors.len() {
+        0 => String::new(),
+        n => format!("; it said: {}", errors[n.saturating_sub(3)..].join(" | ")),
+    };
+    let advice = if vulkan {
+        "run the viewer by hand (`rerun`) to see more, or use --no-viewer"
+    } else {
+        "no Vulkan driver is installed: without a GPU the viewer draws through Mesa's lavapipe (`apt-get install mesa-vulkan-drivers`, which `make setup` does); software OpenGL (llvmpipe) cannot draw the R32Float textures it needs"
+    };
+    format!("the Rerun viewer exited at once{said}; {advice}")
 }
 
 impl ViewerProcess {
@@ -113,6 +164,10 @@ impl ViewerProcess {
         nice: i32,
         window: Option<(u32, u32)>,
     ) -> Result<ViewerProcess> {
+        let log =
+            std::env::temp_dir().join(format!("clmarl-viewer-{}-{port}.log", std::process::id()));
+        let stderr = std::fs::File::create(&log).map_or_else(|_| Stdio::null(), Stdio::from);
+        let log = Some(log);
         let mut cmd = Command::new(exe);
         #[cfg(unix)]
         {
@@ -138,15 +193,25 @@ impl ViewerProcess {
             .args(files)
             .args(window.map(|(w, h)| format!("--window-size={w}x{h}")))
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .with_context(|| format!("cannot start {}", exe.display()))?;
-        Ok(ViewerProcess { child, port })
+        Ok(ViewerProcess { child, port, log })
     }
 
     /// A recording stream connected to this viewer.
     pub fn connect(&self) -> Result<RecordingStream> {
         connect(&format!("127.0.0.1:{}", self.port))
+    }
+
+    /// Why the viewer exited, for the terminal ([`explain_exit`]).
+    pub fn why_it_exited(&self) -> String {
+        let text = self
+            .log
+            .as_ref()
+            .and_then(|p| std::fs::read_to_string(p).ok())
+            .unwrap_or_default();
+        explain_exit(&text, has_vulkan_driver())
     }
 
     pub fn is_running(&mut self) -> bool {
@@ -177,6 +242,9 @@ impl Drop for ViewerProcess {
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
+        if let Some(p) = &self.log {
+            let _ = std::fs::remove_file(p);
+        }
     }
 }
 
@@ -290,6 +358,23 @@ mod tests {
         assert_eq!((px, py), (880, 0), "the panel starts where the viewer ends");
         assert_eq!((pw, ph), (720, 920));
         assert_eq!(vw + pw, 1600);
+    }
+
+    #[test]
+    fn a_viewer_that_exits_at_once_is_explained() {
+        let log = "\u{1b}[2m2026\u{1b}[0m INFO loading\nthread 'main' panicked at 'Adapter does not support drawing to texture format R32Float'\n";
+        let why = explain_exit(log, false);
+        assert!(
+            why.contains("Adapter does not support drawing to texture format R32Float"),
+            "{why}"
+        );
+        assert!(why.contains("apt-get install mesa-vulkan-drivers"), "{why}");
+        assert!(!why.contains('\u{1b}'), "{why}");
+        let why = explain_exit("", true);
+        assert_eq!(
+            why,
+            "the Rerun viewer exited at once; run the viewer by hand (`rerun`) to see more, or use --no-viewer"
+        );
     }
 
     #[test]

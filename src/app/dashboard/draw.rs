@@ -34,9 +34,9 @@ pub fn fit(map: (f32, f32), units: &[Dot]) -> (f32, f32, f32) {
         x1 = x1.max(u.x + u.radius);
         y1 = y1.max(u.y + u.radius);
     }
-    // A margin of a fifth of the extent, and never closer than 8 map units (a unit's
-    // attack range) so that a lone survivor does not fill the canvas.
-    let side = ((x1 - x0).max(y1 - y0) * 1.2).max(8.0);
+    // A margin of a fifth of the extent, and never closer than 12 map units (twice a
+    // marine's attack range) so that a lone survivor does not fill the canvas.
+    let side = ((x1 - x0).max(y1 - y0) * 1.2).max(12.0);
     if side >= whole.2 {
         return whole;
     }
@@ -54,9 +54,9 @@ pub fn alive(units: &[Dot]) -> (usize, usize) {
 pub fn legend(ui: &mut egui::Ui, units: &[Dot]) {
     let (a, e) = alive(units);
     ui.horizontal(|ui| {
-        ui.colored_label(ALLY, "● allies (agents)");
+        ui.colored_label(ALLY, "allies (agents)");
         ui.label(format!("{a} alive"));
-        ui.colored_label(ENEMY, "● enemies (scripted)");
+        ui.colored_label(ENEMY, "enemies (scripted)");
         ui.label(format!("{e} alive"));
     });
 }
@@ -171,8 +171,8 @@ mod tests {
         for u in &units {
             assert!(u.x - u.radius >= x0 && u.x + u.radius <= x0 + side);
         }
-        // A lone unit: at least 8 map units across, not a unit-sized view.
-        assert_eq!(fit(map, &[dot(Team::Ally, 5.0, 5.0)]).2, 8.0);
+        // A lone unit: at least 12 map units across, not a unit-sized view.
+        assert_eq!(fit(map, &[dot(Team::Ally, 5.0, 5.0)]).2, 12.0);
         // Units spread over the whole map: the whole map.
         let spread = [dot(Team::Ally, 1.0, 1.0), dot(Team::Enemy, 31.0, 31.0)];
         assert_eq!(fit(map, &spread), (0.0, 0.0, 32.0));

@@ -42,7 +42,18 @@ pub struct RunInfo {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Tab {
     Live,
+    /// A finished run's curves, read back from its metrics.jsonl.
+    Curves,
     Replay,
+}
+
+/// A finished run's curves for the Curves tab.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Curves {
+    /// What they are of (the run directory).
+    pub name: String,
+    pub cycles: Vec<CycleRecord>,
+    pub l_toler: f64,
 }
 
 pub struct Dashboard {
@@ -64,6 +75,8 @@ pub struct Dashboard {
     finished_at: Option<Instant>,
     /// The learning plot's metric and smoothing.
     pub plot_choice: plots::PlotChoice,
+    /// A finished run's curves (`clmarl replay RUN_DIR`).
+    pub curves: Option<Curves>,
     /// Whether the window has been placed on the screen yet.
     placed: bool,
     /// A Rerun viewer window was started beside this one: take the right of the screen.
@@ -124,6 +137,15 @@ impl Dashboard {
         }
     }
 
+    /// A finished run: its curves (opened first) and its recorded battles.
+    pub fn finished_run(curves: Curves, tab: replay::ReplayTab) -> Dashboard {
+        Dashboard {
+            replay: tab,
+            curves: Some(curves),
+            ..Dashboard::empty(Tab::Curves)
+        }
+    }
+
     fn empty(tab: Tab) -> Dashboard {
         Dashboard {
             info: None,
@@ -140,6 +162,7 @@ impl Dashboard {
             finished: None,
             finished_at: None,
             plot_choice: plots::PlotChoice::default(),
+            curves: None,
             placed: false,
             beside_viewer: false,
             tab,
@@ -266,6 +289,9 @@ impl Dashboard {
             if self.info.is_some() {
                 ui.selectable_value(&mut self.tab, Tab::Live, "Live run");
             }
+            if self.curves.is_some() {
+                ui.selectable_value(&mut self.tab, Tab::Curves, "Curves");
+            }
             ui.selectable_value(&mut self.tab, Tab::Replay, "Replay");
             ui.separator();
             ui.label(format!("{:.0} fps", self.fps));
@@ -277,6 +303,7 @@ impl Dashboard {
         self.finished_ui(ui);
         match self.tab {
             Tab::Live => self.live_ui(ui),
+            Tab::Curves => self.curves_ui(ui),
             Tab::Replay => self.replay.ui(ui),
         }
         ui.ctx().request_repaint_after(self.refresh);
@@ -308,64 +335,94 @@ impl Dashboard {
     }
 
     fn live_ui(&mut self, ui: &mut egui::Ui) {
+        // A narrow window (beside the viewer on a laptop screen) reads as one column;
+        // a wide one has the run's state on the left and plots and battle beside it.
+        if ui.available_width() < NARROW {
+            let plot_h = (ui.available_height() / 4.5).clamp(120.0, 260.0);
+            egui::ScrollArea::vertical()
+                .id_salt("column")
+                .show(ui, |ui| {
+                    self.side_ui(ui);
+                    ui.separator();
+                    self.plots_and_battle_ui(ui, plot_h, false);
+                });
+            return;
+        }
         egui::Panel::left("status")
             .resizable(true)
             .default_size(330.0)
             .show(ui, |ui| {
-                egui::ScrollArea::vertical().show(ui, |ui| {
-                    self.status_ui(ui);
-                    ui.separator();
-                    self.controls_ui(ui);
-                    ui.separator();
-                    self.flexdiff_ui(ui);
-                    ui.separator();
-                    ui.heading("Events");
-                    for e in self.events.iter().rev().take(12) {
-                        ui.small(e);
-                    }
-                });
+                egui::ScrollArea::vertical().show(ui, |ui| self.side_ui(ui));
             });
         egui::CentralPanel::default().show(ui, |ui| {
-            // Plots on the left, the battle on the right, both growing with the window.
-            let l_toler = self.info.as_ref().map_or(0.2, |i| i.l_toler);
-            let now = self
-                .status
-                .map(|s| (s.t_env, self.difficulty.unwrap_or(s.difficulty)));
-            let map = self
-                .info
-                .as_ref()
-                .map_or("", |i| i.map.as_str())
-                .to_string();
-            let width = ui.available_width();
-            let battle_w = (width * 0.38).clamp(220.0, 720.0);
-            let plot_h = ((ui.available_height() - 150.0) / 3.6).clamp(90.0, 320.0);
-            ui.horizontal_top(|ui| {
-                ui.allocate_ui(
-                    egui::vec2(width - battle_w - 12.0, ui.available_height()),
-                    |ui| {
-                        ui.vertical(|ui| {
-                            egui::ScrollArea::vertical()
-                                .id_salt("plots")
-                                .show(ui, |ui| {
-                                    plots::live(
-                                        ui,
-                                        &self.cycles,
-                                        now,
-                                        l_toler,
-                                        &mut self.plot_choice,
-                                        plot_h,
-                                    );
-                                });
-                        });
-                    },
-                );
-                ui.separator();
-                ui.vertical(|ui| {
-                    ui.label(egui::RichText::new("Current training battle").strong());
-                    draw::minimap(ui, self.frame.as_ref(), &map, self.pinned, battle_w);
-                });
-            });
+            let wide = ui.available_width() >= NARROW;
+            let plot_h = if wide {
+                (ui.available_height() - 170.0) / 3.6
+            } else {
+                ui.available_height() / 4.5
+            }
+            .clamp(110.0, 320.0);
+            egui::ScrollArea::vertical()
+                .id_salt("live")
+                .show(ui, |ui| self.plots_and_battle_ui(ui, plot_h, wide));
         });
+    }
+
+    /// A finished run's curves, with the same plots as the live tab.
+    fn curves_ui(&mut self, ui: &mut egui::Ui) {
+        let Some(c) = &self.curves else { return };
+        ui.label(format!(
+            "{}: {} evaluation cycles, to env step {}",
+            c.name,
+            c.cycles.len(),
+            c.cycles.last().map_or(0, |r| r.env_steps)
+        ));
+        let plot_h = (ui.available_height() / 4.6).clamp(110.0, 320.0);
+        let choice = &mut self.plot_choice;
+        egui::ScrollArea::vertical()
+            .id_salt("curves")
+            .show(ui, |ui| {
+                plots::live(ui, &c.cycles, None, c.l_toler, choice, plot_h);
+            });
+    }
+
+    /// The run's state, the controls, FlexDiff's last decision and the events.
+    fn side_ui(&mut self, ui: &mut egui::Ui) {
+        self.status_ui(ui);
+        ui.separator();
+        self.controls_ui(ui);
+        ui.separator();
+        self.flexdiff_ui(ui);
+        ui.separator();
+        ui.heading("Events");
+        for e in self.events.iter().rev().take(12) {
+            ui.small(e);
+        }
+    }
+
+    /// The plots and the live battle: in two columns, or one under the other.
+    fn plots_and_battle_ui(&mut self, ui: &mut egui::Ui, plot_h: f32, columns: bool) {
+        let l_toler = self.info.as_ref().map_or(0.2, |i| i.l_toler);
+        let now = self
+            .status
+            .map(|s| (s.t_env, self.difficulty.unwrap_or(s.difficulty)));
+        let map = self
+            .info
+            .as_ref()
+            .map_or("", |i| i.map.as_str())
+            .to_string();
+        let (cycles, pinned, frame) = (&self.cycles, self.pinned, self.frame.as_ref());
+        let choice = &mut self.plot_choice;
+        if columns {
+            ui.columns(2, |cols| {
+                plots::live(&mut cols[0], cycles, now, l_toler, choice, plot_h);
+                battle_ui(&mut cols[1], frame, &map, pinned);
+            });
+        } else {
+            plots::live(ui, cycles, now, l_toler, choice, plot_h);
+            ui.separator();
+            battle_ui(ui, frame, &map, pinned);
+        }
     }
 
     fn status_ui(&mut self, ui: &mut egui::Ui) {
@@ -538,9 +595,34 @@ impl Dashboard {
                 "stable S",
                 c.fd_stable.map_or("-".into(), |s| s.to_string()),
             );
-            row("decision", c.fd_decision.clone().unwrap_or_default());
+            row(
+                "decision",
+                decision_words(c.fd_decision.as_deref().unwrap_or("-")).to_string(),
+            );
         });
         ui.small(c.fd_reason.clone().unwrap_or_default());
+    }
+}
+
+fn battle_ui(ui: &mut egui::Ui, frame: Option<&MiniFrame>, map: &str, pinned: bool) {
+    ui.label(egui::RichText::new("Current training battle").strong());
+    draw::minimap(ui, frame, map, pinned, 720.0);
+}
+
+/// Below this width (points) the live tab is one column.
+const NARROW: f32 = 1000.0;
+
+/// FlexDiff's decision names in words.
+pub fn decision_words(name: &str) -> &str {
+    match name {
+        "promote" => "promote",
+        "demote" => "demote",
+        "hold" => "hold: no gate passed",
+        "windowfilling" => "wait: the window is filling",
+        "blockedbycooldown" => "wait: cooldown after a switch",
+        "atlimit" => "none: at the end of the ladder",
+        "pinned" => "none: the level is pinned",
+        other => other,
     }
 }
 
@@ -596,23 +678,33 @@ impl eframe::App for DashboardApp {
     }
 }
 
-/// Size the window to the screen once the monitor's size is known (true then): the right
-/// part beside the Rerun viewer's window, else most of the screen.
-fn place_window(ctx: &egui::Context, beside_viewer: bool) -> bool {
-    let Some(m) = ctx.input(|i| i.viewport().monitor_size) else {
-        return false;
-    };
-    let screen = (m.x.max(640.0) as u32, m.y.max(480.0) as u32);
-    let ((pos_x, pos_y), (w, h)) = if beside_viewer {
+/// The window's position and size on a screen of `screen` pixels: the right part beside
+/// the Rerun viewer's window, else most of the screen.
+fn window_on(screen: (u32, u32), beside_viewer: bool) -> ((u32, u32), (u32, u32)) {
+    if beside_viewer {
         let (_, pos, size) = crate::viz::viewer::viewer_window(screen);
         (pos, size)
     } else {
         let (w, h) = (screen.0 * 9 / 10, screen.1 * 9 / 10);
         (((screen.0 - w) / 2, (screen.1 - h) / 2), (w, h))
+    }
+}
+
+/// Where no X screen size was read (Wayland): size the window once the monitor's size
+/// is known (true then).
+fn place_window(ctx: &egui::Context, beside_viewer: bool) -> bool {
+    if crate::viz::viewer::screen_size().is_some() {
+        return true;
+    }
+    let Some(m) = ctx.input(|i| i.viewport().monitor_size) else {
+        return false;
     };
+    let ((x, y), (w, h)) = window_on(
+        (m.x.max(640.0) as u32, m.y.max(480.0) as u32),
+        beside_viewer,
+    );
     ctx.send_viewport_cmd(egui::ViewportCommand::OuterPosition(egui::pos2(
-        pos_x as f32,
-        pos_y as f32,
+        x as f32, y as f32,
     )));
     ctx.send_viewport_cmd(egui::ViewportCommand::InnerSize(egui::vec2(
         w as f32, h as f32,
@@ -622,10 +714,18 @@ fn place_window(ctx: &egui::Context, beside_viewer: bool) -> bool {
 
 /// Open a window; `on_close` runs when it closes (stop the run, flush).
 pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> anyhow::Result<()> {
+    let mut viewport = egui::ViewportBuilder::default()
+        .with_inner_size([1500.0, 940.0])
+        .with_title(title);
+    if let Some(((x, y), (w, h))) =
+        crate::viz::viewer::screen_size().map(|s| window_on(s, dash.beside_viewer))
+    {
+        viewport = viewport
+            .with_position([x as f32, y as f32])
+            .with_inner_size([w as f32, h as f32]);
+    }
     let options = eframe::NativeOptions {
-        viewport: egui::ViewportBuilder::default()
-            .with_inner_size([1500.0, 940.0])
-            .with_title(title),
+        viewport,
         ..Default::default()
     };
     eframe::run_native(
@@ -641,19 +741,29 @@ pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> an
 pub fn replay_window(
     paths: &[std::path::PathBuf],
     battles: Vec<crate::viz::replay::ReplayBattle>,
+    curves: Option<Curves>,
 ) -> anyhow::Result<()> {
-    let Some(path) = paths.first() else {
-        anyhow::bail!("no recording to show");
-    };
-    let _viewer = match crate::viz::viewer::ViewerProcess::spawn(paths, 0) {
-        Ok(v) => Some(v),
-        Err(e) => {
-            eprintln!("{e:#}; scrubbing in the dashboard only");
-            None
+    let _viewer = if paths.is_empty() {
+        None
+    } else {
+        match crate::viz::viewer::ViewerProcess::spawn(paths, 0) {
+            Ok(v) => Some(v),
+            Err(e) => {
+                eprintln!("{e:#}; scrubbing in the dashboard only");
+                None
+            }
         }
     };
-    let tab = replay::ReplayTab::with_battles(path, battles);
-    run_window("clmarl replay", Dashboard::replay_only(tab), None)
+    let tab = match paths.first() {
+        Some(path) => replay::ReplayTab::with_battles(path, battles),
+        None => replay::ReplayTab::default(),
+    };
+    let dash = match curves {
+        Some(c) => Dashboard::finished_run(c, tab),
+        None if paths.is_empty() => anyhow::bail!("no recording to show"),
+        None => Dashboard::replay_only(tab),
+    };
+    run_window("clmarl replay", dash, None)
 }
 
 /// How the dashboard window behaves (from `clmarl train`'s flags).

@@ -148,7 +148,12 @@ fn plot<'a>(id: &'a str, height: f32, y_title: &'a str) -> Plot<'a> {
         .y_axis_label(y_title)
         .y_axis_min_width(36.0)
         // The newest data is on the right: the legend goes where the oldest is.
-        .legend(Legend::default().position(Corner::LeftTop))
+        .legend(
+            Legend::default()
+                .position(Corner::LeftTop)
+                .text_style(egui::TextStyle::Small)
+                .background_alpha(0.6),
+        )
 }
 
 fn line(name: &str, pts: Vec<[f64; 2]>) -> Line<'static> {
@@ -203,9 +208,9 @@ pub fn live(
             p.hline(HLine::new("+L_toler (up gate)", l_toler).style(LineStyle::dashed_loose()));
             p.hline(HLine::new("-L_toler (down gate)", -l_toler).style(LineStyle::dashed_loose()));
         });
-    ui.horizontal(|ui| {
+    ui.horizontal_wrapped(|ui| {
         ui.label(egui::RichText::new("Learning").strong());
-        egui::ComboBox::from_id_salt("metric")
+        egui::ComboBox::from_label("metric")
             .selected_text(choice.metric.label())
             .show_ui(ui, |ui| {
                 for m in Metric::ALL {

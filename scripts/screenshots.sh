@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Remake every screenshot in docs/img/ from the current build: the panel during a demo
+# run, its replay tab, and the Rerun viewer on a training and on a battle recording.
+#
+#   scripts/screenshots.sh            (after `make build`; needs xvfb, x11-apps, imagemagick)
+#
+# The panel (glow) is captured from the X screen; the viewer (wgpu through Mesa's
+# lavapipe, whose X captures come out black under Xvfb) saves its own frame with
+# `rerun --screenshot-to`. docs/img/one-window.png needs the embedded-viewer build and
+# is made as docs/dashboard.md says.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN="${CLMARL_BIN:-${CARGO_TARGET_DIR:-$HOME/.cache/clmarl/target}/release/clmarl}"
+VIEWER="$(ls "${CLMARL_CACHE:-$HOME/.cache/clmarl}"/venv/lib/python3.*/site-packages/rerun_sdk/rerun_cli/rerun | head -1)"
+OUT=docs/img
+SIZE=1600x1000
+work="$(mktemp -d)"
+
+Xvfb :95 -screen 0 ${SIZE}x24 >/dev/null 2>&1 &
+xvfb=$!
+trap 'kill $xvfb 2>/dev/null || true; pkill -P $$ 2>/dev/null || true; rm -rf "$work"' EXIT
+export DISPLAY=:95
+sleep 2
+shot() { xwd -root -silent | convert xwd:- "$1"; echo "wrote $1"; }
+
+# The panel alone (no viewer beside it), 70 s into a demo run: FlexDiff has moved by then.
+"$BIN" train --map 3m --method cl-marl --demo --no-viewer --run-dir "$work/demo" \
+  >"$work/demo.log" 2>&1 &
+train=$!
+sleep 70
+shot "$OUT/dashboard.png"
+kill -INT $train; wait $train || true
+
+# The replay tab on a recorded battle, scrubbed by nothing: its first frame.
+CLMARL_RERUN=/nonexistent "$BIN" replay recordings/MMM2_battle.rrd >"$work/replay.log" 2>&1 &
+replay=$!
+sleep 6
+shot "$OUT/replay.png"
+kill $replay; wait $replay 2>/dev/null || true
+
+# The Rerun viewer with the project's layout, on the demo run and on a battle.
+for pair in "$work/demo/recording.rrd:viewer-training.png" "recordings/3m_battle.rrd:viewer-battle.png"; do
+  file="${pair%%:*}"; png="${pair##*:}"
+  timeout 120 "$VIEWER" --screenshot-to "$OUT/$png" --window-size "$SIZE" "$file" \
+    >"$work/viewer.log" 2>&1 || true
+  [ -s "$OUT/$png" ] && echo "wrote $OUT/$png" || { echo "no viewer screenshot of $file:"; tail -5 "$work/viewer.log"; }
+done
