@@ -182,7 +182,7 @@ pub struct BenchArenaArgs {
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Map name (`clmarl maps` lists them).
+    /// Map name (`clmarl maps` lists them) [default: 3m, or the config file's].
     #[arg(long)]
     pub map: Option<String>,
     /// The method [default: cl-marl]. qmix, vdn, iql: level 7 throughout, no CGRPA.
@@ -193,9 +193,10 @@ pub struct TrainArgs {
     /// cl-marl-ref: the authors' public FlexDiff and CGRPA on this pymarl backbone.
     #[arg(long)]
     pub method: Option<String>,
-    /// Total env steps (t_max).
+    /// Total env steps (t_max) [default: 2050000, pymarl's; 300000 with --demo].
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Seed of the run's networks, exploration and episodes [default: 0].
     #[arg(long)]
     pub seed: Option<u64>,
     /// Hyperparameter preset: pymarl (default) or pymarl2.

@@ -19,7 +19,8 @@ pub struct Progress {
 
 /// "12000 / 60000 env steps (20%), 1450 steps/s, ETA 33 s".
 pub fn progress_line(t_env: u64, t_max: u64, rate: Option<f64>) -> String {
-    let pct = 100.0 * t_env as f64 / t_max.max(1) as f64;
+    // The last episode may run past the budget: the share stops at 100%.
+    let pct = (100.0 * t_env as f64 / t_max.max(1) as f64).min(100.0);
     let tail = match rate {
         Some(r) if r > 0.0 => format!(
             ", {r:.0} steps/s, ETA {}",
@@ -92,12 +93,13 @@ impl Progress {
         }
     }
 
-    /// The bar ends at the budget when the run reached it, where it stopped otherwise.
+    /// The bar ends as a plain line: at the budget when the run reached it, where it
+    /// stopped otherwise.
     pub fn finish(self, t_env: u64) {
         if let Some(b) = self.bar {
-            b.set_position(t_env.min(self.t_max));
-            b.set_message(progress_line(t_env, self.t_max, None));
-            b.finish();
+            // The bar's last state as a line of its own, so what follows starts clean.
+            b.finish_and_clear();
+            eprintln!("{}", progress_line(t_env, self.t_max, None));
         }
     }
 }
@@ -116,6 +118,10 @@ mod tests {
         assert_eq!(
             progress_line(0, 2_000_000, Some(500.0)),
             "0 / 2000000 env steps (0%), 500 steps/s, ETA 1 h 06 min"
+        );
+        assert_eq!(
+            progress_line(4021, 4000, None),
+            "4021 / 4000 env steps (100%)"
         );
         assert_eq!(duration_words(200.0), "3 min 20 s");
         assert_eq!(duration_words(f64::INFINITY), "-");
