@@ -14,11 +14,11 @@ BIN="${CLMARL_BIN:-${CARGO_TARGET_DIR:-$HOME/.cache/clmarl/target}/release/clmar
 VIEWER="$(ls "${CLMARL_CACHE:-$HOME/.cache/clmarl}"/venv/lib/python3.*/site-packages/rerun_sdk/rerun_cli/rerun | head -1)"
 OUT=docs/img
 SIZE=1600x1000
-work="$(mktemp -d)"
+work="${CLMARL_SHOTS_WORK:-$(mktemp -d)}"
 
 Xvfb :95 -screen 0 ${SIZE}x24 >/dev/null 2>&1 &
 xvfb=$!
-trap 'kill $xvfb 2>/dev/null || true; pkill -P $$ 2>/dev/null || true; rm -rf "$work"' EXIT
+trap 'kill $xvfb 2>/dev/null || true; pkill -P $$ 2>/dev/null || true; [ -n "${CLMARL_SHOTS_WORK:-}" ] || rm -rf "$work"' EXIT
 export DISPLAY=:95
 sleep 2
 shot() { xwd -root -silent | convert xwd:- "$1"; echo "wrote $1"; }
@@ -36,7 +36,7 @@ CLMARL_RERUN=/nonexistent "$BIN" replay recordings/MMM2_battle.rrd >"$work/repla
 replay=$!
 sleep 6
 shot "$OUT/replay.png"
-kill $replay; wait $replay 2>/dev/null || true
+kill $replay 2>/dev/null || echo "the replay window had exited: see $work/replay.log"; wait $replay 2>/dev/null || true
 
 # The Rerun viewer with the project's layout, on the demo run and on a battle.
 for pair in "$work/demo/recording.rrd:viewer-training.png" "recordings/3m_battle.rrd:viewer-battle.png"; do

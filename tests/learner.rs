@@ -4,6 +4,7 @@ use clmarl::train::cgrpa::{CgrpaConfig, CgrpaVariant};
 use clmarl::train::config::TrainConfig;
 use clmarl::train::learner::{BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns};
 use clmarl::train::nets::{Mixer, QMixer};
+use clmarl::train::simd;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -473,25 +474,35 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
                 params_after_one_step(&c)
             };
             let (reference, s_ref) = run(false);
-            let (fused, s_fused) = run(true);
-            let moved = max_diff(&reference, &fused);
-            assert!(
-                moved < 1e-6,
-                "{method}, {threads} thread(s): parameters differ by {moved}"
-            );
-            for (a, b, what) in [
-                (s_ref.loss, s_fused.loss, "loss"),
-                (s_ref.grad_norm, s_fused.grad_norm, "grad norm"),
-                (s_ref.q_taken_mean, s_fused.q_taken_mean, "q taken"),
-                (s_ref.target_mean, s_fused.target_mean, "target"),
-            ] {
+            for path in simd::available() {
+                let (fused, s_fused) = simd::with(path, || run(true));
+                let moved = max_diff(&reference, &fused);
                 assert!(
-                    (a - b).abs() <= 1e-5 * a.abs().max(1.0),
-                    "{method}, {threads} thread(s), {what}: libtorch {a}, fused {b}"
+                    moved < 1e-6,
+                    "{method}, {threads} thread(s), {path} kernels: parameters differ by {moved}"
                 );
+                for (a, b, what) in [
+                    (s_ref.loss, s_fused.loss, "loss"),
+                    (s_ref.grad_norm, s_fused.grad_norm, "grad norm"),
+                    (s_ref.q_taken_mean, s_fused.q_taken_mean, "q taken"),
+                    (s_ref.target_mean, s_fused.target_mean, "target"),
+                ] {
+                    assert!(
+                        (a - b).abs() <= 1e-5 * a.abs().max(1.0),
+                        "{method}, {threads} thread(s), {path} kernels, {what}: libtorch {a}, fused {b}"
+                    );
+                }
+                assert!(s_fused.grad_norm > 0.0);
             }
-            assert!(s_fused.grad_norm > 0.0);
         }
+    }
+    skipped_paths_say_so();
+}
+
+/// The kernel paths this CPU cannot run are not tested here: say which.
+fn skipped_paths_say_so() {
+    for path in simd::Simd::ALL.into_iter().filter(|p| !p.available()) {
+        eprintln!("note: the {path} kernels are not tested on this CPU (it lacks them)");
     }
 }
 
@@ -521,11 +532,18 @@ fn packed_and_padded_sequences_take_the_same_step() {
 /// an episode (the hidden state carried by the actor), and pick the greedy action.
 #[test]
 fn acting_through_the_kernel_equals_the_libtorch_cell() {
+    setup();
+    for path in simd::available() {
+        simd::with(path, acting_equals_the_libtorch_cell);
+    }
+    skipped_paths_say_so();
+}
+
+fn acting_equals_the_libtorch_cell() {
     use clmarl::arena::{Env, EnvConfig, map_by_name};
     use clmarl::train::buffer::Dims;
     use clmarl::train::runner::Actor;
     use rand::SeedableRng;
-    setup();
     let mut env = Env::new(map_by_name("3m").unwrap(), EnvConfig::default());
     env.reset(3);
     let dims = Dims::from_info(&env.info());

@@ -24,6 +24,7 @@ use std::sync::Arc;
 
 use crate::train::fastmath::{sigmoid, tanh};
 use crate::train::gemm::{gemm, transpose};
+use crate::train::simd::{self, Simd};
 
 /// Sizes of the agent network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -415,18 +416,15 @@ type Saved<'a> = (&'a mut [f32], &'a mut [f32], &'a mut [f32], &'a mut [f32]);
 impl GateRows<'_> {
     /// h' = (1 - z) n + z h with r, z = sigmoid(gi + gh), n = tanh(gi_n + r gh_n).
     fn forward(&self, h_next: &mut [f32], saved: Option<Saved>) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { self.forward_avx512(h_next, saved) };
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { self.forward_avx2(h_next, saved) };
-            }
+        match simd::active() {
+            // SAFETY: `simd::active` never names a path the CPU lacks.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.forward_avx512(h_next, saved) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.forward_avx2(h_next, saved) },
+            _ => self.forward_generic(h_next, saved),
         }
-        self.forward_generic(h_next, saved)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -497,18 +495,15 @@ struct GateGrads<'a> {
 
 impl GateGrads<'_> {
     fn backward(&self, dh: &[f32], dgi: &mut [f32], dgh: &mut [f32], dh_prev: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { self.backward_avx512(dh, dgi, dgh, dh_prev) };
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { self.backward_avx2(dh, dgi, dgh, dh_prev) };
-            }
+        match simd::active() {
+            // SAFETY: `simd::active` never names a path the CPU lacks.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.backward_avx512(dh, dgi, dgh, dh_prev) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.backward_avx2(dh, dgi, dgh, dh_prev) },
+            _ => self.backward_generic(dh, dgi, dgh, dh_prev),
         }
-        self.backward_generic(dh, dgi, dgh, dh_prev)
     }
 
     #[cfg(target_arch = "x86_64")]

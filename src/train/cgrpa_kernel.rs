@@ -37,6 +37,7 @@ use crate::train::fastmath::Avx512Exp;
 use crate::train::fastmath::{
     ExpLanes, LANES, PortableExp, elu_and_slope, elu_and_slope_from, fast_exp, fast_ln,
 };
+use crate::train::simd::{self, Simd};
 
 /// Masked logits, as the tensor version's `masked_fill`.
 const NEG: f32 = -9_999_999.0;
@@ -179,19 +180,16 @@ pub fn forward_values(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
 
 fn dispatch_forward<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
     s.check(x);
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { forward_avx512::<SUMS>(s, set, x) };
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { forward_avx2::<SUMS>(s, set, x) };
-        }
+    match simd::active() {
+        // SAFETY: `simd::active` never names a path the CPU lacks.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => unsafe { forward_avx512::<SUMS>(s, set, x) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx2 => unsafe { forward_avx2::<SUMS>(s, set, x) },
+        // SAFETY: the portable exp needs no special instructions.
+        _ => unsafe { forward_rows::<SUMS, PortableExp>(s, set, x) },
     }
-    // SAFETY: the portable exp needs no special instructions.
-    unsafe { forward_rows::<SUMS, PortableExp>(s, set, x) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -638,18 +636,15 @@ pub fn backward(
             "log pi's gradient is [rows, agents, actions]"
         );
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { backward_avx512(s, set, x, fwd, g) };
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { backward_avx2(s, set, x, fwd, g) };
-        }
+    match simd::active() {
+        // SAFETY: `simd::active` never names a path the CPU lacks.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => unsafe { backward_avx512(s, set, x, fwd, g) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx2 => unsafe { backward_avx2(s, set, x, fwd, g) },
+        _ => backward_rows(s, set, x, fwd, g),
     }
-    backward_rows(s, set, x, fwd, g)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1048,11 +1043,14 @@ mod tests {
 
     /// The portable path (what a CPU without AVX-512 runs) gives this CPU's results.
     #[test]
-    fn the_portable_exp_gives_the_same_terms() {
+    fn every_kernel_path_gives_the_same_terms() {
         let case = case(3);
         // SAFETY: the portable exp needs no special instructions.
         let portable = unsafe { forward_rows::<true, PortableExp>(SHAPE, SET, &case.inputs()) };
-        assert_eq!(portable, forward(SHAPE, SET, &case.inputs()));
+        for path in simd::available() {
+            let got = simd::with(path, || forward(SHAPE, SET, &case.inputs()));
+            assert_eq!(portable, got, "the {path} path");
+        }
     }
 
     /// The gradient of L = <ga, A> + <gk, KL> + <gl, log pi> with respect to every input

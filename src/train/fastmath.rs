@@ -186,7 +186,7 @@ mod tests {
     #[test]
     fn both_block_exps_match_libm_and_each_other() {
         #[cfg(target_arch = "x86_64")]
-        let have_avx512 = std::is_x86_feature_detected!("avx512f");
+        let have_avx512 = crate::train::simd::Simd::Avx512.available();
         for i in 0..2_000 {
             let x: [f32; LANES] = std::array::from_fn(|l| -110.0 + (i * LANES + l) as f32 * 0.0035);
             // SAFETY: PortableExp uses no special instructions.

@@ -14,15 +14,15 @@
 /// matrixmultiply's packed blocking is faster (`clmarl bench gemm`: 0.9x at depth 5,760).
 const DIRECT_MAX_DEPTH: usize = 512;
 
-/// Whether the direct kernel runs: the CPU has AVX-512F and `CLMARL_GEMM` is not set to
-/// `matrixmultiply` (the switch lets a benchmark time both paths with one binary).
+/// Whether the direct kernel runs: the kernels' path is AVX-512 (`train::simd`) and
+/// `CLMARL_GEMM` is not set to `matrixmultiply` (the switch lets a benchmark time both
+/// paths with one binary).
 #[cfg(target_arch = "x86_64")]
 fn direct_kernel_available() -> bool {
-    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVAILABLE.get_or_init(|| {
-        std::is_x86_feature_detected!("avx512f")
-            && std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply")
-    })
+    static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    crate::train::simd::active() == crate::train::simd::Simd::Avx512
+        && *ALLOWED
+            .get_or_init(|| std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply"))
 }
 
 /// C [m, n] = A [m, k] B [k, n] + beta C, with A and B given by (row, column) strides and
@@ -348,17 +348,21 @@ mod tests {
                         let c0 = random(m * ldc, &mut rng);
                         let sa = if a_transposed { (1, m) } else { (k, 1) };
                         let sb = if b_row_major { (n, 1) } else { (1, k) };
-                        let mut c = c0.clone();
-                        gemm((m, k, n), &a, sa, &b, sb, beta, &mut c, ldc);
                         let want = slow((m, k, n), &a, sa, &b, sb, beta, &c0, ldc);
-                        for (i, (g, w)) in c.iter().zip(&want).enumerate() {
-                            // Padding columns of C (past n) must be left as they were.
-                            let tol = 1e-4 * (k as f64).sqrt().max(1.0);
-                            assert!(
-                                (*g as f64 - w).abs() < tol,
-                                "{m}x{k}x{n} aT={a_transposed} bR={b_row_major} beta={beta} \
-                                 at {i}: {g} vs {w}"
-                            );
+                        for path in crate::train::simd::available() {
+                            let mut c = c0.clone();
+                            crate::train::simd::with(path, || {
+                                gemm((m, k, n), &a, sa, &b, sb, beta, &mut c, ldc)
+                            });
+                            for (i, (g, w)) in c.iter().zip(&want).enumerate() {
+                                // Padding columns of C (past n) must be left as they were.
+                                let tol = 1e-4 * (k as f64).sqrt().max(1.0);
+                                assert!(
+                                    (*g as f64 - w).abs() < tol,
+                                    "{path}: {m}x{k}x{n} aT={a_transposed} bR={b_row_major} \
+                                     beta={beta} at {i}: {g} vs {w}"
+                                );
+                            }
                         }
                     }
                 }

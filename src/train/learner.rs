@@ -341,9 +341,14 @@ impl Learner {
             let shared = self.shared_nets();
             let worker_spec = spec.clone();
             let nets = self.nets();
+            // The worker takes this thread's kernel path (a test's `simd::with` too).
+            let path = crate::train::simd::active();
             std::thread::scope(|scope| {
-                let worker =
-                    scope.spawn(move || backward_on(&worker_spec, &shared.nets(), &second, &norms));
+                let worker = scope.spawn(move || {
+                    crate::train::simd::with(path, || {
+                        backward_on(&worker_spec, &shared.nets(), &second, &norms)
+                    })
+                });
                 let (stats, grads) = backward_on(&spec, &nets, &first, &norms);
                 let (other, other_grads) =
                     worker.join().expect("the learner's second thread panicked");

@@ -20,6 +20,7 @@ pub mod optim;
 pub mod progress;
 pub mod runner;
 pub mod schedule;
+pub mod simd;
 pub mod stamp;
 pub mod telemetry;
 pub mod torch_env;
