@@ -39,4 +39,6 @@ report $out/5m_vs_6m-qmix-2M --out $out/5m_vs_6m-qmix-2M \
     --title "QMIX on 5m_vs_6m, 2M env steps, seed 1"
 report $runs/cgrpa-screen --out $out/cgrpa-screen \
     --title "Can CGRPA change learning at all? QMIX, CGRPA's defaults and one knob at a time on 3m and 5m_vs_6m, 100k env steps (experiments/cgrpa-screen-*.toml)"
+report $runs/cgrpa-1m-3m --out $out/cgrpa-1m-3m --compare "qmix+cgrpa [cgrpa.beta=0.1],qmix" \
+    --title "CGRPA's one candidate from the screen (beta 0.1) against QMIX on 3m at 1M env steps, seeds 1-3 (experiments/cgrpa-screen-{base,3m-beta}.toml --full)"
 echo "reports regenerated under $out/"

@@ -450,3 +450,35 @@ fn a_run_can_start_from_another_runs_model() {
     );
     assert!(!d.path().join("run").exists());
 }
+
+/// Where the fused kernels would run on their slow portable path, a new run trains with
+/// libtorch's ops, says so, and records it; a config that names `fused_kernels` keeps it.
+#[test]
+fn a_cpu_without_fast_kernels_trains_with_libtorchs_ops() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, more: &[&str]| {
+        let run_dir = dir.path().join(name);
+        let mut args = vec!["train", "--map", "3m", "--method", "qmix", "--steps", "50"];
+        args.extend_from_slice(&[
+            "--headless",
+            "--no-rrd",
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+        ]);
+        args.extend_from_slice(more);
+        let out = Proc::new(env!("CARGO_BIN_EXE_clmarl"))
+            .env("CLMARL_SIMD", "portable")
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", text(&out));
+        let cfg = TrainConfig::of_run(&run_dir).unwrap();
+        (cfg.fused_kernels, text(&out))
+    };
+    let (fused, said) = run("auto", &[]);
+    assert!(!fused, "{said}");
+    assert!(said.contains("slower than libtorch's ops"), "{said}");
+    let (fused, said) = run("asked", &["--set", "fused_kernels=true"]);
+    assert!(fused, "{said}");
+    assert!(!said.contains("slower than libtorch's ops"), "{said}");
+}

@@ -106,6 +106,11 @@ struct LearnerFigure {
     /// "fused" (the CPU kernels for the agent and CGRPA, on packed sequences),
     /// "fused-padded" (the same on the padded batch) or "unfused" (libtorch's ops).
     kernels: String,
+    /// The fused kernels' SIMD path (`train::simd`) and the CPU it ran on.
+    #[serde(default)]
+    simd: String,
+    #[serde(default)]
+    cpu: String,
     /// A real run of this method from scratch (acting, one training step per episode,
     /// evaluations every 10k steps): env steps per second, and the hours that rate gives
     /// for 2M env steps. Early episodes are short, so late-run rates differ.
@@ -259,6 +264,7 @@ fn bench_learner_map(
     map: &str,
     variant: &str,
     args: &super::cli::BenchLearnerArgs,
+    unfused: bool,
 ) -> anyhow::Result<LearnerFigure> {
     use crate::train::config::TrainConfig;
     use crate::train::learner::Learner;
@@ -268,7 +274,7 @@ fn bench_learner_map(
     cfg.apply_method(variant)?;
     cfg.map = map.to_string();
     cfg.learner_threads = learner_threads;
-    cfg.fused_kernels = !args.unfused;
+    cfg.fused_kernels = !unfused;
     cfg.packed_sequences = !args.padded;
     let (buf, info) = if args.played {
         played_buffer(map, 64)?
@@ -334,6 +340,8 @@ fn bench_learner_map(
             (true, false) => "fused-padded",
         }
         .to_string(),
+        simd: crate::train::simd::active().to_string(),
+        cpu: crate::train::simd::cpu_model(),
         run_env_steps: run_steps,
         run_env_steps_per_s: run_rate,
         hours_per_2m_steps: run_rate.map(|r| 2e6 / r / 3600.0),
@@ -347,24 +355,47 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     } else {
         args.maps.clone()
     };
-    // Rounds over all (map, method) pairs in turn; each figure keeps its fastest round,
-    // so that a slow spell of the machine cannot land on one method only.
+    use crate::train::simd::{self, Simd};
+    if !args.json {
+        let aten = std::env::var("ATEN_CPU_CAPABILITY")
+            .map(|c| format!(", libtorch capped at {c} (ATEN_CPU_CAPABILITY)"))
+            .unwrap_or_default();
+        println!(
+            "CPU {}: fused kernels on the {} path (the CPU's widest: {}){aten}",
+            simd::cpu_model(),
+            simd::process(),
+            Simd::detected()
+        );
+    }
+    // --compare: libtorch's ops and the fused kernels, each (map, method) both ways.
+    let kernels: Vec<bool> = if args.compare {
+        vec![true, false]
+    } else {
+        vec![args.unfused]
+    };
+    // Rounds over all (map, method, kernels) in turn; each figure keeps its fastest
+    // round, so that a slow spell of the machine cannot land on one of them only.
     let mut figs: Vec<LearnerFigure> = vec![];
     for round in 0..args.rounds.max(1) {
         for m in &maps {
             for v in &args.methods {
-                let fig = if args.in_process {
-                    bench_learner_map(m, v, args)?
-                } else {
-                    learner_in_child(m, v, args)?
-                };
-                match figs.iter_mut().find(|f| &f.map == m && &f.variant == v) {
-                    Some(best) if round > 0 => {
-                        if fig.ms_per_train_step < best.ms_per_train_step {
-                            *best = fig;
+                for &unfused in &kernels {
+                    let fig = if args.in_process {
+                        bench_learner_map(m, v, args, unfused)?
+                    } else {
+                        learner_in_child(m, v, args, unfused)?
+                    };
+                    let same = |f: &&mut LearnerFigure| {
+                        &f.map == m && &f.variant == v && f.kernels == fig.kernels
+                    };
+                    match figs.iter_mut().find(same) {
+                        Some(best) if round > 0 => {
+                            if fig.ms_per_train_step < best.ms_per_train_step {
+                                *best = fig;
+                            }
                         }
+                        _ => figs.push(fig),
                     }
-                    _ => figs.push(fig),
                 }
             }
         }
@@ -380,7 +411,11 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
             f.batch_len,
             f.batches,
             f.learner_threads,
-            f.kernels,
+            if f.kernels == "unfused" {
+                f.kernels.clone()
+            } else {
+                format!("{} {}", f.kernels, f.simd)
+            },
             f.ms_per_train_step,
             f.step_peak_mb,
             f.peak_rss_mb,
@@ -395,14 +430,30 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
             }
         )
     })?;
-    // Ratios against the first method on each map (the "CGRPA / QMIX").
-    if !args.json && args.methods.len() > 1 {
-        for m in &maps {
-            let rows: Vec<&LearnerFigure> = figs.iter().filter(|f| &f.map == m).collect();
+    if !args.json {
+        print_ratios(&figs, &maps);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Ratios measured in this one run: each method against the first on each map and
+/// kernel kind (the "CGRPA / QMIX"), and the fused kernels against libtorch's
+/// ops where both ran (`--compare`).
+fn print_ratios(figs: &[LearnerFigure], maps: &[String]) {
+    for m in maps {
+        let on_map: Vec<&LearnerFigure> = figs.iter().filter(|f| &f.map == m).collect();
+        let mut kinds: Vec<&str> = vec![];
+        for f in &on_map {
+            if !kinds.contains(&f.kernels.as_str()) {
+                kinds.push(&f.kernels);
+            }
+        }
+        for kind in &kinds {
+            let rows: Vec<&&LearnerFigure> = on_map.iter().filter(|f| f.kernels == *kind).collect();
             if let Some((base, rest)) = rows.split_first() {
                 for f in rest {
                     println!(
-                        "{:<10} {} / {}: time {:.2}x, step memory {:.2}x, process peak {:.2}x",
+                        "{:<10} {} / {} ({kind}): time {:.2}x, step memory {:.2}x, process peak {:.2}x",
                         m,
                         f.variant,
                         base.variant,
@@ -413,8 +464,22 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
                 }
             }
         }
+        for f in on_map.iter().filter(|f| f.kernels == "fused") {
+            if let Some(u) = on_map
+                .iter()
+                .find(|u| u.kernels == "unfused" && u.variant == f.variant)
+            {
+                println!(
+                    "{:<10} {} fused ({}) / libtorch ops: time {:.2}x, acting {:.2}x",
+                    m,
+                    f.variant,
+                    f.simd,
+                    f.ms_per_train_step / u.ms_per_train_step,
+                    f.acting_us_per_env_step / u.acting_us_per_env_step
+                );
+            }
+        }
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// One (map, method) figure from a fresh process of our own binary, so that its
@@ -423,6 +488,7 @@ fn learner_in_child(
     map: &str,
     method: &str,
     args: &super::cli::BenchLearnerArgs,
+    unfused: bool,
 ) -> anyhow::Result<LearnerFigure> {
     use anyhow::Context;
     let exe = std::env::current_exe().context("finding our own executable")?;
@@ -435,7 +501,7 @@ fn learner_in_child(
         .args(["--learner-threads", &args.learner_threads.to_string()])
         .args(["--run-steps", &args.run_steps.to_string()])
         .args(["--rounds", "1"])
-        .args(args.unfused.then_some("--unfused"))
+        .args(unfused.then_some("--unfused"))
         .args(args.padded.then_some("--padded"))
         .args(args.played.then_some("--played"))
         .output()

@@ -155,6 +155,11 @@ pub struct BenchLearnerArgs {
     /// kernels for the agent network and CGRPA (the config's `fused_kernels = false`).
     #[arg(long)]
     pub unfused: bool,
+    /// Time libtorch's ops and the fused kernels side by side in this run (each map and
+    /// method both ways), with the ratios; figures from different machines are read as
+    /// such ratios.
+    #[arg(long, conflicts_with = "unfused")]
+    pub compare: bool,
     /// Run the fused agent kernel on the batch padded to its longest episode instead of
     /// each episode's own steps (the config's `packed_sequences = false`); with
     /// full-length episodes only the whole-run and `--played` figures change.

@@ -9,6 +9,10 @@ struct Info {
     clmarl_version: &'static str,
     libtorch: torch_env::TorchInfo,
     rerun_sdk_version: String,
+    cpu: String,
+    /// The fused kernels' SIMD path (`train::simd`; CLMARL_SIMD narrows it).
+    simd: crate::train::simd::Simd,
+    simd_detected: crate::train::simd::Simd,
 }
 
 pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
@@ -17,6 +21,9 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
         clmarl_version: env!("CARGO_PKG_VERSION"),
         libtorch: torch_env::info(),
         rerun_sdk_version: crate::viz::rerun_version(),
+        cpu: crate::train::simd::cpu_model(),
+        simd: crate::train::simd::process(),
+        simd_detected: crate::train::simd::Simd::detected(),
     };
     if json {
         println!("{}", serde_json::to_string_pretty(&info)?);
@@ -34,6 +41,17 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
         );
         println!("mkldnn          {}", t.mkldnn);
         println!("rerun sdk       {}", info.rerun_sdk_version);
+        println!("cpu             {}", info.cpu);
+        println!(
+            "kernels         {} path (the CPU's widest: {}; CLMARL_SIMD=portable|avx2|avx512 narrows it); {}",
+            info.simd,
+            info.simd_detected,
+            if crate::train::simd::fused_kernels_pay(info.simd) {
+                "new runs use the fused kernels"
+            } else {
+                "new runs use libtorch's ops (the portable path is slower)"
+            }
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

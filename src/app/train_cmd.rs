@@ -75,6 +75,22 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     if let Some(p) = &args.init_from {
         cfg.init_from = Some(p.clone());
     }
+    // Decided once, here: where the fused kernels would be slower than libtorch's ops,
+    // a new run uses libtorch's (unless its config names `fused_kernels` itself); the
+    // run's config records what it uses, so a resume takes the same path.
+    let named = |t: &toml::Table| t.contains_key("fused_kernels");
+    let chosen = args
+        .set
+        .iter()
+        .any(|s| s.trim_start().starts_with("fused_kernels"))
+        || config_file_table(args)?.is_some_and(|t| named(&t));
+    let path = crate::train::simd::process();
+    if cfg.fused_kernels && !chosen && !crate::train::simd::fused_kernels_pay(path) {
+        cfg.fused_kernels = false;
+        eprintln!(
+            "note: this CPU runs the fused kernels only on their {path} path, slower than libtorch's ops: training with libtorch's (fused_kernels = false)"
+        );
+    }
     // The config records where the model came from wherever the run is later read.
     if let Some(p) = &cfg.init_from {
         let abs = p.canonicalize().with_context(|| {
@@ -87,6 +103,15 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// The config file's table, to see which fields it names.
+fn config_file_table(args: &TrainArgs) -> Result<Option<toml::Table>> {
+    let Some(path) = &args.config else {
+        return Ok(None);
+    };
+    let text = std::fs::read_to_string(path)?;
+    Ok(toml::from_str(&text).ok())
 }
 
 /// `--demo`'s settings, in `--set` form (said on screen as they are).

@@ -33,7 +33,7 @@
 #![allow(clippy::needless_range_loop)]
 
 #[cfg(target_arch = "x86_64")]
-use crate::train::fastmath::Avx512Exp;
+use crate::train::fastmath::{Avx2Exp, Avx512Exp};
 use crate::train::fastmath::{
     ExpLanes, LANES, PortableExp, elu_and_slope, elu_and_slope_from, fast_exp, fast_ln,
 };
@@ -202,8 +202,8 @@ fn forward_avx512<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn forward_avx2<const SUMS: bool>(s: CgShape, set: CgSettings, x: &CgInputs) -> CgForward {
-    // SAFETY: the portable exp needs no special instructions.
-    unsafe { forward_rows::<SUMS, PortableExp>(s, set, x) }
+    // SAFETY: this function is compiled for (and only called on) CPUs with AVX2 and FMA.
+    unsafe { forward_rows::<SUMS, Avx2Exp>(s, set, x) }
 }
 
 /// A row where no agent is alive and each has at most one available action (a padded

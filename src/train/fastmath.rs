@@ -96,6 +96,66 @@ impl ExpLanes for Avx512Exp {
     }
 }
 
+/// exp with AVX2 and FMA: `fast_exp`'s steps written as 8-lane instructions, two
+/// registers per block. Left to LLVM, `PortableExp` on a 16-lane block came out as
+/// scalar code under AVX2 (the CGRPA kernel then cost 8x its AVX-512 time); this agrees
+/// with `fast_exp` bit for bit, NaN included.
+#[cfg(target_arch = "x86_64")]
+pub struct Avx2Exp;
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2Exp {
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    #[inline(always)]
+    unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller's guarantee (register arithmetic only).
+        unsafe {
+            let lo = _mm256_set1_ps(-87.0);
+            // max(x, -87) takes -87 for a NaN x, as `f32::max` does.
+            let xc = _mm256_max_ps(x, lo);
+            let k = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+                _mm256_mul_ps(xc, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+            );
+            let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(0.693_359_4), xc);
+            let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(-2.121_944_4e-4), r);
+            let mut p = _mm256_set1_ps(1.383_684_6e-3);
+            for c in [
+                8.374_816e-3,
+                4.166_822_5e-2,
+                1.666_642e-1,
+                4.999_999e-1,
+                1.0,
+                1.0,
+            ] {
+                p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+            }
+            let ki = _mm256_cvttps_epi32(k);
+            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+                ki,
+                _mm256_set1_epi32(127),
+            )));
+            let y = _mm256_mul_ps(p, scale);
+            let under = _mm256_cmp_ps::<_CMP_LT_OQ>(x, lo);
+            _mm256_andnot_ps(under, y)
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl ExpLanes for Avx2Exp {
+    #[inline(always)]
+    unsafe fn exp_lanes(x: [f32; LANES]) -> [f32; LANES] {
+        use std::arch::x86_64::*;
+        // SAFETY: [f32; 16] is two __m256 side by side; the caller guarantees AVX2+FMA.
+        unsafe {
+            let [a, b] = std::mem::transmute::<[f32; LANES], [__m256; 2]>(x);
+            std::mem::transmute::<[__m256; 2], [f32; LANES]>([Self::exp8(a), Self::exp8(b)])
+        }
+    }
+}
+
 /// The logistic function 1 / (1 + e^-x), from exp of a non-positive argument so that
 /// it neither overflows nor loses precision on either tail.
 #[inline(always)]
@@ -218,6 +278,39 @@ mod tests {
             // SAFETY: checked above.
             let far = unsafe { Avx512Exp::exp_lanes([-1e30; LANES]) };
             assert_eq!(far, [0.0; LANES]);
+        }
+    }
+
+    #[test]
+    fn the_avx2_exp_is_fast_exp_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !crate::train::simd::Simd::Avx2.available() {
+                eprintln!("note: this CPU has no AVX2: the AVX2 exp is not tested");
+                return;
+            }
+            let mut specials = [0f32; LANES];
+            let odd = [
+                f32::NAN,
+                f32::NEG_INFINITY,
+                -87.0,
+                -87.000_01,
+                -86.999_99,
+                0.0,
+                -0.0,
+                1e-30,
+            ];
+            specials[..odd.len()].copy_from_slice(&odd);
+            let blocks = (0..4_000)
+                .map(|i| std::array::from_fn(|l| -120.0 + (i * LANES + l) as f32 * 0.0019))
+                .chain(std::iter::once(specials));
+            for x in blocks {
+                // SAFETY: checked above.
+                let got = unsafe { Avx2Exp::exp_lanes(x) };
+                for l in 0..LANES {
+                    assert_eq!(got[l].to_bits(), fast_exp(x[l]).to_bits(), "exp({})", x[l]);
+                }
+            }
         }
     }
 

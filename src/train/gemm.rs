@@ -4,25 +4,33 @@
 //! weight) and come once per time step. A general sgemm (matrixmultiply's) copies both
 //! operands into packed panels on every call, which at these sizes costs as much as the
 //! arithmetic, and its widest kernel is AVX2's 8 x 8. Where B is row-major (its columns
-//! contiguous, which the callers arrange by keeping transposed weights) and the CPU has
-//! AVX-512, this module runs a register-blocked kernel straight on the operands: 4 rows of
-//! A against up to 96 columns of B, 24 accumulators of 16 lanes, the last vector masked
-//! so that any width works. Everything else goes to matrixmultiply.
+//! contiguous, which the callers arrange by keeping transposed weights), this module runs
+//! a register-blocked kernel straight on the operands: on AVX-512, 4 rows of A against up
+//! to 96 columns of B (24 accumulators of 16 lanes); on AVX2, 4 rows against 24 columns
+//! (12 accumulators of 8 lanes); the last vector masked so that any width works.
+//! Everything else goes to matrixmultiply.
 
 /// Deepest product the direct kernel takes. Deeper ones (the weight gradients, summed
 /// over every row of a batch) stream B through the cache once per 4 rows of A, and there
 /// matrixmultiply's packed blocking is faster (`clmarl bench gemm`: 0.9x at depth 5,760).
 const DIRECT_MAX_DEPTH: usize = 512;
 
-/// Whether the direct kernel runs: the kernels' path is AVX-512 (`train::simd`) and
-/// `CLMARL_GEMM` is not set to `matrixmultiply` (the switch lets a benchmark time both
-/// paths with one binary).
+/// Most rows the AVX2 direct kernel takes (see `gemm`).
+const AVX2_DIRECT_MAX_ROWS: usize = 16;
+
+/// Which direct kernel runs: the kernels' path (`train::simd`: AVX-512 or AVX2), unless
+/// `CLMARL_GEMM` is set to `matrixmultiply` (the switch lets a benchmark time both with
+/// one binary).
 #[cfg(target_arch = "x86_64")]
-fn direct_kernel_available() -> bool {
+fn direct_kernel() -> Option<crate::train::simd::Simd> {
+    use crate::train::simd::{self, Simd};
     static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    crate::train::simd::active() == crate::train::simd::Simd::Avx512
-        && *ALLOWED
-            .get_or_init(|| std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply"))
+    let allowed = *ALLOWED
+        .get_or_init(|| std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply"));
+    match simd::active() {
+        s @ (Simd::Avx512 | Simd::Avx2) if allowed => Some(s),
+        _ => None,
+    }
 }
 
 /// C [m, n] = A [m, k] B [k, n] + beta C, with A and B given by (row, column) strides and
@@ -43,11 +51,24 @@ pub fn gemm(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    {
-        if csb == 1 && (1..=DIRECT_MAX_DEPTH).contains(&k) && direct_kernel_available() {
-            // SAFETY: the CPU has AVX-512F, and the bounds were checked above.
-            unsafe { avx512::gemm((m, k, n), a, (rsa, csa), b, rsb, beta, c, ldc) };
-            return;
+    if csb == 1 && (1..=DIRECT_MAX_DEPTH).contains(&k) {
+        use crate::train::simd::Simd;
+        match direct_kernel() {
+            Some(Simd::Avx512) => {
+                // SAFETY: the CPU has AVX-512F (`simd::active`), and the bounds were
+                // checked above.
+                unsafe { avx512::gemm((m, k, n), a, (rsa, csa), b, rsb, beta, c, ldc) };
+                return;
+            }
+            // On AVX2 only where matrixmultiply's packing outweighs its better blocking:
+            // the actor's few rows per step (`clmarl bench gemm`/`bench learner` with
+            // CLMARL_SIMD=avx2: acting 3x faster; from 48 rows on, matrixmultiply wins).
+            Some(Simd::Avx2) if m <= AVX2_DIRECT_MAX_ROWS => {
+                // SAFETY: the CPU has AVX2 and FMA, and the bounds were checked above.
+                unsafe { avx2::gemm((m, k, n), a, (rsa, csa), b, rsb, beta, c, ldc) };
+                return;
+            }
+            _ => {}
         }
     }
     packed_sgemm((m, k, n), a, (rsa, csa), b, (rsb, csb), beta, c, ldc);
@@ -285,6 +306,160 @@ mod avx512 {
                         _mm512_fmadd_ps(beta, unsafe { _mm512_maskz_loadu_ps(mask, dst) }, sum)
                     };
                     unsafe { _mm512_mask_storeu_ps(dst, mask, out) };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// Rows of A per micro-tile.
+    const MR: usize = 4;
+    /// 8-lane vectors of B's columns per micro-tile (24 columns): 12 accumulators, 3 of
+    /// B and a broadcast fill AVX2's 16 registers.
+    const NV: usize = 3;
+    /// Depth of one pass over B, so that a panel of B stays in L1/L2 across row tiles.
+    const KC: usize = 256;
+
+    /// Lanes below `n` set (AVX2's masked loads and stores take a vector of lanes).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn lanes_below(n: usize) -> __m256i {
+        _mm256_cmpgt_epi32(
+            _mm256_set1_epi32(n as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        )
+    }
+
+    /// See `super::gemm`; B is row-major with leading dimension `ldb`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA, and every element the strides reach lies inside the
+    /// slices.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn gemm(
+        (m, k, n): (usize, usize, usize),
+        a: &[f32],
+        (rsa, csa): (usize, usize),
+        b: &[f32],
+        ldb: usize,
+        beta: f32,
+        c: &mut [f32],
+        ldc: usize,
+    ) {
+        let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        let mut p0 = 0;
+        while p0 < k {
+            let kc = KC.min(k - p0);
+            // Only the first pass over k sees the caller's beta; later ones accumulate.
+            let beta = if p0 == 0 { beta } else { 1.0 };
+            let mut j0 = 0;
+            while j0 < n {
+                let cols = (8 * NV).min(n - j0);
+                let mut i0 = 0;
+                while i0 < m {
+                    let rows = MR.min(m - i0);
+                    let tile = Tile {
+                        a: unsafe { a.add(i0 * rsa + p0 * csa) },
+                        rsa,
+                        csa,
+                        b: unsafe { b.add(p0 * ldb + j0) },
+                        ldb,
+                        c: unsafe { c.add(i0 * ldc + j0) },
+                        ldc,
+                        kc,
+                        cols,
+                        beta,
+                    };
+                    unsafe { tile.run(rows) };
+                    i0 += MR;
+                }
+                j0 += 8 * NV;
+            }
+            p0 += kc;
+        }
+    }
+
+    /// One micro-tile: `rows` (<= MR) rows of C, `cols` (<= 8 NV) columns.
+    struct Tile {
+        a: *const f32,
+        rsa: usize,
+        csa: usize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+        ldc: usize,
+        kc: usize,
+        cols: usize,
+        beta: f32,
+    }
+
+    impl Tile {
+        /// Dispatches to a kernel with the tile's row and vector counts as constants, so
+        /// that the accumulators live in registers.
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn run(&self, rows: usize) {
+            let vecs = self.cols.div_ceil(8);
+            macro_rules! by_vecs {
+                ($r:literal) => {
+                    match vecs {
+                        1 => unsafe { self.kernel::<$r, 1>() },
+                        2 => unsafe { self.kernel::<$r, 2>() },
+                        _ => unsafe { self.kernel::<$r, 3>() },
+                    }
+                };
+            }
+            match rows {
+                1 => by_vecs!(1),
+                2 => by_vecs!(2),
+                3 => by_vecs!(3),
+                _ => by_vecs!(4),
+            }
+        }
+
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn kernel<const R: usize, const V: usize>(&self) {
+            // The last vector covers the columns left over (all 8 when they fill it).
+            let tail = self.cols - 8 * (V - 1);
+            let last = lanes_below(tail);
+            let all = lanes_below(8);
+            let mut acc = [[_mm256_setzero_ps(); V]; R];
+            let mut bv = [_mm256_setzero_ps(); V];
+            for p in 0..self.kc {
+                let brow = unsafe { self.b.add(p * self.ldb) };
+                for (v, slot) in bv.iter_mut().enumerate() {
+                    *slot = if v + 1 == V && tail < 8 {
+                        unsafe { _mm256_maskload_ps(brow.add(8 * v), last) }
+                    } else {
+                        unsafe { _mm256_loadu_ps(brow.add(8 * v)) }
+                    };
+                }
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let av = _mm256_set1_ps(unsafe { *self.a.add(r * self.rsa + p * self.csa) });
+                    for (slot, &bvec) in row.iter_mut().zip(&bv) {
+                        *slot = _mm256_fmadd_ps(av, bvec, *slot);
+                    }
+                }
+            }
+            let beta = _mm256_set1_ps(self.beta);
+            for (r, row) in acc.iter().enumerate() {
+                let crow = unsafe { self.c.add(r * self.ldc) };
+                for (v, &sum) in row.iter().enumerate() {
+                    let mask = if v + 1 == V { last } else { all };
+                    let dst = unsafe { crow.add(8 * v) };
+                    let out = if self.beta == 0.0 {
+                        sum
+                    } else if self.beta == 1.0 {
+                        _mm256_add_ps(sum, unsafe { _mm256_maskload_ps(dst, mask) })
+                    } else {
+                        _mm256_fmadd_ps(beta, unsafe { _mm256_maskload_ps(dst, mask) }, sum)
+                    };
+                    unsafe { _mm256_maskstore_ps(dst, mask, out) };
                 }
             }
         }

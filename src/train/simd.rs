@@ -128,6 +128,15 @@ pub fn process() -> Simd {
     })
 }
 
+/// Whether the fused kernels beat libtorch's composed ops on this path. Measured with
+/// `clmarl bench learner --compare` on one machine (docs/training.md, "Speed on every
+/// CPU"): on AVX-512 and AVX2 a fused step takes 0.42-0.79x libtorch's time; the portable
+/// path (x86-64's baseline has no FMA, so every multiply-add is a library call) takes
+/// 2.1-3.2x, and there libtorch's ops are used instead.
+pub fn fused_kernels_pay(path: Simd) -> bool {
+    path >= Simd::Avx2
+}
+
 /// The CPU's model name (`/proc/cpuinfo`), for benchmark figures: speeds are compared
 /// only as ratios within one machine, and the docs name the CPU beside every figure.
 pub fn cpu_model() -> String {
