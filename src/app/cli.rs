@@ -69,6 +69,21 @@ pub enum Command {
     Sweep(crate::app::sweep::SweepArgs),
     /// Aggregate run directories over seeds: markdown table, CSVs, PNG and SVG figures.
     Report(crate::app::report::ReportArgs),
+    /// Send a command to a running run through its control endpoint: pause, resume,
+    /// step-episode, step-cycle, pin LEVEL, release, record, checkpoint, stop, status.
+    Control {
+        /// The run's directory (where `clmarl train` wrote control.json).
+        run_dir: PathBuf,
+        /// The command and its argument, e.g. `pin 3`.
+        #[arg(required = true, num_args = 1..)]
+        command: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Open the dashboard on a run another process trains (its commands go through the
+    /// run's control endpoint; closing the window leaves the run going), or on a
+    /// finished run, read-only.
+    Dashboard { run_dir: PathBuf },
     /// Regenerate the sample recordings in recordings/.
     RecordSamples {
         #[arg(long, default_value = "recordings")]

@@ -9,6 +9,7 @@ pub mod bench_support {
     pub use super::bench::{synthetic_buffer, synthetic_buffer_with_lengths};
 }
 pub mod cli;
+pub mod control;
 mod info;
 mod ladder_cmd;
 pub mod priority;
@@ -69,9 +70,54 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::GradeLadder(args) => ladder_cmd::grade_ladder(&args),
         Command::Replay(args) => replay_cmd::replay(&args),
         Command::RecordSamples { out } => replay_cmd::record_samples(&out),
+        Command::Control {
+            run_dir,
+            command,
+            json,
+        } => control_cmd(&run_dir, &command, json),
+        Command::Dashboard { run_dir } => {
+            if !crate::viz::viewer::has_display() {
+                anyhow::bail!(
+                    "no display (DISPLAY/WAYLAND_DISPLAY unset): the dashboard needs one; `clmarl control {} status` reports the run's state without",
+                    run_dir.display()
+                );
+            }
+            dashboard::attach_window(&run_dir)?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Report(args) => report::report(&args),
         Command::FlexdiffStudy { seeds, json } => flexdiff_cmds::study(seeds, json),
         Command::FlexdiffReplay(args) => flexdiff_cmds::replay(&args),
     }
+}
+
+/// `clmarl control RUN_DIR COMMAND...`: one request, the reply in words (or JSON).
+fn control_cmd(
+    run_dir: &std::path::Path,
+    words: &[String],
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    let ask = control::protocol::from_words(words).map_err(anyhow::Error::msg)?;
+    let reply = control::client::ask(run_dir, ask)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&reply)?);
+    } else if let (true, Some(s)) = (reply.message == "status", &reply.state) {
+        println!(
+            "{}: env step {}, episode {}, difficulty {}{}, epsilon {:.3}",
+            if s.paused { "paused" } else { "training" },
+            s.t_env,
+            s.episodes,
+            s.difficulty,
+            if s.pinned { " (pinned)" } else { "" },
+            s.epsilon
+        );
+    } else {
+        println!("{}", reply.message);
+    }
+    Ok(if reply.ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }

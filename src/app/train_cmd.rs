@@ -180,6 +180,10 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
         }
     };
     let viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
+    // The run's commands: from its dashboard and from its control endpoint alike.
+    let (cmd_tx, cmd_rx) = super::dashboard::channel::command_channel();
+    trainer.set_commands(cmd_rx);
+    let control = start_control(&mut trainer, cmd_tx.clone());
     if !args.quiet {
         eprintln!(
             "training {} on {} for {} env steps (schedule {}), run directory {}",
@@ -203,7 +207,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             viewer_pid: viewer.as_ref().map(|v| v.pid()),
             note: args.demo.then(demo_note),
         };
-        super::dashboard::train_with_dashboard(trainer, window, ui)?;
+        super::dashboard::train_with_dashboard(trainer, cmd_tx, window, ui)?;
     } else {
         // On a thread of its own, as under the dashboard (measured faster here than
         // the main thread: glibc gives the main thread its sbrk arena).
@@ -212,8 +216,38 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             .spawn(move || trainer.run())?
             .join()
             .map_err(|_| anyhow::anyhow!("the training thread panicked"))??;
+        drop(cmd_tx);
     }
+    drop(control);
     report_end(&dir, t_max)
+}
+
+/// The run's control endpoint (`app::control`): `clmarl control` and `clmarl dashboard`
+/// reach the run through it. A run that cannot serve one trains on without (said once).
+fn start_control(
+    trainer: &mut Trainer,
+    commands: crossbeam::channel::Sender<crate::train::telemetry::Request>,
+) -> Option<crate::app::control::server::ControlServer> {
+    let initial = crate::train::telemetry::AckState {
+        paused: trainer.is_paused(),
+        difficulty: trainer.difficulty(),
+        pinned: trainer.pinned().is_some(),
+        t_env: 0,
+        episodes: 0,
+        epsilon: 1.0,
+    };
+    match crate::app::control::server::start(&trainer.opts.run_dir, commands, initial) {
+        Ok((server, sink)) => {
+            trainer.add_sink(Box::new(sink));
+            Some(server)
+        }
+        Err(e) => {
+            eprintln!(
+                "warning: no control endpoint for this run ({e:#}); it trains on without one"
+            );
+            None
+        }
+    }
 }
 
 /// The terminal's last word on a run: where it ended, from the run's own files (the

@@ -34,6 +34,8 @@ pub enum Origin {
     Signal,
     /// A flag of `clmarl train` (`--pin-difficulty`).
     CommandLine,
+    /// The run's control endpoint (`clmarl control`, an attached dashboard).
+    Socket,
     /// Code driving the trainer's channel directly (tests, a library user).
     Program,
 }
@@ -44,6 +46,7 @@ impl std::fmt::Display for Origin {
             Origin::Panel => "the panel",
             Origin::Signal => "a signal (Ctrl-C or SIGTERM)",
             Origin::CommandLine => "the command line",
+            Origin::Socket => "the control socket",
             Origin::Program => "the program",
         })
     }

@@ -46,6 +46,10 @@ pub enum UiMsg {
         state: AckState,
     },
     Frame(MiniFrame),
+    /// The run's state as its control endpoint reports it (an attached dashboard).
+    State(AckState),
+    /// A line for the events list (a command an attached dashboard could not send).
+    Notice(String),
     /// The training thread ended (Err: its error message).
     Finished(Result<String, String>),
 }

@@ -4,10 +4,12 @@
 //! own canvas, so replay works without the Rerun viewer.
 
 pub mod ab_probe;
+pub mod attach;
 pub mod channel;
 mod draw;
 pub mod plots;
 pub mod replay;
+pub mod sweep_view;
 
 use crate::train::metrics::CycleRecord;
 use crate::train::progress::duration_words;
@@ -45,6 +47,8 @@ pub enum Tab {
     /// A finished run's curves, read back from its metrics.jsonl.
     Curves,
     Replay,
+    /// Every run of a sweep (`clmarl dashboard SWEEP_DIR`).
+    Sweep,
 }
 
 /// A finished run's curves for the Curves tab.
@@ -77,6 +81,8 @@ pub struct Dashboard {
     pub plot_choice: plots::PlotChoice,
     /// A finished run's curves (`clmarl replay RUN_DIR`).
     pub curves: Option<Curves>,
+    /// A sweep's overview (`clmarl dashboard SWEEP_DIR`).
+    pub sweep: Option<sweep_view::SweepView>,
     /// Whether the window has been placed on the screen yet.
     placed: bool,
     /// A Rerun viewer window was started beside this one: take the right of the screen.
@@ -137,6 +143,14 @@ impl Dashboard {
         }
     }
 
+    /// A sweep's overview.
+    pub fn sweep_overview(view: sweep_view::SweepView) -> Dashboard {
+        Dashboard {
+            sweep: Some(view),
+            ..Dashboard::empty(Tab::Sweep)
+        }
+    }
+
     /// A finished run: its curves (opened first) and its recorded battles.
     pub fn finished_run(curves: Curves, tab: replay::ReplayTab) -> Dashboard {
         Dashboard {
@@ -163,6 +177,7 @@ impl Dashboard {
             finished_at: None,
             plot_choice: plots::PlotChoice::default(),
             curves: None,
+            sweep: None,
             placed: false,
             beside_viewer: false,
             tab,
@@ -217,6 +232,12 @@ impl Dashboard {
                     });
                 }
                 UiMsg::Frame(f) => self.frame = Some(f),
+                UiMsg::State(s) => {
+                    self.paused = s.paused;
+                    self.pinned = s.pinned;
+                    self.difficulty = Some(s.difficulty);
+                }
+                UiMsg::Notice(text) => self.events.push_back(text),
                 UiMsg::Finished(r) => {
                     self.finished = Some(r);
                     self.finished_at = Some(Instant::now());
@@ -289,10 +310,15 @@ impl Dashboard {
             if self.info.is_some() {
                 ui.selectable_value(&mut self.tab, Tab::Live, "Live run");
             }
+            if self.sweep.is_some() {
+                ui.selectable_value(&mut self.tab, Tab::Sweep, "Sweep");
+            }
             if self.curves.is_some() {
                 ui.selectable_value(&mut self.tab, Tab::Curves, "Curves");
             }
-            ui.selectable_value(&mut self.tab, Tab::Replay, "Replay");
+            if self.sweep.is_none() {
+                ui.selectable_value(&mut self.tab, Tab::Replay, "Replay");
+            }
             ui.separator();
             ui.label(format!("{:.0} fps", self.fps));
             if let Some(r) = &self.renderer {
@@ -304,6 +330,11 @@ impl Dashboard {
         match self.tab {
             Tab::Live => self.live_ui(ui),
             Tab::Curves => self.curves_ui(ui),
+            Tab::Sweep => {
+                if let Some(v) = &mut self.sweep {
+                    v.ui(ui);
+                }
+            }
             Tab::Replay => self.replay.ui(ui),
         }
         ui.ctx().request_repaint_after(self.refresh);
@@ -736,6 +767,28 @@ pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> an
     .map_err(|e| anyhow::anyhow!("the dashboard window failed: {e}"))
 }
 
+/// `clmarl dashboard RUN_DIR`: the panel on a run another process trains (commands go
+/// through its control endpoint; closing the window leaves the run going), or a finished
+/// run's curves, read-only.
+pub fn attach_window(run_dir: &std::path::Path) -> anyhow::Result<()> {
+    if !crate::train::trainer::is_run_dir(run_dir) && run_dir.join("experiment.toml").is_file() {
+        let view = sweep_view::SweepView::new(run_dir)?;
+        return run_window("clmarl — sweep", Dashboard::sweep_overview(view), None);
+    }
+    match attach::attach(run_dir)? {
+        attach::Attached::Live { info, rx, tx } => {
+            let mut dash = Dashboard::live(info, rx, tx, false, false);
+            dash.refresh_auto = true;
+            run_window("clmarl — attached", dash, None)
+        }
+        attach::Attached::Finished(curves) => run_window(
+            "clmarl — finished run",
+            Dashboard::finished_run(curves, replay::ReplayTab::default()),
+            None,
+        ),
+    }
+}
+
 /// `clmarl replay` with a display: the Rerun viewer on the file (when installed) and our
 /// window with the replay tab.
 pub fn replay_window(
@@ -783,16 +836,17 @@ pub struct UiOptions {
 
 /// Train with the dashboard: the trainer runs on its own thread, the window on this one.
 /// Closing the window stops the run cleanly (checkpoint, flush) before returning.
+/// `cmd_tx` sends into the trainer's command channel (which the run's control endpoint
+/// shares).
 pub fn train_with_dashboard(
     mut trainer: crate::train::trainer::Trainer,
+    cmd_tx: Sender<Request>,
     window: Window,
     ui: UiOptions,
 ) -> anyhow::Result<()> {
     let (sink, rx) = channel::ui_channel();
     let finisher = sink.finisher();
-    let (cmd_tx, cmd_rx) = channel::command_channel();
     trainer.add_sink(Box::new(sink));
-    trainer.set_commands(cmd_rx);
     let info = RunInfo {
         map: trainer.cfg.map.clone(),
         method: trainer.cfg.method.clone(),
