@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Remake every screenshot in docs/img/ from the current build: the panel during a demo
-# run, its replay tab, and the Rerun viewer on a training and on a battle recording.
+# run, its replay tab, a sweep's overview and an attached panel, and the Rerun viewer on a
+# training and on a battle recording.
 #
 #   scripts/screenshots.sh            (after `make build`; needs xvfb, x11-apps, imagemagick)
 #
@@ -37,6 +38,33 @@ replay=$!
 sleep 6
 shot "$OUT/replay.png"
 kill $replay 2>/dev/null || echo "the replay window had exited: see $work/replay.log"; wait $replay 2>/dev/null || true
+
+# A two-seed demo sweep, its overview and one run's attached panel.
+cat >"$work/overview.toml" <<'TOML'
+name = "overview"
+maps = ["3m"]
+methods = ["cl-marl"]
+seeds = [1, 2]
+steps = 300000
+[set]
+test_interval = 2000
+test_nepisode = 8
+"flexdiff.window" = 4
+TOML
+"$BIN" sweep "$work/overview.toml" --out "$work/sweep" --jobs 2 >"$work/sweep.log" 2>&1 &
+sweep=$!
+sleep 45
+"$BIN" dashboard "$work/sweep" >"$work/overview.log" 2>&1 &
+view=$!
+sleep 8
+shot "$OUT/sweep-overview.png"
+kill $view 2>/dev/null || true; wait $view 2>/dev/null || true
+"$BIN" dashboard "$work/sweep/3m/cl-marl/base/seed1" >"$work/attached.log" 2>&1 &
+view=$!
+sleep 10
+shot "$OUT/attached.png"
+kill $view 2>/dev/null || true; wait $view 2>/dev/null || true
+kill -INT $sweep 2>/dev/null || true; wait $sweep 2>/dev/null || true
 
 # The Rerun viewer with the project's layout, on the demo run and on a battle.
 for pair in "$work/demo/recording.rrd:viewer-training.png" "recordings/3m_battle.rrd:viewer-battle.png"; do

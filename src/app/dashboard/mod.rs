@@ -83,6 +83,9 @@ pub struct Dashboard {
     pub curves: Option<Curves>,
     /// A sweep's overview (`clmarl dashboard SWEEP_DIR`).
     pub sweep: Option<sweep_view::SweepView>,
+    /// Attached to a run another process trains (`clmarl dashboard RUN_DIR`): elapsed is
+    /// the run's own, and there is no live battle to draw.
+    pub attached: bool,
     /// Whether the window has been placed on the screen yet.
     placed: bool,
     /// A Rerun viewer window was started beside this one: take the right of the screen.
@@ -178,6 +181,7 @@ impl Dashboard {
             plot_choice: plots::PlotChoice::default(),
             curves: None,
             sweep: None,
+            attached: false,
             placed: false,
             beside_viewer: false,
             tab,
@@ -443,16 +447,17 @@ impl Dashboard {
             .map_or("", |i| i.map.as_str())
             .to_string();
         let (cycles, pinned, frame) = (&self.cycles, self.pinned, self.frame.as_ref());
+        let attached = self.attached;
         let choice = &mut self.plot_choice;
         if columns {
             ui.columns(2, |cols| {
                 plots::live(&mut cols[0], cycles, now, l_toler, choice, plot_h);
-                battle_ui(&mut cols[1], frame, &map, pinned);
+                battle_ui(&mut cols[1], frame, &map, pinned, attached);
             });
         } else {
             plots::live(ui, cycles, now, l_toler, choice, plot_h);
             ui.separator();
-            battle_ui(ui, frame, &map, pinned);
+            battle_ui(ui, frame, &map, pinned, attached);
         }
     }
 
@@ -472,11 +477,14 @@ impl Dashboard {
         });
         let last = self.cycles.last();
         let t_env = s.t_env.max(last.map_or(0, |c| c.env_steps));
-        let elapsed = self
-            .finished_at
-            .unwrap_or_else(Instant::now)
-            .duration_since(self.started)
-            .as_secs_f64();
+        let elapsed = match (self.attached, last) {
+            (true, Some(c)) => c.wall_time_s,
+            _ => self
+                .finished_at
+                .unwrap_or_else(Instant::now)
+                .duration_since(self.started)
+                .as_secs_f64(),
+        };
         let sps = last.map_or(0.0, |c| c.steps_per_second);
         // Rates and ETA only while training runs: paused or ended, they would lie.
         let moving = self.finished.is_none() && !self.paused;
@@ -635,8 +643,18 @@ impl Dashboard {
     }
 }
 
-fn battle_ui(ui: &mut egui::Ui, frame: Option<&MiniFrame>, map: &str, pinned: bool) {
+fn battle_ui(
+    ui: &mut egui::Ui,
+    frame: Option<&MiniFrame>,
+    map: &str,
+    pinned: bool,
+    attached: bool,
+) {
     ui.label(egui::RichText::new("Current training battle").strong());
+    if attached {
+        ui.weak("drawn only in the training process's own window (battles do not travel over the control socket; the run's recording has them)");
+        return;
+    }
     draw::minimap(ui, frame, map, pinned, 720.0);
 }
 
@@ -779,6 +797,7 @@ pub fn attach_window(run_dir: &std::path::Path) -> anyhow::Result<()> {
         attach::Attached::Live { info, rx, tx } => {
             let mut dash = Dashboard::live(info, rx, tx, false, false);
             dash.refresh_auto = true;
+            dash.attached = true;
             run_window("clmarl — attached", dash, None)
         }
         attach::Attached::Finished(curves) => run_window(

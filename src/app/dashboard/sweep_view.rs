@@ -154,7 +154,11 @@ impl SweepView {
             return;
         };
         let dash = match attach(&row.dir) {
-            Ok(Attached::Live { info, rx, tx }) => Dashboard::live(info, rx, tx, false, false),
+            Ok(Attached::Live { info, rx, tx }) => {
+                let mut d = Dashboard::live(info, rx, tx, false, false);
+                d.attached = true;
+                d
+            }
             Ok(Attached::Finished(curves)) => {
                 Dashboard::finished_run(curves, replay::ReplayTab::default())
             }
