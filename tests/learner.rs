@@ -302,7 +302,7 @@ fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::buffer::Batch) {
     assert_eq!(cfg.map, "3m");
     let lengths = [23, 1, 2, limit, 5, 37, 7, limit];
     let (buf, _) =
-        clmarl::app::bench_support::synthetic_buffer_with_lengths(&cfg.map, &lengths).unwrap();
+        clmarl::train::synthetic::synthetic_buffer_with_lengths(&cfg.map, &lengths).unwrap();
     tch::manual_seed(5);
     let learner = Learner::new(cfg, buf.dims, Device::Cpu);
     let batch = buf.batch(&[0, 3, 5, 6]);
@@ -402,7 +402,7 @@ fn gradients_are_finite_and_padding_gets_none() {
     let stats = learner.train(&batch).unwrap();
     assert!(stats.grad_norm.is_finite() && stats.loss.is_finite());
     // A batch with one real step and padding: the padded steps' inputs get zero gradient.
-    let (buf, _) = clmarl::app::bench_support::synthetic_buffer("3m", 1).unwrap();
+    let (buf, _) = clmarl::train::synthetic::synthetic_buffer("3m", 1).unwrap();
     let mut short = buf.batch(&[0]);
     for v in short.filled.iter_mut().skip(1) {
         *v = 0.0;

@@ -588,7 +588,7 @@ fn every_numeric_field_is_range_checked() {
                             break;
                         }
                     }
-                    t.evaluate(7, 1, false)
+                    t.evaluate(clmarl::arena::Difficulty::TEST, 1, false)
                         .unwrap_or_else(|e| panic!("{key}={value}: {e:#}"));
                     accepted.push(format!("{key}={value}"));
                 }

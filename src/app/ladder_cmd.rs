@@ -59,7 +59,7 @@ pub fn grade_ladder(args: &GradeLadderArgs) -> Result<ExitCode> {
         let steps = checkpoint::read_state_steps(&ckpt)?;
         let mut win_rates = [0.0; 10];
         for r in &results {
-            win_rates[r.difficulty as usize - 1] = r.win_rate;
+            win_rates[r.difficulty.level() as usize - 1] = r.win_rate;
         }
         let mut name = format!("{} s{} {}k", cfg.map, cfg.seed, steps / 1000);
         if entry.early {

@@ -2,14 +2,10 @@
 
 mod arena_cmds;
 mod bench;
-pub mod dashboard;
-mod flexdiff_cmds;
-/// Helpers the tests and benchmarks share (synthetic batches).
-pub mod bench_support {
-    pub use super::bench::{synthetic_buffer, synthetic_buffer_with_lengths};
-}
 pub mod cli;
 pub mod control;
+pub mod dashboard;
+mod flexdiff_cmds;
 mod info;
 mod ladder_cmd;
 pub mod priority;

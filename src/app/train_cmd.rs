@@ -429,7 +429,7 @@ pub fn evaluate_checkpoint(
             },
         )?;
         checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-        results.push(t.evaluate(level.level(), episodes, false)?);
+        results.push(t.evaluate(*level, episodes, false)?);
     }
     let _ = std::fs::remove_dir_all(&scratch);
     Ok((run_cfg, ckpt, results))
@@ -466,9 +466,7 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         for s in &results {
             let wins = (s.win_rate * s.episodes as f64).round() as usize;
             let (lo, hi) = crate::arena::calibrate::wilson(wins, s.episodes);
-            let name = crate::arena::Difficulty::new(s.difficulty as i64)
-                .map(|d| d.profile_on(ladder).name)
-                .unwrap_or("?");
+            let name = s.difficulty.profile_on(ladder).name;
             println!(
                 "{:>5}  {:<12} {:>8.3}  [{lo:.2}, {hi:.2}]    {:>11.2} {:>9.3} {:>10.1}",
                 s.difficulty, name, s.win_rate, s.mean_return, s.timeout_rate, s.mean_steps

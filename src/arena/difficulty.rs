@@ -73,6 +73,13 @@ impl std::str::FromStr for Ladder {
 #[serde(try_from = "i64")]
 pub struct Difficulty(u8);
 
+/// SMAC's default level, 7.
+impl Default for Difficulty {
+    fn default() -> Difficulty {
+        Difficulty::TEST
+    }
+}
+
 impl TryFrom<i64> for Difficulty {
     type Error = DifficultyError;
     fn try_from(level: i64) -> Result<Difficulty, DifficultyError> {

@@ -22,6 +22,7 @@ pub mod runner;
 pub mod schedule;
 pub mod simd;
 pub mod stamp;
+pub mod synthetic;
 pub mod telemetry;
 pub mod torch_env;
 pub mod trainer;

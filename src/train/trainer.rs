@@ -148,7 +148,7 @@ const CURRICULUM_STREAM: u64 = 101;
 /// Summary of an evaluation at one level.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct EvalSummary {
-    pub difficulty: u8,
+    pub difficulty: Difficulty,
     pub episodes: usize,
     pub win_rate: f64,
     pub mean_return: f64,
@@ -767,7 +767,12 @@ impl Trainer {
 
     /// Greedy evaluation at `level` on the test's seeds (fixed per cycle and level):
     /// the headline numbers and `clmarl eval`.
-    pub fn evaluate(&mut self, level: u8, n: usize, record_first: bool) -> Result<EvalSummary> {
+    pub fn evaluate(
+        &mut self,
+        level: Difficulty,
+        n: usize,
+        record_first: bool,
+    ) -> Result<EvalSummary> {
         self.evaluate_on(EvalStream::Test, level, n, record_first)
     }
 
@@ -775,11 +780,12 @@ impl Trainer {
     pub fn evaluate_on(
         &mut self,
         stream: EvalStream,
-        level: u8,
+        difficulty: Difficulty,
         n: usize,
         record_first: bool,
     ) -> Result<EvalSummary> {
-        self.eval_env.set_difficulty(Difficulty::new(level as i64)?);
+        self.eval_env.set_difficulty(difficulty);
+        let level = difficulty.level();
         let (mut wins, mut ret) = (0usize, 0.0f64);
         let (mut timeouts, mut steps) = (0usize, 0u64);
         let n_allies = self.eval_env.n_agents();
@@ -827,7 +833,7 @@ impl Trainer {
         let nf = n.max(1) as f64;
         let mean_return = ret / nf;
         Ok(EvalSummary {
-            difficulty: level,
+            difficulty,
             episodes: n,
             win_rate: wins as f64 / nf,
             mean_return,
@@ -846,10 +852,19 @@ impl Trainer {
             wants(BattleKind::Test) || (!curriculum && wants(BattleKind::Current)),
             wants(BattleKind::Current),
         );
-        let test = self.evaluate(self.cfg.test_difficulty, k, record_test)?;
+        let test = self.evaluate(
+            Difficulty::new(self.cfg.test_difficulty as i64)?,
+            k,
+            record_test,
+        )?;
         let level = self.state.schedule.difficulty();
         let current = if curriculum {
-            Some(self.evaluate_on(EvalStream::Curriculum, level, k, record_current)?)
+            Some(self.evaluate_on(
+                EvalStream::Curriculum,
+                Difficulty::new(level as i64)?,
+                k,
+                record_current,
+            )?)
         } else {
             None
         };
