@@ -81,9 +81,13 @@ pub enum Command {
         json: bool,
     },
     /// Open the dashboard on a run another process trains (its commands go through the
-    /// run's control endpoint; closing the window leaves the run going), or on a
-    /// finished run, read-only.
-    Dashboard { run_dir: PathBuf },
+    /// run's control endpoint; closing the window leaves the run going), on a finished
+    /// run (read-only), or on a sweep's output directory (every run's state, one opened
+    /// on a click).
+    Dashboard {
+        /// A run directory, or a `clmarl sweep` output directory.
+        run_dir: PathBuf,
+    },
     /// Regenerate the sample recordings in recordings/.
     RecordSamples {
         #[arg(long, default_value = "recordings")]
