@@ -164,16 +164,92 @@ pub fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     t
 }
 
+/// One micro-tile of a direct kernel: up to `MR` rows of C from `a`, `cols` columns from
+/// `b`, over a pass of `kc` of the depth.
+#[cfg(target_arch = "x86_64")]
+struct Tile {
+    a: *const f32,
+    rsa: usize,
+    csa: usize,
+    b: *const f32,
+    ldb: usize,
+    c: *mut f32,
+    ldc: usize,
+    kc: usize,
+    cols: usize,
+    beta: f32,
+}
+
+/// Depth of one pass over B in the direct kernels, so that a panel of B stays in L1/L2
+/// across row tiles.
+#[cfg(target_arch = "x86_64")]
+const KC: usize = 256;
+
+/// The direct kernels' blocking, shared by both widths: passes of `KC` over the depth,
+/// tiles of `mr` rows by `nc` columns; `tile(t, rows)` computes one.
+///
+/// # Safety
+/// Every element the strides reach lies inside the slices (B row-major with leading
+/// dimension `ldb`), and `tile` may be called on the CPU at hand.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn blocked(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    ldb: usize,
+    beta: f32,
+    c: &mut [f32],
+    ldc: usize,
+    (mr, nc): (usize, usize),
+    tile: impl Fn(&Tile, usize),
+) {
+    let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    let mut p0 = 0;
+    while p0 < k {
+        let kc = KC.min(k - p0);
+        // Only the first pass over k sees the caller's beta; later ones accumulate.
+        let beta = if p0 == 0 { beta } else { 1.0 };
+        let mut j0 = 0;
+        while j0 < n {
+            let cols = nc.min(n - j0);
+            let mut i0 = 0;
+            while i0 < m {
+                let t = Tile {
+                    // SAFETY: inside the slices (the caller's guarantee).
+                    a: unsafe { a.add(i0 * rsa + p0 * csa) },
+                    rsa,
+                    csa,
+                    // SAFETY: as above.
+                    b: unsafe { b.add(p0 * ldb + j0) },
+                    ldb,
+                    // SAFETY: as above.
+                    c: unsafe { c.add(i0 * ldc + j0) },
+                    ldc,
+                    kc,
+                    cols,
+                    beta,
+                };
+                tile(&t, mr.min(m - i0));
+                i0 += mr;
+            }
+            j0 += nc;
+        }
+        p0 += kc;
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
+    use super::Tile;
     use std::arch::x86_64::*;
 
     /// Rows of A per micro-tile.
     const MR: usize = 4;
     /// 16-lane vectors of B's columns per micro-tile (96 columns).
     const NV: usize = 6;
-    /// Depth of one pass over B, so that a panel of B stays in L1/L2 across row tiles.
-    const KC: usize = 256;
 
     /// See `super::gemm`; B is row-major with leading dimension `ldb`.
     ///
@@ -182,131 +258,102 @@ mod avx512 {
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f")]
     pub unsafe fn gemm(
-        (m, k, n): (usize, usize, usize),
+        dims: (usize, usize, usize),
         a: &[f32],
-        (rsa, csa): (usize, usize),
+        sa: (usize, usize),
         b: &[f32],
         ldb: usize,
         beta: f32,
         c: &mut [f32],
         ldc: usize,
     ) {
-        let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
-        let mut p0 = 0;
-        while p0 < k {
-            let kc = KC.min(k - p0);
-            // Only the first pass over k sees the caller's beta; later ones accumulate.
-            let beta = if p0 == 0 { beta } else { 1.0 };
-            let mut j0 = 0;
-            while j0 < n {
-                let cols = (16 * NV).min(n - j0);
-                let mut i0 = 0;
-                while i0 < m {
-                    let rows = MR.min(m - i0);
-                    let tile = Tile {
-                        a: unsafe { a.add(i0 * rsa + p0 * csa) },
-                        rsa,
-                        csa,
-                        b: unsafe { b.add(p0 * ldb + j0) },
-                        ldb,
-                        c: unsafe { c.add(i0 * ldc + j0) },
-                        ldc,
-                        kc,
-                        cols,
-                        beta,
-                    };
-                    unsafe { tile.run(rows) };
-                    i0 += MR;
-                }
-                j0 += 16 * NV;
-            }
-            p0 += kc;
+        // SAFETY: the caller's guarantees; `tile` runs on this AVX-512 CPU.
+        unsafe {
+            super::blocked(
+                dims,
+                a,
+                sa,
+                b,
+                ldb,
+                beta,
+                c,
+                ldc,
+                (MR, 16 * NV),
+                |t, rows| tile(t, rows),
+            )
         }
     }
 
-    /// One micro-tile: `rows` (<= MR) rows of C, `cols` (<= 16 NV) columns.
-    struct Tile {
-        a: *const f32,
-        rsa: usize,
-        csa: usize,
-        b: *const f32,
-        ldb: usize,
-        c: *mut f32,
-        ldc: usize,
-        kc: usize,
-        cols: usize,
-        beta: f32,
+    /// Dispatches to a kernel with the tile's row and vector counts as constants, so
+    /// that the accumulators live in registers.
+    #[target_feature(enable = "avx512f")]
+    fn tile(t: &Tile, rows: usize) {
+        let vecs = t.cols.div_ceil(16);
+        macro_rules! by_vecs {
+            ($r:literal) => {
+                // SAFETY: the tile lies inside the operands (`super::blocked`).
+                match vecs {
+                    1 => unsafe { kernel::<$r, 1>(t) },
+                    2 => unsafe { kernel::<$r, 2>(t) },
+                    3 => unsafe { kernel::<$r, 3>(t) },
+                    4 => unsafe { kernel::<$r, 4>(t) },
+                    5 => unsafe { kernel::<$r, 5>(t) },
+                    _ => unsafe { kernel::<$r, 6>(t) },
+                }
+            };
+        }
+        match rows {
+            1 => by_vecs!(1),
+            2 => by_vecs!(2),
+            3 => by_vecs!(3),
+            _ => by_vecs!(4),
+        }
     }
 
-    impl Tile {
-        /// Dispatches to a kernel with the tile's row and vector counts as constants, so
-        /// that the accumulators live in registers.
-        #[target_feature(enable = "avx512f")]
-        unsafe fn run(&self, rows: usize) {
-            let vecs = self.cols.div_ceil(16);
-            macro_rules! by_vecs {
-                ($r:literal) => {
-                    match vecs {
-                        1 => unsafe { self.kernel::<$r, 1>() },
-                        2 => unsafe { self.kernel::<$r, 2>() },
-                        3 => unsafe { self.kernel::<$r, 3>() },
-                        4 => unsafe { self.kernel::<$r, 4>() },
-                        5 => unsafe { self.kernel::<$r, 5>() },
-                        _ => unsafe { self.kernel::<$r, 6>() },
-                    }
+    /// # Safety
+    /// `R` rows and `t.cols` columns of the tile lie inside the operands.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn kernel<const R: usize, const V: usize>(t: &Tile) {
+        // The last vector covers the columns left over (all 16 when they fill it).
+        let tail = t.cols - 16 * (V - 1);
+        let last_mask: __mmask16 = if tail >= 16 {
+            0xFFFF
+        } else {
+            ((1u32 << tail) - 1) as __mmask16
+        };
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
+        let mut bv = [_mm512_setzero_ps(); V];
+        for p in 0..t.kc {
+            let brow = unsafe { t.b.add(p * t.ldb) };
+            for (v, slot) in bv.iter_mut().enumerate() {
+                *slot = if v + 1 == V {
+                    unsafe { _mm512_maskz_loadu_ps(last_mask, brow.add(16 * v)) }
+                } else {
+                    unsafe { _mm512_loadu_ps(brow.add(16 * v)) }
                 };
             }
-            match rows {
-                1 => by_vecs!(1),
-                2 => by_vecs!(2),
-                3 => by_vecs!(3),
-                _ => by_vecs!(4),
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm512_set1_ps(unsafe { *t.a.add(r * t.rsa + p * t.csa) });
+                for (slot, &bvec) in row.iter_mut().zip(&bv) {
+                    *slot = _mm512_fmadd_ps(av, bvec, *slot);
+                }
             }
         }
-
-        #[inline]
-        #[target_feature(enable = "avx512f")]
-        unsafe fn kernel<const R: usize, const V: usize>(&self) {
-            // The last vector covers the columns left over (all 16 when they fill it).
-            let tail = self.cols - 16 * (V - 1);
-            let last_mask: __mmask16 = if tail >= 16 {
-                0xFFFF
-            } else {
-                ((1u32 << tail) - 1) as __mmask16
-            };
-            let mut acc = [[_mm512_setzero_ps(); V]; R];
-            let mut bv = [_mm512_setzero_ps(); V];
-            for p in 0..self.kc {
-                let brow = unsafe { self.b.add(p * self.ldb) };
-                for (v, slot) in bv.iter_mut().enumerate() {
-                    *slot = if v + 1 == V {
-                        unsafe { _mm512_maskz_loadu_ps(last_mask, brow.add(16 * v)) }
-                    } else {
-                        unsafe { _mm512_loadu_ps(brow.add(16 * v)) }
-                    };
-                }
-                for (r, row) in acc.iter_mut().enumerate() {
-                    let av = _mm512_set1_ps(unsafe { *self.a.add(r * self.rsa + p * self.csa) });
-                    for (slot, &bvec) in row.iter_mut().zip(&bv) {
-                        *slot = _mm512_fmadd_ps(av, bvec, *slot);
-                    }
-                }
-            }
-            let beta = _mm512_set1_ps(self.beta);
-            for (r, row) in acc.iter().enumerate() {
-                let crow = unsafe { self.c.add(r * self.ldc) };
-                for (v, &sum) in row.iter().enumerate() {
-                    let mask = if v + 1 == V { last_mask } else { 0xFFFF };
-                    let dst = unsafe { crow.add(16 * v) };
-                    let out = if self.beta == 0.0 {
-                        sum
-                    } else if self.beta == 1.0 {
-                        _mm512_add_ps(sum, unsafe { _mm512_maskz_loadu_ps(mask, dst) })
-                    } else {
-                        _mm512_fmadd_ps(beta, unsafe { _mm512_maskz_loadu_ps(mask, dst) }, sum)
-                    };
-                    unsafe { _mm512_mask_storeu_ps(dst, mask, out) };
-                }
+        let beta = _mm512_set1_ps(t.beta);
+        for (r, row) in acc.iter().enumerate() {
+            let crow = unsafe { t.c.add(r * t.ldc) };
+            for (v, &sum) in row.iter().enumerate() {
+                let mask = if v + 1 == V { last_mask } else { 0xFFFF };
+                let dst = unsafe { crow.add(16 * v) };
+                let out = if t.beta == 0.0 {
+                    sum
+                } else if t.beta == 1.0 {
+                    _mm512_add_ps(sum, unsafe { _mm512_maskz_loadu_ps(mask, dst) })
+                } else {
+                    _mm512_fmadd_ps(beta, unsafe { _mm512_maskz_loadu_ps(mask, dst) }, sum)
+                };
+                unsafe { _mm512_mask_storeu_ps(dst, mask, out) };
             }
         }
     }
@@ -314,6 +361,7 @@ mod avx512 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
+    use super::Tile;
     use std::arch::x86_64::*;
 
     /// Rows of A per micro-tile.
@@ -321,8 +369,6 @@ mod avx2 {
     /// 8-lane vectors of B's columns per micro-tile (24 columns): 12 accumulators, 3 of
     /// B and a broadcast fill AVX2's 16 registers.
     const NV: usize = 3;
-    /// Depth of one pass over B, so that a panel of B stays in L1/L2 across row tiles.
-    const KC: usize = 256;
 
     /// Lanes below `n` set (AVX2's masked loads and stores take a vector of lanes).
     #[inline]
@@ -342,125 +388,96 @@ mod avx2 {
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn gemm(
-        (m, k, n): (usize, usize, usize),
+        dims: (usize, usize, usize),
         a: &[f32],
-        (rsa, csa): (usize, usize),
+        sa: (usize, usize),
         b: &[f32],
         ldb: usize,
         beta: f32,
         c: &mut [f32],
         ldc: usize,
     ) {
-        let (a, b, c) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
-        let mut p0 = 0;
-        while p0 < k {
-            let kc = KC.min(k - p0);
-            // Only the first pass over k sees the caller's beta; later ones accumulate.
-            let beta = if p0 == 0 { beta } else { 1.0 };
-            let mut j0 = 0;
-            while j0 < n {
-                let cols = (8 * NV).min(n - j0);
-                let mut i0 = 0;
-                while i0 < m {
-                    let rows = MR.min(m - i0);
-                    let tile = Tile {
-                        a: unsafe { a.add(i0 * rsa + p0 * csa) },
-                        rsa,
-                        csa,
-                        b: unsafe { b.add(p0 * ldb + j0) },
-                        ldb,
-                        c: unsafe { c.add(i0 * ldc + j0) },
-                        ldc,
-                        kc,
-                        cols,
-                        beta,
-                    };
-                    unsafe { tile.run(rows) };
-                    i0 += MR;
-                }
-                j0 += 8 * NV;
-            }
-            p0 += kc;
+        // SAFETY: the caller's guarantees; `tile` runs on this AVX2 CPU.
+        unsafe {
+            super::blocked(
+                dims,
+                a,
+                sa,
+                b,
+                ldb,
+                beta,
+                c,
+                ldc,
+                (MR, 8 * NV),
+                |t, rows| tile(t, rows),
+            )
         }
     }
 
-    /// One micro-tile: `rows` (<= MR) rows of C, `cols` (<= 8 NV) columns.
-    struct Tile {
-        a: *const f32,
-        rsa: usize,
-        csa: usize,
-        b: *const f32,
-        ldb: usize,
-        c: *mut f32,
-        ldc: usize,
-        kc: usize,
-        cols: usize,
-        beta: f32,
+    /// Dispatches to a kernel with the tile's row and vector counts as constants, so
+    /// that the accumulators live in registers.
+    #[target_feature(enable = "avx2,fma")]
+    fn tile(t: &Tile, rows: usize) {
+        let vecs = t.cols.div_ceil(8);
+        macro_rules! by_vecs {
+            ($r:literal) => {
+                // SAFETY: the tile lies inside the operands (`super::blocked`).
+                match vecs {
+                    1 => unsafe { kernel::<$r, 1>(t) },
+                    2 => unsafe { kernel::<$r, 2>(t) },
+                    _ => unsafe { kernel::<$r, 3>(t) },
+                }
+            };
+        }
+        match rows {
+            1 => by_vecs!(1),
+            2 => by_vecs!(2),
+            3 => by_vecs!(3),
+            _ => by_vecs!(4),
+        }
     }
 
-    impl Tile {
-        /// Dispatches to a kernel with the tile's row and vector counts as constants, so
-        /// that the accumulators live in registers.
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn run(&self, rows: usize) {
-            let vecs = self.cols.div_ceil(8);
-            macro_rules! by_vecs {
-                ($r:literal) => {
-                    match vecs {
-                        1 => unsafe { self.kernel::<$r, 1>() },
-                        2 => unsafe { self.kernel::<$r, 2>() },
-                        _ => unsafe { self.kernel::<$r, 3>() },
-                    }
+    /// # Safety
+    /// `R` rows and `t.cols` columns of the tile lie inside the operands.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn kernel<const R: usize, const V: usize>(t: &Tile) {
+        // The last vector covers the columns left over (all 8 when they fill it).
+        let tail = t.cols - 8 * (V - 1);
+        let last = lanes_below(tail);
+        let all = lanes_below(8);
+        let mut acc = [[_mm256_setzero_ps(); V]; R];
+        let mut bv = [_mm256_setzero_ps(); V];
+        for p in 0..t.kc {
+            let brow = unsafe { t.b.add(p * t.ldb) };
+            for (v, slot) in bv.iter_mut().enumerate() {
+                *slot = if v + 1 == V && tail < 8 {
+                    unsafe { _mm256_maskload_ps(brow.add(8 * v), last) }
+                } else {
+                    unsafe { _mm256_loadu_ps(brow.add(8 * v)) }
                 };
             }
-            match rows {
-                1 => by_vecs!(1),
-                2 => by_vecs!(2),
-                3 => by_vecs!(3),
-                _ => by_vecs!(4),
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm256_set1_ps(unsafe { *t.a.add(r * t.rsa + p * t.csa) });
+                for (slot, &bvec) in row.iter_mut().zip(&bv) {
+                    *slot = _mm256_fmadd_ps(av, bvec, *slot);
+                }
             }
         }
-
-        #[inline]
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn kernel<const R: usize, const V: usize>(&self) {
-            // The last vector covers the columns left over (all 8 when they fill it).
-            let tail = self.cols - 8 * (V - 1);
-            let last = lanes_below(tail);
-            let all = lanes_below(8);
-            let mut acc = [[_mm256_setzero_ps(); V]; R];
-            let mut bv = [_mm256_setzero_ps(); V];
-            for p in 0..self.kc {
-                let brow = unsafe { self.b.add(p * self.ldb) };
-                for (v, slot) in bv.iter_mut().enumerate() {
-                    *slot = if v + 1 == V && tail < 8 {
-                        unsafe { _mm256_maskload_ps(brow.add(8 * v), last) }
-                    } else {
-                        unsafe { _mm256_loadu_ps(brow.add(8 * v)) }
-                    };
-                }
-                for (r, row) in acc.iter_mut().enumerate() {
-                    let av = _mm256_set1_ps(unsafe { *self.a.add(r * self.rsa + p * self.csa) });
-                    for (slot, &bvec) in row.iter_mut().zip(&bv) {
-                        *slot = _mm256_fmadd_ps(av, bvec, *slot);
-                    }
-                }
-            }
-            let beta = _mm256_set1_ps(self.beta);
-            for (r, row) in acc.iter().enumerate() {
-                let crow = unsafe { self.c.add(r * self.ldc) };
-                for (v, &sum) in row.iter().enumerate() {
-                    let mask = if v + 1 == V { last } else { all };
-                    let dst = unsafe { crow.add(8 * v) };
-                    let out = if self.beta == 0.0 {
-                        sum
-                    } else if self.beta == 1.0 {
-                        _mm256_add_ps(sum, unsafe { _mm256_maskload_ps(dst, mask) })
-                    } else {
-                        _mm256_fmadd_ps(beta, unsafe { _mm256_maskload_ps(dst, mask) }, sum)
-                    };
-                    unsafe { _mm256_maskstore_ps(dst, mask, out) };
-                }
+        let beta = _mm256_set1_ps(t.beta);
+        for (r, row) in acc.iter().enumerate() {
+            let crow = unsafe { t.c.add(r * t.ldc) };
+            for (v, &sum) in row.iter().enumerate() {
+                let mask = if v + 1 == V { last } else { all };
+                let dst = unsafe { crow.add(8 * v) };
+                let out = if t.beta == 0.0 {
+                    sum
+                } else if t.beta == 1.0 {
+                    _mm256_add_ps(sum, unsafe { _mm256_maskload_ps(dst, mask) })
+                } else {
+                    _mm256_fmadd_ps(beta, unsafe { _mm256_maskload_ps(dst, mask) }, sum)
+                };
+                unsafe { _mm256_maskstore_ps(dst, mask, out) };
             }
         }
     }
