@@ -1,6 +1,9 @@
 //! A run's control endpoint: an attached dashboard steering a headless run, and the
 //! endpoint refusing what it must refuse while training goes on.
 
+#[path = "common/panel.rs"]
+mod panel;
+
 use clmarl::app::control::protocol::{Ask, Reply};
 use clmarl::app::control::{client, server};
 use clmarl::app::dashboard::Dashboard;
@@ -12,6 +15,7 @@ use clmarl::train::telemetry::{AckState, Command, Origin, TrainEvent};
 use clmarl::train::trainer::{RunOptions, Trainer};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
+use panel::{acked, wait};
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
@@ -36,15 +40,7 @@ fn headless_run(dir: &Path) -> std::thread::JoinHandle<()> {
     .unwrap();
     let (tx, rx) = command_channel();
     trainer.set_commands(rx);
-    let initial = AckState {
-        paused: false,
-        difficulty: trainer.difficulty(),
-        pinned: false,
-        t_env: 0,
-        episodes: 0,
-        epsilon: 1.0,
-    };
-    let (endpoint, sink) = server::start(dir, tx, initial).unwrap();
+    let (endpoint, sink) = server::start(dir, tx, trainer.control_state()).unwrap();
     trainer.add_sink(Box::new(sink));
     std::thread::spawn(move || {
         trainer.run().unwrap();
@@ -65,22 +61,6 @@ fn until(what: &str, mut cond: impl FnMut() -> bool) {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-}
-
-fn wait(h: &mut Harness<'_, Dashboard>, what: &str, cond: impl Fn(&Dashboard) -> bool) {
-    let start = Instant::now();
-    while !cond(h.state()) {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {what}"
-        );
-        h.step();
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn acked(d: &Dashboard, c: Command) -> bool {
-    d.acks.iter().any(|a| a.cmd == c)
 }
 
 #[test]

@@ -1,6 +1,9 @@
 //! The dashboard driving a real training loop, headless (egui_kittest, no GPU), and the
 //! replay tab scrubbing a shipped recording.
 
+#[path = "common/panel.rs"]
+mod panel;
+
 use clmarl::app::dashboard::channel::{command_channel, ui_channel};
 use clmarl::app::dashboard::replay::ReplayTab;
 use clmarl::app::dashboard::{Dashboard, RunInfo};
@@ -11,23 +14,8 @@ use clmarl::train::telemetry::{Command, Origin, TrainEvent};
 use clmarl::train::trainer::{RunOptions, Trainer};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
-use std::time::{Duration, Instant};
-
-fn wait(h: &mut Harness<'_, Dashboard>, what: &str, cond: impl Fn(&Dashboard) -> bool) {
-    let start = Instant::now();
-    while !cond(h.state()) {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {what}"
-        );
-        h.step();
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn acked(d: &Dashboard, c: Command) -> bool {
-    d.acks.iter().any(|a| a.cmd == c)
-}
+use panel::{acked, wait};
+use std::time::Duration;
 
 #[test]
 fn controls_reach_a_real_training_loop_and_are_confirmed() {

@@ -26,7 +26,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
         }
         None => None,
     };
-    let is_method = |s: &&String| s.split_once('=').is_some_and(|(k, _)| k.trim() == "method");
+    let is_method = |s: &&String| sets_key(s, "method");
     let set_method = args.set.iter().rfind(is_method).map(|s| {
         s.split_once('=')
             .map_or("", |(_, v)| v.trim())
@@ -36,6 +36,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     let file_method = file
         .as_ref()
         .and_then(|(_, t)| t.get("method").and_then(|m| m.as_str()).map(String::from));
+    let file_names_fused_kernels = file
+        .as_ref()
+        .is_some_and(|(_, t)| t.contains_key("fused_kernels"));
     let method = set_method
         .or_else(|| args.method.clone())
         .or(file_method)
@@ -62,10 +65,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     // A schedule first: `flexdiff:PRESET` sets every FlexDiff field, which the other
     // `--set flexdiff.*` then refine, in whatever order they were given.
-    let is_schedule = |s: &&String| {
-        s.split_once('=')
-            .is_some_and(|(k, _)| k.trim() == "schedule")
-    };
+    let is_schedule = |s: &&String| sets_key(s, "schedule");
     for s in args.set.iter().filter(is_schedule) {
         cfg.set(s)?;
     }
@@ -78,12 +78,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     // Decided once, here: where the fused kernels would be slower than libtorch's ops,
     // a new run uses libtorch's (unless its config names `fused_kernels` itself); the
     // run's config records what it uses, so a resume takes the same path.
-    let named = |t: &toml::Table| t.contains_key("fused_kernels");
-    let chosen = args
-        .set
-        .iter()
-        .any(|s| s.trim_start().starts_with("fused_kernels"))
-        || config_file_table(args)?.is_some_and(|t| named(&t));
+    let chosen = args.set.iter().any(|s| sets_key(s, "fused_kernels")) || file_names_fused_kernels;
     let path = crate::train::simd::process();
     if cfg.fused_kernels && !chosen && !crate::train::simd::fused_kernels_pay(path) {
         cfg.fused_kernels = false;
@@ -105,13 +100,11 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     Ok(cfg)
 }
 
-/// The config file's table, to see which fields it names.
-fn config_file_table(args: &TrainArgs) -> Result<Option<toml::Table>> {
-    let Some(path) = &args.config else {
-        return Ok(None);
-    };
-    let text = std::fs::read_to_string(path)?;
-    Ok(toml::from_str(&text).ok())
+/// Whether a `--set KEY=VALUE` assigns `key`.
+fn sets_key(assignment: &str, key: &str) -> bool {
+    assignment
+        .split_once('=')
+        .is_some_and(|(k, _)| k.trim() == key)
 }
 
 /// `--demo`'s settings, in `--set` form (said on screen as they are).
@@ -228,14 +221,7 @@ fn start_control(
     trainer: &mut Trainer,
     commands: crossbeam::channel::Sender<crate::train::telemetry::Request>,
 ) -> Option<crate::app::control::server::ControlServer> {
-    let initial = crate::train::telemetry::AckState {
-        paused: trainer.is_paused(),
-        difficulty: trainer.difficulty(),
-        pinned: trainer.pinned().is_some(),
-        t_env: 0,
-        episodes: 0,
-        epsilon: 1.0,
-    };
+    let initial = trainer.control_state();
     match crate::app::control::server::start(&trainer.opts.run_dir, commands, initial) {
         Ok((server, sink)) => {
             trainer.add_sink(Box::new(sink));

@@ -524,6 +524,18 @@ impl Trainer {
         self.state.schedule.difficulty()
     }
 
+    /// The state a command's confirmation reports (and a control endpoint starts from).
+    pub fn control_state(&self) -> AckState {
+        AckState {
+            paused: self.paused,
+            difficulty: self.state.schedule.difficulty(),
+            pinned: self.state.schedule.pinned().is_some(),
+            t_env: self.state.t_env,
+            episodes: self.state.episodes,
+            epsilon: self.epsilon_now(),
+        }
+    }
+
     /// The pinned level, if any.
     pub fn pinned(&self) -> Option<u8> {
         self.state.schedule.pinned()
@@ -551,14 +563,7 @@ impl Trainer {
             Command::Checkpoint => saved = Some(self.checkpoint()?),
             Command::Stop => self.stop_requested = true,
         }
-        let ack = AckState {
-            paused: self.paused,
-            difficulty: self.state.schedule.difficulty(),
-            pinned: self.state.schedule.pinned().is_some(),
-            t_env: self.state.t_env,
-            episodes: self.state.episodes,
-            epsilon: self.epsilon_now(),
-        };
+        let ack = self.control_state();
         let mut message = format!("{} (asked by {})", confirmation(req.cmd, &ack), req.from);
         if let Some(p) = saved {
             message = format!("{message}: {}", p.display());

@@ -30,6 +30,23 @@ pub enum Attached {
     Finished(Curves),
 }
 
+impl Attached {
+    /// The panel for it: live and attached (commands through the endpoint, the run's own
+    /// elapsed time), or the curves read-only.
+    pub fn into_dashboard(self) -> super::Dashboard {
+        match self {
+            Attached::Live { info, rx, tx } => {
+                let mut d = super::Dashboard::live(info, rx, tx, false, false);
+                d.attached = true;
+                d
+            }
+            Attached::Finished(curves) => {
+                super::Dashboard::finished_run(curves, super::replay::ReplayTab::default())
+            }
+        }
+    }
+}
+
 /// Lines appended to a file since the last read (whole lines only: a line being written
 /// waits for the next read).
 struct Follow {
@@ -140,8 +157,21 @@ pub fn attach(run_dir: &Path) -> Result<Attached> {
 fn follow(dir: &Path, ui: &Sender<UiMsg>) {
     let mut metrics = Follow::new(dir.join("metrics.jsonl"));
     let mut events = Follow::new(dir.join("events.jsonl"));
+    let mut ended = false;
+    // New events to the panel (`ended`: the newest is `end`); false once the panel has closed.
+    let mut send_events = |ended: &mut bool| {
+        for line in events.new_lines() {
+            if let Ok(e) = serde_json::from_str::<TrainEvent>(&line) {
+                // The newest event decides: a resumed run writes more after an old `end`.
+                *ended = e.kind == "end";
+                if ui.send(UiMsg::Event(e)).is_err() {
+                    return false;
+                }
+            }
+        }
+        true
+    };
     loop {
-        let mut ended = false;
         for line in metrics.new_lines() {
             if let Ok(c) = serde_json::from_str::<CycleRecord>(&line)
                 && ui.send(UiMsg::Cycle(Box::new(c))).is_err()
@@ -149,13 +179,8 @@ fn follow(dir: &Path, ui: &Sender<UiMsg>) {
                 return;
             }
         }
-        for line in events.new_lines() {
-            if let Ok(e) = serde_json::from_str::<TrainEvent>(&line) {
-                ended |= e.kind == "end";
-                if ui.send(UiMsg::Event(e)).is_err() {
-                    return;
-                }
-            }
+        if !send_events(&mut ended) {
+            return;
         }
         match client::ask(dir, Ask::Status) {
             Ok(r) => {
@@ -172,9 +197,13 @@ fn follow(dir: &Path, ui: &Sender<UiMsg>) {
                     }
                 }
             }
-            // The process is gone: it ended (an `end` event) or was killed.
+            // The process is gone: it ended (an `end` event, perhaps written since the
+            // read above) or was killed.
             Err(_) => {
-                let how = if ended || has_ended(dir) {
+                if !send_events(&mut ended) {
+                    return;
+                }
+                let how = if ended {
                     Ok("done".to_string())
                 } else {
                     Err("the run's process is gone without an end event (killed?); resume it with `clmarl train --resume`".to_string())
@@ -185,14 +214,6 @@ fn follow(dir: &Path, ui: &Sender<UiMsg>) {
         }
         std::thread::sleep(FOLLOW_EVERY);
     }
-}
-
-fn has_ended(dir: &Path) -> bool {
-    std::fs::read_to_string(dir.join("events.jsonl")).is_ok_and(|t| {
-        t.lines()
-            .last()
-            .is_some_and(|l| l.contains("\"kind\":\"end\""))
-    })
 }
 
 #[cfg(test)]

@@ -742,9 +742,6 @@ fn window_on(screen: (u32, u32), beside_viewer: bool) -> ((u32, u32), (u32, u32)
 /// Where no X screen size was read (Wayland): size the window once the monitor's size
 /// is known (true then).
 fn place_window(ctx: &egui::Context, beside_viewer: bool) -> bool {
-    if crate::viz::viewer::screen_size().is_some() {
-        return true;
-    }
     let Some(m) = ctx.input(|i| i.viewport().monitor_size) else {
         return false;
     };
@@ -762,7 +759,11 @@ fn place_window(ctx: &egui::Context, beside_viewer: bool) -> bool {
 }
 
 /// Open a window; `on_close` runs when it closes (stop the run, flush).
-pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> anyhow::Result<()> {
+pub fn run_window(
+    title: &str,
+    mut dash: Dashboard,
+    on_close: Option<OnClose>,
+) -> anyhow::Result<()> {
     let mut viewport = egui::ViewportBuilder::default()
         .with_inner_size([1500.0, 940.0])
         .with_title(title);
@@ -772,6 +773,8 @@ pub fn run_window(title: &str, dash: Dashboard, on_close: Option<OnClose>) -> an
         viewport = viewport
             .with_position([x as f32, y as f32])
             .with_inner_size([w as f32, h as f32]);
+        // Placed from the X screen's size: nothing to do at the first frame.
+        dash.placed = true;
     }
     let options = eframe::NativeOptions {
         viewport,
@@ -793,19 +796,14 @@ pub fn attach_window(run_dir: &std::path::Path) -> anyhow::Result<()> {
         let view = sweep_view::SweepView::new(run_dir)?;
         return run_window("clmarl — sweep", Dashboard::sweep_overview(view), None);
     }
-    match attach::attach(run_dir)? {
-        attach::Attached::Live { info, rx, tx } => {
-            let mut dash = Dashboard::live(info, rx, tx, false, false);
-            dash.refresh_auto = true;
-            dash.attached = true;
-            run_window("clmarl — attached", dash, None)
-        }
-        attach::Attached::Finished(curves) => run_window(
-            "clmarl — finished run",
-            Dashboard::finished_run(curves, replay::ReplayTab::default()),
-            None,
-        ),
-    }
+    let attached = attach::attach(run_dir)?;
+    let title = match attached {
+        attach::Attached::Live { .. } => "clmarl — attached",
+        attach::Attached::Finished(_) => "clmarl — finished run",
+    };
+    let mut dash = attached.into_dashboard();
+    dash.refresh_auto = true;
+    run_window(title, dash, None)
 }
 
 /// `clmarl replay` with a display: the Rerun viewer on the file (when installed) and our

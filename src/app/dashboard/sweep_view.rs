@@ -2,8 +2,8 @@
 //! last test win rate, a sparkline of it), refreshed live; a click opens one run's panel,
 //! attached to its process or read-only on its files.
 
-use super::attach::{Attached, attach};
-use super::{Dashboard, replay};
+use super::Dashboard;
+use super::attach::attach;
 use crate::app::control::{client, protocol::Ask};
 use crate::app::sweep::plan::{Experiment, PlannedRun, plan};
 use crate::app::sweep::{RunState, run_state};
@@ -154,14 +154,7 @@ impl SweepView {
             return;
         };
         let dash = match attach(&row.dir) {
-            Ok(Attached::Live { info, rx, tx }) => {
-                let mut d = Dashboard::live(info, rx, tx, false, false);
-                d.attached = true;
-                d
-            }
-            Ok(Attached::Finished(curves)) => {
-                Dashboard::finished_run(curves, replay::ReplayTab::default())
-            }
+            Ok(a) => a.into_dashboard(),
             Err(e) => {
                 self.error = Some(format!("{}: {e:#}", row.id));
                 return;
