@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Remake every screenshot in docs/img/ from the current build: the panel during a demo
 # run, its replay tab, a sweep's overview and an attached panel, and the Rerun viewer on a
-# training and on a battle recording.
+# training and on a battle recording, and its web viewer on a served run.
 #
 #   scripts/screenshots.sh            (after `make build`; needs xvfb, x11-apps, imagemagick)
 #
@@ -73,3 +73,15 @@ for pair in "$work/demo/recording.rrd:viewer-training.png" "recordings/3m_battle
     >"$work/viewer.log" 2>&1 || true
   [ -s "$OUT/$png" ] && echo "wrote $OUT/$png" || { echo "no viewer screenshot of $file:"; tail -5 "$work/viewer.log"; }
 done
+
+# Rerun's web viewer, served by a headless run (`--serve-web`), in headless Chromium
+# (scripts/web-viewer-check.js; Chromium and playwright-core from scripts/setup.sh).
+"$BIN" train --map 3m --method cl-marl --demo --headless --quiet --run-dir "$work/web" \
+  --serve "127.0.0.1:9876" --serve-web 9090 --record-battles every >"$work/web.log" 2>&1 &
+web=$!
+sleep 60
+NODE_PATH="${CLMARL_CACHE:-$HOME/.cache/clmarl}/node/node_modules" SHOT_AFTER_MS=20000 \
+  SHOT_PAUSE=1 SHOT_PLOTS="920,130;1250,130;920,310;1250,310;1100,550" \
+  node scripts/web-viewer-check.js "$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['web'])" "$work/web/serve.json")" \
+  "$OUT/web-viewer.png" 90 || echo "no web viewer screenshot: see $work/web.log"
+kill -INT $web 2>/dev/null || true; wait $web 2>/dev/null || true

@@ -16,9 +16,10 @@ RERUN_VERSION=0.36.3
 mkdir -p "$CACHE/target"
 
 # Debian packages: pkg-config for the build; Mesa's Vulkan drivers, through which the
-# Rerun viewer draws on the CPU where there is no GPU (software OpenGL cannot draw it).
+# Rerun viewer draws on the CPU where there is no GPU (software OpenGL cannot draw it);
+# Chromium, the headless browser that tests `--serve-web`'s web viewer.
 need_apt=()
-for pkg in pkg-config mesa-vulkan-drivers; do
+for pkg in pkg-config mesa-vulkan-drivers chromium; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
 if [ ${#need_apt[@]} -gt 0 ]; then
@@ -38,6 +39,15 @@ fi
 if [ ! -x "$VENV/bin/rerun" ]; then
   echo "setup: installing the Rerun viewer (rerun-sdk==$RERUN_VERSION)"
   "$VENV/bin/pip" install -q "rerun-sdk==$RERUN_VERSION"
+fi
+
+# playwright-core drives Debian's Chromium in the web viewer test (tests/web_viewer.rs);
+# it never downloads a browser of its own.
+PLAYWRIGHT_VERSION=1.64.1
+if command -v npm >/dev/null 2>&1 && [ ! -f "$CACHE/node/node_modules/playwright-core/package.json" ]; then
+  echo "setup: installing playwright-core $PLAYWRIGHT_VERSION (drives Debian's Chromium in a test)"
+  mkdir -p "$CACHE/node"
+  npm install -s --prefix "$CACHE/node" --no-audit --no-fund "playwright-core@$PLAYWRIGHT_VERSION" >/dev/null
 fi
 
 # Links from the clone into the cache, so plain `cargo build` / `cargo test` work too:

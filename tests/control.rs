@@ -13,6 +13,9 @@ use clmarl::arena::Difficulty;
 use clmarl::train::config::TrainConfig;
 use clmarl::train::telemetry::{AckState, Command, Origin, TrainEvent};
 use clmarl::train::trainer::{RunOptions, Trainer};
+use clmarl::viz::read::Recording;
+use clmarl::viz::serve;
+use clmarl::viz::sink::{BattleSelection, RerunSink};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use panel::{acked, wait};
@@ -21,15 +24,18 @@ use std::os::unix::net::UnixStream;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// A long headless run in a thread with its control endpoint, as `clmarl train` serves it.
-fn headless_run(dir: &Path) -> std::thread::JoinHandle<()> {
+/// A long headless run in a thread with its control endpoint and its Rerun stream served
+/// (`--serve`), as `clmarl train --headless --serve` runs it; a test every
+/// `test_interval` env steps.
+fn headless_run_every(dir: &Path, test_interval: u64) -> (std::thread::JoinHandle<()>, String) {
     let mut cfg = TrainConfig::pymarl();
     cfg.apply_method("qmix+flexdiff").unwrap();
     cfg.t_max = 5_000_000;
-    cfg.test_interval = 100_000;
+    cfg.test_interval = test_interval;
     cfg.test_nepisode = 2;
     cfg.batch_size = 4;
     cfg.save_every_cycles = 0;
+    let l_toler = cfg.flexdiff.l_toler;
     let mut trainer = Trainer::new(
         cfg,
         RunOptions {
@@ -42,10 +48,32 @@ fn headless_run(dir: &Path) -> std::thread::JoinHandle<()> {
     trainer.set_commands(rx);
     let (endpoint, sink) = server::start(dir, tx, trainer.control_state()).unwrap();
     trainer.add_sink(Box::new(sink));
-    std::thread::spawn(move || {
+    // A free port: bound by the OS, then given to the server.
+    let addr = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let served = serve::serve(addr, rerun::MemoryLimit::from_bytes(64 << 20), None).unwrap();
+    let url = served.urls.grpc.clone();
+    let rerun_sink = RerunSink::new(
+        None,
+        None,
+        vec![served.stream.clone()],
+        BattleSelection::None,
+        l_toler,
+    )
+    .unwrap();
+    trainer.add_sink(Box::new(rerun_sink));
+    let run = std::thread::spawn(move || {
         trainer.run().unwrap();
         drop(endpoint);
-    })
+        drop(served);
+    });
+    (run, url)
+}
+
+fn headless_run(dir: &Path) -> std::thread::JoinHandle<()> {
+    headless_run_every(dir, 100_000).0
 }
 
 fn status(dir: &Path) -> AckState {
@@ -147,6 +175,64 @@ fn an_attached_dashboard_steers_a_headless_run() {
     );
     // A finished run opens read-only.
     assert!(matches!(attach(dir.path()).unwrap(), Attached::Finished(_)));
+}
+
+#[test]
+fn a_viewer_that_connects_late_gets_the_cycles_it_missed() {
+    use rerun::components::Scalar;
+    let dir = tempfile::tempdir().unwrap();
+    let (run, url) = headless_run_every(dir.path(), 300);
+    let metrics_path = dir.path().join("metrics.jsonl");
+    let cycles = || {
+        clmarl::train::metrics::read_jsonl(&metrics_path)
+            .map(|m| m.len())
+            .unwrap_or(0)
+    };
+    until("four cycles", || cycles() >= 4);
+    // Paused, so that the metrics file and the stream hold the same cycles.
+    assert!(client::ask(dir.path(), Ask::Do(Command::Pause)).unwrap().ok);
+    until("the pause", || status(dir.path()).paused);
+    let metrics = clmarl::train::metrics::read_jsonl(&metrics_path).unwrap();
+    let series = |rec: &Recording, entity: &str| {
+        rec.component_rows::<Scalar>(
+            entity,
+            "env_step",
+            rerun::Scalars::descriptor_scalars().component,
+        )
+    };
+    // Read as a viewer that connects now: until both series hold every cycle (their
+    // chunks may arrive in either order), or nothing more comes.
+    let rec = Recording::from_stream(&url, Duration::from_secs(10), |r| {
+        ["/test/win_rate", "/curriculum/difficulty"]
+            .iter()
+            .all(|e| series(r, e).len() >= metrics.len())
+    })
+    .unwrap();
+    // Every cycle logged before the viewer connected, in order, with the run's numbers.
+    let rows = series(&rec, "/test/win_rate");
+    assert_eq!(rows.len(), metrics.len(), "{rows:?}");
+    for (row, m) in rows.iter().zip(&metrics) {
+        assert_eq!(row.0, m.env_steps as i64);
+        assert_eq!(row.1[0].0.0, m.test_win_rate);
+    }
+    let levels = series(&rec, "/curriculum/difficulty");
+    assert_eq!(
+        levels.iter().map(|r| r.1[0].0.0).collect::<Vec<_>>(),
+        metrics
+            .iter()
+            .map(|m| m.difficulty as f64)
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        !rec.blueprint_chunks.is_empty(),
+        "the layout is served with the data"
+    );
+    assert!(client::ask(dir.path(), Ask::Do(Command::Stop)).unwrap().ok);
+    run.join().unwrap();
+    // The server goes with the run: nothing to read any more.
+    until("the server to close", || {
+        Recording::from_stream(&url, Duration::from_secs(1), |_| true).is_err()
+    });
 }
 
 /// One raw exchange with the endpoint: what the server answers to `bytes`.

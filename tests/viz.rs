@@ -38,7 +38,7 @@ fn recorded_run(
     };
     let mut t = Trainer::new(tiny(), opts).unwrap();
     t.add_sink(Box::new(
-        RerunSink::new(Some(&path), None, None, battles, 0.2).unwrap(),
+        RerunSink::new(Some(&path), None, vec![], battles, 0.2).unwrap(),
     ));
     t.run().unwrap();
     (path, t.metrics().to_vec())

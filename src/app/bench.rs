@@ -511,7 +511,7 @@ fn bench_telemetry_map(map: &str, steps: u64) -> anyhow::Result<TelemetryFigure>
                 t.add_sink(Box::new(RerunSink::new(
                     Some(&path),
                     None,
-                    None,
+                    vec![],
                     battles,
                     0.2,
                 )?));

@@ -123,6 +123,9 @@ pub enum BenchWhat {
     /// The agent kernel's matrix products: the register-blocked AVX-512 path against
     /// matrixmultiply's packed sgemm, microseconds and GFLOP/s per shape.
     Gemm(BenchGemmArgs),
+    /// What watching costs a run: env steps per second plain, and with --serve while an
+    /// attached dashboard and a stream reader follow it.
+    Serve(super::bench_serve::BenchServeArgs),
 }
 
 #[derive(Debug, Args)]
@@ -298,6 +301,21 @@ pub struct TrainArgs {
     /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
     #[arg(long)]
     pub connect: Option<String>,
+    /// Serve the run's Rerun stream with Rerun's gRPC server at HOST:PORT (default
+    /// 127.0.0.1:9876): a viewer started later, `rerun rerun+http://HOST:PORT/proxy`, gets
+    /// the whole history (within --serve-memory). The URL is printed and written to
+    /// RUN_DIR/serve.json. Loopback by default: the stream has no password, so reach it
+    /// from elsewhere through an SSH tunnel, or bind 0.0.0.0 on a trusted network.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:9876")]
+    pub serve: Option<std::net::SocketAddr>,
+    /// Also serve Rerun's web viewer on PORT (default 9090, on --serve's interface), its
+    /// page already pointed at the stream; implies --serve.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "9090")]
+    pub serve_web: Option<u16>,
+    /// How much history the served stream keeps, e.g. 1GiB, 200MB or 10% (of RAM); past
+    /// it the earliest data goes first, the map and the layout stay.
+    #[arg(long, value_name = "LIMIT", default_value = crate::viz::serve::DEFAULT_MEMORY, value_parser = memory_limit)]
+    pub serve_memory: rerun::MemoryLimit,
     /// No per-cycle lines or progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -360,6 +378,10 @@ pub struct EvalArgs {
     /// One JSON object (one level) or an array of them (several).
     #[arg(long)]
     pub json: bool,
+}
+
+fn memory_limit(s: &str) -> Result<rerun::MemoryLimit, String> {
+    rerun::MemoryLimit::parse(s)
 }
 
 /// `clmarl eval --difficulty`'s levels, parsed and checked by the arena.

@@ -2,6 +2,7 @@
 
 mod arena_cmds;
 mod bench;
+pub mod bench_serve;
 pub mod cli;
 pub mod control;
 pub mod dashboard;
@@ -60,6 +61,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             BenchWhat::Learner(args) => bench::learner(&args),
             BenchWhat::Telemetry(args) => bench::telemetry(&args),
             BenchWhat::Gemm(args) => bench::gemm(&args),
+            BenchWhat::Serve(args) => bench_serve::serve(&args),
         },
         Command::Train(args) => train_cmd::train(&args, threads),
         Command::Eval(args) => train_cmd::eval(&args, threads),

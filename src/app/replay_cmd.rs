@@ -194,7 +194,7 @@ pub fn record_samples(out: &Path) -> Result<ExitCode> {
     t.add_sink(Box::new(RerunSink::new(
         Some(&path),
         None,
-        None,
+        vec![],
         BattleSelection::EveryKthCycle(4),
         l_toler,
     )?));

@@ -172,7 +172,8 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             }
         }
     };
-    let viewer = attach_rerun(&mut trainer, args, embedded_stream)?;
+    let served = serve_stream(args, &trainer.opts.run_dir)?;
+    let viewer = attach_rerun(&mut trainer, args, embedded_stream, served.as_ref())?;
     // The run's commands: from its dashboard and from its control endpoint alike.
     let (cmd_tx, cmd_rx) = super::dashboard::channel::command_channel();
     trainer.set_commands(cmd_rx);
@@ -212,7 +213,37 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
         drop(cmd_tx);
     }
     drop(control);
+    if served.is_some() {
+        let _ = std::fs::remove_file(dir.join(crate::viz::serve::SERVE_FILE));
+    }
+    drop(served);
     report_end(&dir, t_max)
+}
+
+/// `--serve` / `--serve-web`: Rerun's servers for this run, their URLs printed and
+/// written to RUN_DIR/serve.json. A port that cannot be served is an error before the
+/// run starts.
+fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<crate::viz::serve::Served>> {
+    use crate::viz::serve;
+    let Some(addr) = args.serve.or(args.serve_web.map(|_| serve::DEFAULT_ADDR)) else {
+        return Ok(None);
+    };
+    let served = serve::serve(addr, args.serve_memory, args.serve_web)?;
+    std::fs::create_dir_all(run_dir)?;
+    std::fs::write(
+        run_dir.join(crate::viz::serve::SERVE_FILE),
+        serde_json::to_string_pretty(&served.urls)?,
+    )?;
+    if !args.quiet {
+        eprintln!(
+            "serving the Rerun stream at {} (open it with `rerun {}`), keeping up to {} of history",
+            served.urls.grpc, served.urls.grpc, args.serve_memory
+        );
+        if let Some(web) = &served.urls.web {
+            eprintln!("serving Rerun's web viewer at {web}");
+        }
+    }
+    Ok(Some(served))
 }
 
 /// The run's control endpoint (`app::control`): `clmarl control` and `clmarl dashboard`
@@ -305,6 +336,7 @@ fn attach_rerun(
     trainer: &mut Trainer,
     args: &TrainArgs,
     embedded: Option<rerun::RecordingStream>,
+    served: Option<&crate::viz::serve::Served>,
 ) -> Result<Option<crate::viz::viewer::ViewerProcess>> {
     use crate::viz::sink::{BattleSelection, RerunSink};
     use crate::viz::viewer::{ViewerProcess, connect, has_display};
@@ -363,7 +395,11 @@ fn attach_rerun(
     } else {
         None
     };
-    if rrd.is_none() && live.is_none() {
+    let live: Vec<rerun::RecordingStream> = live
+        .into_iter()
+        .chain(served.map(|s| s.stream.clone()))
+        .collect();
+    if rrd.is_none() && live.is_empty() {
         return Ok(None);
     }
     let l_toler = trainer.cfg.flexdiff.l_toler;

@@ -5,6 +5,7 @@ pub mod blueprint;
 pub mod parts;
 pub mod read;
 pub mod replay;
+pub mod serve;
 pub mod sink;
 pub mod viewer;
 

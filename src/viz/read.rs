@@ -36,52 +36,26 @@ impl Recording {
         let file = std::fs::File::open(path)
             .with_context(|| format!("cannot open recording {}", path.display()))?;
         let reader = std::io::BufReader::new(file);
-        let mut rec = Recording {
-            chunks: vec![],
-            blueprint_chunks: vec![],
-            application_ids: BTreeSet::new(),
-            truncated: None,
-            corrupted: None,
-            messages: vec![],
-        };
+        let mut rec = Recording::empty();
         let mut decoder = DecoderApp::decode_lazy(reader);
         for msg in decoder.by_ref() {
-            let n = rec.messages.len();
             let msg = match msg {
                 Ok(m) => m,
-                Err(e) if n == 0 => {
+                Err(e) if rec.messages.is_empty() => {
                     bail!(
                         "{} is not a readable Rerun recording (.rrd): {e}",
                         path.display()
                     );
                 }
                 Err(e) => {
+                    let n = rec.messages.len();
                     rec.corrupted = Some(format!("message {} does not decode: {e}", n + 1));
                     break;
                 }
             };
-            match &msg {
-                LogMsg::SetStoreInfo(info) => {
-                    rec.application_ids
-                        .insert(info.info.store_id.application_id().to_string());
-                }
-                LogMsg::ArrowMsg(store_id, arrow) => {
-                    let chunk = match Chunk::from_arrow_msg(arrow) {
-                        Ok(c) => Arc::new(c),
-                        Err(e) => {
-                            rec.corrupted =
-                                Some(format!("message {}'s data does not decode: {e}", n + 1));
-                            break;
-                        }
-                    };
-                    match store_id.kind() {
-                        StoreKind::Recording => rec.chunks.push(chunk),
-                        StoreKind::Blueprint => rec.blueprint_chunks.push(chunk),
-                    }
-                }
-                LogMsg::BlueprintActivationCommand(_) => {}
+            if !rec.push(msg) {
+                break;
             }
-            rec.messages.push(msg);
         }
         if rec.messages.is_empty() {
             bail!("{} is empty: not a Rerun recording", path.display());
@@ -91,6 +65,103 @@ impl Recording {
         if decoder.rrd_manifests().map_or(true, |m| m.is_empty()) {
             rec.truncated = Some("no end-of-stream footer".into());
         }
+        Ok(rec)
+    }
+
+    fn empty() -> Recording {
+        Recording {
+            chunks: vec![],
+            blueprint_chunks: vec![],
+            application_ids: BTreeSet::new(),
+            truncated: None,
+            corrupted: None,
+            messages: vec![],
+        }
+    }
+
+    /// Take one decoded message in; false (and `corrupted` set) when its data does not
+    /// decode, so that only the messages before it are kept.
+    fn push(&mut self, msg: LogMsg) -> bool {
+        let n = self.messages.len();
+        match &msg {
+            LogMsg::SetStoreInfo(info) => {
+                self.application_ids
+                    .insert(info.info.store_id.application_id().to_string());
+            }
+            LogMsg::ArrowMsg(store_id, arrow) => {
+                let chunk = match Chunk::from_arrow_msg(arrow) {
+                    Ok(c) => Arc::new(c),
+                    Err(e) => {
+                        self.corrupted =
+                            Some(format!("message {}'s data does not decode: {e}", n + 1));
+                        return false;
+                    }
+                };
+                match store_id.kind() {
+                    StoreKind::Recording => self.chunks.push(chunk),
+                    StoreKind::Blueprint => self.blueprint_chunks.push(chunk),
+                }
+            }
+            LogMsg::BlueprintActivationCommand(_) => {}
+        }
+        self.messages.push(msg);
+        true
+    }
+
+    /// Read a served stream (`rerun+http://HOST:PORT/proxy`, as `clmarl train --serve`
+    /// serves it) as a viewer that connects now would: the history the server kept, then
+    /// what follows, until `done` says enough or nothing arrives for `idle`. A stream
+    /// that sends nothing at all within `idle` is an error that names the URL.
+    pub fn from_stream(
+        url: &str,
+        idle: std::time::Duration,
+        mut done: impl FnMut(&Recording) -> bool,
+    ) -> Result<Recording> {
+        use re_log_channel::{DataSourceMessage, RecvTimeoutError, SmartMessagePayload};
+        let uri: rerun::external::re_uri::ProxyUri = url.parse().with_context(|| {
+            format!("{url} is not a Rerun stream URL (rerun+http://HOST:PORT/proxy)")
+        })?;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .context("starting the stream reader's runtime")?;
+        let handle = re_async::AsyncRuntimeHandle::new_native(runtime.handle().clone());
+        let rx = rerun::external::re_grpc_client::read::stream(&handle, uri);
+        let mut rec = Recording::empty();
+        rec.truncated = Some("a live stream, read up to here".into());
+        loop {
+            match rx.recv_timeout(idle) {
+                Ok(msg) => match msg.payload {
+                    SmartMessagePayload::Msg(DataSourceMessage::LogMsg(m)) => {
+                        if !rec.push(m) || done(&rec) {
+                            break;
+                        }
+                    }
+                    SmartMessagePayload::Msg(_) => {}
+                    SmartMessagePayload::Flush { on_flush_done } => on_flush_done(),
+                    SmartMessagePayload::Quit(err) => {
+                        if let Some(e) = err {
+                            if rec.messages.is_empty() {
+                                bail!("cannot read the stream at {url}: {e}");
+                            }
+                            rec.corrupted = Some(format!("the stream ended with an error: {e}"));
+                        }
+                        break;
+                    }
+                },
+                Err(RecvTimeoutError::Timeout) => {
+                    if rec.messages.is_empty() {
+                        bail!(
+                            "nothing arrived from {url} within {idle:?}: is a run serving there (`clmarl train --serve`)?"
+                        );
+                    }
+                    break;
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        runtime.shutdown_background();
         Ok(rec)
     }
 

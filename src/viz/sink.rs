@@ -56,7 +56,8 @@ impl FileTarget {
 
 pub struct RerunSink {
     file: Option<(FileTarget, RecordingStream)>,
-    live: Option<RecordingStream>,
+    /// Streams that must never stall training: a viewer, a served stream.
+    live: Vec<RecordingStream>,
     battles: BattleSelection,
     /// FlexDiff's momentum gate, for the +-L_toler lines.
     l_toler: f64,
@@ -81,11 +82,12 @@ fn open_file(path: &Path, layout: Layout) -> Result<RecordingStream> {
 }
 
 impl RerunSink {
-    /// `rrd`: record to this file; `live`: an already connected stream (viewer).
+    /// `rrd`: record to this file; `live`: already connected streams (a viewer, a
+    /// served stream).
     pub fn new(
         rrd: Option<&Path>,
         rollover_cycles: Option<u64>,
-        live: Option<RecordingStream>,
+        live: Vec<RecordingStream>,
         battles: BattleSelection,
         l_toler: f64,
     ) -> Result<RerunSink> {
@@ -97,7 +99,7 @@ impl RerunSink {
     pub fn new_at(
         rrd: Option<(&Path, u32)>,
         rollover_cycles: Option<u64>,
-        live: Option<RecordingStream>,
+        live: Vec<RecordingStream>,
         battles: BattleSelection,
         l_toler: f64,
     ) -> Result<RerunSink> {
@@ -116,7 +118,7 @@ impl RerunSink {
         Self::open(
             Some((path, 0)),
             None,
-            None,
+            vec![],
             BattleSelection::EveryKthCycle(1),
             0.0,
             Layout::Battles,
@@ -126,7 +128,7 @@ impl RerunSink {
     fn open(
         rrd: Option<(&Path, u32)>,
         rollover_cycles: Option<u64>,
-        live: Option<RecordingStream>,
+        live: Vec<RecordingStream>,
         battles: BattleSelection,
         l_toler: f64,
         layout: Layout,
@@ -143,7 +145,7 @@ impl RerunSink {
             }
             None => None,
         };
-        if let Some(l) = &live {
+        for l in &live {
             blueprint::send(l, layout)?;
         }
         Ok(RerunSink {
@@ -318,13 +320,13 @@ impl Sink for RerunSink {
 
     fn flush(&mut self) {
         // The file must be complete up to here (a killed run keeps it); a live viewer
-        // must never stall training, so its stream only gets a bounded flush.
+        // or a served stream must never stall training, so they only get a bounded flush.
         if let Some((_, r)) = &self.file
             && let Err(e) = r.flush_blocking()
         {
             log::warn!("rerun flush failed: {e}");
         }
-        if let Some(r) = &self.live {
+        for r in &self.live {
             let _ = r.flush_with_timeout(std::time::Duration::from_millis(50));
         }
     }

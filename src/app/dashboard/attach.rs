@@ -114,7 +114,13 @@ pub fn attach(run_dir: &Path) -> Result<Attached> {
         test_difficulty: cfg.test_difficulty,
         l_toler: cfg.flexdiff.l_toler,
         run_dir: run_dir.display().to_string(),
-        note: Some("attached: closing this window leaves the run going".into()),
+        note: Some(match crate::viz::serve::served_urls(run_dir) {
+            Some(urls) => format!(
+                "attached: closing this window leaves the run going; its Rerun stream: `rerun {}`",
+                urls.grpc
+            ),
+            None => "attached: closing this window leaves the run going".into(),
+        }),
     };
     let (ui_tx, ui_rx) = bounded(1024);
     let (cmd_tx, cmd_rx) = bounded::<Request>(16);

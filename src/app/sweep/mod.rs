@@ -39,6 +39,22 @@ pub struct SweepArgs {
     /// Show what would be run, skipped or resumed, and exit.
     #[arg(long)]
     pub dry_run: bool,
+    /// Serve each run's Rerun stream (`clmarl train --serve`): run INDEX of the plan on
+    /// PORT + INDEX of HOST, so that a job array's element always serves on the same
+    /// port; each run's URL is in its RUN_DIR/serve.json.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub serve: Option<std::net::SocketAddr>,
+}
+
+/// Where run `index` of a sweep served from `base` serves: the port `index` above.
+fn served_at(base: std::net::SocketAddr, index: usize) -> Result<std::net::SocketAddr> {
+    let port = u16::try_from(usize::from(base.port()) + index)
+        .ok()
+        .filter(|&p| p != 0)
+        .with_context(|| {
+            format!("--serve {base}: run {index} would need a port above 65535; choose a lower first port")
+        })?;
+    Ok(std::net::SocketAddr::new(base.ip(), port))
 }
 
 /// Where a run directory stands.
@@ -115,8 +131,14 @@ fn log_path(out: &Path, run: &PlannedRun) -> PathBuf {
         .join(format!("{}.log", run.id.replace('/', "__")))
 }
 
-/// The command line (after our own executable) that starts or resumes a run.
-fn command_for(run: &PlannedRun, dir: &Path, state: RunState) -> Vec<String> {
+/// The command line (after our own executable) that starts or resumes a run; with
+/// `serve`, the run serves its stream there.
+fn command_for(
+    run: &PlannedRun,
+    dir: &Path,
+    state: RunState,
+    serve: Option<std::net::SocketAddr>,
+) -> Vec<String> {
     let mut a = vec![
         "--threads".into(),
         "1".into(),
@@ -136,6 +158,9 @@ fn command_for(run: &PlannedRun, dir: &Path, state: RunState) -> Vec<String> {
         );
     } else {
         a.extend(run.train_args(&dir.to_string_lossy()));
+    }
+    if let Some(addr) = serve {
+        a.extend(["--serve".to_string(), addr.to_string()]);
     }
     a
 }
@@ -163,7 +188,8 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     if args.list {
         for r in &runs {
             let dir = out.join(&r.id);
-            let cmd = command_for(r, &dir, RunState::Missing);
+            let serve = args.serve.map(|b| served_at(b, r.index)).transpose()?;
+            let cmd = command_for(r, &dir, RunState::Missing, serve);
             println!(
                 "{}\t{}\t{} {}",
                 r.index,
@@ -195,6 +221,13 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
+    // Every port is checked to exist before any run starts.
+    let serve: Vec<Option<std::net::SocketAddr>> = selected
+        .iter()
+        .map(|r| args.serve.map(|b| served_at(b, r.index)).transpose())
+        .collect::<Result<_>>()?;
+    let selected: Vec<(PlannedRun, Option<std::net::SocketAddr>)> =
+        selected.into_iter().zip(serve).collect();
     std::fs::create_dir_all(out.join("logs"))
         .with_context(|| format!("cannot create {}", out.display()))?;
     std::fs::write(out.join("experiment.toml"), &text)?;
@@ -262,7 +295,12 @@ fn shell_words(args: &[String]) -> String {
 /// Run the selected runs on `jobs` worker threads, each waiting on one child process.
 /// Ctrl-C / SIGTERM stops launching and forwards SIGTERM to the children, which
 /// checkpoint and exit; the next invocation resumes them.
-fn execute(exe: &Path, out: &Path, selected: Vec<PlannedRun>, jobs: usize) -> Result<Vec<Outcome>> {
+fn execute(
+    exe: &Path,
+    out: &Path,
+    selected: Vec<(PlannedRun, Option<std::net::SocketAddr>)>,
+    jobs: usize,
+) -> Result<Vec<Outcome>> {
     let stop = Arc::new(AtomicBool::new(false));
     let children: Arc<Mutex<Vec<u32>>> = Arc::default();
     {
@@ -279,7 +317,7 @@ fn execute(exe: &Path, out: &Path, selected: Vec<PlannedRun>, jobs: usize) -> Re
         });
     }
     let total = selected.len();
-    let (tx, rx) = crossbeam::channel::unbounded::<PlannedRun>();
+    let (tx, rx) = crossbeam::channel::unbounded::<(PlannedRun, Option<std::net::SocketAddr>)>();
     for r in selected {
         tx.send(r).expect("queue");
     }
@@ -291,7 +329,7 @@ fn execute(exe: &Path, out: &Path, selected: Vec<PlannedRun>, jobs: usize) -> Re
             let (rx, done_tx, stop, children) =
                 (rx.clone(), done_tx.clone(), stop.clone(), children.clone());
             scope.spawn(move || {
-                while let Ok(run) = rx.recv() {
+                while let Ok((run, serve)) = rx.recv() {
                     if stop.load(Ordering::SeqCst) {
                         let log = log_path(out, &run);
                         let _ = done_tx.send(Outcome {
@@ -304,7 +342,7 @@ fn execute(exe: &Path, out: &Path, selected: Vec<PlannedRun>, jobs: usize) -> Re
                         });
                         continue;
                     }
-                    let _ = done_tx.send(run_one(exe, out, &run, &children));
+                    let _ = done_tx.send(run_one(exe, out, &run, serve, &children));
                 }
             });
         }
@@ -329,7 +367,13 @@ fn execute(exe: &Path, out: &Path, selected: Vec<PlannedRun>, jobs: usize) -> Re
     Ok(outcomes)
 }
 
-fn run_one(exe: &Path, out: &Path, run: &PlannedRun, children: &Mutex<Vec<u32>>) -> Outcome {
+fn run_one(
+    exe: &Path,
+    out: &Path,
+    run: &PlannedRun,
+    serve: Option<std::net::SocketAddr>,
+    children: &Mutex<Vec<u32>>,
+) -> Outcome {
     let dir = out.join(&run.id);
     let log = log_path(out, run);
     let started = Instant::now();
@@ -369,7 +413,7 @@ fn run_one(exe: &Path, out: &Path, run: &PlannedRun, children: &Mutex<Vec<u32>>)
             .append(true)
             .open(&log)?;
         Command::new(exe)
-            .args(command_for(run, &dir, state))
+            .args(command_for(run, &dir, state, serve))
             .stdin(Stdio::null())
             .stdout(file.try_clone()?)
             .stderr(file)
@@ -422,6 +466,16 @@ mod tests {
             format!("{stopped}{{\"kind\":\"resume\"}}\n{{\"kind\":\"end\",\"env_steps\":1003}}\n");
         std::fs::write(dir.join("events.jsonl"), done).unwrap();
         assert_eq!(run_state(&dir), RunState::Finished);
+    }
+
+    #[test]
+    fn a_served_sweep_gives_each_run_its_own_port() {
+        let base: std::net::SocketAddr = "127.0.0.1:9876".parse().unwrap();
+        assert_eq!(served_at(base, 0).unwrap(), base);
+        assert_eq!(served_at(base, 7).unwrap().port(), 9883);
+        let high: std::net::SocketAddr = "127.0.0.1:65530".parse().unwrap();
+        let err = served_at(high, 9).unwrap_err().to_string();
+        assert!(err.contains("above 65535"), "{err}");
     }
 
     #[test]
