@@ -1,8 +1,10 @@
-//! `clmarl bench serve`: what watching a run costs it. The same short headless training
-//! run, alternately plain and with `--serve` while one attached dashboard and one
-//! viewer-like stream reader follow it, each as its own `clmarl train` process; the
-//! figure is the trainer's own env steps per second (its last cycle's, over its whole
-//! wall time), so process start-up is outside it.
+//! `clmarl bench serve`: what watching a run costs it. Two copies of the same short
+//! headless training run side by side, at the same time (so that both meet the same
+//! machine: runs minutes apart drift by more than the few percent measured), one plain
+//! and one with `--serve` while an attached dashboard and a viewer-like stream reader
+//! follow it, each a `clmarl train` process of its own; the figure is each trainer's own
+//! env steps per second (its last cycle's, over its whole wall time), so process start-up
+//! is outside it. Rounds alternate which of the two starts first.
 
 use super::dashboard::attach::{Attached, attach};
 use crate::viz::read::Recording;
@@ -21,7 +23,7 @@ pub struct BenchServeArgs {
     /// panel and the stream have a cycle to follow every few seconds).
     #[arg(long, default_value_t = 30_000)]
     pub steps: u64,
-    /// Rounds, each a plain run then a watched one; the figures are medians.
+    /// Rounds, each a plain and a watched run side by side; the figures are medians.
     #[arg(long, default_value_t = 2)]
     pub rounds: usize,
     /// Watch with the real dashboard window (`clmarl dashboard RUN_DIR`, needs a display)
@@ -121,11 +123,9 @@ fn until(what: &str, limit: Duration, mut cond: impl FnMut() -> bool) -> Result<
     Ok(())
 }
 
-/// One watched run: served, followed by the dashboard (its follower here, or its window)
-/// and read by a stream reader from its first cycle to its end.
-fn watched(exe: &Path, args: &BenchServeArgs, dir: &Path) -> Result<(f64, usize, usize)> {
-    let port = free_port()?;
-    let child = train(exe, args, dir, Some(port))?;
+/// One watched run (`child`, serving): followed by the dashboard (its follower here, or
+/// its window) and read by a stream reader from its first cycle to its end.
+fn watch(exe: &Path, args: &BenchServeArgs, dir: &Path, child: Child) -> Result<(usize, usize)> {
     until("the run to serve", Duration::from_secs(60), || {
         crate::viz::serve::served_urls(dir).is_some()
             && super::control::client::is_live(dir)
@@ -152,19 +152,32 @@ fn watched(exe: &Path, args: &BenchServeArgs, dir: &Path) -> Result<(f64, usize,
     } else {
         None
     };
+    let ended = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let follower = if args.window {
         None
     } else {
         match attach(dir)? {
-            // The panel's side of the channel, drained as its frames would.
-            Attached::Live { rx, tx, .. } => Some(std::thread::spawn(move || {
-                let _keep = tx;
-                rx.iter().count()
-            })),
+            // The panel's side of the channel, drained as its frames would, until the
+            // run has ended (dropping both ends lets the follower go).
+            Attached::Live { rx, tx, .. } => {
+                let ended = ended.clone();
+                Some(std::thread::spawn(move || {
+                    let _keep = tx;
+                    let mut n = 0usize;
+                    while !ended.load(std::sync::atomic::Ordering::SeqCst) {
+                        if rx.recv_timeout(Duration::from_millis(100)).is_ok() {
+                            n += 1;
+                        }
+                    }
+                    n
+                }))
+            }
             Attached::Finished(_) => bail!("the run ended before it could be attached"),
         }
     };
-    finish(child, dir)?;
+    let result = finish(child, dir);
+    ended.store(true, std::sync::atomic::Ordering::SeqCst);
+    result?;
     if let Some(mut w) = window {
         let _ = w.kill();
         let _ = w.wait();
@@ -182,8 +195,7 @@ fn watched(exe: &Path, args: &BenchServeArgs, dir: &Path) -> Result<(f64, usize,
             rerun::Scalars::descriptor_scalars().component,
         )
         .len();
-    let (rate, cycles) = rate_of(dir)?;
-    Ok((rate, cycles, streamed))
+    Ok((rate_of(dir)?.1, streamed))
 }
 
 pub fn serve(args: &BenchServeArgs) -> Result<ExitCode> {
@@ -199,10 +211,20 @@ pub fn serve(args: &BenchServeArgs) -> Result<ExitCode> {
     let (mut plain, mut watched_rates, mut streamed, mut run_cycles) =
         (vec![], vec![], vec![], vec![]);
     for k in 0..args.rounds {
-        let dir = run_dir("plain", k);
-        finish(train(&exe, args, &dir, None)?, &dir)?;
-        plain.push(rate_of(&dir)?.0);
-        let (rate, cycles, seen) = watched(&exe, args, &run_dir("watched", k))?;
+        let (plain_dir, watched_dir) = (run_dir("plain", k), run_dir("watched", k));
+        let port = free_port()?;
+        let (plain_run, watched_run) = if k % 2 == 0 {
+            let p = train(&exe, args, &plain_dir, None)?;
+            (p, train(&exe, args, &watched_dir, Some(port))?)
+        } else {
+            let w = train(&exe, args, &watched_dir, Some(port))?;
+            (train(&exe, args, &plain_dir, None)?, w)
+        };
+        let watched_result = watch(&exe, args, &watched_dir, watched_run);
+        finish(plain_run, &plain_dir)?;
+        let (cycles, seen) = watched_result?;
+        plain.push(rate_of(&plain_dir)?.0);
+        let rate = rate_of(&watched_dir)?.0;
         watched_rates.push(rate);
         run_cycles.push(cycles);
         streamed.push(seen);
