@@ -1,8 +1,9 @@
 //! The arena: a StarCraft-free, SMAC-compatible micromanagement simulator.
 //!
 //! Pure and deterministic: no tensors, threads or I/O. `maps` and `units` are data,
-//! `features` is SMAC's featurisation as a pure function, `sim` is the environment,
-//! `opponent` and `difficulty` the scripted enemy and its ten levels (`ladder_grade`
+//! `features` is SMAC's featurisation as a pure function, `world` the units and orders
+//! that `sim` (the environment) and `opponent` share, `opponent` and `difficulty` the
+//! scripted enemy and its ten levels (`ladder_grade`
 //! checks a ladder against learned policies' win rates), `policy` the
 //! scripted agents used for calibration.
 
@@ -16,6 +17,7 @@ pub mod opponent;
 pub mod policy;
 pub mod sim;
 pub mod units;
+pub mod world;
 
 pub use difficulty::{Difficulty, Ladder, parse_levels};
 pub use maps::{MapSpec, map_by_name};

@@ -11,8 +11,8 @@
 //! probability `reach_focus`, else attack-moves as at 7.
 
 use super::difficulty::{LevelProfile, TargetRule};
-use super::sim::{LOOPS_PER_STEP, Order, Team, Unit, dist2};
 use super::units::UnitKind;
+use super::world::{LOOPS_PER_STEP, Order, Team, Unit, dist2};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 

@@ -13,15 +13,16 @@ use super::features::{
 };
 use super::maps::MapSpec;
 use super::opponent::Opponent;
-use super::units::{Splash, UnitKind, UnitStats, apply_hits, hit_damage};
+use super::units::{Splash, UnitKind, apply_hits, hit_damage};
+use super::world::new_unit;
+pub use super::world::{
+    LOOPS_PER_STEP, LOOPS_PER_TICK, Order, TICKS_PER_STEP, Team, Unit, acquire_range, dist2,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-pub const LOOPS_PER_STEP: u32 = 8;
-pub const TICKS_PER_STEP: u32 = 4;
-pub const LOOPS_PER_TICK: f32 = (LOOPS_PER_STEP / TICKS_PER_STEP) as f32;
 /// Shields regenerate 2 per second after 10 s without damage (SMAClite's values).
 const SHIELD_REGEN_DELAY: f32 = 10.0 * 22.4;
 const SHIELD_REGEN: f32 = 2.0 / 22.4;
@@ -29,85 +30,6 @@ const SHIELD_REGEN: f32 = 2.0 / 22.4;
 /// the same with U(-1/16, 2/16) s).
 const RELOAD_JITTER: f32 = 2.0;
 const SPAWN_JITTER: f32 = 0.3;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub enum Team {
-    Ally,
-    Enemy,
-}
-
-/// A unit's standing order. Indices are global unit indices (allies first).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub enum Order {
-    /// Stop: stand, do not fire (agents are passive in SMAC).
-    Idle,
-    Move {
-        x: f32,
-        y: f32,
-    },
-    Attack {
-        target: usize,
-    },
-    /// Walk to the point, engaging what comes in range on the way.
-    AttackMove {
-        x: f32,
-        y: f32,
-    },
-    Heal {
-        target: usize,
-    },
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Unit {
-    pub kind: UnitKind,
-    pub team: Team,
-    pub x: f32,
-    pub y: f32,
-    pub health: f32,
-    pub health_max: f32,
-    pub shield: f32,
-    pub shield_max: f32,
-    /// Weapon cooldown in game loops.
-    pub cooldown: f32,
-    pub energy: f32,
-    /// The level's stat multiplier on this unit's damage, health and shields (1 for
-    /// agents): its damage scales with it and the reward divides it out of its health.
-    pub damage_scale: f32,
-    /// Expected landings per shot (the level's `hits_per_shot` for enemies,
-    /// `ally_hits_per_shot` for agents): a shot lands `floor` times, and once more with
-    /// the fractional part's probability.
-    pub hits_per_shot: f32,
-    pub order: Order,
-    /// Current engagement of an attack-moving unit.
-    pub target: Option<usize>,
-    /// Steps to wait before acquiring a new target (the opponent's reaction delay).
-    pub wait: u32,
-    /// Who hit this unit last (enemies retaliate at any range).
-    pub last_attacker: Option<usize>,
-    shield_idle: f32,
-}
-
-impl Unit {
-    pub fn alive(&self) -> bool {
-        self.health > 0.0
-    }
-    pub fn stats(&self) -> &'static UnitStats {
-        self.kind.stats()
-    }
-    pub fn view(&self) -> UnitView {
-        UnitView {
-            kind: self.kind,
-            x: self.x,
-            y: self.y,
-            health: self.health,
-            health_max: self.health_max,
-            shield: self.shield,
-            cooldown: self.cooldown,
-            energy: self.energy,
-        }
-    }
-}
 
 /// What happened in a step, for telemetry (attack lines, beams, deaths, splash).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -1146,53 +1068,6 @@ impl Env {
     pub fn is_over(&self) -> bool {
         self.over
     }
-}
-
-impl Unit {
-    /// Health and shields count toward the reward at nominal scale: a buffed opponent's
-    /// extra hit points are divided out, so a perfect episode returns the same at every
-    /// level.
-    fn nominal_hp_divisor(&self) -> f32 {
-        if self.team == Team::Enemy {
-            self.damage_scale
-        } else {
-            1.0
-        }
-    }
-}
-
-fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -> Unit {
-    let s = kind.stats();
-    Unit {
-        kind,
-        team,
-        x,
-        y,
-        health: s.health * bonus,
-        health_max: s.health * bonus,
-        shield: s.shield * bonus,
-        shield_max: s.shield * bonus,
-        cooldown: 0.0,
-        energy: s.start_energy,
-        damage_scale: bonus,
-        hits_per_shot: 1.0,
-        order: Order::Idle,
-        target: None,
-        wait: 0,
-        last_attacker: None,
-        shield_idle: 0.0,
-    }
-}
-
-/// SMAClite's acquisition radius: 5 plus the target's radius (centre distance), or the
-/// weapon's reach if longer.
-pub fn acquire_range(s: &UnitStats, target: &UnitStats) -> f32 {
-    5.0f32.max(s.range + s.radius) + target.radius
-}
-
-pub fn dist2(a: &Unit, b: &Unit) -> f32 {
-    let (dx, dy) = (a.x - b.x, a.y - b.y);
-    dx * dx + dy * dy
 }
 
 /// A team's starting formation around `centre`, front facing `facing` (+1 east, -1 west):

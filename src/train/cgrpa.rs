@@ -1,9 +1,23 @@
-//! CGRPA configuration (the computation lives in the learner).
+//! CGRPA's configuration and the terms it hands the loss (computed by the learner with
+//! libtorch's ops, or by `fused_cgrpa` with the CPU kernels: both give a `CgrpaTerms`).
 //!
 //! Defaults: lambda = 0.5 is the paper's table; T = 1, alpha = 0.1, beta = 0.01 and
 //! pg_coef = 0 are the project's (the paper gives no numbers for them).
 
 use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+/// CGRPA's terms for one set of utilities. Shapes: q_all [N, n, A], avail [N, n, A],
+/// chosen [N, n], states [N, S], q_tot [N].
+pub struct CgrpaTerms {
+    /// A_i [N, n] (zero for dead agents).
+    pub advantage: Tensor,
+    /// KL(pi_i || pi_g) [N, n] (zero for dead agents).
+    pub kl: Tensor,
+    /// log pi_i [N, n, A] (paper variant).
+    pub log_pi: Option<Tensor>,
+    pub alive: Tensor,
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

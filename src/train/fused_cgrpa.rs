@@ -11,8 +11,8 @@
 //! gradient the composed ops would have given it.
 
 use crate::train::cgrpa::CgrpaConfig;
+use crate::train::cgrpa::CgrpaTerms;
 use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
-use crate::train::learner::CgrpaTerms;
 use crate::train::nets::{HostValues, MixWeights, tensor_data};
 use tch::{Kind, Tensor};
 

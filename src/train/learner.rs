@@ -3,6 +3,7 @@
 
 use crate::train::agent_kernel::AgentParams;
 use crate::train::buffer::{Batch, Dims};
+use crate::train::cgrpa::CgrpaTerms;
 use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
 use crate::train::fused_cgrpa::{self, CgrpaTrace};
@@ -80,18 +81,6 @@ impl BatchTensors {
 }
 
 const NEG: f64 = -9_999_999.0;
-
-/// CGRPA's terms for one set of utilities. Shapes: q_all [N, n, A], avail [N, n, A],
-/// chosen [N, n], states [N, S], q_tot [N].
-pub struct CgrpaTerms {
-    /// A_i [N, n] (zero for dead agents).
-    pub advantage: Tensor,
-    /// KL(pi_i || pi_g) [N, n] (zero for dead agents).
-    pub kl: Tensor,
-    /// log pi_i [N, n, A] (paper variant).
-    pub log_pi: Option<Tensor>,
-    pub alive: Tensor,
-}
 
 /// The paper's counterfactual group-relative advantage. All agents and actions at once:
 /// the mixer's hypernetwork weights (`mixing`, computed once per state) score the plain

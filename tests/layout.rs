@@ -1,0 +1,198 @@
+//! The import graph that docs/architecture.md draws, kept true: every layer imports only
+//! downward (app -> viz -> train -> arena), and inside arena, train and viz no two files
+//! import each other, directly or around a circle.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// A file's module path: src/arena/sim.rs -> arena::sim, src/app/control/mod.rs ->
+/// app::control.
+fn module_of(src: &Path, file: &Path) -> Vec<String> {
+    let rel = file.strip_prefix(src).unwrap().with_extension("");
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    if parts.last().is_some_and(|p| p == "mod") {
+        parts.pop();
+    }
+    parts
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_dir() {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|e| e == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// The identifiers after `prefix` at every occurrence, e.g. `crate::train::learner` ->
+/// [train, learner] (a `{` group stops the path).
+fn paths_after<'a>(text: &'a str, prefix: &'a str) -> impl Iterator<Item = Vec<String>> + 'a {
+    text.match_indices(prefix).map(move |(i, _)| {
+        text[i + prefix.len()..]
+            .split("::")
+            .map(|seg| {
+                seg.chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect::<String>()
+            })
+            .take_while(|s| !s.is_empty())
+            .collect()
+    })
+}
+
+/// file module -> the modules it imports (two levels: `train::learner`), tests left out.
+fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = vec![];
+    rust_files(&src, &mut files);
+    let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for file in files {
+        let module = module_of(&src, &file);
+        if module.is_empty() || module == ["main"] || module == ["lib"] {
+            continue;
+        }
+        let text = std::fs::read_to_string(&file).unwrap();
+        let code = text.split("#[cfg(test)]").next().unwrap();
+        let is_mod_rs = file.file_name().is_some_and(|n| n == "mod.rs");
+        let mut targets = BTreeSet::new();
+        for p in paths_after(code, "crate::") {
+            targets.insert(p);
+        }
+        for p in paths_after(code, "super::") {
+            // super:: of a file is its parent module; of a mod.rs, the module above it.
+            let keep = if is_mod_rs {
+                module.len().saturating_sub(1)
+            } else {
+                module.len() - 1
+            };
+            let mut full: Vec<String> = module[..keep].to_vec();
+            full.extend(p);
+            targets.insert(full);
+        }
+        let from = module
+            .iter()
+            .take(2)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("::");
+        for t in targets {
+            let to = t.iter().take(2).cloned().collect::<Vec<_>>().join("::");
+            if !to.is_empty() && to != from {
+                graph.entry(from.clone()).or_default().insert(to);
+            }
+        }
+        graph.entry(from).or_default();
+    }
+    graph
+}
+
+fn layer(module: &str) -> Option<usize> {
+    ["arena", "train", "viz", "app"]
+        .iter()
+        .position(|l| module.split("::").next() == Some(l))
+}
+
+#[test]
+fn every_layer_imports_only_the_layers_below_it() {
+    let graph = import_graph();
+    assert!(graph.contains_key("arena::sim") && graph.contains_key("train::learner"));
+    let mut upward = vec![];
+    for (from, tos) in &graph {
+        for to in tos {
+            if let (Some(a), Some(b)) = (layer(from), layer(to))
+                && b > a
+            {
+                upward.push(format!("{from} -> {to}"));
+            }
+        }
+    }
+    assert!(upward.is_empty(), "imports that go upward: {upward:#?}");
+}
+
+/// Files that import each other around a circle (Tarjan's strongly connected components
+/// of more than one file).
+fn circles(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
+    struct State<'a> {
+        graph: &'a BTreeMap<String, BTreeSet<String>>,
+        index: BTreeMap<&'a str, usize>,
+        low: BTreeMap<&'a str, usize>,
+        stack: Vec<&'a str>,
+        on_stack: BTreeSet<&'a str>,
+        found: Vec<Vec<String>>,
+    }
+    fn visit<'a>(s: &mut State<'a>, v: &'a str) {
+        let i = s.index.len();
+        s.index.insert(v, i);
+        s.low.insert(v, i);
+        s.stack.push(v);
+        s.on_stack.insert(v);
+        for w in s.graph.get(v).into_iter().flatten() {
+            let w = w.as_str();
+            if !s.index.contains_key(w) {
+                visit(s, w);
+                let lw = s.low[w];
+                let lv = s.low.get_mut(v).unwrap();
+                *lv = (*lv).min(lw);
+            } else if s.on_stack.contains(w) {
+                let iw = s.index[w];
+                let lv = s.low.get_mut(v).unwrap();
+                *lv = (*lv).min(iw);
+            }
+        }
+        if s.low[v] == s.index[v] {
+            let mut comp = vec![];
+            while let Some(w) = s.stack.pop() {
+                s.on_stack.remove(w);
+                comp.push(w.to_string());
+                if w == v {
+                    break;
+                }
+            }
+            if comp.len() > 1 {
+                comp.sort();
+                s.found.push(comp);
+            }
+        }
+    }
+    let mut s = State {
+        graph,
+        index: BTreeMap::new(),
+        low: BTreeMap::new(),
+        stack: vec![],
+        on_stack: BTreeSet::new(),
+        found: vec![],
+    };
+    for v in graph.keys() {
+        if !s.index.contains_key(v.as_str()) {
+            visit(&mut s, v);
+        }
+    }
+    s.found
+}
+
+#[test]
+fn no_files_of_the_arena_the_learner_or_the_viz_import_each_other_in_a_circle() {
+    let graph = import_graph();
+    let inner: Vec<Vec<String>> = circles(&graph)
+        .into_iter()
+        .filter(|c| c.iter().all(|m| layer(m).is_some_and(|l| l < 3)))
+        .collect();
+    assert!(inner.is_empty(), "import circles: {inner:#?}");
+    // The check sees a circle where there is one.
+    let mut with_circle = graph.clone();
+    with_circle
+        .get_mut("arena::world")
+        .unwrap()
+        .insert("arena::sim".into());
+    assert!(
+        circles(&with_circle)
+            .iter()
+            .any(|c| c.contains(&"arena::sim".to_string()))
+    );
+}
