@@ -159,7 +159,7 @@ fn pinned_difficulty_reaches_the_arena_from_the_next_episode() {
     t.add_sink(Box::new(levels.clone()));
     let (tx, rx) = crossbeam::channel::unbounded();
     t.set_commands(rx);
-    assert_eq!(t.difficulty(), 5, "FlexDiff starts at 5");
+    assert_eq!(t.difficulty().level(), 5, "FlexDiff starts at 5");
     t.train_episode().unwrap();
     tx.send(Command::Pin(Difficulty::new(3).unwrap()).into())
         .unwrap();

@@ -1,5 +1,6 @@
 //! Difficulty schedules: FlexDiff, and the baselines `fixed:D`, `threshold`, `linear:A..B`.
 
+use crate::arena::Difficulty;
 use crate::train::flexdiff::{self, FlexDiffConfig, FlexDiffReport, FlexDiffState};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -9,7 +10,10 @@ pub enum Schedule {
     /// One level throughout; a pin overrides it until released. A checkpoint written
     /// before fixed schedules could be pinned holds the bare level.
     #[serde(deserialize_with = "fixed_fields")]
-    Fixed { d: u8, pinned: Option<u8> },
+    Fixed {
+        d: Difficulty,
+        pinned: Option<Difficulty>,
+    },
     /// Boxed: the config and state are far larger than the other variants.
     FlexDiff {
         cfg: Box<FlexDiffConfig>,
@@ -18,26 +22,31 @@ pub enum Schedule {
     /// The authors' "fixed" mode: +1 whenever the cycle's win rate exceeds `threshold`.
     Threshold {
         threshold: f64,
-        d: u8,
-        d_max: u8,
-        pinned: Option<u8>,
+        d: Difficulty,
+        d_max: Difficulty,
+        pinned: Option<Difficulty>,
     },
     /// A hand-made curriculum from `a` to `b`, evenly over `cycles` evaluations.
     Linear {
-        a: u8,
-        b: u8,
+        a: Difficulty,
+        b: Difficulty,
         cycles: u64,
         index: u64,
-        pinned: Option<u8>,
+        pinned: Option<Difficulty>,
     },
 }
 
-fn fixed_fields<'de, D: serde::Deserializer<'de>>(de: D) -> Result<(u8, Option<u8>), D::Error> {
+type FixedFields = (Difficulty, Option<Difficulty>);
+
+fn fixed_fields<'de, D: serde::Deserializer<'de>>(de: D) -> Result<FixedFields, D::Error> {
     #[derive(Deserialize)]
     #[serde(untagged)]
     enum Fixed {
-        Level(u8),
-        Pinnable { d: u8, pinned: Option<u8> },
+        Level(Difficulty),
+        Pinnable {
+            d: Difficulty,
+            pinned: Option<Difficulty>,
+        },
     }
     Ok(match Fixed::deserialize(de)? {
         Fixed::Level(d) => (d, None),
@@ -48,14 +57,19 @@ fn fixed_fields<'de, D: serde::Deserializer<'de>>(de: D) -> Result<(u8, Option<u
 /// What a schedule did after one evaluation cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScheduleStep {
-    pub difficulty_before: u8,
-    pub difficulty: u8,
+    pub difficulty_before: Difficulty,
+    pub difficulty: Difficulty,
     pub flexdiff: Option<FlexDiffReport>,
 }
 
-fn level(s: &str, what: &str) -> Result<u8> {
-    let d: crate::arena::Difficulty = s.parse().map_err(|e| anyhow::anyhow!("{what}: {e}"))?;
-    Ok(d.level())
+fn level(s: &str, what: &str) -> Result<Difficulty> {
+    s.parse().map_err(|e| anyhow::anyhow!("{what}: {e}"))
+}
+
+/// A level FlexDiff's pure state holds: checked there against its config's bounds
+/// (`FlexDiffConfig::validate` keeps d_min..d_max within 1..=10).
+fn checked(level: u8) -> Difficulty {
+    Difficulty::new(i64::from(level)).expect("FlexDiff keeps its level within 1..=10")
 }
 
 impl Schedule {
@@ -82,8 +96,8 @@ impl Schedule {
             }
             "threshold" => Schedule::Threshold {
                 threshold: 0.75,
-                d: flexdiff_cfg.d_start,
-                d_max: flexdiff_cfg.d_max,
+                d: checked(flexdiff_cfg.d_start),
+                d_max: checked(flexdiff_cfg.d_max),
                 pinned: None,
             },
             "linear" => {
@@ -109,9 +123,9 @@ impl Schedule {
     }
 
     /// The level training plays now.
-    pub fn difficulty(&self) -> u8 {
+    pub fn difficulty(&self) -> Difficulty {
         match self {
-            Schedule::FlexDiff { state, .. } => state.effective_difficulty(),
+            Schedule::FlexDiff { state, .. } => checked(state.effective_difficulty()),
             Schedule::Fixed { d, pinned } | Schedule::Threshold { d, pinned, .. } => {
                 pinned.unwrap_or(*d)
             }
@@ -124,25 +138,27 @@ impl Schedule {
             } => pinned.unwrap_or_else(|| {
                 let span = (*cycles).max(2) - 1;
                 let f = (*index).min(span) as f64 / span as f64;
-                (*a as f64 + (*b as f64 - *a as f64) * f).round() as u8
+                let (a, b) = (f64::from(a.level()), f64::from(b.level()));
+                // Between two checked levels, so a level itself.
+                checked((a + (b - a) * f).round() as u8)
             }),
         }
     }
 
     /// Pin (Some) or release (None) the difficulty; a release returns to the schedule's
     /// own level (a fixed schedule's too).
-    pub fn pin(&mut self, level: Option<u8>) {
+    pub fn pin(&mut self, level: Option<Difficulty>) {
         match self {
-            Schedule::FlexDiff { state, .. } => state.pinned = level,
+            Schedule::FlexDiff { state, .. } => state.pinned = level.map(|d| d.level()),
             Schedule::Fixed { pinned, .. }
             | Schedule::Threshold { pinned, .. }
             | Schedule::Linear { pinned, .. } => *pinned = level,
         }
     }
 
-    pub fn pinned(&self) -> Option<u8> {
+    pub fn pinned(&self) -> Option<Difficulty> {
         match self {
-            Schedule::FlexDiff { state, .. } => state.pinned,
+            Schedule::FlexDiff { state, .. } => state.pinned.map(checked),
             Schedule::Fixed { pinned, .. }
             | Schedule::Threshold { pinned, .. }
             | Schedule::Linear { pinned, .. } => *pinned,
@@ -167,7 +183,7 @@ impl Schedule {
                 pinned,
             } => {
                 if pinned.is_none() && win_rate > *threshold && *d < *d_max {
-                    *d += 1;
+                    *d = checked(d.level() + 1);
                 }
             }
             Schedule::Linear { index, .. } => *index += 1,
@@ -184,10 +200,17 @@ impl Schedule {
 mod tests {
     use super::*;
 
+    fn lv(l: u8) -> Difficulty {
+        Difficulty::new(i64::from(l)).unwrap()
+    }
+
     #[test]
     fn parse_and_behave() {
         let fd = FlexDiffConfig::calibrated();
-        assert_eq!(Schedule::parse("fixed:7", &fd, 10).unwrap().difficulty(), 7);
+        assert_eq!(
+            Schedule::parse("fixed:7", &fd, 10).unwrap().difficulty(),
+            lv(7)
+        );
         assert!(Schedule::parse("fixed:11", &fd, 10).is_err());
         let err = Schedule::parse("fixed:x", &fd, 10).unwrap_err().to_string();
         assert_eq!(
@@ -205,29 +228,29 @@ mod tests {
         assert!(Schedule::parse("flexdiff:nope", &fd, 10).is_err());
         assert!(Schedule::parse("curriculum", &fd, 10).is_err());
         let mut lin = Schedule::parse("linear:1..10", &fd, 10).unwrap();
-        let mut seen = vec![lin.difficulty()];
+        let mut seen = vec![lin.difficulty().level()];
         for i in 0..9 {
-            seen.push(lin.observe(i, 0.0, 0.0).difficulty);
+            seen.push(lin.observe(i, 0.0, 0.0).difficulty.level());
         }
         assert_eq!(seen, vec![1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
         let mut th = Schedule::parse("threshold", &fd, 10).unwrap();
-        assert_eq!(th.difficulty(), 5);
-        assert_eq!(th.observe(0, 0.8, 0.5).difficulty, 6);
-        assert_eq!(th.observe(1, 0.7, 0.5).difficulty, 6);
-        th.pin(Some(2));
-        assert_eq!(th.observe(2, 0.9, 0.5).difficulty, 2);
+        assert_eq!(th.difficulty(), lv(5));
+        assert_eq!(th.observe(0, 0.8, 0.5).difficulty, lv(6));
+        assert_eq!(th.observe(1, 0.7, 0.5).difficulty, lv(6));
+        th.pin(Some(lv(2)));
+        assert_eq!(th.observe(2, 0.9, 0.5).difficulty, lv(2));
         th.pin(None);
-        assert_eq!(th.difficulty(), 6);
+        assert_eq!(th.difficulty(), lv(6));
         let mut fixed = Schedule::parse("fixed:7", &fd, 10).unwrap();
-        fixed.pin(Some(3));
+        fixed.pin(Some(lv(3)));
         assert_eq!(
             (fixed.observe(0, 1.0, 1.0).difficulty, fixed.pinned()),
-            (3, Some(3))
+            (lv(3), Some(lv(3)))
         );
         fixed.pin(None);
-        assert_eq!((fixed.difficulty(), fixed.pinned()), (7, None));
+        assert_eq!((fixed.difficulty(), fixed.pinned()), (lv(7), None));
         let mut f = Schedule::parse("flexdiff:paper", &fd, 10).unwrap();
-        assert_eq!(f.difficulty(), 5);
+        assert_eq!(f.difficulty(), lv(5));
         let step = f.observe(0, 1.0, 1.0);
         assert_eq!(step.flexdiff.unwrap().window_len, 1);
     }
@@ -235,13 +258,19 @@ mod tests {
     #[test]
     fn a_fixed_schedule_reads_back_from_old_and_new_checkpoints() {
         let old: Schedule = serde_json::from_str(r#"{"Fixed":7}"#).unwrap();
-        assert_eq!(old, Schedule::Fixed { d: 7, pinned: None });
+        assert_eq!(
+            old,
+            Schedule::Fixed {
+                d: lv(7),
+                pinned: None
+            }
+        );
         let pinned = Schedule::Fixed {
-            d: 7,
-            pinned: Some(2),
+            d: lv(7),
+            pinned: Some(lv(2)),
         };
         let json = serde_json::to_string(&pinned).unwrap();
         assert_eq!(serde_json::from_str::<Schedule>(&json).unwrap(), pinned);
-        assert_eq!(pinned.difficulty(), 2);
+        assert_eq!(pinned.difficulty(), lv(2));
     }
 }

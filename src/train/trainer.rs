@@ -520,7 +520,7 @@ impl Trainer {
         self.apply(cmd.into())
     }
 
-    pub fn difficulty(&self) -> u8 {
+    pub fn difficulty(&self) -> Difficulty {
         self.state.schedule.difficulty()
     }
 
@@ -528,7 +528,7 @@ impl Trainer {
     pub fn control_state(&self) -> AckState {
         AckState {
             paused: self.paused,
-            difficulty: self.state.schedule.difficulty(),
+            difficulty: self.state.schedule.difficulty().level(),
             pinned: self.state.schedule.pinned().is_some(),
             t_env: self.state.t_env,
             episodes: self.state.episodes,
@@ -537,7 +537,7 @@ impl Trainer {
     }
 
     /// The pinned level, if any.
-    pub fn pinned(&self) -> Option<u8> {
+    pub fn pinned(&self) -> Option<Difficulty> {
         self.state.schedule.pinned()
     }
 
@@ -557,7 +557,7 @@ impl Trainer {
             }
             Command::StepEpisode => self.step_episodes += 1,
             Command::StepCycle => self.step_cycle = true,
-            Command::Pin(d) => self.state.schedule.pin(Some(d.level())),
+            Command::Pin(d) => self.state.schedule.pin(Some(d)),
             Command::Release => self.state.schedule.pin(None),
             Command::RecordBattle => self.record_next = true,
             Command::Checkpoint => saved = Some(self.checkpoint()?),
@@ -698,8 +698,9 @@ impl Trainer {
     /// One epsilon-greedy training episode at the schedule's level, then the gradient
     /// steps and the target update.
     pub fn train_episode(&mut self) -> Result<EpisodeOutcome> {
-        let d = self.state.schedule.difficulty();
-        self.env.set_difficulty(Difficulty::new(d as i64)?);
+        let level = self.state.schedule.difficulty();
+        self.env.set_difficulty(level);
+        let d = level.level();
         self.env
             .reset(mix_seed(self.cfg.seed, 0, self.state.episodes));
         let eps = self.epsilon_now();
@@ -864,12 +865,7 @@ impl Trainer {
         )?;
         let level = self.state.schedule.difficulty();
         let current = if curriculum {
-            Some(self.evaluate_on(
-                EvalStream::Curriculum,
-                Difficulty::new(level as i64)?,
-                k,
-                record_current,
-            )?)
+            Some(self.evaluate_on(EvalStream::Curriculum, level, k, record_current)?)
         } else {
             None
         };
@@ -880,12 +876,12 @@ impl Trainer {
             updates: self.state.updates,
             wall_time_s: self.wall(),
             epsilon: self.epsilon_now(),
-            difficulty: level,
+            difficulty: level.level(),
             test_difficulty: self.cfg.test_difficulty,
             test_win_rate: test.win_rate,
             test_return: test.mean_return,
             train_episodes: self.state.cycle_episodes,
-            pinned: self.state.schedule.pinned(),
+            pinned: self.state.schedule.pinned().map(|d| d.level()),
             ..CycleRecord::default()
         };
         rec.steps_per_second = rec.env_steps as f64 / rec.wall_time_s.max(1e-9);
@@ -922,7 +918,7 @@ impl Trainer {
                 )?;
             }
         }
-        rec.next_difficulty = self.state.schedule.difficulty();
+        rec.next_difficulty = self.state.schedule.difficulty().level();
         if let Some(p) = &mut self.progress {
             p.set_rate(rec.steps_per_second);
         }
