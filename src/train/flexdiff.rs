@@ -385,124 +385,209 @@ pub fn second_difference(window: &VecDeque<(f64, f64)>) -> Option<f64> {
     (n >= 3).then(|| window[n - 1].1 - 2.0 * window[n - 2].1 + window[n - 3].1)
 }
 
-/// One scheduler step after evaluation cycle `eval_index` (global, 0-based).
-pub fn step(
-    cfg: &FlexDiffConfig,
-    state: &FlexDiffState,
-    eval_index: u64,
-    win_rate: f64,
-    norm_return: f64,
-) -> (FlexDiffState, FlexDiffReport) {
-    let mut s = state.clone();
-    s.window.push_back((win_rate, norm_return));
-    while s.window.len() > cfg.window {
-        s.window.pop_front();
+/// The window's statistics (the paper's Eqs. for mu_w, sigma_w, mu_r, sigma_r and the
+/// OLS slope beta_w), taken after the newest evaluation joined the window.
+#[derive(Debug, Clone, Copy)]
+struct WindowStats {
+    n: usize,
+    mu_w: f64,
+    sigma_w: f64,
+    mu_r: f64,
+    sigma_r: f64,
+    beta_w: f64,
+    /// r_t - 2 r_{t-1} + r_{t-2}, once three returns are in.
+    d2r: Option<f64>,
+    /// The window's fitted change, beta_w over its length: the calibrated momentum's
+    /// input and the stuck test's.
+    change: f64,
+}
+
+fn window_statistics(window: &VecDeque<(f64, f64)>) -> WindowStats {
+    let n = window.len();
+    let (mu_w, sigma_w) = mean_std(window.iter().map(|p| p.0));
+    let (mu_r, sigma_r) = mean_std(window.iter().map(|p| p.1));
+    let beta_w = ols_slope(window.iter().map(|p| p.0));
+    WindowStats {
+        n,
+        mu_w,
+        sigma_w,
+        mu_r,
+        sigma_r,
+        beta_w,
+        d2r: second_difference(window),
+        change: beta_w * (n.max(1) - 1) as f64,
     }
-    let n = s.window.len();
-    let (mu_w, sigma_w) = mean_std(s.window.iter().map(|p| p.0));
-    let (mu_r, sigma_r) = mean_std(s.window.iter().map(|p| p.1));
-    let beta_w = ols_slope(s.window.iter().map(|p| p.0));
-    let regime = if beta_w > cfg.zeta {
+}
+
+/// The regime the slope names (zeta's only role unless `zeta_gate` is on).
+fn regime(cfg: &FlexDiffConfig, beta_w: f64) -> Regime {
+    if beta_w > cfg.zeta {
         Regime::Improving
     } else if beta_w < -cfg.zeta {
         Regime::Degrading
     } else {
         Regime::Stationary
-    };
-    let d2r = second_difference(&s.window);
-    // The window's fitted change: the calibrated momentum's input and stuck test.
-    let change = beta_w * (n.max(1) - 1) as f64;
+    }
+}
+
+/// m_t = gamma_m m_{t-1} + (1 - gamma_m) tanh(trend + d2r / 2), the trend being the slope
+/// (the paper) or the window's change (calibrated).
+fn momentum(cfg: &FlexDiffConfig, previous: f64, w: &WindowStats) -> f64 {
     let trend = match cfg.momentum_input {
-        MomentumInput::Slope => beta_w,
-        MomentumInput::WindowChange => change,
+        MomentumInput::Slope => w.beta_w,
+        MomentumInput::WindowChange => w.change,
     };
-    s.momentum =
-        cfg.gamma_m * s.momentum + (1.0 - cfg.gamma_m) * (trend + 0.5 * d2r.unwrap_or(0.0)).tanh();
-    let m = s.momentum;
-    let d = s.effective_difficulty();
+    cfg.gamma_m * previous + (1.0 - cfg.gamma_m) * (trend + 0.5 * w.d2r.unwrap_or(0.0)).tanh()
+}
+
+/// Every test the decision reads, at level `d` with momentum `m`.
+#[derive(Debug, Clone, Copy)]
+struct Gates {
+    tau_h: f64,
+    tau_l: f64,
+    full: bool,
+    stable: bool,
+    gate_up: bool,
+    slope_up: bool,
+    /// Mastered, stable, rising (and the slope gate) but too soon after a failed try.
+    backing_off: bool,
+    promote: bool,
+    falling: bool,
+    stuck: bool,
+    /// The revert: no win in the first `revert_after` cycles after a promotion.
+    failed_promotion: bool,
+    /// Cycles at this level so far, and how many a promotion needs.
+    here: u64,
+    needed: u64,
+}
+
+fn gates(
+    cfg: &FlexDiffConfig,
+    s: &FlexDiffState,
+    w: &WindowStats,
+    m: f64,
+    d: u8,
+    eval_index: u64,
+) -> Gates {
     let (tau_h, tau_l) = (cfg.tau_h(d), cfg.tau_l(d));
     let stable = match cfg.stability {
-        StabilityRule::Limits => sigma_w < cfg.stab_w && sigma_r < cfg.stab_r_frac * mu_r,
-        StabilityRule::Equation => sigma_w < cfg.l_toler && sigma_r < cfg.r_toler,
+        StabilityRule::Limits => w.sigma_w < cfg.stab_w && w.sigma_r < cfg.stab_r_frac * w.mu_r,
+        StabilityRule::Equation => w.sigma_w < cfg.l_toler && w.sigma_r < cfg.r_toler,
     };
     let gate_up = match cfg.promote_gate {
         PromoteGate::Rising => m > cfg.l_toler,
         PromoteGate::NotFalling => m > -cfg.l_toler,
     };
-    let slope_up = !cfg.zeta_gate || beta_w > cfg.zeta;
-    let full = n >= cfg.window;
+    let slope_up = !cfg.zeta_gate || w.beta_w > cfg.zeta;
     // Cycles spent at this level (since the last switch, or since the start).
     let here = s
         .last_switch
         .map_or(eval_index + 1, |l| eval_index.saturating_sub(l));
     let needed = s.cycles_to_promote(cfg, d);
-    let promote = mu_w > tau_h && stable && gate_up && slope_up;
-    let backing_off = promote && here < needed;
-    let promote = promote && !backing_off;
-    let falling = (mu_w < tau_l || d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
-    let stuck = cfg.demote_gate == DemoteGate::FallingOrStuck && mu_w < tau_l && change <= 0.0;
+    let mastered = w.mu_w > tau_h && stable && gate_up && slope_up;
+    let backing_off = mastered && here < needed;
+    let falling = (w.mu_w < tau_l || w.d2r.is_some_and(|x| x < -cfg.r_toler)) && m < -cfg.l_toler;
+    let stuck = cfg.demote_gate == DemoteGate::FallingOrStuck && w.mu_w < tau_l && w.change <= 0.0;
     let m_revert = cfg.revert_after as usize;
     let failed_promotion = m_revert > 0
         && s.promoted_into
         && here == m_revert as u64
-        && n >= m_revert
+        && w.n >= m_revert
         && s.window.iter().rev().take(m_revert).all(|p| p.0 == 0.0);
-    let (would, mut reason) = if failed_promotion {
-        (
+    Gates {
+        tau_h,
+        tau_l,
+        full: w.n >= cfg.window,
+        stable,
+        gate_up,
+        slope_up,
+        backing_off,
+        promote: mastered && !backing_off,
+        falling,
+        stuck,
+        failed_promotion,
+        here,
+        needed,
+    }
+}
+
+/// What the gates ask for, before pins, cooldowns and limits, with the reason in words.
+fn proposal(cfg: &FlexDiffConfig, w: &WindowStats, g: &Gates, m: f64, d: u8) -> (Decision, String) {
+    let (mu_w, tau_h, tau_l) = (w.mu_w, g.tau_h, g.tau_l);
+    if g.failed_promotion {
+        let k = cfg.revert_after;
+        return (
             Decision::Demote,
-            format!("promotion failed: no win in the first {m_revert} cycles at {d}"),
-        )
-    } else if !full {
-        (
+            format!("promotion failed: no win in the first {k} cycles at {d}"),
+        );
+    }
+    if !g.full {
+        return (
             Decision::WindowFilling,
-            format!("window {n}/{}", cfg.window),
-        )
-    } else if promote {
-        (
+            format!("window {}/{}", w.n, cfg.window),
+        );
+    }
+    if g.promote {
+        return (
             Decision::Promote,
             format!("mu_w {mu_w:.3} > tau_h {tau_h:.3}, stable, m {m:.3} passes the gate"),
-        )
-    } else if falling {
+        );
+    }
+    if g.falling {
         let why = if mu_w < tau_l {
             format!("mu_w {mu_w:.3} < tau_l {tau_l:.3}")
         } else {
-            format!("d2r {:.3} < -R_toler", d2r.unwrap_or(0.0))
+            format!("d2r {:.3} < -R_toler", w.d2r.unwrap_or(0.0))
         };
-        (
+        return (
             Decision::Demote,
             format!("{why} and m {m:.3} < -{}", cfg.l_toler),
-        )
-    } else if stuck {
-        (
+        );
+    }
+    if g.stuck {
+        return (
             Decision::Demote,
             format!(
-                "mu_w {mu_w:.3} < tau_l {tau_l:.3} over a full window, not improving (change {change:.3})"
+                "mu_w {mu_w:.3} < tau_l {tau_l:.3} over a full window, not improving (change {:.3})",
+                w.change
             ),
-        )
-    } else {
-        let mut why = vec![];
-        if backing_off {
-            why.push(format!(
-                "mastered, but level {} failed before: {needed} cycles here needed, {here} so far",
-                d + 1
-            ));
-        }
-        if mu_w <= tau_h {
-            why.push(format!("mu_w {mu_w:.3} <= tau_h {tau_h:.3}"));
-        }
-        if !stable {
-            why.push(format!("unstable (sigma_w {sigma_w:.3})"));
-        }
-        if !gate_up {
-            why.push(format!("m {m:.3} below the promotion gate"));
-        }
-        if !slope_up {
-            why.push(format!("beta_w {beta_w:.3} <= zeta {}", cfg.zeta));
-        }
-        (Decision::Hold, why.join(", "))
-    };
-    let before = d;
-    let decision = match would {
+        );
+    }
+    let mut why = vec![];
+    if g.backing_off {
+        why.push(format!(
+            "mastered, but level {} failed before: {} cycles here needed, {} so far",
+            d + 1,
+            g.needed,
+            g.here
+        ));
+    }
+    if mu_w <= tau_h {
+        why.push(format!("mu_w {mu_w:.3} <= tau_h {tau_h:.3}"));
+    }
+    if !g.stable {
+        why.push(format!("unstable (sigma_w {:.3})", w.sigma_w));
+    }
+    if !g.gate_up {
+        why.push(format!("m {m:.3} below the promotion gate"));
+    }
+    if !g.slope_up {
+        why.push(format!("beta_w {:.3} <= zeta {}", w.beta_w, cfg.zeta));
+    }
+    (Decision::Hold, why.join(", "))
+}
+
+/// Carry a proposal out on the state: a pin, a cooldown or the ladder's ends can stop a
+/// switch (the reason then says which); a switch moves the level and books it.
+fn enact(
+    cfg: &FlexDiffConfig,
+    s: &mut FlexDiffState,
+    would: Decision,
+    reason: &mut String,
+    d: u8,
+    eval_index: u64,
+) -> Decision {
+    match would {
         Decision::Promote | Decision::Demote => {
             let cooling = match cfg.after_switch {
                 AfterSwitch::Cooldown(c) => s.last_switch.is_some_and(|l| eval_index < l + c),
@@ -514,16 +599,16 @@ pub fn step(
                 d.saturating_sub(1)
             };
             if s.pinned.is_some() {
-                reason = format!("pinned at {d}; would {would:?}: {reason}");
+                *reason = format!("pinned at {d}; would {would:?}: {reason}");
                 Decision::Pinned
             } else if cooling {
-                reason = format!(
+                *reason = format!(
                     "cooldown since evaluation {}: {reason}",
                     s.last_switch.unwrap_or(0)
                 );
                 Decision::BlockedByCooldown
             } else if target > cfg.d_max || target < cfg.d_min {
-                reason = format!("already at the limit {d}: {reason}");
+                *reason = format!("already at the limit {d}: {reason}");
                 Decision::AtLimit
             } else {
                 if would == Decision::Demote {
@@ -543,29 +628,53 @@ pub fn step(
             }
         }
         other if s.pinned.is_some() => {
-            reason = format!("pinned at {d}; would {other:?}: {reason}");
+            *reason = format!("pinned at {d}; would {other:?}: {reason}");
             Decision::Pinned
         }
         other => other,
-    };
+    }
+}
+
+/// One scheduler step after evaluation cycle `eval_index` (global, 0-based): the window
+/// takes the evaluation in, then statistics, momentum, gates, proposal and enactment, in
+/// that order.
+pub fn step(
+    cfg: &FlexDiffConfig,
+    state: &FlexDiffState,
+    eval_index: u64,
+    win_rate: f64,
+    norm_return: f64,
+) -> (FlexDiffState, FlexDiffReport) {
+    let mut s = state.clone();
+    s.window.push_back((win_rate, norm_return));
+    while s.window.len() > cfg.window {
+        s.window.pop_front();
+    }
+    let w = window_statistics(&s.window);
+    s.momentum = momentum(cfg, s.momentum, &w);
+    let m = s.momentum;
+    let d = s.effective_difficulty();
+    let g = gates(cfg, &s, &w, m, d, eval_index);
+    let (would, mut reason) = proposal(cfg, &w, &g, m, d);
+    let decision = enact(cfg, &mut s, would, &mut reason, d, eval_index);
     let report = FlexDiffReport {
         eval_index,
-        difficulty_before: before,
+        difficulty_before: d,
         difficulty: s.effective_difficulty(),
         win_rate,
         norm_return,
-        window_len: n,
-        mu_w,
-        sigma_w,
-        mu_r,
-        sigma_r,
-        beta_w,
-        regime,
-        d2r,
+        window_len: w.n,
+        mu_w: w.mu_w,
+        sigma_w: w.sigma_w,
+        mu_r: w.mu_r,
+        sigma_r: w.sigma_r,
+        beta_w: w.beta_w,
+        regime: regime(cfg, w.beta_w),
+        d2r: w.d2r,
         momentum: m,
-        tau_h,
-        tau_l,
-        stable,
+        tau_h: g.tau_h,
+        tau_l: g.tau_l,
+        stable: g.stable,
         decision,
         would,
         reason,
