@@ -414,7 +414,14 @@ fn the_sweep_overview_shows_every_run_and_opens_one() {
     assert!(h.query_by_label("Resume").is_some());
     assert!(client::ask(&run(2), Ask::Do(Command::Stop)).unwrap().ok);
     going.join().unwrap();
-    // Not running any more: the row says where it stands.
+    // Not running any more: the row says where it stands, and the open overview learns
+    // it from its reader thread while its window goes on drawing.
     let after = rows(sweep.path()).unwrap();
     assert_eq!(after[1].state, RowState::Stopped);
+    h.get_by_label("Back to all runs").click();
+    wait(&mut h, "the overview to see the stop", |d| {
+        d.sweep
+            .as_ref()
+            .is_some_and(|v| v.open.is_none() && v.rows[1].state == RowState::Stopped)
+    });
 }

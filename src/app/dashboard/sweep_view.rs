@@ -9,7 +9,7 @@ use crate::app::sweep::plan::{Experiment, PlannedRun, plan};
 use crate::app::sweep::{RunState, run_state};
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// How often the rows are read again.
 pub const REFRESH_EVERY: Duration = Duration::from_secs(2);
@@ -117,34 +117,51 @@ pub struct SweepView {
     pub dir: PathBuf,
     pub rows: Vec<SweepRow>,
     pub error: Option<String>,
-    read_at: Option<Instant>,
+    /// Fresh tables from the reader thread: asking every run's endpoint can wait on a
+    /// busy run, which must never stall the window.
+    fresh: crossbeam::channel::Receiver<Result<Vec<SweepRow>, String>>,
     /// The run opened from the table (its id and its panel).
     pub open: Option<(String, Box<Dashboard>)>,
 }
 
 impl SweepView {
     pub fn new(dir: &Path) -> Result<SweepView> {
-        let rows = rows(dir)?;
+        let table = rows(dir)?;
+        let (tx, fresh) = crossbeam::channel::bounded(1);
+        let reading = dir.to_path_buf();
+        // Ends when the view is gone (its receiver dropped).
+        std::thread::Builder::new()
+            .name("sweep-overview".into())
+            .spawn(move || {
+                loop {
+                    std::thread::sleep(REFRESH_EVERY);
+                    if tx
+                        .send(rows(&reading).map_err(|e| format!("{e:#}")))
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+            })?;
         Ok(SweepView {
             dir: dir.to_path_buf(),
-            rows,
+            rows: table,
             error: None,
-            read_at: Some(Instant::now()),
+            fresh,
             open: None,
         })
     }
 
+    /// Take the newest table the reader has, if it has one.
     fn refresh(&mut self) {
-        if self.read_at.is_some_and(|t| t.elapsed() < REFRESH_EVERY) {
-            return;
-        }
-        self.read_at = Some(Instant::now());
-        match rows(&self.dir) {
-            Ok(r) => {
-                self.rows = r;
-                self.error = None;
+        while let Ok(r) = self.fresh.try_recv() {
+            match r {
+                Ok(r) => {
+                    self.rows = r;
+                    self.error = None;
+                }
+                Err(e) => self.error = Some(e),
             }
-            Err(e) => self.error = Some(format!("{e:#}")),
         }
     }
 
@@ -237,7 +254,8 @@ impl SweepView {
         if let Some(i) = open {
             self.open_run(i);
         }
-        ui.ctx().request_repaint_after(REFRESH_EVERY);
+        // Soon after the reader's next table, whenever it comes.
+        ui.ctx().request_repaint_after(REFRESH_EVERY / 4);
     }
 }
 
