@@ -114,6 +114,11 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
     assert!(md.contains("| qmix [lr=0.0005] | 1 | 2k |"), "{md}");
     assert!(md.contains("| vdn [lr=0.0005] | 1 |"), "{md}");
     assert!(md.contains("3m: qmix [lr=0.0005] "), "{md}");
+    // One seed against one: the two splits are both as extreme as the data.
+    assert!(
+        md.contains("1 seeds against 1: TOP-20 mean") && md.contains("permutation p = 1.000"),
+        "{md}"
+    );
     for f in [
         "winrate_3m.png",
         "winrate_3m.svg",

@@ -321,9 +321,111 @@ pub fn peak_speedup(groups: &[GroupSummary], map: &str, a: &str, b: &str) -> Opt
     (sa > 0.0).then_some(sb / sa)
 }
 
+/// Two-sided permutation test of the difference in means of `a` and `b`: the share of
+/// the ways to split the pooled values into groups of their sizes whose difference is at
+/// least as large as the observed one (every split when there are at most 100,000 of them,
+/// as with 5 seeds against 5; otherwise 100,000 seeded random splits). Returns (p, splits).
+pub fn permutation_p(a: &[f64], b: &[f64]) -> (f64, u64) {
+    let pooled: Vec<f64> = a.iter().chain(b).copied().collect();
+    let (n, k) = (pooled.len(), a.len());
+    let total: f64 = pooled.iter().sum();
+    let diff = |sum_a: f64| (sum_a / k as f64 - (total - sum_a) / (n - k) as f64).abs();
+    let observed = diff(a.iter().sum());
+    // A split as extreme as the observed one, allowing for rounding in the sums.
+    let extreme = |sum_a: f64| diff(sum_a) >= observed - 1e-9 * observed.abs().max(1.0);
+    let combinations = (0..k).fold(1u128, |c, i| c * (n - i) as u128 / (i + 1) as u128);
+    if combinations <= 100_000 {
+        let (mut hits, mut count) = (0u64, 0u64);
+        let mut idx: Vec<usize> = (0..k).collect();
+        loop {
+            count += 1;
+            if extreme(idx.iter().map(|&i| pooled[i]).sum()) {
+                hits += 1;
+            }
+            // The next k-subset in lexicographic order.
+            let Some(i) = (0..k).rev().find(|&i| idx[i] < n - k + i) else {
+                break;
+            };
+            idx[i] += 1;
+            for j in i + 1..k {
+                idx[j] = idx[j - 1] + 1;
+            }
+        }
+        return (hits as f64 / count as f64, count);
+    }
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut shuffled = pooled.clone();
+    let draws = 100_000u64;
+    let mut hits = 0u64;
+    for _ in 0..draws {
+        shuffled.shuffle(&mut rng);
+        if extreme(shuffled[..k].iter().sum()) {
+            hits += 1;
+        }
+    }
+    ((hits + 1) as f64 / (draws + 1) as f64, draws)
+}
+
+/// `a` against `b` on one map, per seed: TOP-20 and env steps to the threshold (a run
+/// that never reached it counts as its whole budget), each with its permutation test.
+pub fn compare_groups(
+    groups: &[GroupSummary],
+    map: &str,
+    a: &str,
+    b: &str,
+    reach: f64,
+) -> Option<String> {
+    let find = |l: &str| groups.iter().find(|g| g.map == map && g.label == l);
+    let (ga, gb) = (find(a)?, find(b)?);
+    let top = |g: &GroupSummary| stat(&g.runs, |r| r.top20);
+    let to_reach = |g: &GroupSummary| {
+        stat(&g.runs, |r| {
+            r.steps_to_reach.unwrap_or(r.env_steps) as f64 / 1000.0
+        })
+    };
+    let (ta, tb) = (top(ga), top(gb));
+    let (ra, rb) = (to_reach(ga), to_reach(gb));
+    let (p_top, splits) = permutation_p(&ta, &tb);
+    let (p_reach, _) = permutation_p(&ra, &rb);
+    Some(format!(
+        "{map}: {a} against {b}, {} seeds against {}: TOP-20 mean {:.3} vs {:.3} (permutation p = {p_top:.3}); env steps to the first >= {reach:.2}, mean {:.0}k vs {:.0}k (p = {p_reach:.3}; a run that never got there counts as its budget); {splits} splits",
+        ta.len(),
+        tb.len(),
+        mean(&ta),
+        mean(&tb),
+        mean(&ra),
+        mean(&rb),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_permutation_test_counts_the_splits_as_extreme_as_the_data() {
+        // 20 ways to split six values into threes; only the data's own split and its
+        // mirror are as far apart as {1,2,3} against {4,5,6}.
+        let (p, n) = permutation_p(&[1.0, 2.0, 3.0], &[4.0, 5.0, 6.0]);
+        assert_eq!((p, n), (0.1, 20));
+        // Identical groups: every split is at least as extreme.
+        assert_eq!(permutation_p(&[1.0, 1.0], &[1.0, 1.0]).0, 1.0);
+        // Interleaved values: nothing to see.
+        assert!(permutation_p(&[1.0, 4.0, 5.0], &[2.0, 3.0, 6.0]).0 > 0.5);
+        // Five against five: 252 splits.
+        let (p, n) = permutation_p(&[9.0, 8.0, 7.0, 6.0, 5.0], &[1.0, 2.0, 3.0, 4.0, 0.0]);
+        assert_eq!(n, 252);
+        assert!((p - 2.0 / 252.0).abs() < 1e-12, "{p}");
+        // Too many splits: seeded random ones, the same p every time.
+        let a: Vec<f64> = (0..15).map(|i| i as f64).collect();
+        let b: Vec<f64> = (5..20).map(|i| i as f64).collect();
+        let (p1, n1) = permutation_p(&a, &b);
+        assert_eq!(n1, 100_000);
+        assert_eq!(p1, permutation_p(&a, &b).0);
+        assert!(p1 > 0.0 && p1 < 0.05, "{p1}");
+    }
 
     fn run(method: &str, seed: u64, wins: &[f64]) -> RunSeries {
         RunSeries {

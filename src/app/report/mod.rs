@@ -229,7 +229,7 @@ pub fn markdown(
         s.push('\n');
     }
     if !speedups.is_empty() {
-        let _ = writeln!(s, "## Env steps to the peak\n");
+        let _ = writeln!(s, "## Comparisons (`--compare`)\n");
         for l in speedups {
             let _ = writeln!(s, "- {l}");
         }
@@ -472,6 +472,11 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
                     1.0 / x
                 )),
                 None => speedups.push(format!("{map}: {a} vs {b}: not both present")),
+            }
+            if let Some(line) =
+                aggregate::compare_groups(&groups, map, a.trim(), b.trim(), args.reach)
+            {
+                speedups.push(line);
             }
         }
     }
