@@ -209,12 +209,11 @@ pub struct LevelProfile {
     /// Ranged units step back while their weapon reloads, and badly hurt units retreat
     /// behind healthy friends.
     pub kite: bool,
-    /// The opponent knows where every agent is (marches on the nearest, not the spawn).
-    pub global_vision: bool,
     /// Multiplier on the opponent's health, shields and damage ("resources").
     pub stat_bonus: f32,
     /// Per unit and step: the probability of playing v1's focus fire (the team's target
-    /// in reach, else chase the nearest agent), on levels that attack-move otherwise.
+    /// in reach, else chase the nearest agent wherever it is: v1's "global vision"), on
+    /// levels that attack-move otherwise.
     pub chase_focus: f64,
     /// Per unit and step (when not chasing): the probability of firing at the team's
     /// focus target when it is in reach.
@@ -239,7 +238,6 @@ const fn level(
     target_rule: TargetRule,
     lapse: f64,
     kite: bool,
-    global_vision: bool,
     stat_bonus: f32,
     (chase_focus, reach_focus): (f64, f64),
     summary: &'static str,
@@ -251,7 +249,6 @@ const fn level(
         target_rule,
         lapse,
         kite,
-        global_vision,
         stat_bonus,
         chase_focus,
         reach_focus,
@@ -282,16 +279,16 @@ use TargetRule::*;
 
 #[rustfmt::skip]
 pub static LEVELS: [LevelProfile; 10] = [
-    level(1, "VeryEasy", 4, Random, 0.30, false, false, 1.0, (0.0, 0.0), "slow to react, random targets, often idle"),
-    level(2, "Easy", 3, Random, 0.20, false, false, 1.0, (0.0, 0.0), "slow, random targets, sometimes idle"),
-    level(3, "Medium", 3, Random, 0.10, false, false, 1.0, (0.0, 0.0), "random targets, occasional lapses"),
-    level(4, "MediumHard", 2, Random, 0.05, false, false, 1.0, (0.0, 0.0), "random targets, quicker"),
-    level(5, "Hard", 2, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "attack-move to nearest, 2-step reactions"),
-    level(6, "Harder", 1, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "attack-move to nearest, 1-step reactions"),
-    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
-    level(8, "CheatVision", 0, FocusThreat, 0.0, false, true, 1.0, (1.0, 0.0), "global vision, coordinated focus fire by threat"),
-    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, true, 1.1, (1.0, 0.0), "focus fire, kiting and retreat, +10% stats"),
-    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, true, 1.25, (1.0, 0.0), "focus fire, kiting and retreat, +25% stats"),
+    level(1, "VeryEasy", 4, Random, 0.30, false, 1.0, (0.0, 0.0), "slow to react, random targets, often idle"),
+    level(2, "Easy", 3, Random, 0.20, false, 1.0, (0.0, 0.0), "slow, random targets, sometimes idle"),
+    level(3, "Medium", 3, Random, 0.10, false, 1.0, (0.0, 0.0), "random targets, occasional lapses"),
+    level(4, "MediumHard", 2, Random, 0.05, false, 1.0, (0.0, 0.0), "random targets, quicker"),
+    level(5, "Hard", 2, Nearest, 0.0, false, 1.0, (0.0, 0.0), "attack-move to nearest, 2-step reactions"),
+    level(6, "Harder", 1, Nearest, 0.0, false, 1.0, (0.0, 0.0), "attack-move to nearest, 1-step reactions"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, 1.0, (0.0, 0.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, FocusThreat, 0.0, false, 1.0, (1.0, 0.0), "global vision, coordinated focus fire by threat"),
+    level(9, "CheatMoney", 0, FocusThreat, 0.0, true, 1.1, (1.0, 0.0), "focus fire, kiting and retreat, +10% stats"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, true, 1.25, (1.0, 0.0), "focus fire, kiting and retreat, +25% stats"),
 ];
 
 /// The second ladder, a draft (docs/arena.md has what it does to trained policies and
@@ -303,16 +300,16 @@ pub static LEVELS: [LevelProfile; 10] = [
 /// focus fire of v1's level 8, which chases its target (what the 8m policies break on).
 #[rustfmt::skip]
 pub static LEVELS_V2: [LevelProfile; 10] = [
-    level(1, "VeryEasy", 0, Nearest, 0.0, false, false, 0.6, (0.0, 0.0), "level 7 against units at 60% health, shields and damage"),
-    level(2, "Easy", 0, Nearest, 0.0, false, false, 0.7, (0.0, 0.0), "level 7 against units at 70%"),
-    level(3, "Medium", 0, Nearest, 0.0, false, false, 0.8, (0.0, 0.0), "level 7 against units at 80%"),
-    level(4, "MediumHard", 0, Nearest, 0.0, false, false, 0.85, (0.0, 0.0), "level 7 against units at 85%"),
-    level(5, "Hard", 0, Nearest, 0.0, false, false, 0.9, (0.0, 0.0), "level 7 against units at 90%"),
-    level(6, "Harder", 0, Nearest, 0.0, false, false, 0.95, (0.0, 0.0), "level 7 against units at 95%"),
-    level(7, "VeryHard", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
-    level(8, "CheatVision", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.03), "level 7, but on 3% of its steps a unit fires at the team's focus target when it is in reach"),
-    level(9, "CheatMoney", 0, Nearest, 0.0, false, false, 1.0, (0.0, 0.3), "level 7, but on 30% of its steps a unit fires at the team's focus target when it is in reach"),
-    level(10, "CheatInsane", 0, FocusThreat, 0.0, false, true, 1.0, (1.0, 0.0), "v1's level 8: every unit plays the team's focus fire, every step"),
+    level(1, "VeryEasy", 0, Nearest, 0.0, false, 0.6, (0.0, 0.0), "level 7 against units at 60% health, shields and damage"),
+    level(2, "Easy", 0, Nearest, 0.0, false, 0.7, (0.0, 0.0), "level 7 against units at 70%"),
+    level(3, "Medium", 0, Nearest, 0.0, false, 0.8, (0.0, 0.0), "level 7 against units at 80%"),
+    level(4, "MediumHard", 0, Nearest, 0.0, false, 0.85, (0.0, 0.0), "level 7 against units at 85%"),
+    level(5, "Hard", 0, Nearest, 0.0, false, 0.9, (0.0, 0.0), "level 7 against units at 90%"),
+    level(6, "Harder", 0, Nearest, 0.0, false, 0.95, (0.0, 0.0), "level 7 against units at 95%"),
+    level(7, "VeryHard", 0, Nearest, 0.0, false, 1.0, (0.0, 0.0), "SMAC's opponent: attack-move, nearest attacker, keep target"),
+    level(8, "CheatVision", 0, Nearest, 0.0, false, 1.0, (0.0, 0.03), "level 7, but on 3% of its steps a unit fires at the team's focus target when it is in reach"),
+    level(9, "CheatMoney", 0, Nearest, 0.0, false, 1.0, (0.0, 0.3), "level 7, but on 30% of its steps a unit fires at the team's focus target when it is in reach"),
+    level(10, "CheatInsane", 0, FocusThreat, 0.0, false, 1.0, (1.0, 0.0), "v1's level 8: every unit plays the team's focus fire, every step"),
 ];
 
 /// The third ladder: every level is level 7 (SMAC's opponent, unchanged behaviour) with
@@ -441,10 +438,7 @@ mod tests {
     fn level_seven_is_smac_like() {
         let p = Difficulty::TEST.profile();
         assert_eq!(p.target_rule, TargetRule::Nearest);
-        assert_eq!(
-            (p.reaction_delay, p.lapse, p.kite, p.global_vision),
-            (0, 0.0, false, false)
-        );
+        assert_eq!((p.reaction_delay, p.lapse, p.kite), (0, 0.0, false));
         assert_eq!(p.stat_bonus, 1.0);
     }
 }
