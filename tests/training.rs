@@ -340,7 +340,7 @@ fn cgrpa_runs_log_how_far_they_move_the_utilities() {
             (shift - want).abs() <= 1e-9 * want.max(1.0),
             "{shift} vs {want}"
         );
-        // beta = 0.01 and a positive KL: the regulariser has a share, if a small one.
+        // beta = 0.1 and a positive KL: the regulariser has a share, if a small one.
         assert!(shift > 0.0 && kl > 0.0 && kl < 1.0, "{shift} {kl}");
     }
     let plain = run(small("qmix", 1500), tempfile::tempdir().unwrap().path());

@@ -1,8 +1,11 @@
 //! CGRPA's configuration and the terms it hands the loss (computed by the learner with
 //! libtorch's ops, or by `fused_cgrpa` with the CPU kernels: both give a `CgrpaTerms`).
 //!
-//! Defaults: lambda = 0.5 is the paper's table; T = 1, alpha = 0.1, beta = 0.01 and
-//! pg_coef = 0 are the project's (the paper gives no numbers for them).
+//! Defaults: lambda = 0.5 is the paper's table; T = 1, alpha = 0.1, beta = 0.1 and
+//! pg_coef = 0 are the project's (the paper gives no numbers for them). beta was 0.01
+//! until the sensitivity study (docs/results.md, "Can CGRPA change learning at all?"):
+//! on 5m_vs_6m at 1M env steps beta 0.1 beats QMIX over five seeds each where 0.01 could
+//! not be told from it; runs record the beta they used.
 
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -59,7 +62,7 @@ impl Default for CgrpaConfig {
             lambda: 0.5,
             temperature: 1.0,
             alpha: 0.1,
-            beta: 0.01,
+            beta: 0.1,
             pg_coef: 0.0,
             detach_advantage: false,
             target_argmax: TargetArgmax::Online,
