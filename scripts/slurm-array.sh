@@ -7,7 +7,8 @@
 #   clmarl report sweeps/main --out reports/main        # when the array is done
 #
 # Arguments after OUT_DIR go to `clmarl sweep` (e.g. --full for the paper's budgets:
-# list the plan with --full too).
+# list the plan with --full too; --serve 0.0.0.0:9876 to serve task INDEX's Rerun stream
+# on port 9876 + INDEX of its node, the URL in its RUN_DIR/serve.json).
 #
 # Resubmitting the same array skips finished runs and resumes interrupted ones from
 # their checkpoints. Every run is its own process and run directory: no shared state.
