@@ -3,7 +3,7 @@
 use clmarl::train::cgrpa::{CgrpaConfig, CgrpaVariant};
 use clmarl::train::config::TrainConfig;
 use clmarl::train::learner::{BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns};
-use clmarl::train::nets::{Mixer, QMixer};
+use clmarl::train::mixers::{Mixer, QMixer};
 use clmarl::train::simd;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -160,7 +160,7 @@ fn batched_counterfactuals_equal_a_slow_loop() {
 #[test]
 fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
     use clmarl::train::fused_cgrpa;
-    use clmarl::train::nets::Mixing;
+    use clmarl::train::mixers::Mixing;
     setup();
     let (vs, m) = mixer(4, 6, 3);
     let (nb, n, na) = (7, 3, 5);

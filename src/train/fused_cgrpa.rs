@@ -13,7 +13,8 @@
 use crate::train::cgrpa::CgrpaConfig;
 use crate::train::cgrpa::CgrpaTerms;
 use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
-use crate::train::nets::{HostValues, MixWeights, tensor_data};
+use crate::train::mixers::MixWeights;
+use crate::train::nets::{HostValues, tensor_data};
 use tch::{Kind, Tensor};
 
 /// A detached stand-in for `original` that collects the gradient meant for it.

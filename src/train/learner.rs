@@ -7,7 +7,8 @@ use crate::train::cgrpa::CgrpaTerms;
 use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
 use crate::train::fused_cgrpa::{self, CgrpaTrace};
-use crate::train::nets::{AgentNet, AgentTrace, Mixer, Mixing, PackedInputs, tensor_data};
+use crate::train::mixers::{self, Mixer, MixerShape, Mixing};
+use crate::train::nets::{AgentNet, AgentTrace, PackedInputs, tensor_data};
 use crate::train::optim::{Optimizer, OptimizerSettings};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -180,15 +181,20 @@ pub struct Learner {
     pub agent_vs: VarStore,
     pub agent: AgentNet,
     pub mixer_vs: VarStore,
-    pub mixer: Mixer,
+    /// None for IQL.
+    pub mixer: Option<Mixer>,
     pub target_agent_vs: VarStore,
     target_agent: AgentNet,
     pub target_mixer_vs: VarStore,
-    target_mixer: Mixer,
+    target_mixer: Option<Mixer>,
     pub optimizer: Optimizer,
 }
 
-fn build(cfg: &TrainConfig, d: &Dims, device: Device) -> (VarStore, AgentNet, VarStore, Mixer) {
+fn build(
+    cfg: &TrainConfig,
+    d: &Dims,
+    device: Device,
+) -> (VarStore, AgentNet, VarStore, Option<Mixer>) {
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x1417);
     let agent_vs = VarStore::new(device);
@@ -200,16 +206,14 @@ fn build(cfg: &TrainConfig, d: &Dims, device: Device) -> (VarStore, AgentNet, Va
         &mut rng,
     );
     let mixer_vs = VarStore::new(device);
-    let mixer = Mixer::new(
-        cfg.mixer,
-        &mixer_vs.root(),
-        d.state as i64,
-        d.n_agents as i64,
-        cfg.mixing_embed_dim,
-        cfg.hypernet_layers,
-        cfg.hypernet_embed,
-        &mut rng,
-    );
+    let shape = MixerShape {
+        state_dim: d.state as i64,
+        n_agents: d.n_agents as i64,
+        embed: cfg.mixing_embed_dim,
+        hypernet_layers: cfg.hypernet_layers,
+        hypernet_embed: cfg.hypernet_embed,
+    };
+    let mixer = mixers::build(cfg.mixer, &mixer_vs.root(), shape, &mut rng);
     (agent_vs, agent, mixer_vs, mixer)
 }
 
@@ -284,18 +288,18 @@ impl Learner {
     fn nets(&self) -> Nets<'_> {
         Nets {
             agent: &self.agent,
-            mixer: &self.mixer,
+            mixer: self.mixer.as_ref(),
             target_agent: &self.target_agent,
-            target_mixer: &self.target_mixer,
+            target_mixer: self.target_mixer.as_ref(),
         }
     }
 
     fn shared_nets(&self) -> SharedNets {
         SharedNets {
             agent: self.agent.share(),
-            mixer: self.mixer.share(),
+            mixer: self.mixer.as_ref().map(Mixer::share),
             target_agent: self.target_agent.share(),
-            target_mixer: self.target_mixer.share(),
+            target_mixer: self.target_mixer.as_ref().map(Mixer::share),
         }
     }
 
@@ -457,26 +461,26 @@ struct LossSpec {
 /// The four networks of a loss.
 struct Nets<'a> {
     agent: &'a AgentNet,
-    mixer: &'a Mixer,
+    mixer: Option<&'a Mixer>,
     target_agent: &'a AgentNet,
-    target_mixer: &'a Mixer,
+    target_mixer: Option<&'a Mixer>,
 }
 
 /// Handles on the learner's networks (shared weights) that can move to a thread.
 struct SharedNets {
     agent: AgentNet,
-    mixer: Mixer,
+    mixer: Option<Mixer>,
     target_agent: AgentNet,
-    target_mixer: Mixer,
+    target_mixer: Option<Mixer>,
 }
 
 impl SharedNets {
     fn nets(&self) -> Nets<'_> {
         Nets {
             agent: &self.agent,
-            mixer: &self.mixer,
+            mixer: self.mixer.as_ref(),
             target_agent: &self.target_agent,
-            target_mixer: &self.target_mixer,
+            target_mixer: self.target_mixer.as_ref(),
         }
     }
 }
@@ -602,60 +606,62 @@ fn loss_on(
 
     // Online side.
     let mut stats = PartStats::default();
-    let (q_tot, cg) = if spec.mixer_kind == MixerKind::None {
-        (chosen.shallow_clone(), None)
-    } else if fused_cgrpa {
-        let weights = qmix_weights(nets.mixer.mixing(&states_now.reshape([nb, -1])));
-        let on = fused_cgrpa::online(
-            &spec.cgrpa,
-            &weights,
-            &flat(&q_now, na),
-            &flat(&avail_now, na),
-            &bt.actions.reshape([nb, n]),
-        );
-        let adv = if spec.cgrpa.detach_advantage {
-            on.terms.advantage.detach()
-        } else {
-            on.terms.advantage.shallow_clone()
-        };
-        let tilde = &on.chosen + adv * lambda;
-        traces.cgrpa = Some(on.trace);
-        (
-            on.weights.apply(&tilde.view([nb, 1, n])).view([b, t]),
-            Some(on.terms),
-        )
-    } else if use_cgrpa {
-        let mixing = nets.mixer.mixing(&states_now.reshape([nb, -1]));
-        let terms = match spec.cgrpa.variant {
-            CgrpaVariant::Paper => {
-                cgrpa_paper(
-                    &spec.cgrpa,
-                    &mixing,
-                    &flat(&q_now, na),
-                    &flat(&avail_now, na),
-                    &chosen.reshape([nb, n]),
-                )
-                .0
-            }
-            _ => cgrpa_reference(
+    let (q_tot, cg) = match nets.mixer {
+        // IQL: each agent's utility is its own value.
+        None => (chosen.shallow_clone(), None),
+        Some(mixer) if fused_cgrpa => {
+            let weights = qmix_weights(mixer.mixing(&states_now.reshape([nb, -1])));
+            let on = fused_cgrpa::online(
+                &spec.cgrpa,
+                &weights,
                 &flat(&q_now, na),
                 &flat(&avail_now, na),
                 &bt.actions.reshape([nb, n]),
-                &chosen.reshape([nb, n]),
-            ),
-        };
-        let adv = if spec.cgrpa.detach_advantage {
-            terms.advantage.detach()
-        } else {
-            terms.advantage.shallow_clone()
-        };
-        let tilde = chosen.reshape([nb, n]) + adv * lambda;
-        (
-            mixing.apply(&tilde.view([nb, 1, n])).view([b, t]),
-            Some(terms),
-        )
-    } else {
-        (mix(nets.mixer, &chosen, &states_now), None)
+            );
+            let adv = if spec.cgrpa.detach_advantage {
+                on.terms.advantage.detach()
+            } else {
+                on.terms.advantage.shallow_clone()
+            };
+            let tilde = &on.chosen + adv * lambda;
+            traces.cgrpa = Some(on.trace);
+            (
+                on.weights.apply(&tilde.view([nb, 1, n])).view([b, t]),
+                Some(on.terms),
+            )
+        }
+        Some(mixer) if use_cgrpa => {
+            let mixing = mixer.mixing(&states_now.reshape([nb, -1]));
+            let terms = match spec.cgrpa.variant {
+                CgrpaVariant::Paper => {
+                    cgrpa_paper(
+                        &spec.cgrpa,
+                        &mixing,
+                        &flat(&q_now, na),
+                        &flat(&avail_now, na),
+                        &chosen.reshape([nb, n]),
+                    )
+                    .0
+                }
+                _ => cgrpa_reference(
+                    &flat(&q_now, na),
+                    &flat(&avail_now, na),
+                    &bt.actions.reshape([nb, n]),
+                    &chosen.reshape([nb, n]),
+                ),
+            };
+            let adv = if spec.cgrpa.detach_advantage {
+                terms.advantage.detach()
+            } else {
+                terms.advantage.shallow_clone()
+            };
+            let tilde = chosen.reshape([nb, n]) + adv * lambda;
+            (
+                mixing.apply(&tilde.view([nb, 1, n])).view([b, t]),
+                Some(terms),
+            )
+        }
+        Some(mixer) => (mix(mixer, &chosen, &states_now), None),
     };
 
     // Target side (no gradients).
@@ -679,10 +685,10 @@ fn loss_on(
             };
         let best = argmax_source.argmax(3, true);
         let tmax = tq_next.gather(3, &best, false).squeeze_dim(3); // [B, T, n]
-        if spec.mixer_kind == MixerKind::None {
+        let Some(target_mixer) = nets.target_mixer else {
             return tmax;
-        }
-        let mixing = nets.target_mixer.mixing(&states_next.reshape([nb, -1]));
+        };
+        let mixing = target_mixer.mixing(&states_next.reshape([nb, -1]));
         let mut utilities = tmax.reshape([nb, n]);
         if use_cgrpa && spec.cgrpa.variant == CgrpaVariant::Paper {
             let q_next = flat(&target_out.narrow(1, 1, t), na);
@@ -706,7 +712,7 @@ fn loss_on(
         mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
     });
 
-    let (reward, term, m) = if spec.mixer_kind == MixerKind::None {
+    let (reward, term, m) = if nets.mixer.is_none() {
         (
             bt.reward.unsqueeze(-1),
             bt.terminated.unsqueeze(-1),
@@ -768,7 +774,7 @@ fn loss_on(
 }
 
 /// QMIX's per-state weights (the fused CGRPA path runs on QMIX only).
-fn qmix_weights(mixing: Mixing) -> crate::train::nets::MixWeights {
+fn qmix_weights(mixing: Mixing) -> mixers::MixWeights {
     match mixing {
         Mixing::Qmix(w) => w,
         Mixing::Vdn => unreachable!("the fused CGRPA path is taken for QMIX only"),

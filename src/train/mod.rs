@@ -15,6 +15,7 @@ pub mod fused_cgrpa;
 pub mod gemm;
 pub mod learner;
 pub mod metrics;
+pub mod mixers;
 pub mod nets;
 pub mod optim;
 pub mod progress;
