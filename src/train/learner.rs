@@ -565,48 +565,116 @@ struct Traces {
     cgrpa: Option<CgrpaTrace>,
 }
 
-/// The loss of (part of) a batch and its additive statistics, normalised by the whole
-/// batch's counts (`norms`) so that the parts of a split batch add up to the whole.
-fn loss_on(
+/// One batch's tensors as the loss reads them: steps 0..T of the episodes (T + 1 with the
+/// bootstrap step), flattened to N = B x T rows where CGRPA and the mixers want them.
+struct Steps {
+    b: i64,
+    t: i64,
+    n: i64,
+    na: i64,
+    /// The online agents' utilities at every step, the bootstrap one included [B, T+1, n, A].
+    mac_out: Tensor,
+    q_now: Tensor,
+    avail_now: Tensor,
+    avail_next: Tensor,
+    /// Q_i(u_i) of the actions taken [B, T, n].
+    chosen: Tensor,
+    states_now: Tensor,
+    states_next: Tensor,
+    /// Steps that count in the TD loss [B, T].
+    mask: Tensor,
+}
+
+impl Steps {
+    fn new(bt: &BatchTensors, n: i64, na: i64, mac_out: Tensor) -> Steps {
+        let size = bt.reward.size();
+        let (b, t) = (size[0], size[1]);
+        let q_now = mac_out.narrow(1, 0, t);
+        let chosen = q_now
+            .gather(3, &bt.actions.unsqueeze(3), false)
+            .squeeze_dim(3);
+        Steps {
+            b,
+            t,
+            n,
+            na,
+            avail_now: bt.avail.narrow(1, 0, t),
+            avail_next: bt.avail.narrow(1, 1, t),
+            chosen,
+            states_now: bt.state.narrow(1, 0, t),
+            states_next: bt.state.narrow(1, 1, t),
+            mask: td_mask(bt),
+            q_now,
+            mac_out,
+        }
+    }
+
+    fn nb(&self) -> i64 {
+        self.b * self.t
+    }
+
+    /// [B, T, n, last] -> [N, n, last].
+    fn flat(&self, x: &Tensor, last: i64) -> Tensor {
+        x.reshape([self.nb(), self.n, last])
+    }
+}
+
+/// Which CGRPA runs in a loss, decided from the spec once.
+#[derive(Clone, Copy)]
+struct CgrpaUse {
+    /// CGRPA's advantage enters the utilities (not with IQL, which has no mixer).
+    on: bool,
+    /// The paper's variant on QMIX with the fused CPU kernel.
+    fused: bool,
+}
+
+impl CgrpaUse {
+    fn of(spec: &LossSpec) -> CgrpaUse {
+        CgrpaUse {
+            on: spec.cgrpa.variant != CgrpaVariant::Off && spec.mixer_kind != MixerKind::None,
+            fused: spec.fused_kernels
+                && spec.cgrpa.variant == CgrpaVariant::Paper
+                && spec.mixer_kind == MixerKind::Qmix,
+        }
+    }
+}
+
+/// The agents' utilities for every step: the fused kernel (its trace kept for the
+/// backward pass) or libtorch's ops [B, T+1, n, A].
+fn agent_utilities(
+    agent: &AgentNet,
+    bt: &BatchTensors,
+    packed: Option<&PackedInputs>,
+    trace: Option<&mut Option<AgentTrace>>,
+) -> Tensor {
+    match packed {
+        Some(packed) => {
+            let (q, t) = agent.forward_seq_fused(packed, trace.is_some());
+            if let Some(slot) = trace {
+                *slot = t;
+            }
+            q
+        }
+        None => agent.forward_seq(&bt.inputs),
+    }
+}
+
+/// Q_tot of the actions taken [B, T], with CGRPA's advantage infused into the utilities
+/// (Q~_i = Q_i + lambda A_i) where it runs, and CGRPA's terms for the loss.
+fn online_q_tot(
     spec: &LossSpec,
     nets: &Nets,
     bt: &BatchTensors,
-    norms: &Norms,
-) -> (Tensor, PartStats, Traces) {
-    let size = bt.reward.size();
-    let (b, t) = (size[0], size[1]);
-    let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
-    let mut traces = Traces::default();
-    let packed = spec
-        .fused_kernels
-        .then(|| packed_inputs(bt, spec.packed_sequences));
-    let mac_out = if let Some(packed) = &packed {
-        let (q, trace) = nets.agent.forward_seq_fused(packed, true);
-        traces.agent = trace;
-        q
-    } else {
-        nets.agent.forward_seq(&bt.inputs)
-    }; // [B, T+1, n, A]
-    let q_now = mac_out.narrow(1, 0, t);
-    let avail_now = bt.avail.narrow(1, 0, t);
-    let avail_next = bt.avail.narrow(1, 1, t);
-    let chosen = q_now
-        .gather(3, &bt.actions.unsqueeze(3), false)
-        .squeeze_dim(3); // [B, T, n]
-    let states_now = bt.state.narrow(1, 0, t);
-    let states_next = bt.state.narrow(1, 1, t);
-    let mask = td_mask(bt);
-    let nb = b * t;
-    let flat = |x: &Tensor, last: i64| x.reshape([nb, n, last]);
-    let use_cgrpa = spec.cgrpa.variant != CgrpaVariant::Off && spec.mixer_kind != MixerKind::None;
-    let fused_cgrpa = spec.fused_kernels
-        && spec.cgrpa.variant == CgrpaVariant::Paper
-        && spec.mixer_kind == MixerKind::Qmix;
+    s: &Steps,
+    cgrpa: CgrpaUse,
+    cgrpa_trace: &mut Option<CgrpaTrace>,
+) -> (Tensor, Option<CgrpaTerms>) {
+    let (b, t, n, na, nb) = (s.b, s.t, s.n, s.na, s.nb());
+    let (q_now, chosen, avail_now, states_now) = (&s.q_now, &s.chosen, &s.avail_now, &s.states_now);
+    let flat = |x: &Tensor, last: i64| s.flat(x, last);
+    let (use_cgrpa, fused_cgrpa) = (cgrpa.on, cgrpa.fused);
     let lambda = spec.cgrpa.lambda;
-
-    // Online side.
-    let mut stats = PartStats::default();
-    let (q_tot, cg) = match nets.mixer {
+    match nets.mixer {
         // IQL: each agent's utility is its own value.
         None => (chosen.shallow_clone(), None),
         Some(mixer) if fused_cgrpa => {
@@ -614,8 +682,8 @@ fn loss_on(
             let on = fused_cgrpa::online(
                 &spec.cgrpa,
                 &weights,
-                &flat(&q_now, na),
-                &flat(&avail_now, na),
+                &flat(q_now, na),
+                &flat(avail_now, na),
                 &bt.actions.reshape([nb, n]),
             );
             let adv = if spec.cgrpa.detach_advantage {
@@ -624,7 +692,7 @@ fn loss_on(
                 on.terms.advantage.shallow_clone()
             };
             let tilde = &on.chosen + adv * lambda;
-            traces.cgrpa = Some(on.trace);
+            *cgrpa_trace = Some(on.trace);
             (
                 on.weights.apply(&tilde.view([nb, 1, n])).view([b, t]),
                 Some(on.terms),
@@ -637,15 +705,15 @@ fn loss_on(
                     cgrpa_paper(
                         &spec.cgrpa,
                         &mixing,
-                        &flat(&q_now, na),
-                        &flat(&avail_now, na),
+                        &flat(q_now, na),
+                        &flat(avail_now, na),
                         &chosen.reshape([nb, n]),
                     )
                     .0
                 }
                 _ => cgrpa_reference(
-                    &flat(&q_now, na),
-                    &flat(&avail_now, na),
+                    &flat(q_now, na),
+                    &flat(avail_now, na),
                     &bt.actions.reshape([nb, n]),
                     &chosen.reshape([nb, n]),
                 ),
@@ -661,56 +729,92 @@ fn loss_on(
                 Some(terms),
             )
         }
-        Some(mixer) => (mix(mixer, &chosen, &states_now), None),
-    };
+        Some(mixer) => (mix(mixer, chosen, states_now), None),
+    }
+}
 
-    // Target side (no gradients).
-    let target = tch::no_grad(|| {
-        let target_out = if let Some(packed) = &packed {
-            nets.target_agent.forward_seq_fused(packed, false).0
+/// The TD target's bootstrap values [B, T] (or [B, T, n] for IQL) from the target
+/// networks: the double-Q argmax (or the target's own, as CGRPA's paper variant may ask),
+/// then the target mixer over utilities that carry CGRPA's advantage too. No gradients.
+fn target_values(
+    spec: &LossSpec,
+    nets: &Nets,
+    bt: &BatchTensors,
+    s: &Steps,
+    packed: Option<&PackedInputs>,
+    cgrpa: CgrpaUse,
+) -> Tensor {
+    let (b, t, n, na, nb) = (s.b, s.t, s.n, s.na, s.nb());
+    let (mac_out, avail_next, states_next) = (&s.mac_out, &s.avail_next, &s.states_next);
+    let flat = |x: &Tensor, last: i64| s.flat(x, last);
+    let (use_cgrpa, fused_cgrpa) = (cgrpa.on, cgrpa.fused);
+    let lambda = spec.cgrpa.lambda;
+
+    let target_out = agent_utilities(nets.target_agent, bt, packed, None);
+    let tq_next = target_out
+        .narrow(1, 1, t)
+        .masked_fill(&avail_next.eq(0.0), NEG);
+    let argmax_source =
+        if spec.double_q && !(use_cgrpa && spec.cgrpa.target_argmax == TargetArgmax::Target) {
+            mac_out
+                .detach()
+                .narrow(1, 1, t)
+                .masked_fill(&avail_next.eq(0.0), NEG)
         } else {
-            nets.target_agent.forward_seq(&bt.inputs)
+            tq_next.shallow_clone()
         };
-        let tq_next = target_out
-            .narrow(1, 1, t)
-            .masked_fill(&avail_next.eq(0.0), NEG);
-        let argmax_source =
-            if spec.double_q && !(use_cgrpa && spec.cgrpa.target_argmax == TargetArgmax::Target) {
-                mac_out
-                    .detach()
-                    .narrow(1, 1, t)
-                    .masked_fill(&avail_next.eq(0.0), NEG)
-            } else {
-                tq_next.shallow_clone()
-            };
-        let best = argmax_source.argmax(3, true);
-        let tmax = tq_next.gather(3, &best, false).squeeze_dim(3); // [B, T, n]
-        let Some(target_mixer) = nets.target_mixer else {
-            return tmax;
+    let best = argmax_source.argmax(3, true);
+    let tmax = tq_next.gather(3, &best, false).squeeze_dim(3); // [B, T, n]
+    let Some(target_mixer) = nets.target_mixer else {
+        return tmax;
+    };
+    let mixing = target_mixer.mixing(&states_next.reshape([nb, -1]));
+    let mut utilities = tmax.reshape([nb, n]);
+    if use_cgrpa && spec.cgrpa.variant == CgrpaVariant::Paper {
+        let q_next = flat(&target_out.narrow(1, 1, t), na);
+        let advantage = match &mixing {
+            Mixing::Qmix(weights) if fused_cgrpa => fused_cgrpa::target_advantage(
+                &spec.cgrpa,
+                weights,
+                &q_next,
+                &flat(avail_next, na),
+                &best.reshape([nb, n]),
+            ),
+            _ => {
+                let avail = flat(avail_next, na);
+                cgrpa_paper(&spec.cgrpa, &mixing, &q_next, &avail, &utilities)
+                    .0
+                    .advantage
+            }
         };
-        let mixing = target_mixer.mixing(&states_next.reshape([nb, -1]));
-        let mut utilities = tmax.reshape([nb, n]);
-        if use_cgrpa && spec.cgrpa.variant == CgrpaVariant::Paper {
-            let q_next = flat(&target_out.narrow(1, 1, t), na);
-            let advantage = match &mixing {
-                Mixing::Qmix(weights) if fused_cgrpa => fused_cgrpa::target_advantage(
-                    &spec.cgrpa,
-                    weights,
-                    &q_next,
-                    &flat(&avail_next, na),
-                    &best.reshape([nb, n]),
-                ),
-                _ => {
-                    let avail = flat(&avail_next, na);
-                    cgrpa_paper(&spec.cgrpa, &mixing, &q_next, &avail, &utilities)
-                        .0
-                        .advantage
-                }
-            };
-            utilities = &utilities + advantage * lambda;
-        }
-        mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
-    });
+        utilities = &utilities + advantage * lambda;
+    }
+    mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
+}
+
+/// The loss of (part of) a batch and its additive statistics, normalised by the whole
+/// batch's counts (`norms`) so that the parts of a split batch add up to the whole. In
+/// order: the agents' utilities, Q_tot of the actions taken (CGRPA infused), the TD
+/// target from the target networks, the TD loss, CGRPA's KL and policy-gradient terms.
+fn loss_on(
+    spec: &LossSpec,
+    nets: &Nets,
+    bt: &BatchTensors,
+    norms: &Norms,
+) -> (Tensor, PartStats, Traces) {
+    let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
+    let mut traces = Traces::default();
+    let packed = spec
+        .fused_kernels
+        .then(|| packed_inputs(bt, spec.packed_sequences));
+    let mac_out = agent_utilities(nets.agent, bt, packed.as_ref(), Some(&mut traces.agent));
+    let s = Steps::new(bt, n, na, mac_out);
+    let cgrpa = CgrpaUse::of(spec);
+    let (q_tot, cg) = online_q_tot(spec, nets, bt, &s, cgrpa, &mut traces.cgrpa);
+    let target = tch::no_grad(|| target_values(spec, nets, bt, &s, packed.as_ref(), cgrpa));
+    let (b, t, nb) = (s.b, s.t, s.nb());
+    let mask = &s.mask;
+    let mut stats = PartStats::default();
 
     let (reward, term, m) = if nets.mixer.is_none() {
         (
