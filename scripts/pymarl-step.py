@@ -12,7 +12,7 @@ Shapes come from `clmarl maps --json`, so they are the arena's.
     /tmp/pymarl-venv/bin/python scripts/pymarl-step.py --clmarl target/release/clmarl \\
         --maps 3m,MMM2 --threads 2
 
-Run it in the same sitting as `clmarl bench learner` and read the two as a ratio: this
+Run it right after `clmarl bench learner` on the same machine and read the two as a ratio: this
 machine's speed drifts over minutes.
 """
 import argparse

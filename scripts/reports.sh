@@ -32,16 +32,16 @@ report $runs/curricula-2s3z-1m $runs/curriculum-1m/2s3z/qmix+cgrpa $runs/baselin
     --out $out/curricula-2s3z-1m \
     --title "2s3z: qmix+flexdiff and cl-marl under the calibrated preset with the quick revert, with qmix+cgrpa, VDN and IQL at level 7; 1M env steps, seeds 1-3 (QMIX: results/baselines-1m-qmix)"
 # QMIX seed 1 on 5m_vs_6m is the 2M run, cut at 1M like the others.
-report $runs/5m_vs_6m-1m $out/5m_vs_6m-qmix-2M --budget 1000000 --out $out/5m_vs_6m-1m \
+report $runs/5m_vs_6m-1m $runs/5m_vs_6m-qmix-2M --budget 1000000 --out $out/5m_vs_6m-1m \
     --compare "qmix+flexdiff,qmix" --compare "cl-marl,qmix" --compare "qmix+cgrpa,qmix" \
     --title "5m_vs_6m at 1M env steps (experiments/5m_vs_6m-1m.toml; QMIX seed 1: the 2M run cut at 1M)"
-report $out/5m_vs_6m-qmix-2M --out $out/5m_vs_6m-qmix-2M \
+report $runs/5m_vs_6m-qmix-2M --out $out/5m_vs_6m-qmix-2M \
     --title "QMIX on 5m_vs_6m, 2M env steps, seed 1"
 report $runs/cgrpa-screen --out $out/cgrpa-screen \
     --title "Can CGRPA change learning at all? QMIX, CGRPA's defaults and one knob at a time on 3m and 5m_vs_6m, 100k env steps (experiments/cgrpa-screen-*.toml)"
 report $runs/cgrpa-1m-3m --out $out/cgrpa-1m-3m --compare "qmix+cgrpa [cgrpa.beta=0.1],qmix" \
     --title "CGRPA's one candidate from the screen (beta 0.1) against QMIX on 3m at 1M env steps, seeds 1-3 (experiments/cgrpa-screen-{base,3m-beta}.toml --full)"
-report $runs/cgrpa-1m-5m $runs/5m_vs_6m-1m/5m_vs_6m/qmix $runs/5m_vs_6m-qmix-1m-more-seeds $out/5m_vs_6m-qmix-2M \
+report $runs/cgrpa-1m-5m $runs/5m_vs_6m-1m/5m_vs_6m/qmix $runs/5m_vs_6m-qmix-1m-more-seeds $runs/5m_vs_6m-qmix-2M \
     --budget 1000000 --out $out/cgrpa-1m-5m --compare "qmix+cgrpa [cgrpa.beta=0.1],qmix" \
     --title "CGRPA with beta 0.1 against QMIX on 5m_vs_6m at 1M env steps, seeds 1-5 each (CGRPA: experiments/cgrpa-screen-5m-beta.toml --full; QMIX seeds 1-3 from 5m_vs_6m-1m, seed 1 the 2M run cut at 1M, seeds 4-5 from 5m_vs_6m-qmix-1m-more-seeds)"
 echo "reports regenerated under $out/"
