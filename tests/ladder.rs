@@ -9,7 +9,7 @@ use common::{clmarl, text};
 
 /// The checks v3 fails on these policies, as docs/arena.md reports them.
 const KNOWN_FAILURES: [&str; 2] = [
-    // Held out: 8m's five masters have a median of 0.52 at 9 and 0.07 at 10.
+    // Held out (seeds 2-4): 8m's six masters have a median of 0.54 at 9 and 0.07 at 10.
     "8m: no step of the masters' median drops more than 0.4",
     // A policy that stalls to the time limit (not a master: 0.75 at 7) wins less at 1-6.
     "8m s2 993k [held out]: no level harder than the one above it beyond noise",
