@@ -48,11 +48,8 @@ fn headless_run_every(dir: &Path, test_interval: u64) -> (std::thread::JoinHandl
     trainer.set_commands(rx);
     let (endpoint, sink) = server::start(dir, tx, trainer.control_state()).unwrap();
     trainer.add_sink(Box::new(sink));
-    // A free port: bound by the OS, then given to the server.
-    let addr = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap();
+    let port = clmarl::viz::viewer::free_local_port().unwrap();
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
     let served = serve::serve(addr, rerun::MemoryLimit::from_bytes(64 << 20), None).unwrap();
     let url = served.urls.grpc.clone();
     let rerun_sink = RerunSink::new(

@@ -18,14 +18,6 @@ fn playwright_modules() -> Option<PathBuf> {
         .then_some(modules)
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn until(what: &str, mut cond: impl FnMut() -> bool) {
     let start = Instant::now();
     while !cond() {
@@ -53,6 +45,7 @@ fn the_served_web_viewer_reads_the_run_in_a_headless_browser() {
     };
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
+    let free_port = || clmarl::viz::viewer::free_local_port().unwrap();
     let (grpc, web) = (free_port(), free_port());
     let mut train = clmarl()
         .args([

@@ -49,20 +49,7 @@ struct ServeFigure {
 }
 
 fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match s.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => s[n / 2],
-        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-    }
-}
-
-/// A port the OS says is free now.
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
+    super::report::aggregate::quantile(v, 0.5)
 }
 
 fn train(exe: &Path, args: &BenchServeArgs, dir: &Path, serve: Option<u16>) -> Result<Child> {
@@ -212,7 +199,7 @@ pub fn serve(args: &BenchServeArgs) -> Result<ExitCode> {
         (vec![], vec![], vec![], vec![]);
     for k in 0..args.rounds {
         let (plain_dir, watched_dir) = (run_dir("plain", k), run_dir("watched", k));
-        let port = free_port()?;
+        let port = crate::viz::viewer::free_local_port()?;
         let (plain_run, watched_run) = if k % 2 == 0 {
             let p = train(&exe, args, &plain_dir, None)?;
             (p, train(&exe, args, &watched_dir, Some(port))?)

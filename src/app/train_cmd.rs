@@ -173,7 +173,12 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
         }
     };
     let served = serve_stream(args, &trainer.opts.run_dir)?;
-    let viewer = attach_rerun(&mut trainer, args, embedded_stream, served.as_ref())?;
+    let viewer = attach_rerun(
+        &mut trainer,
+        args,
+        embedded_stream,
+        served.as_ref().map(|s| &s.served),
+    )?;
     // The run's commands: from its dashboard and from its control endpoint alike.
     let (cmd_tx, cmd_rx) = super::dashboard::channel::command_channel();
     trainer.set_commands(cmd_rx);
@@ -213,27 +218,35 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
         drop(cmd_tx);
     }
     drop(control);
-    if served.is_some() {
-        let _ = std::fs::remove_file(dir.join(crate::viz::serve::SERVE_FILE));
-    }
     drop(served);
     report_end(&dir, t_max)
+}
+
+/// A served run's servers and the serve.json that names them: the file goes with the
+/// servers however the run ends (a finished run, an error, a panic on the way out).
+struct Serving {
+    served: crate::viz::serve::Served,
+    file: PathBuf,
+}
+
+impl Drop for Serving {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.file);
+    }
 }
 
 /// `--serve` / `--serve-web`: Rerun's servers for this run, their URLs printed and
 /// written to RUN_DIR/serve.json. A port that cannot be served is an error before the
 /// run starts.
-fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<crate::viz::serve::Served>> {
+fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<Serving>> {
     use crate::viz::serve;
     let Some(addr) = args.serve.or(args.serve_web.map(|_| serve::DEFAULT_ADDR)) else {
         return Ok(None);
     };
     let served = serve::serve(addr, args.serve_memory, args.serve_web)?;
     std::fs::create_dir_all(run_dir)?;
-    std::fs::write(
-        run_dir.join(crate::viz::serve::SERVE_FILE),
-        serde_json::to_string_pretty(&served.urls)?,
-    )?;
+    let file = run_dir.join(serve::SERVE_FILE);
+    std::fs::write(&file, serde_json::to_string_pretty(&served.urls)?)?;
     if !args.quiet {
         eprintln!(
             "serving the Rerun stream at {} (open it with `rerun {}`), keeping up to {} of history",
@@ -243,7 +256,7 @@ fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<crate::viz::s
             eprintln!("serving Rerun's web viewer at {web}");
         }
     }
-    Ok(Some(served))
+    Ok(Some(Serving { served, file }))
 }
 
 /// The run's control endpoint (`app::control`): `clmarl control` and `clmarl dashboard`

@@ -124,16 +124,7 @@ pub fn serve(
 /// The web viewer's page with the stream to open (`?url=`, percent-encoded as Rerun's
 /// own `host_web_viewer` writes it).
 fn web_page_url(server: &str, grpc: &str) -> String {
-    let encoded: String = grpc
-        .bytes()
-        .map(|b| {
-            if b.is_ascii_alphanumeric() {
-                (b as char).to_string()
-            } else {
-                format!("%{b:02X}")
-            }
-        })
-        .collect();
+    let encoded = percent_encoding::utf8_percent_encode(grpc, percent_encoding::NON_ALPHANUMERIC);
     format!("{server}?url={encoded}")
 }
 

@@ -74,11 +74,12 @@ pub fn viewer_window(screen: (u32, u32)) -> ((u32, u32), (u32, u32), (u32, u32))
     ((viewer_w, height), (viewer_w, 0), (w - viewer_w, height))
 }
 
-/// A port on the loopback interface that nothing listens on now. A fixed port made a
-/// second run's viewer exit at once while an earlier viewer still held it.
+/// A port on the loopback interface that nothing listens on now (for a viewer, a served
+/// stream in a benchmark or a test). A fixed port made a second run's viewer exit at once
+/// while an earlier viewer still held it.
 pub fn free_local_port() -> Result<u16> {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0")
-        .context("cannot find a free local port for the Rerun viewer")?;
+    let listener =
+        std::net::TcpListener::bind("127.0.0.1:0").context("cannot find a free local port")?;
     Ok(listener.local_addr()?.port())
 }
 
