@@ -174,7 +174,11 @@ fn dead_agents_can_only_noop_and_observe_zeros() {
 #[test]
 fn stat_bonuses_apply_at_nine_and_ten_of_v1() {
     let map = map_by_name("3m").unwrap();
-    for (ladder, bonus) in [(Ladder::V1, [1.0, 1.1, 1.25]), (Ladder::V3, [1.0; 3])] {
+    for (ladder, bonus) in [
+        (Ladder::V1, [1.0, 1.1, 1.25]),
+        (Ladder::V3, [1.0; 3]),
+        (Ladder::V4, [1.0; 3]),
+    ] {
         let cfg = EnvConfig {
             ladder,
             ..EnvConfig::default()
@@ -272,6 +276,8 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
         ("2s3z", Ladder::V2),
         ("3m", Ladder::V3),
         ("2s3z", Ladder::V3),
+        ("3m", Ladder::V4),
+        ("2s3z", Ladder::V4),
     ] {
         let map = map_by_name(name).unwrap();
         let cfg = EnvConfig {

@@ -1,4 +1,4 @@
-//! Ladder v3 graded on the archived checkpoints of real training runs
+//! Ladder v4 graded on the archived checkpoints of real training runs
 //! (results/ladder-policies.toml, docs/arena.md "Ladders"): every check passes but the
 //! ones docs/arena.md reports as failing, and those are named here, so that a change to
 //! the arena that breaks another shows at once.
@@ -7,18 +7,16 @@ mod common;
 
 use common::{clmarl, text};
 
-/// The checks v3 fails on these policies, as docs/arena.md reports them.
-const KNOWN_FAILURES: [&str; 2] = [
-    // Held out (seeds 2-4): 8m's six masters have a median of 0.54 at 9 and 0.07 at 10.
-    "8m: no step of the masters' median drops more than 0.4",
+/// The checks v4 fails on these policies, as docs/arena.md reports them.
+const KNOWN_FAILURES: [&str; 1] = [
     // A policy that stalls to the time limit (not a master: 0.75 at 7) wins less at 1-6.
     "8m s2 993k [held out]: no level harder than the one above it beyond noise",
 ];
 
 #[test]
-fn ladder_v3_grades_the_archived_policies() {
+fn ladder_v4_grades_the_archived_policies() {
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/results/ladder-policies.toml");
-    let out = clmarl(&["grade-ladder", file, "--ladder", "v3", "--json"]);
+    let out = clmarl(&["grade-ladder", file, "--ladder", "v4", "--json"]);
     // Exit status 1 is a failed check; anything else is an error.
     assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

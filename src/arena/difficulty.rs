@@ -5,11 +5,12 @@
 //! real. Level 7, the test level, plays like the opponent on SMAC's maps (attack-move
 //! toward the agents, acquire the nearest attacker, keep it, no coordinated focus fire,
 //! no kiting), so results at 7 stay comparable with SMAC's. The levels around it come
-//! in ladders: v3, the default, keeps level 7's behaviour everywhere and moves one
+//! in ladders: v4, the default, keeps level 7's behaviour everywhere and moves one
 //! lever, how often a shot lands (the agents' below 7, the enemy's above), because
 //! behaviours a trained policy never met play as a different game, not a harder one;
-//! v1 (slower reactions, random targets and lapses at 1-6, focus fire, global vision,
-//! kiting and stat bonuses at 8-10) and the v2 draft stay selectable (docs/arena.md).
+//! v3 is v4 with a bigger last step; v1 (slower reactions, random targets and lapses at
+//! 1-6, focus fire, global vision, kiting and stat bonuses at 8-10) and the v2 draft stay
+//! selectable (docs/arena.md).
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -27,21 +28,25 @@ pub enum Ladder {
     /// A draft graded for learners: 1-6 are level 7 against weaker units (the same game,
     /// easier), 8-10 add in-reach focus fire, then v1's level 8 (docs/arena.md).
     V2,
-    /// The default for new runs: every level is level 7 (SMAC's opponent) with one
-    /// lever, the agents' shots (1-6) or the enemy's (8-10) landing twice on a share of
-    /// shots; graded on learned policies in docs/arena.md.
-    #[default]
+    /// Every level is level 7 (SMAC's opponent) with one lever, the agents' shots (1-6)
+    /// or the enemy's (8-10) landing twice on a share of shots; its last step (80% of
+    /// the enemy's shots at 10) is too big for strong 8m policies (docs/arena.md).
     V3,
+    /// The default for new runs: v3 with a smaller last step (70% of the enemy's shots
+    /// land twice at 10); graded on learned policies in docs/arena.md.
+    #[default]
+    V4,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 3] = [Ladder::V1, Ladder::V2, Ladder::V3];
+    pub const ALL: [Ladder; 4] = [Ladder::V1, Ladder::V2, Ladder::V3, Ladder::V4];
 
     pub fn levels(self) -> &'static [LevelProfile; 10] {
         match self {
             Ladder::V1 => &LEVELS,
             Ladder::V2 => &LEVELS_V2,
             Ladder::V3 => &LEVELS_V3,
+            Ladder::V4 => &LEVELS_V4,
         }
     }
 }
@@ -52,6 +57,7 @@ impl fmt::Display for Ladder {
             Ladder::V1 => "v1",
             Ladder::V2 => "v2",
             Ladder::V3 => "v3",
+            Ladder::V4 => "v4",
         })
     }
 }
@@ -63,7 +69,8 @@ impl std::str::FromStr for Ladder {
             "v1" => Ok(Ladder::V1),
             "v2" => Ok(Ladder::V2),
             "v3" => Ok(Ladder::V3),
-            other => Err(format!("unknown ladder '{other}': use v1, v2 or v3")),
+            "v4" => Ok(Ladder::V4),
+            other => Err(format!("unknown ladder '{other}': use v1, v2, v3 or v4")),
         }
     }
 }
@@ -330,6 +337,21 @@ pub static LEVELS_V3: [LevelProfile; 10] = [
     level7_landing(10, "CheatInsane", (1.0, 1.8), "level 7, 80% of the enemy's shots land twice"),
 ];
 
+/// The fourth ladder: v3 with a smaller last step. Level 10's 80% put the strongest 8m
+/// masters from about 0.55 at 9 to under 0.1 at 10 (a drop over the 0.4 a step may
+/// take); at 70% they keep about 0.15, while 2s3z's and 5m_vs_6m's masters stay under
+/// 0.1 (docs/arena.md, "v4").
+pub static LEVELS_V4: [LevelProfile; 10] = {
+    let mut t = LEVELS_V3;
+    t[9] = level7_landing(
+        10,
+        "CheatInsane",
+        (1.0, 1.7),
+        "level 7, 70% of the enemy's shots land twice",
+    );
+    t
+};
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -387,7 +409,11 @@ mod tests {
             );
         }
         assert_eq!("v2".parse::<Ladder>(), Ok(Ladder::V2));
-        assert!("v4".parse::<Ladder>().unwrap_err().contains("v1, v2 or v3"));
+        assert!(
+            "v5".parse::<Ladder>()
+                .unwrap_err()
+                .contains("v1, v2, v3 or v4")
+        );
         // v2 below 7: one lever, the units' strength, and SMAC's own targeting.
         let v2 = Ladder::V2.levels();
         for w in v2[..7].windows(2) {
@@ -432,6 +458,27 @@ mod tests {
         for l in LEVELS.iter().chain(LEVELS_V2.iter()) {
             assert_eq!((l.hits_per_shot, l.ally_hits_per_shot), (1.0, 1.0));
         }
+    }
+
+    #[test]
+    fn v4_is_v3_with_a_smaller_last_step() {
+        let (v3, v4) = (Ladder::V3.levels(), Ladder::V4.levels());
+        assert_eq!(v3[..9], v4[..9]);
+        assert_eq!(v4[9].hits_per_shot, 1.7);
+        assert!(v4[8].hits_per_shot < v4[9].hits_per_shot);
+        assert!(v4[9].hits_per_shot < v3[9].hits_per_shot);
+        assert_eq!(
+            LevelProfile {
+                hits_per_shot: 1.0,
+                summary: "",
+                ..v4[9]
+            },
+            LevelProfile {
+                hits_per_shot: 1.0,
+                summary: "",
+                ..v3[9]
+            }
+        );
     }
 
     #[test]

@@ -83,7 +83,7 @@ pub struct EnvConfig {
     pub reward_scale_rate: f32,
     /// Override the map's episode limit (the paper's episode-limit ablation).
     pub episode_limit: Option<u32>,
-    /// The opponent's ladder of levels: v3 for new runs (a run directory without the
+    /// The opponent's ladder of levels: v4 for new runs (a run directory without the
     /// field ran v1, and reads so).
     pub ladder: crate::arena::Ladder,
 }
@@ -102,7 +102,7 @@ impl Default for EnvConfig {
             reward_scale: true,
             reward_scale_rate: 20.0,
             episode_limit: None,
-            ladder: crate::arena::Ladder::V3,
+            ladder: crate::arena::Ladder::V4,
         }
     }
 }

@@ -45,6 +45,13 @@ pub struct RunSeries {
 }
 
 impl RunSeries {
+    /// Whether the ladder could change the run: it trained at some level other than 7,
+    /// which is the same level on every ladder (a fixed-7 run plays the same game on
+    /// all of them).
+    pub fn left_level_7(&self) -> bool {
+        self.points.iter().any(|p| p.difficulty != 7.0)
+    }
+
     /// What runs are grouped by: method, and the grid point where there is one.
     pub fn label(&self) -> String {
         if self.variant == "base" {
@@ -188,8 +195,9 @@ pub struct GroupSummary {
     pub method: String,
     pub variant: String,
     pub seeds: Vec<u64>,
-    /// The ladders its runs played, sorted (more than one: runs of different games
-    /// above level 7 were pooled, and the report says so).
+    /// The ladders of its runs that trained at a level other than 7, sorted (more than
+    /// one: runs of different games were pooled, and the report says so; none: every
+    /// run trained at level 7 only, the same level on every ladder).
     pub ladders: Vec<Ladder>,
     pub runs: Vec<RunFigures>,
     pub curve: Vec<CurvePoint>,
@@ -291,7 +299,11 @@ pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
                 .filter(|r| r.map == map && r.label() == label)
                 .collect();
             members.sort_by_key(|r| r.seed);
-            let mut ladders: Vec<Ladder> = members.iter().map(|r| r.ladder).collect();
+            let mut ladders: Vec<Ladder> = members
+                .iter()
+                .filter(|r| r.left_level_7())
+                .map(|r| r.ladder)
+                .collect();
             ladders.sort();
             ladders.dedup();
             GroupSummary {
@@ -544,6 +556,33 @@ mod tests {
         let mut v = run("cl-marl", 3, &[0.5]);
         v.variant = "cgrpa.lambda=0".into();
         assert_eq!(v.label(), "cl-marl [cgrpa.lambda=0]");
+    }
+
+    #[test]
+    fn a_group_names_the_ladders_of_the_runs_that_left_level_7() {
+        let fixed = |seed, ladder| RunSeries {
+            ladder,
+            ..run_at_7(seed)
+        };
+        // Two runs at level 7 only, on v1 and v4: the same game, no ladder to name.
+        let g = summarise(&[fixed(1, Ladder::V1), fixed(2, Ladder::V4)], 0.8);
+        assert!(g[0].ladders.is_empty(), "{:?}", g[0].ladders);
+        // A run that trained at level 8 on v4 beside one on v3: both named.
+        let mut climbed = fixed(3, Ladder::V4);
+        climbed.points[1].difficulty = 8.0;
+        assert!(climbed.left_level_7() && !fixed(1, Ladder::V1).left_level_7());
+        let mut other = fixed(4, Ladder::V3);
+        other.points[0].difficulty = 6.0;
+        let g = summarise(&[fixed(1, Ladder::V1), climbed, other], 0.8);
+        assert_eq!(g[0].ladders, vec![Ladder::V3, Ladder::V4]);
+    }
+
+    fn run_at_7(seed: u64) -> RunSeries {
+        let mut r = run("qmix", seed, &[0.2, 0.5, 0.9]);
+        for p in &mut r.points {
+            p.difficulty = 7.0;
+        }
+        r
     }
 
     #[test]

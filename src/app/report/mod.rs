@@ -238,7 +238,8 @@ pub fn markdown(
 }
 
 /// Which ladder the map's runs played: one line, and a warning where a group pools
-/// runs of different ladders (the same level 7, different levels above it).
+/// runs of different ladders that trained away from level 7 (level 7 is the same on
+/// every ladder, so runs that only trained there pool whatever their ladder).
 fn ladder_line(groups: &[GroupSummary], map: &str) -> String {
     let on_map: Vec<&GroupSummary> = groups.iter().filter(|g| g.map == map).collect();
     let mut all: Vec<Ladder> = on_map
@@ -247,15 +248,21 @@ fn ladder_line(groups: &[GroupSummary], map: &str) -> String {
         .collect();
     all.sort();
     all.dedup();
+    let only_7 = on_map.iter().filter(|g| g.ladders.is_empty()).count();
     let mut line = match all.as_slice() {
-        [one] => format!("Opponent ladder: {one} for every run."),
+        [] => "Opponent ladder: every run trained at level 7 only, the same level on every ladder."
+            .to_string(),
+        [one] if only_7 == 0 => format!("Opponent ladder: {one} for every run."),
         _ => {
             let per: Vec<String> = on_map
                 .iter()
-                .map(|g| format!("{} {}", g.label, joined(&g.ladders, "+")))
+                .map(|g| match g.ladders.as_slice() {
+                    [] => format!("{} level 7 only", g.label),
+                    l => format!("{} {}", g.label, joined(l, "+")),
+                })
                 .collect();
             format!(
-                "Opponent ladders differ (level 7 is the same on every ladder, the levels a curriculum trains above it are not): {}.",
+                "Opponent ladders (level 7 is the same on every ladder, the levels a curriculum trains away from it are not): {}.",
                 per.join(", ")
             )
         }
@@ -425,7 +432,7 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
     let groups = aggregate::summarise(&runs, args.reach);
     for g in groups.iter().filter(|g| g.ladders.len() > 1) {
         eprintln!(
-            "warning: {} on {} pools runs of ladders {}: their levels above 7 differ",
+            "warning: {} on {} pools runs of ladders {}: their levels other than 7 differ",
             g.label,
             g.map,
             joined(&g.ladders, " and ")
@@ -566,7 +573,7 @@ mod tests {
 
     #[test]
     fn the_report_says_which_ladder_and_warns_when_a_group_pools_two() {
-        use Ladder::{V1, V3};
+        use Ladder::{V1, V3, V4};
         let group = |label: &str, ladders: &[Ladder]| GroupSummary {
             map: "8m".into(),
             label: label.into(),
@@ -586,5 +593,14 @@ mod tests {
         let line = ladder_line(&two, "8m");
         assert!(line.contains("qmix v1, cl-marl v1+v3"), "{line}");
         assert!(line.ends_with("**Warning:** cl-marl pool runs of different ladders."));
+        // Groups that trained at level 7 only pool whatever their runs' ladders.
+        let fixed = [group("qmix", &[]), group("cl-marl", &[V4])];
+        let line = ladder_line(&fixed, "8m");
+        assert!(line.contains("qmix level 7 only, cl-marl v4"), "{line}");
+        assert!(!line.contains("Warning"), "{line}");
+        assert_eq!(
+            ladder_line(&[group("qmix", &[])], "8m"),
+            "Opponent ladder: every run trained at level 7 only, the same level on every ladder."
+        );
     }
 }
