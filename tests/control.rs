@@ -11,8 +11,8 @@ use clmarl::app::dashboard::attach::{Attached, attach};
 use clmarl::app::dashboard::channel::command_channel;
 use clmarl::arena::Difficulty;
 use clmarl::train::config::TrainConfig;
-use clmarl::train::telemetry::{AckState, Command, Origin, TrainEvent};
-use clmarl::train::trainer::{RunOptions, Trainer};
+use clmarl::train::run::telemetry::{AckState, Command, Origin, TrainEvent};
+use clmarl::train::run::trainer::{RunOptions, Trainer};
 use clmarl::viz::read::Recording;
 use clmarl::viz::serve;
 use clmarl::viz::sink::{BattleSelection, RerunSink};
@@ -181,7 +181,7 @@ fn a_viewer_that_connects_late_gets_the_cycles_it_missed() {
     let (run, url) = headless_run_every(dir.path(), 300);
     let metrics_path = dir.path().join("metrics.jsonl");
     let cycles = || {
-        clmarl::train::metrics::read_jsonl(&metrics_path)
+        clmarl::train::run::metrics::read_jsonl(&metrics_path)
             .map(|m| m.len())
             .unwrap_or(0)
     };
@@ -189,7 +189,7 @@ fn a_viewer_that_connects_late_gets_the_cycles_it_missed() {
     // Paused, so that the metrics file and the stream hold the same cycles.
     assert!(client::ask(dir.path(), Ask::Do(Command::Pause)).unwrap().ok);
     until("the pause", || status(dir.path()).paused);
-    let metrics = clmarl::train::metrics::read_jsonl(&metrics_path).unwrap();
+    let metrics = clmarl::train::run::metrics::read_jsonl(&metrics_path).unwrap();
     let series = |rec: &Recording, entity: &str| {
         rec.component_rows::<Scalar>(
             entity,

@@ -10,8 +10,8 @@ use clmarl::app::dashboard::{Dashboard, RunInfo};
 use clmarl::arena::policy::HeuristicPolicy;
 use clmarl::arena::{Difficulty, Env, EnvConfig, map_by_name};
 use clmarl::train::config::TrainConfig;
-use clmarl::train::telemetry::{Command, Origin, TrainEvent};
-use clmarl::train::trainer::{RunOptions, Trainer};
+use clmarl::train::run::telemetry::{Command, Origin, TrainEvent};
+use clmarl::train::run::trainer::{RunOptions, Trainer};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use panel::{acked, wait};
@@ -165,7 +165,7 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
         "{control:#?}"
     );
     assert!(
-        clmarl::train::checkpoint::latest(dir.path()).is_ok(),
+        clmarl::train::run::checkpoint::latest(dir.path()).is_ok(),
         "stop checkpoints"
     );
 }
@@ -245,7 +245,8 @@ fn a_finished_runs_curves_open_again_with_a_metric_picker() {
     )
     .unwrap();
     t.run().unwrap();
-    let cycles = clmarl::train::metrics::read_jsonl(&dir.path().join("metrics.jsonl")).unwrap();
+    let cycles =
+        clmarl::train::run::metrics::read_jsonl(&dir.path().join("metrics.jsonl")).unwrap();
     let last = cycles.last().unwrap().env_steps;
     let curves = clmarl::app::dashboard::Curves {
         name: "the run".into(),

@@ -1,7 +1,7 @@
 //! The measured answer to "does the paper's rule do what it claims?" (docs/flexdiff.md).
 
-use clmarl::train::flexdiff::{DemoteGate, FlexDiffConfig};
-use clmarl::train::flexdiff_study::{Stream, run, study};
+use clmarl::train::curriculum::flexdiff::{DemoteGate, FlexDiffConfig};
+use clmarl::train::curriculum::study::{Stream, run, study};
 
 /// The calibrated rule without the quick revert: stuck demotion and back-off only.
 fn no_quick_revert_rule() -> FlexDiffConfig {

@@ -30,7 +30,7 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The identifiers after `prefix` at every occurrence, e.g. `crate::train::learner` ->
+/// The identifiers after `prefix` at every occurrence, e.g. `crate::train::learn::learner` ->
 /// [train, learner] (a `{` group stops the path).
 fn paths_after<'a>(text: &'a str, prefix: &'a str) -> impl Iterator<Item = Vec<String>> + 'a {
     text.match_indices(prefix).map(move |(i, _)| {
@@ -46,18 +46,33 @@ fn paths_after<'a>(text: &'a str, prefix: &'a str) -> impl Iterator<Item = Vec<S
     })
 }
 
-/// file module -> the modules it imports (two levels: `train::learner`), tests left out.
+/// Every source file's module path, joined: `train::learn::learner`.
+fn file_modules(src: &Path) -> BTreeMap<String, PathBuf> {
+    let mut files = vec![];
+    rust_files(src, &mut files);
+    files
+        .into_iter()
+        .map(|f| (module_of(src, &f), f))
+        .filter(|(m, _)| !m.is_empty() && *m != ["main"] && *m != ["lib"])
+        .map(|(m, f)| (m.join("::"), f))
+        .collect()
+}
+
+/// file module -> the file modules it imports (`crate::train::learn::learner::Learner`
+/// names `train::learn::learner`: the longest prefix that is a file), tests left out.
 fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = vec![];
-    rust_files(&src, &mut files);
+    let modules = file_modules(&src);
+    let resolve = |path: &[String]| -> Option<String> {
+        (1..=path.len())
+            .rev()
+            .map(|n| path[..n].join("::"))
+            .find(|m| modules.contains_key(m))
+    };
     let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    for file in files {
-        let module = module_of(&src, &file);
-        if module.is_empty() || module == ["main"] || module == ["lib"] {
-            continue;
-        }
-        let text = std::fs::read_to_string(&file).unwrap();
+    for (from, file) in &modules {
+        let module: Vec<String> = from.split("::").map(String::from).collect();
+        let text = std::fs::read_to_string(file).unwrap();
         let code = text.split("#[cfg(test)]").next().unwrap();
         let is_mod_rs = file.file_name().is_some_and(|n| n == "mod.rs");
         let mut targets = BTreeSet::new();
@@ -75,19 +90,14 @@ fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
             full.extend(p);
             targets.insert(full);
         }
-        let from = module
-            .iter()
-            .take(2)
-            .cloned()
-            .collect::<Vec<_>>()
-            .join("::");
         for t in targets {
-            let to = t.iter().take(2).cloned().collect::<Vec<_>>().join("::");
-            if !to.is_empty() && to != from {
+            if let Some(to) = resolve(&t)
+                && to != *from
+            {
                 graph.entry(from.clone()).or_default().insert(to);
             }
         }
-        graph.entry(from).or_default();
+        graph.entry(from.clone()).or_default();
     }
     graph
 }
@@ -101,7 +111,7 @@ fn layer(module: &str) -> Option<usize> {
 #[test]
 fn every_layer_imports_only_the_layers_below_it() {
     let graph = import_graph();
-    assert!(graph.contains_key("arena::sim") && graph.contains_key("train::learner"));
+    assert!(graph.contains_key("arena::sim") && graph.contains_key("train::learn::learner"));
     let mut upward = vec![];
     for (from, tos) in &graph {
         for to in tos {
@@ -195,4 +205,65 @@ fn no_files_of_the_arena_the_learner_or_the_viz_import_each_other_in_a_circle() 
             .iter()
             .any(|c| c.contains(&"arena::sim".to_string()))
     );
+}
+
+/// The training folders in the order they may import each other (docs/architecture.md):
+/// a folder imports only itself and the folders before it.
+const TRAIN_FOLDERS: [&str; 5] = ["curriculum", "kernels", "config", "learn", "run"];
+
+fn train_folder(module: &str) -> Option<usize> {
+    let mut parts = module.split("::");
+    (parts.next() == Some("train"))
+        .then(|| parts.next())
+        .flatten()
+        .and_then(|f| TRAIN_FOLDERS.iter().position(|t| *t == f))
+}
+
+#[test]
+fn the_training_folders_import_in_order_and_the_pure_ones_hold_no_tensors() {
+    let graph = import_graph();
+    let mut wrong = vec![];
+    for (from, tos) in &graph {
+        for to in tos {
+            if let (Some(a), Some(b)) = (train_folder(from), train_folder(to))
+                && b > a
+            {
+                wrong.push(format!("{from} -> {to}"));
+            }
+        }
+    }
+    assert!(
+        wrong.is_empty(),
+        "imports against the folders' order: {wrong:#?}"
+    );
+    // curriculum and kernels are pure: plain data in and out, no libtorch.
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let pure: Vec<(String, PathBuf)> = file_modules(&src)
+        .into_iter()
+        .filter(|(m, _)| train_folder(m).is_some_and(|f| f < 2))
+        .collect();
+    assert!(pure.len() >= 9, "{pure:?}");
+    assert!(uses_tch("use tch::Tensor;") && !uses_tch("AfterSwitch::ClearWindow"));
+    for (module, file) in pure {
+        let text = std::fs::read_to_string(&file).unwrap();
+        let code = text.split("#[cfg(test)]").next().unwrap();
+        assert!(!uses_tch(code), "{module} uses tch");
+    }
+    // Every file of train lives in one of the folders.
+    for m in graph
+        .keys()
+        .filter(|m| m.starts_with("train::") && *m != "train")
+    {
+        assert!(train_folder(m).is_some(), "{m} is in no folder");
+    }
+}
+
+/// Whether code names the `tch` crate (`tch::`, not `AfterSwitch::`).
+fn uses_tch(code: &str) -> bool {
+    code.match_indices("tch::").any(|(i, _)| {
+        !code[..i]
+            .chars()
+            .next_back()
+            .is_some_and(|c| c.is_alphanumeric() || c == '_')
+    })
 }

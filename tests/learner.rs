@@ -1,15 +1,17 @@
 //! The learner's mathematics: CGRPA's checks from the spec, TD(lambda), masks.
 
-use clmarl::train::cgrpa::{CgrpaConfig, CgrpaVariant};
 use clmarl::train::config::TrainConfig;
-use clmarl::train::learner::{BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns};
-use clmarl::train::mixers::{Mixer, QMixer};
-use clmarl::train::simd;
+use clmarl::train::config::cgrpa::{CgrpaConfig, CgrpaVariant};
+use clmarl::train::kernels::simd;
+use clmarl::train::learn::learner::{
+    BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns,
+};
+use clmarl::train::learn::mixers::{Mixer, QMixer};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 fn setup() {
-    clmarl::train::torch_env::ensure_configured();
+    clmarl::train::learn::torch_env::ensure_configured();
 }
 
 fn mixer(seed: i64, state: i64, n: i64) -> (VarStore, Mixer) {
@@ -159,8 +161,8 @@ fn batched_counterfactuals_equal_a_slow_loop() {
 /// every mixer parameter, with unavailable actions and a dead agent.
 #[test]
 fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
-    use clmarl::train::fused_cgrpa;
-    use clmarl::train::mixers::Mixing;
+    use clmarl::train::learn::fused_cgrpa;
+    use clmarl::train::learn::mixers::Mixing;
     setup();
     let (vs, m) = mixer(4, 6, 3);
     let (nb, n, na) = (7, 3, 5);
@@ -279,7 +281,9 @@ fn reference_variant_is_the_cross_agent_mean_with_masks() {
 }
 
 /// Every agent and mixer parameter after one training step on `batch_for`'s batch.
-fn params_after_one_step(cfg: &TrainConfig) -> (Vec<f64>, clmarl::train::learner::TrainStats) {
+fn params_after_one_step(
+    cfg: &TrainConfig,
+) -> (Vec<f64>, clmarl::train::learn::learner::TrainStats) {
     let (mut learner, batch) = batch_for(cfg);
     let stats = learner.train(&batch).unwrap();
     let flat: Vec<f64> = learner
@@ -297,12 +301,12 @@ fn params_after_one_step(cfg: &TrainConfig) -> (Vec<f64>, clmarl::train::learner
 /// length (the fused kernel packs them longest first and skips the steps after each
 /// one's end); the three shorter ones end in a termination. Split in two halves, the
 /// second half has no episode of the batch's full length.
-fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::buffer::Batch) {
+fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::learn::buffer::Batch) {
     let limit = 60; // 3m's episode limit
     assert_eq!(cfg.map, "3m");
     let lengths = [23, 1, 2, limit, 5, 37, 7, limit];
     let (buf, _) =
-        clmarl::train::synthetic::synthetic_buffer_with_lengths(&cfg.map, &lengths).unwrap();
+        clmarl::train::learn::synthetic::synthetic_buffer_with_lengths(&cfg.map, &lengths).unwrap();
     tch::manual_seed(5);
     let learner = Learner::new(cfg, buf.dims, Device::Cpu);
     let batch = buf.batch(&[0, 3, 5, 6]);
@@ -402,7 +406,7 @@ fn gradients_are_finite_and_padding_gets_none() {
     let stats = learner.train(&batch).unwrap();
     assert!(stats.grad_norm.is_finite() && stats.loss.is_finite());
     // A batch with one real step and padding: the padded steps' inputs get zero gradient.
-    let (buf, _) = clmarl::train::synthetic::synthetic_buffer("3m", 1).unwrap();
+    let (buf, _) = clmarl::train::learn::synthetic::synthetic_buffer("3m", 1).unwrap();
     let mut short = buf.batch(&[0]);
     for v in short.filled.iter_mut().skip(1) {
         *v = 0.0;
@@ -443,7 +447,7 @@ fn td_lambda_by_hand() {
 /// the target's own argmax), on one and two threads.
 #[test]
 fn the_fused_kernels_take_the_same_step_as_libtorch() {
-    use clmarl::train::cgrpa::TargetArgmax;
+    use clmarl::train::config::cgrpa::TargetArgmax;
     setup();
     for method in [
         "qmix",
@@ -541,8 +545,8 @@ fn acting_through_the_kernel_equals_the_libtorch_cell() {
 
 fn acting_equals_the_libtorch_cell() {
     use clmarl::arena::{Env, EnvConfig, map_by_name};
-    use clmarl::train::buffer::Dims;
-    use clmarl::train::runner::Actor;
+    use clmarl::train::learn::buffer::Dims;
+    use clmarl::train::run::runner::Actor;
     use rand::SeedableRng;
     let mut env = Env::new(map_by_name("3m").unwrap(), EnvConfig::default());
     env.reset(3);
@@ -555,7 +559,12 @@ fn acting_equals_the_libtorch_cell() {
     let mut last: Option<Vec<u16>> = None;
     let mut inputs = vec![0f32; (n * d) as usize];
     for step in 0..8 {
-        clmarl::train::buffer::write_agent_inputs(&dims, env.obs(), last.as_deref(), &mut inputs);
+        clmarl::train::learn::buffer::write_agent_inputs(
+            &dims,
+            env.obs(),
+            last.as_deref(),
+            &mut inputs,
+        );
         actor.act(&learner.agent, &env, 0.0, step == 0, &mut rng);
         let (q, h2) = tch::no_grad(|| {
             learner

@@ -1,14 +1,14 @@
 //! A run is never lost: each test breaks a run the way a hostile user or a flaky machine
 //! does (SIGKILL at a named point, a full disk, a scribbled file, a foreign directory,
 //! bad values) and asserts from the run's files that nothing was lost or overwritten.
-//! The kill and disk-full hooks are `src/train/durable.rs`'s test-only env variables.
+//! The kill and disk-full hooks are `src/train/run/durable.rs`'s test-only env variables.
 
 mod common;
 
-use clmarl::train::checkpoint;
 use clmarl::train::config::TrainConfig;
-use clmarl::train::metrics::{CycleRecord, read_jsonl};
-use clmarl::train::trainer::{RunOptions, Trainer};
+use clmarl::train::run::checkpoint;
+use clmarl::train::run::metrics::{CycleRecord, read_jsonl};
+use clmarl::train::run::trainer::{RunOptions, Trainer};
 use common::text;
 use std::collections::BTreeMap;
 use std::os::unix::process::ExitStatusExt;
@@ -627,8 +627,8 @@ fn every_numeric_field_is_range_checked() {
 fn the_method_is_applied_from_every_source() {
     use clap::Parser;
     use clmarl::app::cli::{Cli, Command as Cmd};
-    use clmarl::train::cgrpa::CgrpaVariant;
     use clmarl::train::config::MixerKind;
+    use clmarl::train::config::cgrpa::CgrpaVariant;
     let tmp = tempfile::tempdir().unwrap();
     let file = tmp.path().join("vdn.toml");
     std::fs::write(&file, "method = \"vdn\"\nlr = 0.001\n").unwrap();
@@ -776,7 +776,7 @@ fn replay_tells_damage_from_a_missing_footer_and_repairs_both() {
 fn a_flexdiff_preset_and_its_overrides_apply_in_any_order() {
     use clap::Parser;
     use clmarl::app::cli::{Cli, Command as Cmd};
-    use clmarl::train::flexdiff::FlexDiffConfig;
+    use clmarl::train::curriculum::flexdiff::FlexDiffConfig;
     let resolve = |args: &[&str]| {
         let mut all = vec!["clmarl", "train", "--method", "qmix+flexdiff"];
         all.extend_from_slice(args);
@@ -843,7 +843,7 @@ fn one_run_directory_trains_in_one_process_at_a_time() {
     // yet is refused, and takes nothing of the other's away.
     let fresh = tmp.path().join("fresh");
     std::fs::create_dir(&fresh).unwrap();
-    let held = clmarl::train::durable::lock_run(&fresh).unwrap();
+    let held = clmarl::train::run::durable::lock_run(&fresh).unwrap();
     let refused = Trainer::new(
         small(500),
         RunOptions {

@@ -6,7 +6,7 @@ use tch::{Kind, Tensor};
 
 #[test]
 fn tch_forward_backward_has_the_known_gradient() {
-    clmarl::train::torch_env::configure(Default::default());
+    clmarl::train::learn::torch_env::configure(Default::default());
     // y = (w . x)^2 with w = [1,2,3], x = [0.5,-1,2]: w.x = 4.5, y = 20.25,
     // dy/dw = 2 (w.x) x = [4.5, -9, 18].
     let w = Tensor::from_slice(&[1.0f32, 2.0, 3.0]).set_requires_grad(true);
@@ -17,7 +17,9 @@ fn tch_forward_backward_has_the_known_gradient() {
     let g: Vec<f32> = Vec::try_from(w.grad()).unwrap();
     assert_eq!(g, vec![4.5, -9.0, 18.0]);
     assert_eq!(
-        clmarl::train::torch_env::LIBTORCH_VERSION.split('+').next(),
+        clmarl::train::learn::torch_env::LIBTORCH_VERSION
+            .split('+')
+            .next(),
         Some("2.13.0")
     );
 }

@@ -5,9 +5,9 @@ mod common;
 
 use clmarl::arena::Difficulty;
 use clmarl::train::config::TrainConfig;
-use clmarl::train::metrics::{CycleRecord, read_jsonl};
-use clmarl::train::telemetry::{Command, Sink};
-use clmarl::train::trainer::{RunOptions, Trainer};
+use clmarl::train::run::metrics::{CycleRecord, read_jsonl};
+use clmarl::train::run::telemetry::{Command, Sink};
+use clmarl::train::run::trainer::{RunOptions, Trainer};
 use common::{clmarl, text};
 use std::path::Path;
 use std::process::Command as Proc;
@@ -131,7 +131,7 @@ fn a_non_finite_loss_stops_with_a_clear_error_and_keeps_the_checkpoint() {
     let err = t.run().unwrap_err().to_string();
     assert!(err.contains("not finite"), "{err}");
     assert!(err.contains("last good checkpoint"), "{err}");
-    let latest = clmarl::train::checkpoint::latest(dir.path()).unwrap();
+    let latest = clmarl::train::run::checkpoint::latest(dir.path()).unwrap();
     assert!(latest.join("model.safetensors").exists());
 }
 
@@ -140,7 +140,7 @@ struct Levels(Arc<Mutex<Vec<u8>>>);
 impl Sink for Levels {
     fn on_episode(
         &mut self,
-        _o: &clmarl::train::runner::EpisodeOutcome,
+        _o: &clmarl::train::run::runner::EpisodeOutcome,
         _t: u64,
         _e: u64,
         d: u8,
@@ -286,10 +286,10 @@ fn bad_input_is_refused_before_training() {
 #[derive(Clone, Default)]
 struct FirstSteps(Arc<Mutex<Vec<Vec<f32>>>>);
 impl Sink for FirstSteps {
-    fn wants_battle(&self, cycle: u64, _kind: clmarl::train::telemetry::BattleKind) -> bool {
+    fn wants_battle(&self, cycle: u64, _kind: clmarl::train::run::telemetry::BattleKind) -> bool {
         cycle == 0
     }
-    fn on_battle_step(&mut self, f: &clmarl::train::telemetry::StepFrame) {
+    fn on_battle_step(&mut self, f: &clmarl::train::run::telemetry::StepFrame) {
         if f.label == "eval" && f.result.episode_step == 1 {
             self.0.lock().unwrap().push(f.env.state().to_vec());
         }

@@ -4,7 +4,7 @@ use clmarl::arena::policy::HeuristicPolicy;
 use clmarl::arena::sim::Team;
 use clmarl::arena::{Difficulty, Env, EnvConfig, map_by_name};
 use clmarl::train::config::TrainConfig;
-use clmarl::train::trainer::{RunOptions, Trainer};
+use clmarl::train::run::trainer::{RunOptions, Trainer};
 use clmarl::viz::read::Recording;
 use clmarl::viz::replay::battles;
 use clmarl::viz::sink::{BattleSelection, RerunSink, record_scripted_battle, unit_entity};
@@ -30,7 +30,10 @@ fn recorded_run(
     dir: &std::path::Path,
     name: &str,
     battles: BattleSelection,
-) -> (std::path::PathBuf, Vec<clmarl::train::metrics::CycleRecord>) {
+) -> (
+    std::path::PathBuf,
+    Vec<clmarl::train::run::metrics::CycleRecord>,
+) {
     let path = dir.join(format!("{name}.rrd"));
     let opts = RunOptions {
         run_dir: dir.join(name),

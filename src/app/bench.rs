@@ -3,7 +3,7 @@
 use super::cli::BenchArenaArgs;
 use crate::arena::policy::random_actions;
 use crate::arena::{Env, EnvConfig, map_by_name};
-use crate::train::synthetic::synthetic_buffer;
+use crate::train::learn::synthetic::synthetic_buffer;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -107,7 +107,7 @@ struct LearnerFigure {
     /// "fused" (the CPU kernels for the agent and CGRPA, on packed sequences),
     /// "fused-padded" (the same on the padded batch) or "unfused" (libtorch's ops).
     kernels: String,
-    /// The fused kernels' SIMD path (`train::simd`) and the CPU it ran on.
+    /// The fused kernels' SIMD path (`train::kernels::simd`) and the CPU it ran on.
     #[serde(default)]
     simd: String,
     #[serde(default)]
@@ -147,10 +147,13 @@ fn memory_kb() -> (u64, u64) {
 pub fn played_buffer(
     map: &str,
     episodes: usize,
-) -> anyhow::Result<(crate::train::buffer::ReplayBuffer, crate::arena::EnvInfo)> {
-    use crate::train::buffer::{Dims, Episode, ReplayBuffer};
-    use crate::train::nets::AgentNet;
-    use crate::train::runner::{Actor, run_episode};
+) -> anyhow::Result<(
+    crate::train::learn::buffer::ReplayBuffer,
+    crate::arena::EnvInfo,
+)> {
+    use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
+    use crate::train::learn::nets::AgentNet;
+    use crate::train::run::runner::{Actor, run_episode};
     let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
     let info = env.info();
     let d = Dims::from_info(&info);
@@ -188,7 +191,7 @@ fn whole_run_rate(
     cfg: &crate::train::config::TrainConfig,
     steps: u64,
 ) -> anyhow::Result<(f64, f64)> {
-    use crate::train::trainer::{RunOptions, Trainer};
+    use crate::train::run::trainer::{RunOptions, Trainer};
     let dir = std::env::temp_dir().join(format!("clmarl-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut c = cfg.clone();
@@ -215,8 +218,8 @@ fn bench_learner_map(
     unfused: bool,
 ) -> anyhow::Result<LearnerFigure> {
     use crate::train::config::TrainConfig;
-    use crate::train::learner::Learner;
-    use crate::train::runner::Actor;
+    use crate::train::learn::learner::Learner;
+    use crate::train::run::runner::Actor;
     let (steps, learner_threads, run_steps) = (args.steps, args.learner_threads, args.run_steps);
     let mut cfg = TrainConfig::pymarl();
     cfg.apply_method(variant)?;
@@ -288,8 +291,8 @@ fn bench_learner_map(
             (true, false) => "fused-padded",
         }
         .to_string(),
-        simd: crate::train::simd::active().to_string(),
-        cpu: crate::train::simd::cpu_model(),
+        simd: crate::train::kernels::simd::active().to_string(),
+        cpu: crate::train::kernels::simd::cpu_model(),
         run_env_steps: run_steps,
         run_env_steps_per_s: run_rate,
         hours_per_2m_steps: run_rate.map(|r| 2e6 / r / 3600.0),
@@ -303,7 +306,7 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     } else {
         args.maps.clone()
     };
-    use crate::train::simd::{self, Simd};
+    use crate::train::kernels::simd::{self, Simd};
     if !args.json {
         let aten = std::env::var("ATEN_CPU_CAPABILITY")
             .map(|c| format!(", libtorch capped at {c} (ATEN_CPU_CAPABILITY)"))
@@ -440,7 +443,7 @@ fn learner_in_child(
 ) -> anyhow::Result<LearnerFigure> {
     use anyhow::Context;
     let exe = std::env::current_exe().context("finding our own executable")?;
-    let threads = crate::train::torch_env::current();
+    let threads = crate::train::learn::torch_env::current();
     let out = std::process::Command::new(exe)
         .args(["--threads", &threads.intra_op.to_string()])
         .args(["--interop-threads", &threads.inter_op.to_string()])
@@ -484,7 +487,7 @@ struct TelemetryFigure {
 /// battles-only file, bytes per cycle from a curriculum-only file.
 fn bench_telemetry_map(map: &str, steps: u64) -> anyhow::Result<TelemetryFigure> {
     use crate::train::config::TrainConfig;
-    use crate::train::trainer::{RunOptions, Trainer};
+    use crate::train::run::trainer::{RunOptions, Trainer};
     use crate::viz::sink::{BattleSelection, RerunSink};
     let dir = std::env::temp_dir().join(format!("clmarl-bench-telemetry-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -587,7 +590,7 @@ fn time_us(seconds: f64, mut f: impl FnMut()) -> f64 {
 }
 
 pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
-    use crate::train::gemm::{gemm, gemm_reference};
+    use crate::train::kernels::gemm::{gemm, gemm_reference};
     // The agent kernel's products for a 3m half-batch (16 episodes x 3 agents = 48 rows
     // per step), a full 3m batch (96) and an 8m batch (256), hidden 64; "all steps" is
     // the batched product over a 60-step sequence.

@@ -81,7 +81,7 @@ fn train(exe: &Path, args: &BenchServeArgs, dir: &Path, serve: Option<u16>) -> R
 
 /// The trainer's own figure: env steps over its wall time, from its last cycle.
 fn rate_of(dir: &Path) -> Result<(f64, usize)> {
-    let m = crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?;
+    let m = crate::train::run::metrics::read_jsonl(&dir.join("metrics.jsonl"))?;
     let last = m.last().context("the run wrote no cycle")?;
     Ok((last.steps_per_second, m.len()))
 }
@@ -241,7 +241,7 @@ pub fn serve(args: &BenchServeArgs) -> Result<ExitCode> {
             "dashboard follower + stream reader"
         },
     };
-    let cpu = crate::train::simd::cpu_model();
+    let cpu = crate::train::kernels::simd::cpu_model();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&fig)?);
     } else {

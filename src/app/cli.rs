@@ -62,9 +62,10 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Replay a run's recorded evaluations through another FlexDiff rule: where would it
-    /// first have moved the level differently?
-    FlexdiffReplay(crate::app::flexdiff_cmds::ReplayArgs),
+    /// Another FlexDiff rule on a run's recorded evaluations: where would it first have
+    /// moved the level differently? (`flexdiff-replay` is its old name.)
+    #[command(alias = "flexdiff-replay")]
+    FlexdiffCounterfactual(crate::app::flexdiff_cmds::CounterfactualArgs),
     /// Run an experiment file: maps x methods x grid x seeds as independent processes.
     Sweep(crate::app::sweep::SweepArgs),
     /// Aggregate run directories over seeds: markdown table, CSVs, PNG and SVG figures.

@@ -1,16 +1,16 @@
-//! `clmarl flexdiff-study` and `clmarl flexdiff-replay`: FlexDiff's rules on synthetic
-//! streams and on recorded runs (the pure parts live in `train::flexdiff_study` and
-//! `train::flexdiff_replay`; this file reads runs and prints).
+//! `clmarl flexdiff-study` and `clmarl flexdiff-counterfactual`: FlexDiff's rules on synthetic
+//! streams and on recorded runs (the pure parts live in `train::curriculum::study` and
+//! `train::curriculum::counterfactual`; this file reads runs and prints).
 
 use crate::train::config::TrainConfig;
-use crate::train::flexdiff::FlexDiffConfig;
-use crate::train::flexdiff_replay::{Observed, replay as replay_rule};
+use crate::train::curriculum::counterfactual::{Observed, replay as replay_rule};
+use crate::train::curriculum::flexdiff::FlexDiffConfig;
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 pub fn study(seeds: usize, json: bool) -> Result<ExitCode> {
-    let rows = crate::train::flexdiff_study::table(seeds);
+    let rows = crate::train::curriculum::study::table(seeds);
     if json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
@@ -20,7 +20,7 @@ pub fn study(seeds: usize, json: bool) -> Result<ExitCode> {
 }
 
 #[derive(Debug, clap::Args)]
-pub struct ReplayArgs {
+pub struct CounterfactualArgs {
     /// A curriculum run's directory (config.toml and metrics.jsonl).
     pub run: PathBuf,
     /// Replay this preset (paper, reference-code, calibrated) instead of the run's own
@@ -46,7 +46,7 @@ fn run_rule(cfg: &TrainConfig) -> Result<FlexDiffConfig> {
     }
 }
 
-pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
+pub fn counterfactual(args: &CounterfactualArgs) -> Result<ExitCode> {
     let mut cfg = TrainConfig::of_run(&args.run)?;
     let own = run_rule(&cfg)?;
     let mut rule = match &args.preset {
@@ -69,7 +69,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         rule = cfg.flexdiff.clone();
     }
     rule.validate().map_err(anyhow::Error::msg)?;
-    let rows = crate::train::metrics::read_jsonl(&args.run.join("metrics.jsonl"))
+    let rows = crate::train::run::metrics::read_jsonl(&args.run.join("metrics.jsonl"))
         .with_context(|| format!("cannot read the metrics of {}", args.run.display()))?;
     let cycles: Vec<Observed> = rows
         .iter()
@@ -122,7 +122,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_study(rows: &[crate::train::flexdiff_study::StudyRow]) {
+fn print_study(rows: &[crate::train::curriculum::study::StudyRow]) {
     let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
     let two = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     println!(

@@ -1,6 +1,6 @@
 //! `clmarl info`: what this build is and what it runs with.
 
-use crate::train::torch_env::{self, Threads};
+use crate::train::learn::torch_env::{self, Threads};
 use serde::Serialize;
 use std::process::ExitCode;
 
@@ -10,9 +10,9 @@ struct Info {
     libtorch: torch_env::TorchInfo,
     rerun_sdk_version: String,
     cpu: String,
-    /// The fused kernels' SIMD path (`train::simd`; CLMARL_SIMD narrows it).
-    simd: crate::train::simd::Simd,
-    simd_detected: crate::train::simd::Simd,
+    /// The fused kernels' SIMD path (`train::kernels::simd`; CLMARL_SIMD narrows it).
+    simd: crate::train::kernels::simd::Simd,
+    simd_detected: crate::train::kernels::simd::Simd,
 }
 
 pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
@@ -21,9 +21,9 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
         clmarl_version: env!("CARGO_PKG_VERSION"),
         libtorch: torch_env::info(),
         rerun_sdk_version: crate::viz::rerun_version(),
-        cpu: crate::train::simd::cpu_model(),
-        simd: crate::train::simd::process(),
-        simd_detected: crate::train::simd::Simd::detected(),
+        cpu: crate::train::kernels::simd::cpu_model(),
+        simd: crate::train::kernels::simd::process(),
+        simd_detected: crate::train::kernels::simd::Simd::detected(),
     };
     if json {
         println!("{}", serde_json::to_string_pretty(&info)?);
@@ -46,7 +46,7 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
             "kernels         {} path (the CPU's widest: {}; CLMARL_SIMD=portable|avx2|avx512 narrows it); {}",
             info.simd,
             info.simd_detected,
-            if crate::train::simd::fused_kernels_pay(info.simd) {
+            if crate::train::kernels::simd::fused_kernels_pay(info.simd) {
                 "new runs use the fused kernels"
             } else {
                 "new runs use libtorch's ops (the portable path is slower)"

@@ -5,7 +5,7 @@ use super::cli::GradeLadderArgs;
 use super::train_cmd::evaluate_checkpoint;
 use crate::arena::Difficulty;
 use crate::arena::ladder_grade::{GradedPolicy, drifts, grade};
-use crate::train::checkpoint;
+use crate::train::run::checkpoint;
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};

@@ -46,11 +46,11 @@ fn quiet_on_closed_pipe() {
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let threads = crate::train::torch_env::Threads {
+    let threads = crate::train::learn::torch_env::Threads {
         intra_op: cli.threads,
         inter_op: cli.interop_threads,
     };
-    crate::train::torch_env::configure(threads);
+    crate::train::learn::torch_env::configure(threads);
     match cli.command {
         Command::Info { json } => info::run(threads, json),
         Command::Maps { json } => arena_cmds::maps(json),
@@ -86,7 +86,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Report(args) => report::report(&args),
         Command::FlexdiffStudy { seeds, json } => flexdiff_cmds::study(seeds, json),
-        Command::FlexdiffReplay(args) => flexdiff_cmds::replay(&args),
+        Command::FlexdiffCounterfactual(args) => flexdiff_cmds::counterfactual(&args),
     }
 }
 

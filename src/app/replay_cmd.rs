@@ -42,7 +42,7 @@ fn run_curves(path: &Path) -> Result<Option<super::dashboard::Curves>> {
     if !path.is_dir() || !metrics.is_file() {
         return Ok(None);
     }
-    let cycles = crate::train::metrics::read_jsonl(&metrics)?;
+    let cycles = crate::train::run::metrics::read_jsonl(&metrics)?;
     let l_toler = crate::train::config::TrainConfig::of_run(path)
         .map(|c| c.flexdiff.l_toler)
         .unwrap_or(0.2);
@@ -162,7 +162,7 @@ fn print_summary(file: &Path, rec: &Recording, list: &[crate::viz::replay::Repla
 
 pub fn record_samples(out: &Path) -> Result<ExitCode> {
     use crate::train::config::TrainConfig;
-    use crate::train::trainer::{RunOptions, Trainer};
+    use crate::train::run::trainer::{RunOptions, Trainer};
     use crate::viz::sink::{BattleSelection, RerunSink, record_scripted_battle};
     std::fs::create_dir_all(out)?;
     for (map, file) in [("3m", "3m_battle.rrd"), ("MMM2", "MMM2_battle.rrd")] {

@@ -1,10 +1,10 @@
 //! `clmarl train` and `clmarl eval`.
 
 use super::cli::{EvalArgs, TrainArgs};
-use crate::train::checkpoint;
 use crate::train::config::TrainConfig;
-use crate::train::torch_env::{self, Threads};
-use crate::train::trainer::{RunOptions, Trainer};
+use crate::train::learn::torch_env::{self, Threads};
+use crate::train::run::checkpoint;
+use crate::train::run::trainer::{RunOptions, Trainer};
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -79,8 +79,8 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     // a new run uses libtorch's (unless its config names `fused_kernels` itself); the
     // run's config records what it uses, so a resume takes the same path.
     let chosen = args.set.iter().any(|s| sets_key(s, "fused_kernels")) || file_names_fused_kernels;
-    let path = crate::train::simd::process();
-    if cfg.fused_kernels && !chosen && !crate::train::simd::fused_kernels_pay(path) {
+    let path = crate::train::kernels::simd::process();
+    if cfg.fused_kernels && !chosen && !crate::train::kernels::simd::fused_kernels_pay(path) {
         cfg.fused_kernels = false;
         eprintln!(
             "note: this CPU runs the fused kernels only on their {path} path, slower than libtorch's ops: training with libtorch's (fused_kernels = false)"
@@ -125,7 +125,7 @@ pub fn demo_note() -> String {
 }
 
 fn default_run_dir(cfg: &TrainConfig) -> PathBuf {
-    let stamp = crate::train::stamp::now();
+    let stamp = crate::train::run::stamp::now();
     PathBuf::from("runs")
         .join(&cfg.map)
         .join(cfg.method.replace('+', "_"))
@@ -263,7 +263,7 @@ fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<Serving>> {
 /// reach the run through it. A run that cannot serve one trains on without (said once).
 fn start_control(
     trainer: &mut Trainer,
-    commands: crossbeam::channel::Sender<crate::train::telemetry::Request>,
+    commands: crossbeam::channel::Sender<crate::train::run::telemetry::Request>,
 ) -> Option<crate::app::control::server::ControlServer> {
     let initial = trainer.control_state();
     match crate::app::control::server::start(&trainer.opts.run_dir, commands, initial) {
@@ -283,7 +283,7 @@ fn start_control(
 /// The terminal's last word on a run: where it ended, from the run's own files (the
 /// same numbers as its `end` event and checkpoint), and how to go on if it stopped early.
 fn report_end(dir: &Path, t_max: u64) -> Result<ExitCode> {
-    let last = crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
+    let last = crate::train::run::metrics::read_jsonl(&dir.join("metrics.jsonl"))?
         .last()
         .cloned();
     let reached = checkpoint::resume_point(dir)
@@ -441,7 +441,7 @@ pub fn evaluate_checkpoint(
 ) -> Result<(
     TrainConfig,
     PathBuf,
-    Vec<crate::train::trainer::EvalSummary>,
+    Vec<crate::train::run::trainer::EvalSummary>,
 )> {
     let (run, ckpt) = checkpoint::resolve(path)?;
     let run_cfg = TrainConfig::of_run(&run)?;

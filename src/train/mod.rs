@@ -1,29 +1,16 @@
-//! Learners, FlexDiff, CGRPA and the training loop. Tensors stay in this module.
+//! Training: one folder per kind of code, each importing only the ones listed before it.
+//!
+//! - `curriculum`: FlexDiff, the schedules, the study and the counterfactual replay of a
+//!   rule; pure, no tensors.
+//! - `kernels`: the fused CPU kernels (GEMM, exp/sigmoid/tanh, the agent network, CGRPA)
+//!   on plain slices; pure, no tensors.
+//! - `config`: the layered training config (presets, run files, `--set`).
+//! - `learn`: tensors: networks, mixers, CGRPA's terms, optimisers, the replay buffer and
+//!   the learner.
+//! - `run`: the training loop and its I/O: acting, checkpoints, metrics, telemetry.
 
-pub mod agent_kernel;
-pub mod buffer;
-pub mod cgrpa;
-pub mod cgrpa_kernel;
-pub mod checkpoint;
 pub mod config;
-pub mod durable;
-pub mod fastmath;
-pub mod flexdiff;
-pub mod flexdiff_replay;
-pub mod flexdiff_study;
-pub mod fused_cgrpa;
-pub mod gemm;
-pub mod learner;
-pub mod metrics;
-pub mod mixers;
-pub mod nets;
-pub mod optim;
-pub mod progress;
-pub mod runner;
-pub mod schedule;
-pub mod simd;
-pub mod stamp;
-pub mod synthetic;
-pub mod telemetry;
-pub mod torch_env;
-pub mod trainer;
+pub mod curriculum;
+pub mod kernels;
+pub mod learn;
+pub mod run;

@@ -172,7 +172,7 @@ impl Recording {
         use rerun::external::re_log_encoding::Encoder;
         let bytes = Encoder::encode(self.messages.iter().map(Ok))
             .with_context(|| format!("encoding {}", out.display()))?;
-        crate::train::durable::write_atomic(out, &bytes)?;
+        crate::train::run::durable::write_atomic(out, &bytes)?;
         Ok(self.messages.len())
     }
 

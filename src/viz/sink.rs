@@ -2,8 +2,8 @@
 //! files (rolled over every N cycles if asked) and/or a live viewer.
 
 use crate::arena::sim::Team;
-use crate::train::metrics::CycleRecord;
-use crate::train::telemetry::{BattleKind, Sink, StepFrame, TrainEvent};
+use crate::train::run::metrics::CycleRecord;
+use crate::train::run::telemetry::{BattleKind, Sink, StepFrame, TrainEvent};
 use crate::viz::battle::{self, ENV_STEP, EPISODE, GAME_STEP};
 use crate::viz::blueprint::{self, Layout};
 use anyhow::{Context, Result};

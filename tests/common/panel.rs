@@ -1,7 +1,7 @@
 //! Helpers of the tests that drive the dashboard's panel headless (egui_kittest).
 
 use clmarl::app::dashboard::Dashboard;
-use clmarl::train::telemetry::Command;
+use clmarl::train::run::telemetry::Command;
 use egui_kittest::Harness;
 use std::time::{Duration, Instant};
 

@@ -10,7 +10,7 @@ use std::path::Path;
 
 /// The endpoint a running run wrote into its directory.
 pub fn endpoint(run_dir: &Path) -> Result<Endpoint> {
-    if !crate::train::trainer::is_run_dir(run_dir) {
+    if !crate::train::run::trainer::is_run_dir(run_dir) {
         bail!(
             "{} is not a run directory (no config.toml and metrics.jsonl): give a directory `clmarl train` made",
             run_dir.display()

@@ -7,7 +7,7 @@
 //! 3 from the next episode","state":{...}}` or `{"ok":false,"message":"why"}`.
 
 use crate::arena::Difficulty;
-use crate::train::telemetry::{AckState, Command};
+use crate::train::run::telemetry::{AckState, Command};
 use serde::{Deserialize, Serialize};
 
 /// Longest request line accepted, in bytes (the longest real one is ~30).

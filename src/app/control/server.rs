@@ -6,7 +6,7 @@
 //! and sends nothing gets a refusal or a timeout; the trainer never waits on a client.
 
 use super::protocol::{self, Ask, MAX_LINE, Reply};
-use crate::train::telemetry::{AckState, Origin, Request, Sink, confirmation};
+use crate::train::run::telemetry::{AckState, Origin, Request, Sink, confirmation};
 use anyhow::{Context, Result, bail};
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use serde::{Deserialize, Serialize};
@@ -55,7 +55,7 @@ impl Sink for ControlSink {
     }
     fn on_episode(
         &mut self,
-        _out: &crate::train::runner::EpisodeOutcome,
+        _out: &crate::train::run::runner::EpisodeOutcome,
         t_env: u64,
         episodes: u64,
         difficulty: u8,
@@ -159,7 +159,7 @@ pub fn start(
         socket: socket.clone(),
         pid: std::process::id(),
     };
-    crate::train::durable::write_atomic(
+    crate::train::run::durable::write_atomic(
         &endpoint_file,
         serde_json::to_string(&endpoint)?.as_bytes(),
     )?;

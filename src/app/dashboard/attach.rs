@@ -7,8 +7,8 @@ use super::channel::{Status, UiMsg};
 use super::{Curves, RunInfo};
 use crate::app::control::{client, protocol::Ask};
 use crate::train::config::TrainConfig;
-use crate::train::metrics::CycleRecord;
-use crate::train::telemetry::{Origin, Request, TrainEvent};
+use crate::train::run::metrics::CycleRecord;
+use crate::train::run::telemetry::{Origin, Request, TrainEvent};
 use anyhow::Result;
 use crossbeam::channel::{Receiver, Sender, bounded};
 use std::io::{Read, Seek, SeekFrom};
@@ -91,7 +91,7 @@ impl Follow {
 /// Open a run directory for the dashboard: live where its process answers on the
 /// control endpoint, read-only otherwise; an error where it is not a run.
 pub fn attach(run_dir: &Path) -> Result<Attached> {
-    if !crate::train::trainer::is_run_dir(run_dir) {
+    if !crate::train::run::trainer::is_run_dir(run_dir) {
         anyhow::bail!(
             "{} is not a run directory (no config.toml and metrics.jsonl): give a directory `clmarl train` made, or a sweep's output",
             run_dir.display()
@@ -99,7 +99,7 @@ pub fn attach(run_dir: &Path) -> Result<Attached> {
     }
     let cfg = TrainConfig::of_run(run_dir)?;
     if !client::is_live(run_dir) {
-        let cycles = crate::train::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))?;
+        let cycles = crate::train::run::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))?;
         return Ok(Attached::Finished(Curves {
             name: format!("{} (not running: read-only)", run_dir.display()),
             cycles,

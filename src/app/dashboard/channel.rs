@@ -3,9 +3,9 @@
 //! live frames and status are throttled, and a full channel drops the message.
 
 use crate::arena::sim::Team;
-use crate::train::metrics::CycleRecord;
-use crate::train::runner::EpisodeOutcome;
-use crate::train::telemetry::{AckState, Request, Sink, StepFrame, TrainEvent};
+use crate::train::run::metrics::CycleRecord;
+use crate::train::run::runner::EpisodeOutcome;
+use crate::train::run::telemetry::{AckState, Request, Sink, StepFrame, TrainEvent};
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use std::time::{Duration, Instant};
 

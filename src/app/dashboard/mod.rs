@@ -11,9 +11,9 @@ pub mod plots;
 pub mod replay;
 pub mod sweep_view;
 
-use crate::train::metrics::CycleRecord;
-use crate::train::progress::duration_words;
-use crate::train::telemetry::{AckState, Command, Origin, Request, confirmation};
+use crate::train::run::metrics::CycleRecord;
+use crate::train::run::progress::duration_words;
+use crate::train::run::telemetry::{AckState, Command, Origin, Request, confirmation};
 use channel::{MiniFrame, Status, UiMsg};
 use crossbeam::channel::{Receiver, Sender};
 use std::collections::VecDeque;
@@ -711,7 +711,7 @@ impl eframe::App for DashboardApp {
             self.dash.renderer = renderer.map(|r| format!("{r}, {fps} redraws/s"));
         }
         // Ctrl-C / SIGTERM: the trainer checkpoints and stops; the window closes too.
-        if crate::train::trainer::interrupt_requested() {
+        if crate::train::run::trainer::interrupt_requested() {
             ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
         }
         if !self.dash.placed {
@@ -792,7 +792,8 @@ pub fn run_window(
 /// through its control endpoint; closing the window leaves the run going), or a finished
 /// run's curves, read-only.
 pub fn attach_window(run_dir: &std::path::Path) -> anyhow::Result<()> {
-    if !crate::train::trainer::is_run_dir(run_dir) && run_dir.join("experiment.toml").is_file() {
+    if !crate::train::run::trainer::is_run_dir(run_dir) && run_dir.join("experiment.toml").is_file()
+    {
         let view = sweep_view::SweepView::new(run_dir)?;
         return run_window("clmarl — sweep", Dashboard::sweep_overview(view), None);
     }
@@ -856,7 +857,7 @@ pub struct UiOptions {
 /// `cmd_tx` sends into the trainer's command channel (which the run's control endpoint
 /// shares).
 pub fn train_with_dashboard(
-    mut trainer: crate::train::trainer::Trainer,
+    mut trainer: crate::train::run::trainer::Trainer,
     cmd_tx: Sender<Request>,
     window: Window,
     ui: UiOptions,

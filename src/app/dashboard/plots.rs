@@ -2,7 +2,7 @@
 //! training level as a step function, m_t with its gates, and one learning metric the
 //! user picks, smoothed as TensorBoard smooths. Every plot's x axis is env steps.
 
-use crate::train::metrics::CycleRecord;
+use crate::train::run::metrics::CycleRecord;
 use egui_plot::{Corner, HLine, Legend, Line, LineStyle, Plot, PlotPoints};
 
 /// A learning curve the metric picker offers.

@@ -81,8 +81,8 @@ pub fn rows(dir: &Path) -> Result<Vec<SweepRow>> {
     let mut out = vec![];
     for r in chosen_plan(&exp, dir)? {
         let run_dir = dir.join(&r.id);
-        let metrics =
-            crate::train::metrics::read_jsonl(&run_dir.join("metrics.jsonl")).unwrap_or_default();
+        let metrics = crate::train::run::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))
+            .unwrap_or_default();
         let last = metrics.last();
         let live = client::ask(&run_dir, Ask::Status)
             .ok()

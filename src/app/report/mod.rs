@@ -112,7 +112,7 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
     } else {
         "base".to_string()
     };
-    let rows = crate::train::metrics::read_jsonl(&dir.join("metrics.jsonl"))
+    let rows = crate::train::run::metrics::read_jsonl(&dir.join("metrics.jsonl"))
         .with_context(|| format!("cannot read the metrics of {}", dir.display()))?;
     let points = rows
         .iter()

@@ -2,9 +2,9 @@
 //! (one JSON object a line) and `metrics.csv` (the same columns). Field names are stable
 //! and documented in `docs/training.md`.
 
-use crate::train::durable;
-use crate::train::flexdiff::FlexDiffReport;
-use crate::train::learner::TrainStats;
+use crate::train::curriculum::flexdiff::FlexDiffReport;
+use crate::train::learn::learner::TrainStats;
+use crate::train::run::durable;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

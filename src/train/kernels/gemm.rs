@@ -18,12 +18,12 @@ const DIRECT_MAX_DEPTH: usize = 512;
 /// Most rows the AVX2 direct kernel takes (see `gemm`).
 const AVX2_DIRECT_MAX_ROWS: usize = 16;
 
-/// Which direct kernel runs: the kernels' path (`train::simd`: AVX-512 or AVX2), unless
+/// Which direct kernel runs: the kernels' path (`train::kernels::simd`: AVX-512 or AVX2), unless
 /// `CLMARL_GEMM` is set to `matrixmultiply` (the switch lets a benchmark time both with
 /// one binary).
 #[cfg(target_arch = "x86_64")]
-fn direct_kernel() -> Option<crate::train::simd::Simd> {
-    use crate::train::simd::{self, Simd};
+fn direct_kernel() -> Option<crate::train::kernels::simd::Simd> {
+    use crate::train::kernels::simd::{self, Simd};
     static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     let allowed = *ALLOWED
         .get_or_init(|| std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply"));
@@ -52,7 +52,7 @@ pub fn gemm(
     }
     #[cfg(target_arch = "x86_64")]
     if csb == 1 && (1..=DIRECT_MAX_DEPTH).contains(&k) {
-        use crate::train::simd::Simd;
+        use crate::train::kernels::simd::Simd;
         match direct_kernel() {
             Some(Simd::Avx512) => {
                 // SAFETY: the CPU has AVX-512F (`simd::active`), and the bounds were
@@ -541,9 +541,9 @@ mod tests {
                         let sa = if a_transposed { (1, m) } else { (k, 1) };
                         let sb = if b_row_major { (n, 1) } else { (1, k) };
                         let want = slow((m, k, n), &a, sa, &b, sb, beta, &c0, ldc);
-                        for path in crate::train::simd::available() {
+                        for path in crate::train::kernels::simd::available() {
                             let mut c = c0.clone();
-                            crate::train::simd::with(path, || {
+                            crate::train::kernels::simd::with(path, || {
                                 gemm((m, k, n), &a, sa, &b, sb, beta, &mut c, ldc)
                             });
                             for (i, (g, w)) in c.iter().zip(&want).enumerate() {

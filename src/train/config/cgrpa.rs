@@ -1,5 +1,5 @@
-//! CGRPA's configuration and the terms it hands the loss (computed by the learner with
-//! libtorch's ops, or by `fused_cgrpa` with the CPU kernels: both give a `CgrpaTerms`).
+//! CGRPA's settings (the loss terms themselves are in `learn::cgrpa` and the fused
+//! kernel).
 //!
 //! Defaults: lambda = 0.5 is the paper's table; T = 1, alpha = 0.1, beta = 0.1 and
 //! pg_coef = 0 are the project's (the paper gives no numbers for them). beta was 0.01
@@ -8,19 +8,6 @@
 //! not be told from it; runs record the beta they used.
 
 use serde::{Deserialize, Serialize};
-use tch::Tensor;
-
-/// CGRPA's terms for one set of utilities. Shapes: q_all [N, n, A], avail [N, n, A],
-/// chosen [N, n], states [N, S], q_tot [N].
-pub struct CgrpaTerms {
-    /// A_i [N, n] (zero for dead agents).
-    pub advantage: Tensor,
-    /// KL(pi_i || pi_g) [N, n] (zero for dead agents).
-    pub kl: Tensor,
-    /// log pi_i [N, n, A] (paper variant).
-    pub log_pi: Option<Tensor>,
-    pub alive: Tensor,
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -3,16 +3,16 @@
 //! and resumption, and a command channel for the dashboard.
 
 use crate::arena::{Difficulty, Env, map_by_name};
-use crate::train::buffer::{Dims, Episode, ReplayBuffer};
-use crate::train::checkpoint;
 use crate::train::config::{CurriculumSeeds, TrainConfig};
-use crate::train::durable;
-use crate::train::learner::Learner;
-use crate::train::metrics::{CycleRecord, MetricsWriter, StatsMean};
-use crate::train::progress::Progress;
-use crate::train::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
-use crate::train::schedule::Schedule;
-use crate::train::telemetry::{
+use crate::train::curriculum::schedule::Schedule;
+use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
+use crate::train::learn::learner::Learner;
+use crate::train::run::checkpoint;
+use crate::train::run::durable;
+use crate::train::run::metrics::{CycleRecord, MetricsWriter, StatsMean};
+use crate::train::run::progress::Progress;
+use crate::train::run::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
+use crate::train::run::telemetry::{
     AckState, BattleKind, Command, Origin, Request, Sink, StepFrame, TrainEvent, confirmation,
 };
 use anyhow::{Context, Result, bail};
@@ -277,7 +277,10 @@ impl Trainer {
         };
         cfg.validate()?;
         let lock = durable::lock_run(run_dir)?;
-        let aside = run_dir.join(format!("{ABORTED_PREFIX}{}", crate::train::stamp::now()));
+        let aside = run_dir.join(format!(
+            "{ABORTED_PREFIX}{}",
+            crate::train::run::stamp::now()
+        ));
         std::fs::create_dir(&aside)
             .with_context(|| format!("cannot create {}", aside.display()))?;
         for entry in std::fs::read_dir(run_dir)? {
@@ -358,7 +361,7 @@ impl Trainer {
         state: Option<TrainerState>,
         lock: durable::RunLock,
     ) -> Result<Trainer> {
-        crate::train::torch_env::ensure_configured();
+        crate::train::learn::torch_env::ensure_configured();
         let map = map_by_name(&cfg.map)?;
         let env = Env::new(map.clone(), cfg.env.clone());
         let eval_env = Env::new(map, cfg.env.clone());
@@ -890,7 +893,7 @@ impl Trainer {
                 Some(self.state.cycle_wins as f64 / self.state.cycle_episodes as f64);
             rec.train_return = Some(self.state.cycle_return / self.state.cycle_episodes as f64);
         }
-        let cgrpa_on = self.cfg.cgrpa.variant != crate::train::cgrpa::CgrpaVariant::Off;
+        let cgrpa_on = self.cfg.cgrpa.variant != crate::train::config::cgrpa::CgrpaVariant::Off;
         rec.set_train(&self.state.stats, cgrpa_on.then_some(self.cfg.cgrpa.lambda));
         if let Some(c) = current {
             rec.cur_win_rate = Some(c.win_rate);

@@ -1,9 +1,10 @@
 //! Acting: epsilon-greedy episodes for training and greedy episodes for evaluation.
 
 use crate::arena::{Env, StepResult};
-use crate::train::agent_kernel::{self, AgentParams, Transposed};
-use crate::train::buffer::{Dims, Episode, write_agent_inputs};
-use crate::train::nets::AgentNet;
+use crate::train::kernels;
+use crate::train::kernels::agent::{AgentParams, Transposed};
+use crate::train::learn::buffer::{Dims, Episode, write_agent_inputs};
+use crate::train::learn::nets::AgentNet;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -58,7 +59,7 @@ pub struct Actor {
     dims: Dims,
     hidden: Vec<f32>,
     hidden_dim: usize,
-    /// The episode's copy of the weights and their transposes (`agent_kernel::Transposed`).
+    /// The episode's copy of the weights and their transposes (`kernels::agent::Transposed`).
     params: Option<(AgentParams, Transposed)>,
     inputs: Vec<f32>,
     last: Vec<u16>,
@@ -108,7 +109,7 @@ impl Actor {
             self.params = Some((params, transposed));
         }
         let (params, transposed) = self.params.as_ref().expect("taken above");
-        let (q, h, _) = agent_kernel::forward_with(
+        let (q, h, _) = kernels::agent::forward_with(
             shape,
             params,
             transposed,

@@ -1,9 +1,11 @@
 //! Training configuration: pymarl's names where they exist, TOML on disk, every field
 //! overridable with `--set key=value`, the resolved config saved in the run directory.
 
+pub mod cgrpa;
+
 use crate::arena::sim::EnvConfig;
-use crate::train::cgrpa::CgrpaConfig;
-use crate::train::flexdiff::FlexDiffConfig;
+use crate::train::config::cgrpa::CgrpaConfig;
+use crate::train::curriculum::flexdiff::FlexDiffConfig;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
@@ -73,8 +75,8 @@ pub struct TrainConfig {
     /// Threads of a training step: 2 splits the batch in two halves computed at once
     /// (the second core); 1 keeps it on one thread.
     pub learner_threads: usize,
-    /// Fused CPU kernels for the agent network's sequences (`train::agent_kernel`) and
-    /// CGRPA's terms (`train::cgrpa_kernel`): the same values and gradients as libtorch's
+    /// Fused CPU kernels for the agent network's sequences (`train::kernels::agent`) and
+    /// CGRPA's terms (`train::kernels::cgrpa`): the same values and gradients as libtorch's
     /// composed ops at a fraction of their cost. false runs libtorch's ops and autograd
     /// throughout (the reference; always so off the CPU).
     pub fused_kernels: bool,
@@ -215,7 +217,7 @@ impl TrainConfig {
 
     /// Apply a method name: mixer, schedule and CGRPA variant.
     pub fn apply_method(&mut self, method: &str) -> Result<()> {
-        use crate::train::cgrpa::CgrpaVariant;
+        use crate::train::config::cgrpa::CgrpaVariant;
         let (mixer, schedule, cgrpa) = match method {
             "qmix" => (MixerKind::Qmix, "fixed:7", CgrpaVariant::Off),
             "vdn" => (MixerKind::Vdn, "fixed:7", CgrpaVariant::Off),
@@ -232,7 +234,7 @@ impl TrainConfig {
                     ..FlexDiffConfig::paper()
                 };
                 self.cgrpa.pg_coef = PAPER_PG_COEF;
-                self.cgrpa.target_argmax = crate::train::cgrpa::TargetArgmax::Target;
+                self.cgrpa.target_argmax = crate::train::config::cgrpa::TargetArgmax::Target;
                 (MixerKind::Qmix, "flexdiff", CgrpaVariant::Paper)
             }
             "cl-marl-ref" => {
@@ -382,7 +384,7 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         crate::arena::map_by_name(&self.map)?;
         crate::arena::Difficulty::new(self.test_difficulty as i64).context("test_difficulty")?;
-        crate::train::schedule::Schedule::parse(&self.schedule, &self.flexdiff, 1)?;
+        crate::train::curriculum::schedule::Schedule::parse(&self.schedule, &self.flexdiff, 1)?;
         self.flexdiff.validate().map_err(anyhow::Error::msg)?;
         let mut r = Ranges::default();
         r.int("t_max", self.t_max, 1, MAX_STEPS as i128);
@@ -619,7 +621,7 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::train::flexdiff::DemoteGate;
+    use crate::train::curriculum::flexdiff::DemoteGate;
 
     #[test]
     fn set_overrides_fields_and_sections() {
@@ -778,9 +780,9 @@ mod tests {
         assert_eq!(
             (c.cgrpa.variant, c.cgrpa.pg_coef, c.cgrpa.target_argmax),
             (
-                crate::train::cgrpa::CgrpaVariant::Paper,
+                crate::train::config::cgrpa::CgrpaVariant::Paper,
                 PAPER_PG_COEF,
-                crate::train::cgrpa::TargetArgmax::Target
+                crate::train::config::cgrpa::TargetArgmax::Target
             )
         );
         let mut c = TrainConfig::pymarl();

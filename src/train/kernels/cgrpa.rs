@@ -33,11 +33,11 @@
 #![allow(clippy::needless_range_loop)]
 
 #[cfg(target_arch = "x86_64")]
-use crate::train::fastmath::{Avx2Exp, Avx512Exp};
-use crate::train::fastmath::{
+use crate::train::kernels::fastmath::{Avx2Exp, Avx512Exp};
+use crate::train::kernels::fastmath::{
     ExpLanes, LANES, PortableExp, elu_and_slope, elu_and_slope_from, fast_exp, fast_ln,
 };
-use crate::train::simd::{self, Simd};
+use crate::train::kernels::simd::{self, Simd};
 
 /// Masked logits, as the tensor version's `masked_fill`.
 const NEG: f32 = -9_999_999.0;

@@ -22,9 +22,9 @@
 
 use std::sync::Arc;
 
-use crate::train::fastmath::{sigmoid, tanh};
-use crate::train::gemm::{gemm, transpose};
-use crate::train::simd::{self, Simd};
+use crate::train::kernels::fastmath::{sigmoid, tanh};
+use crate::train::kernels::gemm::{gemm, transpose};
+use crate::train::kernels::simd::{self, Simd};
 
 /// Sizes of the agent network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -2,8 +2,8 @@
 //! and the commands it accepts between episodes.
 
 use crate::arena::{Difficulty, Env, StepResult};
-use crate::train::metrics::CycleRecord;
-use crate::train::runner::EpisodeOutcome;
+use crate::train::run::metrics::CycleRecord;
+use crate::train::run::runner::EpisodeOutcome;
 use serde::{Deserialize, Serialize};
 
 /// Interventions in a run; each takes effect at the next safe point (between episodes).

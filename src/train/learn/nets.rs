@@ -1,8 +1,9 @@
 //! The agent network: pymarl's shared GRU agent, with PyTorch's initialisation set
 //! explicitly (tch's defaults differ by a factor of sqrt(6)); the mixers are in
-//! `train::mixers`.
+//! `train::learn::mixers`.
 
-use crate::train::agent_kernel::{self, AgentParams, AgentShape, AgentTape};
+use crate::train::kernels;
+use crate::train::kernels::agent::{AgentParams, AgentShape, AgentTape};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Init, Module};
@@ -104,7 +105,7 @@ impl AgentNet {
         q.reshape([t, b, n, self.n_actions]).permute([1, 0, 2, 3])
     }
 
-    /// The parameters in the kernel's order (`agent_kernel::AgentParams::parts`).
+    /// The parameters in the kernel's order (`kernels::agent::AgentParams::parts`).
     pub fn parameters(&self) -> [&Tensor; 8] {
         [
             &self.fc1.ws,
@@ -153,8 +154,14 @@ impl AgentNet {
         let layout = &inputs.layout;
         let shape = self.kernel_shape(inputs.width);
         let params = self.kernel_params();
-        let (q, _, tape) =
-            agent_kernel::forward_shared(shape, &params, &layout.active, &inputs.data, None, trace);
+        let (q, _, tape) = kernels::agent::forward_shared(
+            shape,
+            &params,
+            &layout.active,
+            &inputs.data,
+            None,
+            trace,
+        );
         let q = layout.unpack(&q, shape.actions);
         let dims = [layout.b, layout.t, layout.n, shape.actions].map(|v| v as i64);
         let q = Tensor::from_slice(&q).view(dims).to_device(inputs.device);
@@ -242,7 +249,7 @@ impl AgentTrace {
             return grads;
         }
         let dq = with_tensor_data(&g, |full| self.layout.pack(full, a));
-        agent_kernel::backward(&self.params, &self.tape, &dq, &mut grads);
+        kernels::agent::backward(&self.params, &self.tape, &dq, &mut grads);
         grads
     }
 }
@@ -381,7 +388,7 @@ impl SeqLayout {
 pub struct PackedInputs {
     layout: SeqLayout,
     width: usize,
-    /// Shared with the online forward pass's tape (`agent_kernel::forward_shared`).
+    /// Shared with the online forward pass's tape (`kernels::agent::forward_shared`).
     data: std::sync::Arc<Vec<f32>>,
     device: tch::Device,
 }

@@ -10,11 +10,12 @@
 //! linear surrogate sum <original, gradient>), so every parameter gets exactly the
 //! gradient the composed ops would have given it.
 
-use crate::train::cgrpa::CgrpaConfig;
-use crate::train::cgrpa::CgrpaTerms;
-use crate::train::cgrpa_kernel::{self, CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
-use crate::train::mixers::MixWeights;
-use crate::train::nets::{HostValues, tensor_data};
+use crate::train::config::cgrpa::CgrpaConfig;
+use crate::train::kernels;
+use crate::train::kernels::cgrpa::{CgForward, CgInputs, CgOutputGrads, CgSettings, CgShape};
+use crate::train::learn::cgrpa::CgrpaTerms;
+use crate::train::learn::mixers::MixWeights;
+use crate::train::learn::nets::{HostValues, tensor_data};
 use tch::{Kind, Tensor};
 
 /// A detached stand-in for `original` that collects the gradient meant for it.
@@ -123,7 +124,7 @@ pub fn online(
     let q = Cut::new(q_all);
     let w = weights.parts().map(Cut::new);
     let data = CgHost::of(weights, q_all, avail, actions);
-    let fwd = cgrpa_kernel::forward(shape, set, &data.inputs());
+    let fwd = kernels::cgrpa::forward(shape, set, &data.inputs());
     let (nb, n, na) = (shape.rows as i64, shape.agents as i64, shape.actions as i64);
     let leaf = |v: &[f32], dims: &[i64]| Tensor::from_slice(v).view(dims).set_requires_grad(true);
     let advantage = leaf(&fwd.advantage, &[nb, n]);
@@ -168,7 +169,7 @@ pub fn target_advantage(
 ) -> Tensor {
     let shape = shape_of(weights, q_all);
     let data = CgHost::of(weights, q_all, avail, chosen);
-    let fwd = cgrpa_kernel::forward_values(shape, settings(cfg), &data.inputs());
+    let fwd = kernels::cgrpa::forward_values(shape, settings(cfg), &data.inputs());
     Tensor::from_slice(&fwd.advantage).view([shape.rows as i64, shape.agents as i64])
 }
 
@@ -197,7 +198,7 @@ impl CgrpaTrace {
         let g_adv = grad(adv).unwrap_or_else(|| vec![0.0; cells]);
         let g_kl = grad(kl).unwrap_or_else(|| vec![0.0; cells]);
         let g_lp = log_pi.as_ref().and_then(grad);
-        let g = cgrpa_kernel::backward(
+        let g = kernels::cgrpa::backward(
             self.shape,
             self.set,
             &self.data.inputs(),

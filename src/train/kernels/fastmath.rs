@@ -246,7 +246,7 @@ mod tests {
     #[test]
     fn both_block_exps_match_libm_and_each_other() {
         #[cfg(target_arch = "x86_64")]
-        let have_avx512 = crate::train::simd::Simd::Avx512.available();
+        let have_avx512 = crate::train::kernels::simd::Simd::Avx512.available();
         for i in 0..2_000 {
             let x: [f32; LANES] = std::array::from_fn(|l| -110.0 + (i * LANES + l) as f32 * 0.0035);
             // SAFETY: PortableExp uses no special instructions.
@@ -285,7 +285,7 @@ mod tests {
     fn the_avx2_exp_is_fast_exp_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
         {
-            if !crate::train::simd::Simd::Avx2.available() {
+            if !crate::train::kernels::simd::Simd::Avx2.available() {
                 eprintln!("note: this CPU has no AVX2: the AVX2 exp is not tested");
                 return;
             }

@@ -1,15 +1,15 @@
 //! The Q-learner: QMIX / VDN / IQL with pymarl's loss, and CGRPA infused into the
 //! utilities (paper and reference-code variants).
 
-use crate::train::agent_kernel::AgentParams;
-use crate::train::buffer::{Batch, Dims};
-use crate::train::cgrpa::CgrpaTerms;
-use crate::train::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
+use crate::train::config::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
 use crate::train::config::{MixerKind, TrainConfig};
-use crate::train::fused_cgrpa::{self, CgrpaTrace};
-use crate::train::mixers::{self, Mixer, MixerShape, Mixing};
-use crate::train::nets::{AgentNet, AgentTrace, PackedInputs, tensor_data};
-use crate::train::optim::{Optimizer, OptimizerSettings};
+use crate::train::kernels::agent::AgentParams;
+use crate::train::learn::buffer::{Batch, Dims};
+use crate::train::learn::cgrpa::CgrpaTerms;
+use crate::train::learn::fused_cgrpa::{self, CgrpaTrace};
+use crate::train::learn::mixers::{self, Mixer, MixerShape, Mixing};
+use crate::train::learn::nets::{AgentNet, AgentTrace, PackedInputs, tensor_data};
+use crate::train::learn::optim::{Optimizer, OptimizerSettings};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
@@ -335,10 +335,10 @@ impl Learner {
             let worker_spec = spec.clone();
             let nets = self.nets();
             // The worker takes this thread's kernel path (a test's `simd::with` too).
-            let path = crate::train::simd::active();
+            let path = crate::train::kernels::simd::active();
             std::thread::scope(|scope| {
                 let worker = scope.spawn(move || {
-                    crate::train::simd::with(path, || {
+                    crate::train::kernels::simd::with(path, || {
                         backward_on(&worker_spec, &shared.nets(), &second, &norms)
                     })
                 });

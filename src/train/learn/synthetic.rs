@@ -10,7 +10,10 @@ use rand_chacha::ChaCha8Rng;
 pub fn synthetic_buffer(
     map: &str,
     episodes: usize,
-) -> anyhow::Result<(crate::train::buffer::ReplayBuffer, crate::arena::EnvInfo)> {
+) -> anyhow::Result<(
+    crate::train::learn::buffer::ReplayBuffer,
+    crate::arena::EnvInfo,
+)> {
     let limit = Env::new(map_by_name(map)?, EnvConfig::default())
         .info()
         .episode_limit as usize;
@@ -22,8 +25,11 @@ pub fn synthetic_buffer(
 pub fn synthetic_buffer_with_lengths(
     map: &str,
     lengths: &[usize],
-) -> anyhow::Result<(crate::train::buffer::ReplayBuffer, crate::arena::EnvInfo)> {
-    use crate::train::buffer::{Dims, Episode, ReplayBuffer};
+) -> anyhow::Result<(
+    crate::train::learn::buffer::ReplayBuffer,
+    crate::arena::EnvInfo,
+)> {
+    use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
     use rand::Rng;
     let env = Env::new(map_by_name(map)?, EnvConfig::default());
     let info = env.info();

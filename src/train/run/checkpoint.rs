@@ -3,9 +3,9 @@
 //! swapped into place, so a SIGKILL, a full disk or a scribbled file never passes for a
 //! good checkpoint, and a resume always finds the newest complete one.
 
-use crate::train::buffer::{Dims, Episode, ReplayBuffer};
-use crate::train::durable;
-use crate::train::learner::Learner;
+use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
+use crate::train::learn::learner::Learner;
+use crate::train::run::durable;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -5,7 +5,7 @@
 //! it the run would have trained elsewhere and its record says nothing. Pure: plain data
 //! in, plain data out.
 
-use crate::train::flexdiff::{Decision, FlexDiffConfig, FlexDiffState, step};
+use crate::train::curriculum::flexdiff::{Decision, FlexDiffConfig, FlexDiffState, step};
 use serde::Serialize;
 
 /// One evaluation cycle of a run, as its metrics recorded it.

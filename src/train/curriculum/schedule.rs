@@ -1,7 +1,7 @@
 //! Difficulty schedules: FlexDiff, and the baselines `fixed:D`, `threshold`, `linear:A..B`.
 
 use crate::arena::Difficulty;
-use crate::train::flexdiff::{self, FlexDiffConfig, FlexDiffReport, FlexDiffState};
+use crate::train::curriculum::flexdiff::{self, FlexDiffConfig, FlexDiffReport, FlexDiffState};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 

@@ -9,7 +9,7 @@
 //! its skill, so staying above the ceiling costs the level-7 test win rate (what 8m
 //! cl-marl seed 3 lost: 1.00 -> 0.19 at level 7 while stuck at 8).
 
-use crate::train::flexdiff::{Decision, FlexDiffConfig, FlexDiffState, step};
+use crate::train::curriculum::flexdiff::{Decision, FlexDiffConfig, FlexDiffState, step};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;

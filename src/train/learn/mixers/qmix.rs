@@ -1,7 +1,7 @@
 //! QMIX's monotonic mixer (pymarl's `modules/mixers/qmix.py`): hypernetworks conditioned
 //! on the state give non-negative weights, Q_tot = elu(q W1 + b1) w_final + V(s).
 
-use crate::train::nets::{share_linear, torch_linear};
+use crate::train::learn::nets::{share_linear, torch_linear};
 use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};

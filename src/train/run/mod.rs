@@ -1,0 +1,11 @@
+//! A training run and its I/O: the trainer's loop, acting in the arena, checkpoints
+//! written so that a kill loses nothing, metrics, telemetry and progress.
+
+pub mod checkpoint;
+pub mod durable;
+pub mod metrics;
+pub mod progress;
+pub mod runner;
+pub mod stamp;
+pub mod telemetry;
+pub mod trainer;
