@@ -308,7 +308,7 @@ fn batch_for(cfg: &TrainConfig) -> (Learner, clmarl::train::learn::buffer::Batch
     let (buf, _) =
         clmarl::train::learn::synthetic::synthetic_buffer_with_lengths(&cfg.map, &lengths).unwrap();
     tch::manual_seed(5);
-    let learner = Learner::new(cfg, buf.dims, Device::Cpu);
+    let learner = Learner::new(&cfg.learner(), buf.dims, Device::Cpu);
     let batch = buf.batch(&[0, 3, 5, 6]);
     (learner, batch)
 }
@@ -551,7 +551,7 @@ fn acting_equals_the_libtorch_cell() {
     let mut env = Env::new(map_by_name("3m").unwrap(), EnvConfig::default());
     env.reset(3);
     let dims = Dims::from_info(&env.info());
-    let learner = Learner::new(&TrainConfig::pymarl(), dims, Device::Cpu);
+    let learner = Learner::new(&TrainConfig::pymarl().learner(), dims, Device::Cpu);
     let mut actor = Actor::new(dims, 64);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let (n, d) = (dims.n_agents as i64, dims.agent_input() as i64);

@@ -645,7 +645,7 @@ fn the_method_is_applied_from_every_source() {
         (
             c.method.as_str(),
             c.mixer,
-            c.schedule.as_str(),
+            c.schedule.to_string().as_str(),
             c.cgrpa.variant,
         ) == ("vdn", MixerKind::Vdn, "fixed:7", CgrpaVariant::Off)
     };
@@ -670,7 +670,10 @@ fn the_method_is_applied_from_every_source() {
     assert_eq!((set_wins.mixer, set_wins.lr), (MixerKind::None, 0.002));
     let default = resolve(&[]);
     assert_eq!(
-        (default.method.as_str(), default.schedule.as_str()),
+        (
+            default.method.as_str(),
+            default.schedule.to_string().as_str()
+        ),
         ("cl-marl", "flexdiff")
     );
 }
@@ -805,7 +808,7 @@ fn a_flexdiff_preset_and_its_overrides_apply_in_any_order() {
     ] {
         let c = resolve(&args);
         assert_eq!(
-            (c.schedule.as_str(), &c.flexdiff),
+            (c.schedule.to_string().as_str(), &c.flexdiff),
             ("flexdiff", &want),
             "{args:?}"
         );

@@ -404,7 +404,7 @@ fn a_run_can_start_from_another_runs_model() {
     // A fresh run at level 8 from that run's latest checkpoint starts with its weights.
     let mut cfg = small("qmix", 1_000);
     cfg.seed = 12;
-    cfg.schedule = "fixed:8".into();
+    cfg.schedule = "fixed:8".parse().unwrap();
     cfg.init_from = Some(a.path().to_path_buf());
     let t = trainer(cfg.clone(), b.path());
     assert_eq!(weights(&t), trained);

@@ -232,7 +232,7 @@ fn bench_learner_map(
     } else {
         synthetic_buffer(map, 64)?
     };
-    let mut learner = Learner::new(&cfg, buf.dims, tch::Device::Cpu);
+    let mut learner = Learner::new(&cfg.learner(), buf.dims, tch::Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut batches = vec![];
     for _ in 0..steps + 2 {

@@ -5,6 +5,7 @@
 use crate::train::config::TrainConfig;
 use crate::train::curriculum::counterfactual::{Observed, replay as replay_rule};
 use crate::train::curriculum::flexdiff::FlexDiffConfig;
+use crate::train::curriculum::schedule::ScheduleSpec;
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -34,11 +35,11 @@ pub struct CounterfactualArgs {
     pub json: bool,
 }
 
-/// The rule a run used: its [flexdiff] section, or the preset its schedule named.
+/// The rule a run used: its [flexdiff] section (a run whose schedule named a preset
+/// reads back with the preset's fields there).
 fn run_rule(cfg: &TrainConfig) -> Result<FlexDiffConfig> {
-    match cfg.schedule.split_once(':') {
-        None if cfg.schedule == "flexdiff" => Ok(cfg.flexdiff.clone()),
-        Some(("flexdiff", preset)) => FlexDiffConfig::preset(preset).map_err(anyhow::Error::msg),
+    match cfg.schedule {
+        ScheduleSpec::FlexDiff => Ok(cfg.flexdiff.clone()),
         _ => bail!(
             "the run did not use FlexDiff (schedule '{}'), so it has no evaluations at a training level to replay: pick a qmix+flexdiff or cl-marl run",
             cfg.schedule

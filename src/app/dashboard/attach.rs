@@ -109,7 +109,7 @@ pub fn attach(run_dir: &Path) -> Result<Attached> {
     let info = RunInfo {
         map: cfg.map.clone(),
         method: cfg.method.clone(),
-        schedule: cfg.schedule.clone(),
+        schedule: cfg.schedule.to_string(),
         t_max: cfg.t_max,
         test_difficulty: cfg.test_difficulty,
         l_toler: cfg.flexdiff.l_toler,

@@ -868,7 +868,7 @@ pub fn train_with_dashboard(
     let info = RunInfo {
         map: trainer.cfg.map.clone(),
         method: trainer.cfg.method.clone(),
-        schedule: trainer.cfg.schedule.clone(),
+        schedule: trainer.cfg.schedule.to_string(),
         t_max: trainer.cfg.t_max,
         test_difficulty: trainer.cfg.test_difficulty,
         l_toler: trainer.cfg.flexdiff.l_toler,

@@ -6,6 +6,7 @@ pub mod cgrpa;
 use crate::arena::sim::EnvConfig;
 use crate::train::config::cgrpa::CgrpaConfig;
 use crate::train::curriculum::flexdiff::FlexDiffConfig;
+use crate::train::curriculum::schedule::ScheduleSpec;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
@@ -93,8 +94,9 @@ pub struct TrainConfig {
     /// The curriculum evaluation's seeds (`own`; a run directory written before the
     /// field existed reads as `test`, which is what it ran).
     pub curriculum_eval_seeds: CurriculumSeeds,
-    /// `fixed:D`, `flexdiff`, `threshold`, `linear:A..B`.
-    pub schedule: String,
+    /// `fixed:D`, `flexdiff`, `threshold`, `linear:A..B` (`flexdiff:PRESET` in a file or
+    /// `--set` becomes `flexdiff` with the preset's fields).
+    pub schedule: ScheduleSpec,
     pub flexdiff: FlexDiffConfig,
     pub cgrpa: CgrpaConfig,
     /// Checkpoint every this many evaluation cycles (and at the end); 0: only at the end.
@@ -148,7 +150,63 @@ impl Default for TrainConfig {
     }
 }
 
+/// What the learner needs of a run's config: the networks' sizes, the loss, the optimiser
+/// and how to compute them, nothing about the run around it (`Learner::new` takes this,
+/// `TrainConfig::learner` makes it; the fields keep pymarl's names).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnerConfig {
+    /// Seeds the networks' initial weights.
+    pub seed: u64,
+    pub mixer: MixerKind,
+    pub rnn_hidden_dim: i64,
+    pub mixing_embed_dim: i64,
+    pub hypernet_layers: u32,
+    pub hypernet_embed: i64,
+    pub lr: f64,
+    pub optimizer: OptimizerKind,
+    pub optim_alpha: f64,
+    pub optim_eps: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub weight_decay: f64,
+    pub gamma: f64,
+    pub grad_norm_clip: f64,
+    pub double_q: bool,
+    pub td_lambda: Option<f64>,
+    pub cgrpa: CgrpaConfig,
+    pub learner_threads: usize,
+    pub fused_kernels: bool,
+    pub packed_sequences: bool,
+}
+
 impl TrainConfig {
+    /// The learner's part of the config.
+    pub fn learner(&self) -> LearnerConfig {
+        LearnerConfig {
+            seed: self.seed,
+            mixer: self.mixer,
+            rnn_hidden_dim: self.rnn_hidden_dim,
+            mixing_embed_dim: self.mixing_embed_dim,
+            hypernet_layers: self.hypernet_layers,
+            hypernet_embed: self.hypernet_embed,
+            lr: self.lr,
+            optimizer: self.optimizer,
+            optim_alpha: self.optim_alpha,
+            optim_eps: self.optim_eps,
+            adam_beta1: self.adam_beta1,
+            adam_beta2: self.adam_beta2,
+            weight_decay: self.weight_decay,
+            gamma: self.gamma,
+            grad_norm_clip: self.grad_norm_clip,
+            double_q: self.double_q,
+            td_lambda: self.td_lambda,
+            cgrpa: self.cgrpa.clone(),
+            learner_threads: self.learner_threads,
+            fused_kernels: self.fused_kernels,
+            packed_sequences: self.packed_sequences,
+        }
+    }
+
     /// pymarl's QMIX defaults (the paper trains with "identical hyperparameters").
     pub fn pymarl() -> TrainConfig {
         TrainConfig {
@@ -186,7 +244,7 @@ impl TrainConfig {
             test_nepisode: 32,
             test_difficulty: 7,
             curriculum_eval_seeds: CurriculumSeeds::Own,
-            schedule: "fixed:7".into(),
+            schedule: ScheduleSpec::Fixed(crate::arena::Difficulty::TEST),
             flexdiff: FlexDiffConfig::calibrated(),
             cgrpa: CgrpaConfig::default(),
             save_every_cycles: 10,
@@ -218,13 +276,14 @@ impl TrainConfig {
     /// Apply a method name: mixer, schedule and CGRPA variant.
     pub fn apply_method(&mut self, method: &str) -> Result<()> {
         use crate::train::config::cgrpa::CgrpaVariant;
+        const AT_7: ScheduleSpec = ScheduleSpec::Fixed(crate::arena::Difficulty::TEST);
         let (mixer, schedule, cgrpa) = match method {
-            "qmix" => (MixerKind::Qmix, "fixed:7", CgrpaVariant::Off),
-            "vdn" => (MixerKind::Vdn, "fixed:7", CgrpaVariant::Off),
-            "iql" => (MixerKind::None, "fixed:7", CgrpaVariant::Off),
-            "qmix+flexdiff" => (MixerKind::Qmix, "flexdiff", CgrpaVariant::Off),
-            "qmix+cgrpa" => (MixerKind::Qmix, "fixed:7", CgrpaVariant::Paper),
-            "cl-marl" => (MixerKind::Qmix, "flexdiff", CgrpaVariant::Paper),
+            "qmix" => (MixerKind::Qmix, AT_7, CgrpaVariant::Off),
+            "vdn" => (MixerKind::Vdn, AT_7, CgrpaVariant::Off),
+            "iql" => (MixerKind::None, AT_7, CgrpaVariant::Off),
+            "qmix+flexdiff" => (MixerKind::Qmix, ScheduleSpec::FlexDiff, CgrpaVariant::Off),
+            "qmix+cgrpa" => (MixerKind::Qmix, AT_7, CgrpaVariant::Paper),
+            "cl-marl" => (MixerKind::Qmix, ScheduleSpec::FlexDiff, CgrpaVariant::Paper),
             "cl-marl-paper" => {
                 // The paper as it is written: its FlexDiff rule with the zeta gate, and
                 // CGRPA as Algorithm 2 has it (the policy-gradient term, the target
@@ -235,17 +294,21 @@ impl TrainConfig {
                 };
                 self.cgrpa.pg_coef = PAPER_PG_COEF;
                 self.cgrpa.target_argmax = crate::train::config::cgrpa::TargetArgmax::Target;
-                (MixerKind::Qmix, "flexdiff", CgrpaVariant::Paper)
+                (MixerKind::Qmix, ScheduleSpec::FlexDiff, CgrpaVariant::Paper)
             }
             "cl-marl-ref" => {
                 self.flexdiff = FlexDiffConfig::reference_code();
-                (MixerKind::Qmix, "flexdiff", CgrpaVariant::ReferenceCode)
+                (
+                    MixerKind::Qmix,
+                    ScheduleSpec::FlexDiff,
+                    CgrpaVariant::ReferenceCode,
+                )
             }
             other => bail!("unknown method '{other}': use {}", METHODS.join(", ")),
         };
         self.method = method.to_string();
         self.mixer = mixer;
-        self.schedule = schedule.to_string();
+        self.schedule = schedule;
         self.cgrpa.variant = cgrpa;
         Ok(())
     }
@@ -344,7 +407,7 @@ impl TrainConfig {
             // `flexdiff:PRESET` is the preset's fields under `flexdiff`: the saved config
             // then says field by field what runs, and `flexdiff.*` overrides apply.
             self.flexdiff = rule?;
-            self.schedule = "flexdiff".into();
+            self.schedule = ScheduleSpec::FlexDiff;
             return Ok(());
         }
         let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
@@ -384,7 +447,6 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         crate::arena::map_by_name(&self.map)?;
         crate::arena::Difficulty::new(self.test_difficulty as i64).context("test_difficulty")?;
-        crate::train::curriculum::schedule::Schedule::parse(&self.schedule, &self.flexdiff, 1)?;
         self.flexdiff.validate().map_err(anyhow::Error::msg)?;
         let mut r = Ranges::default();
         r.int("t_max", self.t_max, 1, MAX_STEPS as i128);
@@ -713,7 +775,7 @@ mod tests {
         c.apply_method("qmix+flexdiff").unwrap();
         c.set("schedule=flexdiff:paper").unwrap();
         c.set("flexdiff.window=15").unwrap();
-        assert_eq!(c.schedule, "flexdiff");
+        assert_eq!(c.schedule, ScheduleSpec::FlexDiff);
         let paper = FlexDiffConfig {
             window: 15,
             ..FlexDiffConfig::paper()
@@ -738,14 +800,15 @@ mod tests {
         );
         assert!(c.set("schedule=flexdiff:nope").is_err());
         // A run directory written when the preset ignored [flexdiff]: it ran the preset.
-        let mut old = TrainConfig::pymarl();
-        old.schedule = "flexdiff:paper".into();
-        let text = toml::to_string(&old).unwrap();
+        let text = toml::to_string(&TrainConfig::pymarl())
+            .unwrap()
+            .replace("schedule = \"fixed:7\"", "schedule = \"flexdiff:paper\"");
+        assert!(text.contains("flexdiff:paper"));
         let mut then = TrainConfig::pymarl();
         then.merge_run_toml(&text).unwrap();
         assert_eq!(
-            (then.schedule.as_str(), &then.flexdiff),
-            ("flexdiff", &FlexDiffConfig::paper())
+            (then.schedule, &then.flexdiff),
+            (ScheduleSpec::FlexDiff, &FlexDiffConfig::paper())
         );
     }
 
@@ -764,7 +827,10 @@ mod tests {
         c.test_difficulty = 11;
         assert!(c.validate().is_err());
         let mut c = TrainConfig::pymarl();
-        c.schedule = "fixed:0".into();
+        assert!(c.set("schedule=fixed:0").is_err());
+        assert!(c.merge_toml("schedule = \"linear:1\"").is_err());
+        c.flexdiff.window = 0;
+        c.schedule = ScheduleSpec::FlexDiff;
         assert!(c.validate().is_err());
         let mut c = TrainConfig::pymarl();
         let err = c.apply_method("dqn").unwrap_err().to_string();
@@ -787,6 +853,6 @@ mod tests {
         );
         let mut c = TrainConfig::pymarl();
         c.apply_method("qmix+flexdiff").unwrap();
-        assert_eq!(c.schedule, "flexdiff");
+        assert_eq!(c.schedule, ScheduleSpec::FlexDiff);
     }
 }

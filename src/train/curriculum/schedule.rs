@@ -5,6 +5,75 @@ use crate::train::curriculum::flexdiff::{self, FlexDiffConfig, FlexDiffReport, F
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
+/// Which schedule a run trains under, as its config names it: `fixed:D`, `flexdiff` (the
+/// rule in the config's `[flexdiff]` section), `threshold` or `linear:A..B`. Parsed once,
+/// where the config is read, and carried typed from there; written back as the same
+/// string, so config files read as before. `flexdiff:PRESET` is not a schedule of its own:
+/// the config turns it into `flexdiff` with the preset's fields under `[flexdiff]`
+/// (`config::preset_of_schedule`), so that the saved config states the rule that ran.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum ScheduleSpec {
+    Fixed(Difficulty),
+    FlexDiff,
+    Threshold,
+    Linear(Difficulty, Difficulty),
+}
+
+impl ScheduleSpec {
+    pub fn is_flexdiff(self) -> bool {
+        self == ScheduleSpec::FlexDiff
+    }
+}
+
+impl std::str::FromStr for ScheduleSpec {
+    type Err = anyhow::Error;
+    fn from_str(spec: &str) -> Result<ScheduleSpec> {
+        let (name, arg) = spec.split_once(':').unwrap_or((spec, ""));
+        Ok(match (name, arg) {
+            ("fixed", d) => ScheduleSpec::Fixed(level(d, "fixed:D")?),
+            ("flexdiff", "") => ScheduleSpec::FlexDiff,
+            ("flexdiff", preset) => bail!(
+                "schedule 'flexdiff:{preset}' names a preset: give it as --set schedule=flexdiff:{preset} or schedule = \"flexdiff:{preset}\" in a config file, which set the preset's fields under [flexdiff]"
+            ),
+            ("threshold", "") => ScheduleSpec::Threshold,
+            ("linear", range) => {
+                let (a, b) = range.split_once("..").ok_or_else(|| {
+                    anyhow::anyhow!("linear schedule needs linear:A..B, got '{spec}'")
+                })?;
+                ScheduleSpec::Linear(level(a, "linear")?, level(b, "linear")?)
+            }
+            _ => bail!(
+                "unknown schedule '{spec}': use fixed:D, flexdiff[:paper|reference-code|calibrated], threshold or linear:A..B"
+            ),
+        })
+    }
+}
+
+impl std::fmt::Display for ScheduleSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ScheduleSpec::Fixed(d) => write!(f, "fixed:{d}"),
+            ScheduleSpec::FlexDiff => f.write_str("flexdiff"),
+            ScheduleSpec::Threshold => f.write_str("threshold"),
+            ScheduleSpec::Linear(a, b) => write!(f, "linear:{a}..{b}"),
+        }
+    }
+}
+
+impl TryFrom<String> for ScheduleSpec {
+    type Error = anyhow::Error;
+    fn try_from(s: String) -> Result<ScheduleSpec> {
+        s.parse()
+    }
+}
+
+impl From<ScheduleSpec> for String {
+    fn from(s: ScheduleSpec) -> String {
+        s.to_string()
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Schedule {
     /// One level throughout; a pin overrides it until released. A checkpoint written
@@ -73,48 +142,31 @@ fn checked(level: u8) -> Difficulty {
 }
 
 impl Schedule {
-    /// Parse a schedule name. `flexdiff` uses `flexdiff_cfg`; `flexdiff:PRESET` a preset.
+    /// The schedule a spec names, at its start. `flexdiff` plays `flexdiff_cfg`;
     /// `cycles` is the run's planned number of evaluation cycles (for `linear`).
-    pub fn parse(spec: &str, flexdiff_cfg: &FlexDiffConfig, cycles: u64) -> Result<Schedule> {
-        let (name, arg) = spec.split_once(':').unwrap_or((spec, ""));
-        Ok(match name {
-            "fixed" => Schedule::Fixed {
-                d: level(arg, "fixed:D")?,
-                pinned: None,
-            },
-            "flexdiff" => {
-                let cfg = if arg.is_empty() {
-                    flexdiff_cfg.clone()
-                } else {
-                    FlexDiffConfig::preset(arg).map_err(anyhow::Error::msg)?
-                };
-                cfg.validate().map_err(anyhow::Error::msg)?;
+    pub fn new(spec: ScheduleSpec, flexdiff_cfg: &FlexDiffConfig, cycles: u64) -> Result<Schedule> {
+        Ok(match spec {
+            ScheduleSpec::Fixed(d) => Schedule::Fixed { d, pinned: None },
+            ScheduleSpec::FlexDiff => {
+                flexdiff_cfg.validate().map_err(anyhow::Error::msg)?;
                 Schedule::FlexDiff {
-                    state: Box::new(FlexDiffState::new(&cfg)),
-                    cfg: Box::new(cfg),
+                    state: Box::new(FlexDiffState::new(flexdiff_cfg)),
+                    cfg: Box::new(flexdiff_cfg.clone()),
                 }
             }
-            "threshold" => Schedule::Threshold {
+            ScheduleSpec::Threshold => Schedule::Threshold {
                 threshold: 0.75,
                 d: checked(flexdiff_cfg.d_start),
                 d_max: checked(flexdiff_cfg.d_max),
                 pinned: None,
             },
-            "linear" => {
-                let (a, b) = arg.split_once("..").ok_or_else(|| {
-                    anyhow::anyhow!("linear schedule needs linear:A..B, got '{spec}'")
-                })?;
-                Schedule::Linear {
-                    a: level(a, "linear")?,
-                    b: level(b, "linear")?,
-                    cycles,
-                    index: 0,
-                    pinned: None,
-                }
-            }
-            other => bail!(
-                "unknown schedule '{other}': use fixed:D, flexdiff[:paper|reference-code|calibrated], threshold or linear:A..B"
-            ),
+            ScheduleSpec::Linear(a, b) => Schedule::Linear {
+                a,
+                b,
+                cycles,
+                index: 0,
+                pinned: None,
+            },
         })
     }
 
@@ -204,36 +256,64 @@ mod tests {
         Difficulty::new(i64::from(l)).unwrap()
     }
 
+    fn parse(spec: &str, fd: &FlexDiffConfig) -> Result<Schedule> {
+        Schedule::new(spec.parse()?, fd, 10)
+    }
+
+    #[test]
+    fn specs_read_and_write_as_their_names() {
+        for name in ["fixed:7", "flexdiff", "threshold", "linear:2..9"] {
+            let spec: ScheduleSpec = name.parse().unwrap();
+            assert_eq!(spec.to_string(), name);
+        }
+        assert_eq!(
+            "fixed:3".parse::<ScheduleSpec>().unwrap(),
+            ScheduleSpec::Fixed(lv(3))
+        );
+        let err = "flexdiff:paper"
+            .parse::<ScheduleSpec>()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("names a preset"), "{err}");
+        // In TOML, as a string.
+        #[derive(Serialize, Deserialize)]
+        struct C {
+            schedule: ScheduleSpec,
+        }
+        let c: C = toml::from_str("schedule = \"linear:1..10\"").unwrap();
+        assert_eq!(c.schedule, ScheduleSpec::Linear(lv(1), lv(10)));
+        assert_eq!(
+            toml::to_string(&c).unwrap().trim(),
+            "schedule = \"linear:1..10\""
+        );
+        assert!(toml::from_str::<C>("schedule = \"fixed:0\"").is_err());
+    }
+
     #[test]
     fn parse_and_behave() {
         let fd = FlexDiffConfig::calibrated();
-        assert_eq!(
-            Schedule::parse("fixed:7", &fd, 10).unwrap().difficulty(),
-            lv(7)
-        );
-        assert!(Schedule::parse("fixed:11", &fd, 10).is_err());
-        let err = Schedule::parse("fixed:x", &fd, 10).unwrap_err().to_string();
+        assert_eq!(parse("fixed:7", &fd).unwrap().difficulty(), lv(7));
+        assert!(parse("fixed:11", &fd).is_err());
+        let err = parse("fixed:x", &fd).unwrap_err().to_string();
         assert_eq!(
             err,
             "fixed:D: difficulty 'x' is not a number between 1 and 10"
         );
-        let err = Schedule::parse("linear:3..12", &fd, 10)
-            .unwrap_err()
-            .to_string();
+        let err = parse("linear:3..12", &fd).unwrap_err().to_string();
         assert!(
             err.starts_with("linear: difficulty 12 is out of range"),
             "{err}"
         );
-        assert!(Schedule::parse("linear:1", &fd, 10).is_err());
-        assert!(Schedule::parse("flexdiff:nope", &fd, 10).is_err());
-        assert!(Schedule::parse("curriculum", &fd, 10).is_err());
-        let mut lin = Schedule::parse("linear:1..10", &fd, 10).unwrap();
+        assert!(parse("linear:1", &fd).is_err());
+        assert!(parse("flexdiff:nope", &fd).is_err());
+        assert!(parse("curriculum", &fd).is_err());
+        let mut lin = parse("linear:1..10", &fd).unwrap();
         let mut seen = vec![lin.difficulty().level()];
         for i in 0..9 {
             seen.push(lin.observe(i, 0.0, 0.0).difficulty.level());
         }
         assert_eq!(seen, vec![1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
-        let mut th = Schedule::parse("threshold", &fd, 10).unwrap();
+        let mut th = parse("threshold", &fd).unwrap();
         assert_eq!(th.difficulty(), lv(5));
         assert_eq!(th.observe(0, 0.8, 0.5).difficulty, lv(6));
         assert_eq!(th.observe(1, 0.7, 0.5).difficulty, lv(6));
@@ -241,7 +321,7 @@ mod tests {
         assert_eq!(th.observe(2, 0.9, 0.5).difficulty, lv(2));
         th.pin(None);
         assert_eq!(th.difficulty(), lv(6));
-        let mut fixed = Schedule::parse("fixed:7", &fd, 10).unwrap();
+        let mut fixed = parse("fixed:7", &fd).unwrap();
         fixed.pin(Some(lv(3)));
         assert_eq!(
             (fixed.observe(0, 1.0, 1.0).difficulty, fixed.pinned()),
@@ -249,7 +329,7 @@ mod tests {
         );
         fixed.pin(None);
         assert_eq!((fixed.difficulty(), fixed.pinned()), (lv(7), None));
-        let mut f = Schedule::parse("flexdiff:paper", &fd, 10).unwrap();
+        let mut f = parse("flexdiff", &FlexDiffConfig::paper()).unwrap();
         assert_eq!(f.difficulty(), lv(5));
         let step = f.observe(0, 1.0, 1.0);
         assert_eq!(step.flexdiff.unwrap().window_len, 1);

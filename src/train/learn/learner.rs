@@ -2,7 +2,7 @@
 //! utilities (paper and reference-code variants).
 
 use crate::train::config::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
-use crate::train::config::{MixerKind, TrainConfig};
+use crate::train::config::{LearnerConfig, MixerKind};
 use crate::train::kernels::agent::AgentParams;
 use crate::train::learn::buffer::{Batch, Dims};
 use crate::train::learn::cgrpa::CgrpaTerms;
@@ -191,7 +191,7 @@ pub struct Learner {
 }
 
 fn build(
-    cfg: &TrainConfig,
+    cfg: &LearnerConfig,
     d: &Dims,
     device: Device,
 ) -> (VarStore, AgentNet, VarStore, Option<Mixer>) {
@@ -218,7 +218,7 @@ fn build(
 }
 
 impl Learner {
-    pub fn new(cfg: &TrainConfig, dims: Dims, device: Device) -> Learner {
+    pub fn new(cfg: &LearnerConfig, dims: Dims, device: Device) -> Learner {
         let (agent_vs, agent, mixer_vs, mixer) = build(cfg, &dims, device);
         let (mut target_agent_vs, target_agent, mut target_mixer_vs, target_mixer) =
             build(cfg, &dims, device);

@@ -367,7 +367,7 @@ impl Trainer {
         let eval_env = Env::new(map, cfg.env.clone());
         let info = env.info();
         let dims = Dims::from_info(&info);
-        let learner = Learner::new(&cfg, dims, Device::Cpu);
+        let learner = Learner::new(&cfg.learner(), dims, Device::Cpu);
         let cycles = cfg.t_max / cfg.test_interval + 1;
         let resumed = state.is_some();
         let state = match state {
@@ -380,7 +380,7 @@ impl Trainer {
                 last_target_update_episode: 0,
                 last_test_t: None,
                 rng: ChaCha8Rng::seed_from_u64(mix_seed(cfg.seed, 7, 0)),
-                schedule: Schedule::parse(&cfg.schedule, &cfg.flexdiff, cycles)?,
+                schedule: Schedule::new(cfg.schedule, &cfg.flexdiff, cycles)?,
                 wall_time_s: 0.0,
                 optimizer_steps: 0,
                 stats: StatsMean::default(),
