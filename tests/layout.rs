@@ -46,16 +46,34 @@ fn paths_after<'a>(text: &'a str, prefix: &'a str) -> impl Iterator<Item = Vec<S
     })
 }
 
-/// Every source file's module path, joined: `train::learn::learner`.
+/// Every source file's module path, joined: `train::learn::learner`. The pure crate's
+/// files (crates/core: the arena and FlexDiff) count as the modules the main crate
+/// re-exports them as (`arena::sim`, `train::curriculum::flexdiff`), and their
+/// `crate::arena::` paths name the same modules.
 fn file_modules(src: &Path) -> BTreeMap<String, PathBuf> {
-    let mut files = vec![];
-    rust_files(src, &mut files);
-    files
-        .into_iter()
-        .map(|f| (module_of(src, &f), f))
-        .filter(|(m, _)| !m.is_empty() && *m != ["main"] && *m != ["lib"])
-        .map(|(m, f)| (m.join("::"), f))
-        .collect()
+    let core = src.parent().unwrap().join("crates/core/src");
+    let mut out = BTreeMap::new();
+    for (root, rename) in [
+        (src.to_path_buf(), None),
+        (core, Some(("flexdiff", "train::curriculum::flexdiff"))),
+    ] {
+        let mut files = vec![];
+        rust_files(&root, &mut files);
+        for f in files {
+            let m = module_of(&root, &f);
+            if m.is_empty() || m == ["main"] || m == ["lib"] {
+                continue;
+            }
+            let mut name = m.join("::");
+            if let Some((from, to)) = rename
+                && name == from
+            {
+                name = to.to_string();
+            }
+            out.insert(name, f);
+        }
+    }
+    out
 }
 
 /// file module -> the file modules it imports (`crate::train::learn::learner::Learner`
@@ -63,6 +81,9 @@ fn file_modules(src: &Path) -> BTreeMap<String, PathBuf> {
 fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let modules = file_modules(&src);
+    assert!(
+        modules.contains_key("arena::sim") && modules.contains_key("train::curriculum::flexdiff")
+    );
     let resolve = |path: &[String]| -> Option<String> {
         (1..=path.len())
             .rev()
