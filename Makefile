@@ -8,7 +8,12 @@ BIN := $(CARGO_TARGET_DIR)/release/clmarl
 # Arguments for `make run`, e.g. make run ARGS="--map 8m --steps 200000"
 ARGS ?=
 
-.PHONY: setup build run test bench
+# The Python package (python/): built into its own venv with its own target dir, so
+# that it never waits on the main crate's build.
+PYVENV := $(CLMARL_CACHE)/pyvenv
+PYENV := VIRTUAL_ENV=$(PYVENV) PATH=$(PYVENV)/bin:$$PATH CARGO_TARGET_DIR=$(CLMARL_CACHE)/py-target
+
+.PHONY: setup build run test bench python
 setup:
 	@bash scripts/setup.sh
 
@@ -19,9 +24,18 @@ run: build
 	$(BIN) train --map 3m --method cl-marl --demo $(ARGS)
 
 test: setup
-	cargo fmt --check
-	cargo clippy --release --locked --all-targets -- -D warnings
-	cargo test --release --locked
+	cargo fmt --all --check
+	cargo clippy --release --locked --workspace --all-targets -- -D warnings
+	cargo test --release --locked --workspace
+	cargo fmt --manifest-path python/Cargo.toml --check
+	$(PYENV) cargo clippy --release --locked --manifest-path python/Cargo.toml -- -D warnings
+	$(MAKE) python
+	$(PYVENV)/bin/python -m pytest -q python/tests
+
+# Build and install the Python package into the package venv (`pip install ./python`
+# does the same into any venv).
+python: setup
+	cd python && $(PYENV) maturin develop --release --locked -q
 
 bench: build
 	$(BIN) bench arena

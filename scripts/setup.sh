@@ -50,6 +50,15 @@ if command -v npm >/dev/null 2>&1 && [ ! -f "$CACHE/node/node_modules/playwright
   npm install -s --prefix "$CACHE/node" --no-audit --no-fund "playwright-core@$PLAYWRIGHT_VERSION" >/dev/null
 fi
 
+# The Python package's build and test tools (python/: `make test` builds it with maturin
+# and runs its pytest suite), in a venv of their own beside libtorch's.
+PYVENV="$CACHE/pyvenv"
+if [ ! -x "$PYVENV/bin/maturin" ] || [ ! -x "$PYVENV/bin/pytest" ]; then
+  echo "setup: creating the Python package's venv at $PYVENV (maturin, numpy, pytest)"
+  python3 -m venv "$PYVENV"
+  "$PYVENV/bin/pip" install -q "maturin==1.16.0" "numpy==2.4.6" "pytest==9.2.0"
+fi
+
 # Links from the clone into the cache, so plain `cargo build` / `cargo test` work too:
 # .cargo/config.toml points LIBTORCH at .venv, and target/ is the cached target dir.
 ln -sfn "$VENV" "$ROOT/.venv"

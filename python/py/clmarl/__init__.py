@@ -1,0 +1,278 @@
+"""clmarl: a StarCraft-free, SMAC-exact arena and the FlexDiff curriculum rule.
+
+``clmarl.StarCraft2Env`` has the methods and return types of SMAC's
+``smac.env.StarCraft2Env``, so SMAC code runs on the arena by changing one import::
+
+    from clmarl import StarCraft2Env   # instead of: from smac.env import StarCraft2Env
+
+Beyond SMAC: ``set_difficulty(level)`` between episodes (a graded ladder of 10 levels),
+``ladder`` (which table of levels plays), ``clmarl.maps()``. ``clmarl.FlexDiff`` is the
+curriculum rule as a library: feed it one evaluation at a time, it says which level to
+train at next.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _clmarl
+
+__all__ = ["StarCraft2Env", "FlexDiff", "FlexDiffStep", "maps", "ladders", "LEVELS"]
+
+# SMAC's difficulty spellings ("1".."9", "A") and the numbers 1-10.
+LEVELS: Dict[str, int] = {str(i): i for i in range(1, 10)}
+LEVELS["A"] = 10
+LEVELS["10"] = 10
+
+
+def maps() -> List[str]:
+    """The maps the arena knows (SMAC's and SMACv2's names)."""
+    return _clmarl.maps()
+
+
+def ladders() -> List[str]:
+    """The ladders of levels, oldest first; the last is the default."""
+    return _clmarl.ladders()[0]
+
+
+def _level(difficulty: Union[str, int]) -> int:
+    if isinstance(difficulty, bool):
+        raise ValueError(f"difficulty {difficulty!r}: give a level 1-10 or SMAC's '1'..'9', 'A'")
+    if isinstance(difficulty, (int, np.integer)):
+        level = int(difficulty)
+        if 1 <= level <= 10:
+            return level
+    elif isinstance(difficulty, str) and difficulty.strip().upper() in LEVELS:
+        return LEVELS[difficulty.strip().upper()]
+    raise ValueError(
+        f"unknown difficulty {difficulty!r}: valid levels are 1-10, or SMAC's "
+        f"{', '.join(repr(k) for k in list(LEVELS)[:10])} (7 is SMAC's default)"
+    )
+
+
+# SMAC's constructor switches that only change how StarCraft II runs or renders: accepted
+# and ignored, since the arena has no game client.
+_CLIENT_ONLY = {
+    "step_mul", "move_amount", "game_version", "continuing_episode", "replay_dir",
+    "replay_prefix", "window_size_x", "window_size_y", "debug",
+}
+# SMAC switches the arena does not implement, with the only value it accepts.
+_FIXED = {
+    "obs_all_health": True, "obs_own_health": True, "obs_pathing_grid": False,
+    "obs_terrain_height": False, "obs_instead_of_state": False,
+    "heuristic_ai": False, "heuristic_rest": False,
+}
+_PASSED = (
+    "obs_last_action", "obs_timestep_number", "state_last_action", "state_timestep_number",
+    "reward_sparse", "reward_only_positive", "reward_death_value", "reward_win",
+    "reward_defeat", "reward_negative_scale", "reward_scale", "reward_scale_rate",
+)
+
+
+class StarCraft2Env:
+    """SMAC's ``StarCraft2Env`` on the arena: the same methods, shapes and info keys.
+
+    ``seed`` seeds the episodes: episode k (from 0) plays the battle of seed
+    ``seed * 1_000_003 + k``, so the same seed and actions give the same trajectory.
+    ``ladder`` picks the table of levels (default: the newest); ``episode_limit``
+    overrides the map's.
+    """
+
+    def __init__(self, map_name: str = "8m", difficulty: Union[str, int] = "7",
+                 seed: Optional[int] = None, ladder: Optional[str] = None,
+                 episode_limit: Optional[int] = None, **kwargs: Any):
+        passed = {}
+        for key, value in kwargs.items():
+            if key in _CLIENT_ONLY:
+                continue
+            if key in _FIXED:
+                if bool(value) != _FIXED[key]:
+                    raise ValueError(
+                        f"{key}={value!r} is not supported by the arena (only {_FIXED[key]!r})"
+                    )
+                continue
+            if key not in _PASSED:
+                raise TypeError(f"StarCraft2Env got an unexpected keyword argument {key!r}")
+            passed[key] = value
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self.map_name = map_name
+        self._seed = 0 if seed is None else int(seed)
+        self._arena = _clmarl.Arena(map_name, _level(difficulty), ladder=ladder,
+                                    episode_limit=episode_limit, **passed)
+        info = self._arena.info()
+        self.n_agents: int = info["n_agents"]
+        self.n_enemies: int = info["n_enemies"]
+        self.n_actions: int = info["n_actions"]
+        self.episode_limit: int = info["episode_limit"]
+        self._episodes = 0
+        self._steps = 0
+        self._battles_won = 0
+        self._battles_game = 0
+        self._timeouts = 0
+        self._over = True
+        self._started = False
+
+    # --- SMAC's API ---------------------------------------------------------------
+
+    def reset(self):
+        """Start an episode; returns (obs, state) as SMAC's does."""
+        self._arena.reset(self._seed * 1_000_003 + self._episodes)
+        self._episodes += 1
+        self._over = False
+        self._started = True
+        return self.get_obs(), self.get_state()
+
+    def step(self, actions: Sequence[int]):
+        """Every agent's action -> (reward, terminated, info)."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        reward, terminated, info = self._arena.step([int(a) for a in actions])
+        self._steps += 1
+        if terminated:
+            self._over = True
+            self._battles_game += 1
+            if info.get("battle_won"):
+                self._battles_won += 1
+            if info.get("episode_limit"):
+                self._timeouts += 1
+        return reward, terminated, info
+
+    def get_obs(self) -> List[np.ndarray]:
+        """Every agent's observation, a list of arrays as SMAC's (use ``get_obs_array``
+        for one [n_agents, obs_size] array)."""
+        return list(self._arena.obs())
+
+    def get_obs_array(self) -> np.ndarray:
+        return self._arena.obs()
+
+    def get_obs_agent(self, agent_id: int) -> np.ndarray:
+        return self._arena.obs_agent(int(agent_id))
+
+    def get_obs_size(self) -> int:
+        return self._arena.info()["obs_shape"]
+
+    def get_state(self) -> np.ndarray:
+        return self._arena.state()
+
+    def get_state_size(self) -> int:
+        return self._arena.info()["state_shape"]
+
+    def get_avail_actions(self) -> List[np.ndarray]:
+        return list(self._arena.avail())
+
+    def get_avail_actions_array(self) -> np.ndarray:
+        return self._arena.avail()
+
+    def get_avail_agent_actions(self, agent_id: int) -> np.ndarray:
+        return self._arena.avail_agent(int(agent_id))
+
+    def get_total_actions(self) -> int:
+        return self.n_actions
+
+    def get_env_info(self) -> Dict[str, int]:
+        info = self._arena.info()
+        return {
+            "state_shape": info["state_shape"],
+            "obs_shape": info["obs_shape"],
+            "n_actions": info["n_actions"],
+            "n_agents": info["n_agents"],
+            "episode_limit": info["episode_limit"],
+        }
+
+    def get_stats(self) -> Dict[str, float]:
+        return {
+            "battles_won": self._battles_won,
+            "battles_game": self._battles_game,
+            "battles_draw": self._timeouts,
+            "win_rate": self._battles_won / self._battles_game if self._battles_game else 0.0,
+            "timeouts": self._timeouts,
+            "restarts": 0,
+        }
+
+    def render(self, mode: str = "human"):
+        raise NotImplementedError("the arena has no game window: record battles with clmarl.record")
+
+    def close(self) -> None:
+        pass
+
+    def seed(self) -> int:
+        return self._seed
+
+    def save_replay(self) -> None:
+        pass
+
+    # --- beyond SMAC ----------------------------------------------------------------
+
+    def set_difficulty(self, difficulty: Union[str, int]) -> None:
+        """The level of the next episode (1-10, or SMAC's '1'..'9', 'A')."""
+        self._arena.set_difficulty(_level(difficulty))
+
+    @property
+    def difficulty(self) -> int:
+        return self._arena.difficulty
+
+    @property
+    def ladder(self) -> str:
+        return self._arena.ladder
+
+    def get_units(self) -> np.ndarray:
+        """Units [n_units, 4]: x, y, health, is_enemy (agents first)."""
+        return self._arena.units()
+
+
+@dataclass(frozen=True)
+class FlexDiffStep:
+    """What one FlexDiff step computed (the Rust rule's report)."""
+
+    eval_index: int
+    difficulty_before: int
+    difficulty: int
+    win_rate: float
+    norm_return: float
+    window_len: int
+    mu_w: float
+    sigma_w: float
+    mu_r: float
+    sigma_r: float
+    beta_w: float
+    regime: str
+    d2r: Optional[float]
+    momentum: float
+    tau_h: float
+    tau_l: float
+    stable: bool
+    decision: str
+    would: str
+    reason: str
+
+    @property
+    def m_t(self) -> float:
+        return self.momentum
+
+
+class FlexDiff:
+    """The FlexDiff rule: ``observe(win_rate, norm_return)`` after each evaluation cycle
+    at the training level returns a ``FlexDiffStep``; ``difficulty`` is the level to
+    train at next. ``preset``: calibrated, paper or reference-code; keyword fields
+    override the preset's (``FlexDiff("paper", window=15)``)."""
+
+    def __init__(self, preset: str = "calibrated", **fields: Any):
+        self._rule = _clmarl.FlexDiffRule(preset, json.dumps(fields))
+        self.preset = preset
+
+    def observe(self, win_rate: float, norm_return: float) -> FlexDiffStep:
+        report = json.loads(self._rule.observe(float(win_rate), float(norm_return)))
+        return FlexDiffStep(**report)
+
+    @property
+    def difficulty(self) -> int:
+        return self._rule.difficulty
+
+    @property
+    def config(self) -> Dict[str, Any]:
+        return json.loads(self._rule.config_json())

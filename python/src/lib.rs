@@ -1,0 +1,473 @@
+//! The Python extension `clmarl._clmarl`: the arena and FlexDiff from `clmarl-core`, with
+//! numpy arrays out. The SMAC-shaped API (`StarCraft2Env`) and the FlexDiff dataclasses
+//! are thin Python on top (`py/clmarl/`); this module keeps to plain values, and turns
+//! every Rust error, and any panic, into a Python exception.
+
+use clmarl_core::arena::features::FeatureFlags;
+use clmarl_core::arena::maps::all_maps;
+use clmarl_core::arena::{self, ActionError, Difficulty, Env, EnvConfig, Ladder, StepResult};
+use clmarl_core::flexdiff::{self, FlexDiffConfig, FlexDiffState};
+use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+
+/// Runs `f`, turning a panic into a RuntimeError that says it is a bug, so that no Rust
+/// panic crosses into Python as pyo3's `PanicException` (a `BaseException`, which
+/// `except Exception` does not catch).
+fn guarded<T>(what: &str, f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(payload) => {
+            let msg = payload
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(PyRuntimeError::new_err(format!(
+                "internal error in clmarl's {what} (a bug; please report it with the call that caused it): {msg}"
+            )))
+        }
+    }
+}
+
+fn difficulty(level: i64) -> PyResult<Difficulty> {
+    Difficulty::new(level).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+fn ladder(name: Option<&str>) -> PyResult<Ladder> {
+    match name {
+        None => Ok(Ladder::default()),
+        Some(n) => n.parse().map_err(PyValueError::new_err),
+    }
+}
+
+fn map_spec(name: &str) -> PyResult<arena::MapSpec> {
+    arena::map_by_name(name).map_err(|e| {
+        PyValueError::new_err(format!(
+            "unknown map '{name}'{}; valid maps: {}",
+            if e.suggestions.is_empty() {
+                String::new()
+            } else {
+                format!(" (did you mean {}?)", e.suggestions.join(", "))
+            },
+            map_names().join(", ")
+        ))
+    })
+}
+
+fn map_names() -> Vec<String> {
+    all_maps().into_iter().map(|m| m.name).collect()
+}
+
+/// One arena: a battle on one map against the scripted opponent.
+#[pyclass(module = "clmarl._clmarl")]
+struct Arena {
+    env: Env,
+    ladder: Ladder,
+    actions: Vec<usize>,
+}
+
+fn step_info<'py>(py: Python<'py>, r: &StepResult) -> PyResult<Bound<'py, PyDict>> {
+    let info = PyDict::new(py);
+    if r.terminated {
+        info.set_item("battle_won", r.battle_won)?;
+    }
+    info.set_item("dead_allies", r.dead_allies)?;
+    info.set_item("dead_enemies", r.dead_enemies)?;
+    if r.truncated {
+        info.set_item("episode_limit", true)?;
+    }
+    Ok(info)
+}
+
+fn action_error(e: ActionError, env: &Env) -> PyErr {
+    match e {
+        ActionError::Unavailable {
+            agent,
+            action,
+            step,
+        } => {
+            let avail: Vec<usize> = env
+                .agent_avail(agent)
+                .iter()
+                .enumerate()
+                .filter(|(_, a)| **a != 0)
+                .map(|(i, _)| i)
+                .collect();
+            PyValueError::new_err(format!(
+                "agent {agent} cannot take action {action} at step {step}: its available actions are {avail:?} (get_avail_agent_actions({agent}))"
+            ))
+        }
+        ActionError::EpisodeOver { .. } => {
+            PyRuntimeError::new_err(format!("{e}: call reset() before stepping again"))
+        }
+        other => PyValueError::new_err(other.to_string()),
+    }
+}
+
+#[pymethods]
+impl Arena {
+    #[new]
+    #[pyo3(signature = (
+        map_name, difficulty=7, ladder=None, episode_limit=None,
+        obs_last_action=false, obs_timestep_number=false,
+        state_last_action=true, state_timestep_number=false,
+        reward_sparse=false, reward_only_positive=true, reward_death_value=10.0,
+        reward_win=200.0, reward_defeat=0.0, reward_negative_scale=0.5,
+        reward_scale=true, reward_scale_rate=20.0,
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        map_name: &str,
+        difficulty: i64,
+        ladder: Option<&str>,
+        episode_limit: Option<u32>,
+        obs_last_action: bool,
+        obs_timestep_number: bool,
+        state_last_action: bool,
+        state_timestep_number: bool,
+        reward_sparse: bool,
+        reward_only_positive: bool,
+        reward_death_value: f32,
+        reward_win: f32,
+        reward_defeat: f32,
+        reward_negative_scale: f32,
+        reward_scale: bool,
+        reward_scale_rate: f32,
+    ) -> PyResult<Arena> {
+        let map = map_spec(map_name)?;
+        let level = self::difficulty(difficulty)?;
+        if episode_limit == Some(0) {
+            return Err(PyValueError::new_err("episode_limit must be at least 1"));
+        }
+        let cfg = EnvConfig {
+            features: FeatureFlags {
+                obs_last_action,
+                obs_timestep_number,
+                state_last_action,
+                state_timestep_number,
+            },
+            reward_sparse,
+            reward_only_positive,
+            reward_death_value,
+            reward_win,
+            reward_defeat,
+            reward_negative_scale,
+            reward_scale,
+            reward_scale_rate,
+            episode_limit,
+            ladder: self::ladder(ladder)?,
+            ..EnvConfig::default()
+        };
+        let ladder = cfg.ladder;
+        guarded("arena", || {
+            let mut env = Env::new(map, cfg);
+            env.set_difficulty(level);
+            let n = env.n_agents();
+            Ok(Arena {
+                env,
+                ladder,
+                actions: vec![0; n],
+            })
+        })
+    }
+
+    /// Start an episode from `seed` (the same seed and actions give the same battle).
+    fn reset(&mut self, seed: u64) -> PyResult<()> {
+        guarded("arena", || {
+            self.env.reset(seed);
+            Ok(())
+        })
+    }
+
+    /// One step of every agent's action: (reward, terminated, info) as SMAC's.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: Vec<i64>,
+    ) -> PyResult<(f32, bool, Bound<'py, PyDict>)> {
+        let n = self.env.n_agents();
+        if actions.len() != n {
+            return Err(PyValueError::new_err(format!(
+                "step needs one action per agent: {n} agents, {} actions given",
+                actions.len()
+            )));
+        }
+        let n_actions = self.env.map().n_actions();
+        for (i, &a) in actions.iter().enumerate() {
+            if a < 0 || a as usize >= n_actions {
+                return Err(PyValueError::new_err(format!(
+                    "agent {i}: action {a} is not an action of this map (0..{n_actions})"
+                )));
+            }
+            self.actions[i] = a as usize;
+        }
+        let r = guarded("arena", || {
+            let actions = &self.actions;
+            let env = &mut self.env;
+            match env.step(actions) {
+                Ok(r) => Ok(Ok(r)),
+                Err(e) => Ok(Err(e)),
+            }
+        })?;
+        let r = r.map_err(|e| action_error(e, &self.env))?;
+        let done = r.done();
+        Ok((r.reward, done, step_info(py, &r)?))
+    }
+
+    /// Every agent's observation [n_agents, obs_size].
+    fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let (n, d) = (self.env.n_agents(), self.env.layout().obs_size);
+        PyArray1::from_slice(py, self.env.obs()).reshape([n, d])
+    }
+
+    fn obs_agent<'py>(&self, py: Python<'py>, agent: usize) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        self.check_agent(agent)?;
+        Ok(PyArray1::from_slice(py, self.env.agent_obs(agent)))
+    }
+
+    /// The global state [state_size].
+    fn state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        PyArray1::from_slice(py, self.env.state())
+    }
+
+    /// Every agent's available actions [n_agents, n_actions] (1 available, 0 not).
+    fn avail<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        let (n, a) = (self.env.n_agents(), self.env.map().n_actions());
+        let v: Vec<i64> = self.env.avail_actions().iter().map(|&x| x as i64).collect();
+        PyArray1::from_vec(py, v).reshape([n, a])
+    }
+
+    fn avail_agent<'py>(
+        &self,
+        py: Python<'py>,
+        agent: usize,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        self.check_agent(agent)?;
+        let v: Vec<i64> = self
+            .env
+            .agent_avail(agent)
+            .iter()
+            .map(|&x| x as i64)
+            .collect();
+        Ok(PyArray1::from_vec(py, v))
+    }
+
+    /// The level the next episode plays (takes effect at the next reset).
+    fn set_difficulty(&mut self, level: i64) -> PyResult<()> {
+        let d = difficulty(level)?;
+        self.env.set_difficulty(d);
+        Ok(())
+    }
+
+    #[getter]
+    fn difficulty(&self) -> u8 {
+        self.env.difficulty().level()
+    }
+
+    #[getter]
+    fn ladder(&self) -> String {
+        self.env_ladder().to_string()
+    }
+
+    #[getter]
+    fn episode_step(&self) -> u32 {
+        self.env.episode_step()
+    }
+
+    /// The map's shapes, as a dict (SMAC's `get_env_info` keys and a few more).
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let i = self.env.info();
+        let d = PyDict::new(py);
+        d.set_item("map_name", &i.map)?;
+        d.set_item("n_agents", i.n_agents)?;
+        d.set_item("n_enemies", i.n_enemies)?;
+        d.set_item("n_actions", i.n_actions)?;
+        d.set_item("obs_shape", i.obs_shape)?;
+        d.set_item("state_shape", i.state_shape)?;
+        d.set_item("episode_limit", i.episode_limit)?;
+        Ok(d)
+    }
+
+    /// The units' positions and health [n_units, 4]: x, y, health, is_enemy (for drawing
+    /// and recording a battle from Python).
+    fn units<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n_agents = self.env.n_agents();
+        let units = self.env.units();
+        let mut v = Vec::with_capacity(units.len() * 4);
+        for (i, u) in units.iter().enumerate() {
+            v.extend([u.x, u.y, u.health, if i < n_agents { 0.0 } else { 1.0 }]);
+        }
+        PyArray1::from_vec(py, v).reshape([units.len(), 4])
+    }
+
+    /// A panic inside the guard, for the test that shows it reaches Python as an
+    /// ordinary exception.
+    fn _panic_for_test(&self) -> PyResult<()> {
+        guarded("arena", || panic!("a deliberate panic"))
+    }
+}
+
+impl Arena {
+    fn check_agent(&self, agent: usize) -> PyResult<()> {
+        let n = self.env.n_agents();
+        if agent >= n {
+            return Err(PyValueError::new_err(format!(
+                "agent {agent} does not exist: this map has agents 0..{n}"
+            )));
+        }
+        Ok(())
+    }
+
+    fn env_ladder(&self) -> Ladder {
+        self.ladder
+    }
+}
+
+/// The same battle as `Arena` would play, driven from Rust with no Python in the loop:
+/// per step (reward, done, obs, state). The test that Python's trajectory equals the
+/// Rust arena's compares against this.
+/// One step of a reference rollout: reward, done, obs (flat), state.
+type RolloutStep<'py> = (
+    f32,
+    bool,
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<f32>>,
+);
+
+#[pyfunction]
+#[pyo3(signature = (map_name, difficulty, seed, actions, ladder=None))]
+fn reference_rollout<'py>(
+    py: Python<'py>,
+    map_name: &str,
+    difficulty: i64,
+    seed: u64,
+    actions: Vec<Vec<usize>>,
+    ladder: Option<&str>,
+) -> PyResult<Vec<RolloutStep<'py>>> {
+    let map = map_spec(map_name)?;
+    let cfg = EnvConfig {
+        ladder: self::ladder(ladder)?,
+        ..EnvConfig::default()
+    };
+    let d = self::difficulty(difficulty)?;
+    let mut env = Env::new(map, cfg);
+    env.set_difficulty(d);
+    env.reset(seed);
+    let mut out = vec![];
+    for a in &actions {
+        let r = env.step(a).map_err(|e| action_error(e, &env))?;
+        out.push((
+            r.reward,
+            r.done(),
+            PyArray1::from_slice(py, env.obs()),
+            PyArray1::from_slice(py, env.state()),
+        ));
+        if r.done() {
+            break;
+        }
+    }
+    Ok(out)
+}
+
+/// The map names the arena knows.
+#[pyfunction]
+fn maps() -> Vec<String> {
+    map_names()
+}
+
+/// The ladders of levels, oldest first; the default is the last.
+#[pyfunction]
+fn ladders() -> (Vec<String>, String) {
+    (
+        Ladder::ALL.iter().map(Ladder::to_string).collect(),
+        Ladder::default().to_string(),
+    )
+}
+
+/// The FlexDiff rule and its state: `observe` one evaluation cycle at a time.
+#[pyclass(module = "clmarl._clmarl")]
+struct FlexDiffRule {
+    cfg: FlexDiffConfig,
+    state: FlexDiffState,
+    index: u64,
+}
+
+#[pymethods]
+impl FlexDiffRule {
+    /// `fields_json`: a JSON object of fields over the preset (FlexDiffConfig's names).
+    #[new]
+    fn new(preset: &str, fields_json: &str) -> PyResult<FlexDiffRule> {
+        let base = FlexDiffConfig::preset(preset).map_err(PyValueError::new_err)?;
+        let mut value =
+            serde_json::to_value(&base).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let fields: serde_json::Map<String, serde_json::Value> = serde_json::from_str(fields_json)
+            .map_err(|e| PyValueError::new_err(format!("fields: {e}")))?;
+        let obj = value.as_object_mut().expect("a config is a JSON object");
+        for (k, v) in fields {
+            if !obj.contains_key(&k) {
+                let mut known: Vec<&String> = obj.keys().collect();
+                known.sort();
+                return Err(PyValueError::new_err(format!(
+                    "unknown FlexDiff field '{k}'; fields: {}",
+                    known
+                        .iter()
+                        .map(|s| s.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )));
+            }
+            obj.insert(k, v);
+        }
+        let cfg: FlexDiffConfig = serde_json::from_value(value)
+            .map_err(|e| PyValueError::new_err(format!("FlexDiff fields: {e}")))?;
+        cfg.validate().map_err(PyValueError::new_err)?;
+        let state = FlexDiffState::new(&cfg);
+        Ok(FlexDiffRule {
+            cfg,
+            state,
+            index: 0,
+        })
+    }
+
+    /// One evaluation cycle at the training level: the step's report as JSON.
+    fn observe(&mut self, win_rate: f64, norm_return: f64) -> PyResult<String> {
+        for (name, v) in [("win_rate", win_rate), ("norm_return", norm_return)] {
+            if !v.is_finite() || !(0.0..=1.0).contains(&v) {
+                return Err(PyValueError::new_err(format!(
+                    "{name} must be a number in [0, 1], got {v}"
+                )));
+            }
+        }
+        guarded("FlexDiff", || {
+            let (state, report) =
+                flexdiff::step(&self.cfg, &self.state, self.index, win_rate, norm_return);
+            self.state = state;
+            self.index += 1;
+            serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+        })
+    }
+
+    /// The rule's fields as JSON.
+    fn config_json(&self) -> String {
+        serde_json::to_string(&self.cfg).expect("a config serialises")
+    }
+
+    /// The level the arena plays now.
+    #[getter]
+    fn difficulty(&self) -> u8 {
+        self.state.effective_difficulty()
+    }
+}
+
+#[pymodule]
+fn _clmarl(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Arena>()?;
+    m.add_class::<FlexDiffRule>()?;
+    m.add_function(wrap_pyfunction!(maps, m)?)?;
+    m.add_function(wrap_pyfunction!(ladders, m)?)?;
+    m.add_function(wrap_pyfunction!(reference_rollout, m)?)?;
+    Ok(())
+}

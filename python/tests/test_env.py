@@ -1,0 +1,186 @@
+"""clmarl.StarCraft2Env as SMAC code uses it: SMAC's README loop, its errors, and the
+same trajectories as the Rust arena."""
+
+import numpy as np
+import pytest
+
+import clmarl
+from clmarl import StarCraft2Env, _clmarl
+
+
+def random_actions(env, rng):
+    actions = []
+    for agent_id in range(env.n_agents):
+        avail = env.get_avail_agent_actions(agent_id)
+        actions.append(int(rng.choice(np.nonzero(avail)[0])))
+    return actions
+
+
+def test_smacs_readme_loop_runs_unchanged():
+    # SMAC's README example, with the import changed.
+    env = StarCraft2Env(map_name="8m", seed=3)
+    env_info = env.get_env_info()
+    n_agents = env_info["n_agents"]
+    assert env_info == {"state_shape": 168, "obs_shape": 80, "n_actions": 14,
+                        "n_agents": 8, "episode_limit": 120}
+    n_episodes = 4
+    lengths = []
+    for e in range(n_episodes):
+        env.reset()
+        terminated = False
+        episode_reward = 0
+        steps = 0
+        while not terminated:
+            obs = env.get_obs()
+            state = env.get_state()
+            assert len(obs) == n_agents and obs[0].shape == (80,) and obs[0].dtype == np.float32
+            assert state.shape == (168,)
+            actions = []
+            for agent_id in range(n_agents):
+                avail_actions = env.get_avail_agent_actions(agent_id)
+                avail_actions_ind = np.nonzero(avail_actions)[0]
+                action = np.random.choice(avail_actions_ind)
+                actions.append(action)
+            reward, terminated, info = env.step(actions)
+            episode_reward += reward
+            steps += 1
+        assert set(info) >= {"dead_allies", "dead_enemies"}
+        assert "battle_won" in info or info.get("episode_limit")
+        lengths.append(steps)
+    env.close()
+    stats = env.get_stats()
+    assert stats["battles_game"] == n_episodes
+    assert 0.0 <= stats["win_rate"] <= 1.0
+    assert all(1 <= n <= 120 for n in lengths)
+
+
+def test_a_pymarl_style_runner_sees_smacs_shapes():
+    env = StarCraft2Env(map_name="2s3z", difficulty="7", seed=0, state_last_action=True)
+    info = env.get_env_info()
+    env.reset()
+    rng = np.random.default_rng(0)
+    t = 0
+    terminated = False
+    while not terminated:
+        avail = np.array(env.get_avail_actions())
+        assert avail.shape == (info["n_agents"], info["n_actions"])
+        assert np.array(env.get_obs()).shape == (info["n_agents"], info["obs_shape"])
+        reward, terminated, step_info = env.step(random_actions(env, rng))
+        t += 1
+    # pymarl reads info["episode_limit"] to tell a time-out from a termination.
+    assert step_info.get("episode_limit", False) == (t >= info["episode_limit"])
+
+
+# pymarl's src/config/envs/sc2.yaml, as pymarl passes it (with the run's seed).
+PYMARL_SC2_ARGS = dict(
+    continuing_episode=False, difficulty="7", game_version=None, map_name="3m",
+    move_amount=2, obs_all_health=True, obs_instead_of_state=False, obs_last_action=False,
+    obs_own_health=True, obs_pathing_grid=False, obs_terrain_height=False,
+    obs_timestep_number=False, reward_death_value=10, reward_defeat=0,
+    reward_negative_scale=0.5, reward_only_positive=True, reward_scale=True,
+    reward_scale_rate=20, reward_sparse=False, reward_win=200, replay_dir="",
+    replay_prefix="", state_last_action=True, state_timestep_number=False, step_mul=8,
+    seed=123, heuristic_ai=False, heuristic_rest=False, debug=False,
+)
+
+
+def test_pymarls_sc2_config_is_accepted_as_it_is():
+    env = StarCraft2Env(**PYMARL_SC2_ARGS)
+    assert env.get_env_info()["n_agents"] == 3
+    with_last = StarCraft2Env(**{**PYMARL_SC2_ARGS, "obs_last_action": True})
+    # The other agents' last actions (2 allies x 9 actions) join the observation, as in
+    # SMAC's ally features.
+    assert with_last.get_obs_size() == env.get_obs_size() + 2 * 9
+
+
+def test_an_unavailable_action_names_the_agent_the_action_and_the_step():
+    env = StarCraft2Env(map_name="3m", seed=1)
+    env.reset()
+    avail = env.get_avail_agent_actions(1)
+    bad = int(np.nonzero(avail == 0)[0][0])
+    actions = [1, bad, 1]
+    with pytest.raises(ValueError, match=rf"agent 1 cannot take action {bad} at step 0"):
+        env.step(actions)
+    with pytest.raises(ValueError, match="one action per agent"):
+        env.step([1, 1])
+    with pytest.raises(ValueError, match="not an action of this map"):
+        env.step([1, 1, 99])
+
+
+def test_unknown_maps_and_levels_list_the_valid_ones():
+    with pytest.raises(ValueError, match="valid maps: 3m, 5m, 8m"):
+        StarCraft2Env(map_name="9z")
+    with pytest.raises(ValueError, match="'9', 'A'"):
+        StarCraft2Env(map_name="3m", difficulty="B")
+    with pytest.raises(ValueError, match="valid levels are 1-10"):
+        StarCraft2Env(map_name="3m", difficulty=11)
+    with pytest.raises(ValueError, match="unknown ladder"):
+        StarCraft2Env(map_name="3m", ladder="v9")
+    with pytest.raises(ValueError, match="not supported by the arena"):
+        StarCraft2Env(map_name="3m", obs_pathing_grid=True)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        StarCraft2Env(map_name="3m", obs_colour=True)
+    # SMAC's client-only switches are accepted.
+    StarCraft2Env(map_name="3m", step_mul=8, replay_dir="", window_size_x=640)
+    assert "8m" in clmarl.maps() and "27m_vs_30m" in clmarl.maps()
+    assert clmarl.ladders()[-1] == StarCraft2Env(map_name="3m").ladder
+
+
+def test_levels_take_smacs_spellings_and_change_the_battle():
+    env = StarCraft2Env(map_name="3m", difficulty="A", seed=5)
+    assert env.difficulty == 10
+    env.set_difficulty("3")
+    assert env.difficulty == 3
+    env.set_difficulty(7)
+    with pytest.raises(ValueError):
+        env.set_difficulty(0)
+    # The same seed and actions at levels 1 and 10 part ways.
+    def returns(level):
+        e = StarCraft2Env(map_name="3m", difficulty=level, seed=5)
+        rng = np.random.default_rng(5)
+        e.reset()
+        total, done = 0.0, False
+        while not done:
+            r, done, _ = e.step(random_actions(e, rng))
+            total += r
+        return total
+    assert returns(1) != returns(10)
+
+
+def test_a_rust_panic_arrives_as_an_ordinary_exception():
+    env = StarCraft2Env(map_name="3m")
+    with pytest.raises(RuntimeError, match="internal error .* a deliberate panic"):
+        env._arena._panic_for_test()
+    # The arena still works after it.
+    env.reset()
+    env.step([1, 1, 1])
+
+
+def test_stepping_after_the_end_asks_for_a_reset():
+    env = StarCraft2Env(map_name="3m", seed=2, episode_limit=3)
+    env.reset()
+    for _ in range(3):
+        _, terminated, info = env.step([1, 1, 1])
+    assert terminated and info["episode_limit"]
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step([1, 1, 1])
+
+
+@pytest.mark.parametrize("map_name", ["3m", "2s3z", "MMM2"])
+def test_the_same_seed_and_actions_give_the_rust_arenas_trajectory(map_name):
+    env = StarCraft2Env(map_name=map_name, difficulty=6, seed=11)
+    rng = np.random.default_rng(11)
+    for episode in range(2):
+        env.reset()
+        taken, seen = [], []
+        done = False
+        while not done:
+            a = random_actions(env, rng)
+            r, done, _ = env.step(a)
+            taken.append(a)
+            seen.append((r, done, env.get_obs_array().ravel().copy(), env.get_state().copy()))
+        ref = _clmarl.reference_rollout(map_name, 6, 11 * 1_000_003 + episode, taken)
+        assert len(ref) == len(seen)
+        for (r, d, o, s), (rr, rd, ro, rs) in zip(seen, ref):
+            assert r == rr and d == rd
+            assert np.array_equal(o, ro) and np.array_equal(s, rs)
