@@ -53,10 +53,11 @@ fi
 # The Python package's build and test tools (python/: `make test` builds it with maturin
 # and runs its pytest suite), in a venv of their own beside libtorch's.
 PYVENV="$CACHE/pyvenv"
-if [ ! -x "$PYVENV/bin/maturin" ] || [ ! -x "$PYVENV/bin/pytest" ]; then
-  echo "setup: creating the Python package's venv at $PYVENV (maturin, numpy, pytest)"
-  python3 -m venv "$PYVENV"
-  "$PYVENV/bin/pip" install -q "maturin==1.16.0" "numpy==2.4.6" "pytest==9.2.0"
+if [ ! -x "$PYVENV/bin/maturin" ] || [ ! -d "$PYVENV/lib/python3.11/site-packages/pettingzoo" ]; then
+  echo "setup: creating the Python package's venv at $PYVENV (maturin, numpy, pytest, pettingzoo)"
+  [ -x "$PYVENV/bin/python" ] || python3 -m venv "$PYVENV"
+  "$PYVENV/bin/pip" install -q "maturin==1.16.0" "numpy==2.4.6" "pytest==9.2.0" \
+    "pettingzoo==1.28.0" "gymnasium==1.4.0"
 fi
 
 # Links from the clone into the cache, so plain `cargo build` / `cargo test` work too:

@@ -208,6 +208,14 @@ class StarCraft2Env:
 
     # --- beyond SMAC ----------------------------------------------------------------
 
+    def seed_episodes(self, seed: int) -> None:
+        """Start the episode sequence over from ``seed``: the next episode is episode 0
+        of ``StarCraft2Env(seed=seed)``."""
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self._seed = int(seed)
+        self._episodes = 0
+
     def set_difficulty(self, difficulty: Union[str, int]) -> None:
         """The level of the next episode (1-10, or SMAC's '1'..'9', 'A')."""
         self._arena.set_difficulty(_level(difficulty))
