@@ -3,6 +3,7 @@
 //! are thin Python on top (`py/clmarl/`); this module keeps to plain values, and turns
 //! every Rust error, and any panic, into a Python exception.
 
+use clmarl_core::arena::conformance;
 use clmarl_core::arena::features::FeatureFlags;
 use clmarl_core::arena::maps::all_maps;
 use clmarl_core::arena::{self, ActionError, Difficulty, Env, EnvConfig, Ladder, StepResult};
@@ -329,6 +330,216 @@ impl Arena {
 /// The same battle as `Arena` would play, driven from Rust with no Python in the loop:
 /// per step (reward, done, obs, state). The test that Python's trajectory equals the
 /// Rust arena's compares against this.
+/// N arenas stepped in one call, for loops where the per-call cost dominates (small
+/// maps): arrays of shape [N, ...] in and out. Every arena plays the same map, level and
+/// switches; each has its own episode seed.
+#[pyclass(module = "clmarl._clmarl")]
+struct VecArena {
+    arenas: Vec<Arena>,
+}
+
+/// One batched step's results: reward, done, won, timed out, each [N].
+type VecStep<'py> = (
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<bool>>,
+);
+
+#[pymethods]
+impl VecArena {
+    #[new]
+    #[pyo3(signature = (
+        map_name, num_envs, difficulty=7, ladder=None, episode_limit=None,
+        obs_last_action=false, obs_timestep_number=false,
+        state_last_action=true, state_timestep_number=false,
+        reward_sparse=false, reward_only_positive=true, reward_death_value=10.0,
+        reward_win=200.0, reward_defeat=0.0, reward_negative_scale=0.5,
+        reward_scale=true, reward_scale_rate=20.0,
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        map_name: &str,
+        num_envs: usize,
+        difficulty: i64,
+        ladder: Option<&str>,
+        episode_limit: Option<u32>,
+        obs_last_action: bool,
+        obs_timestep_number: bool,
+        state_last_action: bool,
+        state_timestep_number: bool,
+        reward_sparse: bool,
+        reward_only_positive: bool,
+        reward_death_value: f32,
+        reward_win: f32,
+        reward_defeat: f32,
+        reward_negative_scale: f32,
+        reward_scale: bool,
+        reward_scale_rate: f32,
+    ) -> PyResult<VecArena> {
+        if num_envs == 0 {
+            return Err(PyValueError::new_err("num_envs must be at least 1"));
+        }
+        let arenas = (0..num_envs)
+            .map(|_| {
+                Arena::new(
+                    map_name,
+                    difficulty,
+                    ladder,
+                    episode_limit,
+                    obs_last_action,
+                    obs_timestep_number,
+                    state_last_action,
+                    state_timestep_number,
+                    reward_sparse,
+                    reward_only_positive,
+                    reward_death_value,
+                    reward_win,
+                    reward_defeat,
+                    reward_negative_scale,
+                    reward_scale,
+                    reward_scale_rate,
+                )
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        Ok(VecArena { arenas })
+    }
+
+    /// Reset the arenas `indices` from `seeds`, one each.
+    fn reset(&mut self, indices: Vec<usize>, seeds: Vec<u64>) -> PyResult<()> {
+        if indices.len() != seeds.len() {
+            return Err(PyValueError::new_err("reset needs one seed per index"));
+        }
+        let n = self.arenas.len();
+        if let Some(&bad) = indices.iter().find(|&&i| i >= n) {
+            return Err(PyValueError::new_err(format!(
+                "arena {bad} does not exist: 0..{n}"
+            )));
+        }
+        for (&i, &s) in indices.iter().zip(&seeds) {
+            self.arenas[i].reset(s)?;
+        }
+        Ok(())
+    }
+
+    /// One step of every arena: actions [N, n_agents] -> (reward, done, won, timed_out),
+    /// each [N]. Every action is checked before any arena moves, so that a refused step
+    /// leaves all of them where they were; a finished arena must be reset first.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: numpy::PyReadonlyArray2<'py, i64>,
+    ) -> PyResult<VecStep<'py>> {
+        let a = actions.as_array();
+        let (n_envs, n_agents) = (self.arenas.len(), self.arenas[0].env.n_agents());
+        if a.shape() != [n_envs, n_agents] {
+            return Err(PyValueError::new_err(format!(
+                "actions must have shape [{n_envs}, {n_agents}] (arenas, agents), got {:?}",
+                a.shape()
+            )));
+        }
+        let n_actions = self.arenas[0].env.map().n_actions();
+        for (k, arena) in self.arenas.iter_mut().enumerate() {
+            if arena.env.is_over() {
+                return Err(PyRuntimeError::new_err(format!(
+                    "arena {k}: the episode is over: reset it before stepping again"
+                )));
+            }
+            for (i, &x) in a.row(k).iter().enumerate() {
+                if x < 0 || x as usize >= n_actions {
+                    return Err(PyValueError::new_err(format!(
+                        "arena {k}, agent {i}: action {x} is not an action of this map (0..{n_actions})"
+                    )));
+                }
+                if arena.env.agent_avail(i)[x as usize] == 0 {
+                    let e = ActionError::Unavailable {
+                        agent: i,
+                        action: x as usize,
+                        step: arena.env.episode_step(),
+                    };
+                    let err = action_error(e, &arena.env);
+                    return Err(PyValueError::new_err(format!(
+                        "arena {k}: {}",
+                        err.value(py)
+                    )));
+                }
+                arena.actions[i] = x as usize;
+            }
+        }
+        let mut reward = vec![0f32; n_envs];
+        let (mut done, mut won, mut timed_out) = (
+            vec![false; n_envs],
+            vec![false; n_envs],
+            vec![false; n_envs],
+        );
+        for (k, arena) in self.arenas.iter_mut().enumerate() {
+            let r = guarded("arena", || {
+                let (env, actions) = (&mut arena.env, &arena.actions);
+                Ok(env.step(actions))
+            })?
+            .map_err(|e| action_error(e, &arena.env))?;
+            (reward[k], done[k], won[k], timed_out[k]) =
+                (r.reward, r.done(), r.battle_won, r.truncated);
+        }
+        Ok((
+            PyArray1::from_vec(py, reward),
+            PyArray1::from_vec(py, done),
+            PyArray1::from_vec(py, won),
+            PyArray1::from_vec(py, timed_out),
+        ))
+    }
+
+    /// Observations [N, n_agents, obs_size].
+    fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray3<f32>>> {
+        let e = &self.arenas[0].env;
+        let (n, d) = (e.n_agents(), e.layout().obs_size);
+        let mut v = Vec::with_capacity(self.arenas.len() * n * d);
+        for a in &self.arenas {
+            v.extend_from_slice(a.env.obs());
+        }
+        PyArray1::from_vec(py, v).reshape([self.arenas.len(), n, d])
+    }
+
+    /// States [N, state_size].
+    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let s = self.arenas[0].env.state().len();
+        let mut v = Vec::with_capacity(self.arenas.len() * s);
+        for a in &self.arenas {
+            v.extend_from_slice(a.env.state());
+        }
+        PyArray1::from_vec(py, v).reshape([self.arenas.len(), s])
+    }
+
+    /// Available actions [N, n_agents, n_actions], 1 or 0.
+    fn avail<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray3<i64>>> {
+        let e = &self.arenas[0].env;
+        let (n, na) = (e.n_agents(), e.map().n_actions());
+        let mut v = Vec::with_capacity(self.arenas.len() * n * na);
+        for a in &self.arenas {
+            v.extend(a.env.avail_actions().iter().map(|&x| x as i64));
+        }
+        PyArray1::from_vec(py, v).reshape([self.arenas.len(), n, na])
+    }
+
+    fn set_difficulty(&mut self, level: i64) -> PyResult<()> {
+        let d = difficulty(level)?;
+        for a in &mut self.arenas {
+            a.env.set_difficulty(d);
+        }
+        Ok(())
+    }
+
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = self.arenas[0].info(py)?;
+        d.set_item("num_envs", self.arenas.len())?;
+        Ok(d)
+    }
+
+    fn __len__(&self) -> usize {
+        self.arenas.len()
+    }
+}
+
 /// One step of a reference rollout: reward, done, obs (flat), state.
 type RolloutStep<'py> = (
     f32,
@@ -371,6 +582,34 @@ fn reference_rollout<'py>(
     }
     Ok(out)
 }
+
+/// One case of SMAC's featurisation vectors (`tests/data/smac_featurisation.json`, a
+/// JSON object) featurised by the arena: (obs [n_agents, obs_size], state, avail
+/// [n_agents, n_actions]).
+#[pyfunction]
+fn featurise_case<'py>(
+    py: Python<'py>,
+    map_name: &str,
+    case_json: &str,
+) -> PyResult<Featurised<'py>> {
+    let case: conformance::VectorCase = serde_json::from_str(case_json)
+        .map_err(|e| PyValueError::new_err(format!("not a featurisation case: {e}")))?;
+    let (layout, f) =
+        conformance::featurise_case(map_name, &case).map_err(PyValueError::new_err)?;
+    let (n, d, a) = (layout.n_agents, layout.obs_size, layout.n_actions);
+    let avail: Vec<i64> = f.avail.iter().map(|&x| x as i64).collect();
+    Ok((
+        PyArray1::from_vec(py, f.obs).reshape([n, d])?,
+        PyArray1::from_vec(py, f.state),
+        PyArray1::from_vec(py, avail).reshape([n, a])?,
+    ))
+}
+
+type Featurised<'py> = (
+    Bound<'py, PyArray2<f32>>,
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray2<i64>>,
+);
 
 /// The map names the arena knows.
 #[pyfunction]
@@ -466,8 +705,10 @@ impl FlexDiffRule {
 fn _clmarl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Arena>()?;
     m.add_class::<FlexDiffRule>()?;
+    m.add_class::<VecArena>()?;
     m.add_function(wrap_pyfunction!(maps, m)?)?;
     m.add_function(wrap_pyfunction!(ladders, m)?)?;
     m.add_function(wrap_pyfunction!(reference_rollout, m)?)?;
+    m.add_function(wrap_pyfunction!(featurise_case, m)?)?;
     Ok(())
 }

@@ -184,3 +184,58 @@ def test_the_same_seed_and_actions_give_the_rust_arenas_trajectory(map_name):
         for (r, d, o, s), (rr, rd, ro, rs) in zip(seen, ref):
             assert r == rr and d == rd
             assert np.array_equal(o, ro) and np.array_equal(s, rs)
+
+
+def test_smacs_own_featurisation_vectors_pass_through_the_python_api():
+    # tests/data/smac_featurisation.json: unit configurations and what SMAC's own code
+    # computed for them (the file `clmarl conformance` checks).
+    import json
+    import pathlib
+    data = json.loads((pathlib.Path(__file__).resolve().parents[2]
+                       / "tests/data/smac_featurisation.json").read_text())
+    checked = 0
+    for map_name, vm in data["maps"].items():
+        for case in vm["cases"]:
+            obs, state, avail = _clmarl.featurise_case(map_name, json.dumps(case))
+            assert obs.shape == (vm["n_agents"], vm["obs_shape"])
+            assert np.abs(obs - np.array(case["obs"])).max() <= 1e-5, map_name
+            assert np.abs(state - np.array(case["state"])).max() <= 1e-5, map_name
+            assert np.array_equal(avail, np.array(case["avail_actions"])), map_name
+            checked += 1
+    assert len(data["maps"]) == 5 and checked == 60, (len(data["maps"]), checked)
+    with pytest.raises(ValueError, match="unknown map"):
+        _clmarl.featurise_case("9z", json.dumps(case))
+
+
+def test_a_vec_env_steps_n_arenas_each_as_its_own_env_would():
+    vec = clmarl.VecEnv(map_name="3m", num_envs=3, seed=7, difficulty=5)
+    singles = [StarCraft2Env(map_name="3m", seed=7 + i, difficulty=5) for i in range(3)]
+    obs, state = vec.reset()
+    assert obs.shape == (3, 3, 30) and state.shape == (3, vec.get_env_info()["state_shape"])
+    for e in singles:
+        e.reset()
+    rng = np.random.default_rng(0)
+    episodes_ended = 0
+    for _ in range(150):
+        avail = vec.get_avail_actions()
+        assert avail.shape == (3, 3, 9)
+        for i, e in enumerate(singles):
+            assert np.array_equal(vec.get_obs()[i], e.get_obs_array())
+            assert np.array_equal(avail[i], e.get_avail_actions_array())
+        actions = np.array([[rng.choice(np.nonzero(a)[0]) for a in env_avail] for env_avail in avail])
+        reward, done, info = vec.step(actions)
+        for i, e in enumerate(singles):
+            r, d, single_info = e.step(actions[i])
+            assert (reward[i], done[i]) == (np.float32(r), d)
+            assert info["battle_won"][i] == single_info.get("battle_won", False)
+            if d:
+                e.reset()
+                episodes_ended += 1
+    assert episodes_ended >= 3
+    with pytest.raises(ValueError, match=r"shape \[3, 3\]"):
+        vec.step(np.zeros((2, 3), dtype=np.int64))
+    before = vec.get_obs().copy()
+    with pytest.raises(ValueError, match=r"arena \d: agent \d cannot take action 0"):
+        vec.step(np.zeros((3, 3), dtype=np.int64))
+    # A refused step moves no arena.
+    assert np.array_equal(vec.get_obs(), before)

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _clmarl
 
-__all__ = ["StarCraft2Env", "FlexDiff", "FlexDiffStep", "maps", "ladders", "LEVELS"]
+__all__ = ["StarCraft2Env", "VecEnv", "FlexDiff", "FlexDiffStep", "maps", "ladders", "LEVELS"]
 
 # SMAC's difficulty spellings ("1".."9", "A") and the numbers 1-10.
 LEVELS: Dict[str, int] = {str(i): i for i in range(1, 10)}
@@ -73,6 +73,25 @@ _PASSED = (
 )
 
 
+def _switches(kwargs: Dict[str, Any]) -> Dict[str, Any]:
+    """SMAC's keyword switches: the arena's passed on, client-only ones dropped, the
+    unimplemented ones checked to be at SMAC's default."""
+    passed = {}
+    for key, value in kwargs.items():
+        if key in _CLIENT_ONLY:
+            continue
+        if key in _FIXED:
+            if bool(value) != _FIXED[key]:
+                raise ValueError(
+                    f"{key}={value!r} is not supported by the arena (only {_FIXED[key]!r})"
+                )
+            continue
+        if key not in _PASSED:
+            raise TypeError(f"StarCraft2Env got an unexpected keyword argument {key!r}")
+        passed[key] = value
+    return passed
+
+
 class StarCraft2Env:
     """SMAC's ``StarCraft2Env`` on the arena: the same methods, shapes and info keys.
 
@@ -85,19 +104,7 @@ class StarCraft2Env:
     def __init__(self, map_name: str = "8m", difficulty: Union[str, int] = "7",
                  seed: Optional[int] = None, ladder: Optional[str] = None,
                  episode_limit: Optional[int] = None, **kwargs: Any):
-        passed = {}
-        for key, value in kwargs.items():
-            if key in _CLIENT_ONLY:
-                continue
-            if key in _FIXED:
-                if bool(value) != _FIXED[key]:
-                    raise ValueError(
-                        f"{key}={value!r} is not supported by the arena (only {_FIXED[key]!r})"
-                    )
-                continue
-            if key not in _PASSED:
-                raise TypeError(f"StarCraft2Env got an unexpected keyword argument {key!r}")
-            passed[key] = value
+        passed = _switches(kwargs)
         if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         self.map_name = map_name
@@ -231,6 +238,70 @@ class StarCraft2Env:
     def get_units(self) -> np.ndarray:
         """Units [n_units, 4]: x, y, health, is_enemy (agents first)."""
         return self._arena.units()
+
+
+class VecEnv:
+    """``num_envs`` arenas stepped in one call: arrays of shape [num_envs, ...].
+
+    ``step`` takes actions [num_envs, n_agents] and returns (reward, terminated, info)
+    with arrays [num_envs] (``info``: ``battle_won``, ``episode_limit``); an arena whose
+    episode ended starts its next one at once (its observations are the new episode's),
+    as parallel runners expect. Arena i's episode k plays the battle of
+    ``StarCraft2Env(seed=seed + i)``'s episode k, so arena i replays that env exactly.
+    """
+
+    def __init__(self, map_name: str = "3m", num_envs: int = 8, difficulty: Union[str, int] = "7",
+                 seed: int = 0, ladder: Optional[str] = None,
+                 episode_limit: Optional[int] = None, **kwargs: Any):
+        passed = _switches(kwargs)
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self._vec = _clmarl.VecArena(map_name, int(num_envs), _level(difficulty), ladder=ladder,
+                                     episode_limit=episode_limit, **passed)
+        self.num_envs = int(num_envs)
+        self._seed = int(seed)
+        self._episodes = np.zeros(self.num_envs, dtype=np.int64)
+        info = self._vec.info()
+        self.n_agents, self.n_actions = info["n_agents"], info["n_actions"]
+        self.episode_limit = info["episode_limit"]
+
+    def _reset(self, indices) -> None:
+        indices = [int(i) for i in indices]
+        seeds = [(self._seed + i) * 1_000_003 + int(self._episodes[i]) for i in indices]
+        self._vec.reset(indices, seeds)
+        self._episodes[indices] += 1
+
+    def reset(self):
+        """Start every arena's next episode; returns (obs, state)."""
+        self._reset(range(self.num_envs))
+        return self.get_obs(), self.get_state()
+
+    def step(self, actions):
+        reward, done, won, timed_out = self._vec.step(np.asarray(actions, dtype=np.int64))
+        ended = np.nonzero(done)[0]
+        if len(ended):
+            self._reset(ended)
+        return reward, done, {"battle_won": won, "episode_limit": timed_out}
+
+    def get_obs(self) -> np.ndarray:
+        return self._vec.obs()
+
+    def get_state(self) -> np.ndarray:
+        return self._vec.state()
+
+    def get_avail_actions(self) -> np.ndarray:
+        return self._vec.avail()
+
+    def get_env_info(self) -> Dict[str, int]:
+        info = self._vec.info()
+        return {k: info[k] for k in ("state_shape", "obs_shape", "n_actions", "n_agents",
+                                      "episode_limit")}
+
+    def set_difficulty(self, difficulty: Union[str, int]) -> None:
+        self._vec.set_difficulty(_level(difficulty))
+
+    def close(self) -> None:
+        pass
 
 
 @dataclass(frozen=True)

@@ -135,6 +135,47 @@ pub fn check(file: &VectorFile) -> Result<Vec<MapReport>, String> {
     Ok(reports)
 }
 
+/// One case's units featurised by the arena's own code (SMAC's default feature flags),
+/// for callers that compare the result themselves (the Python package's test).
+pub fn featurise_case(map: &str, case: &VectorCase) -> Result<(FeatureLayout, Features), String> {
+    let spec = map_by_name(map).map_err(|e| e.to_string())?;
+    let layout = FeatureLayout::new(&spec, FeatureFlags::default());
+    let mut out = Features::new(&layout);
+    featurise_into(&layout, case, &mut out)?;
+    Ok((layout, out))
+}
+
+fn featurise_into(
+    layout: &FeatureLayout,
+    case: &VectorCase,
+    out: &mut Features,
+) -> Result<(), String> {
+    if case.allies.len() != layout.n_agents || case.last_action.len() != layout.n_agents {
+        return Err("allies/last_action has the wrong length".into());
+    }
+    if case.enemies.len() != layout.n_enemies {
+        return Err("enemies has the wrong length".into());
+    }
+    if let Some(&bad) = case.last_action.iter().find(|&&a| a >= layout.n_actions) {
+        return Err(format!("last action {bad} is out of range"));
+    }
+    let allies: Vec<UnitView> = case.allies.iter().map(view).collect::<Result<_, _>>()?;
+    let enemies: Vec<UnitView> = case.enemies.iter().map(view).collect::<Result<_, _>>()?;
+    let mut geom = Geometry::new(case.map_x as f32, case.map_y as f32, &[]);
+    geom.playable_w = case.playable_w as f32;
+    geom.playable_h = case.playable_h as f32;
+    featurise(
+        layout,
+        &geom,
+        &allies,
+        &enemies,
+        &case.last_action,
+        case.episode_step,
+        out,
+    );
+    Ok(())
+}
+
 fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
     let spec = map_by_name(name).map_err(|e| e.to_string())?;
     let layout = FeatureLayout::new(&spec, FeatureFlags::default());
@@ -168,12 +209,6 @@ fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
     let mut out = Features::new(&layout);
     for (ci, case) in vm.cases.iter().enumerate() {
         let shape_err = |what: &str| format!("map {name} case {ci}: {what} has the wrong length");
-        if case.allies.len() != layout.n_agents || case.last_action.len() != layout.n_agents {
-            return Err(shape_err("allies/last_action"));
-        }
-        if case.enemies.len() != layout.n_enemies {
-            return Err(shape_err("enemies"));
-        }
         if case.obs.len() != layout.n_agents || case.obs.iter().any(|o| o.len() != layout.obs_size)
         {
             return Err(shape_err("obs"));
@@ -189,25 +224,8 @@ fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
         {
             return Err(shape_err("avail_actions"));
         }
-        if let Some(&bad) = case.last_action.iter().find(|&&a| a >= layout.n_actions) {
-            return Err(format!(
-                "map {name} case {ci}: last action {bad} is out of range"
-            ));
-        }
-        let allies: Vec<UnitView> = case.allies.iter().map(view).collect::<Result<_, _>>()?;
-        let enemies: Vec<UnitView> = case.enemies.iter().map(view).collect::<Result<_, _>>()?;
-        let mut geom = Geometry::new(case.map_x as f32, case.map_y as f32, &[]);
-        geom.playable_w = case.playable_w as f32;
-        geom.playable_h = case.playable_h as f32;
-        featurise(
-            &layout,
-            &geom,
-            &allies,
-            &enemies,
-            &case.last_action,
-            case.episode_step,
-            &mut out,
-        );
+        featurise_into(&layout, case, &mut out)
+            .map_err(|e| format!("map {name} case {ci}: {e}"))?;
         let mut note = |m: Mismatch| {
             if report.first_mismatch.is_none() {
                 report.first_mismatch = Some(m);
