@@ -111,7 +111,7 @@ pub fn attach(run_dir: &Path) -> Result<Attached> {
         method: cfg.method.clone(),
         schedule: cfg.schedule.to_string(),
         t_max: cfg.t_max,
-        test_difficulty: cfg.test_difficulty,
+        test_difficulty: cfg.test_difficulty.level(),
         l_toler: cfg.flexdiff.l_toler,
         run_dir: run_dir.display().to_string(),
         note: Some(match crate::viz::serve::served_urls(run_dir) {

@@ -870,7 +870,7 @@ pub fn train_with_dashboard(
         method: trainer.cfg.method.clone(),
         schedule: trainer.cfg.schedule.to_string(),
         t_max: trainer.cfg.t_max,
-        test_difficulty: trainer.cfg.test_difficulty,
+        test_difficulty: trainer.cfg.test_difficulty.level(),
         l_toler: trainer.cfg.flexdiff.l_toler,
         run_dir: trainer.opts.run_dir.display().to_string(),
         note: ui.note.clone(),

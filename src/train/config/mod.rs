@@ -89,8 +89,8 @@ pub struct TrainConfig {
     /// Evaluate every this many env steps.
     pub test_interval: u64,
     pub test_nepisode: usize,
-    /// The fixed level of the headline numbers.
-    pub test_difficulty: u8,
+    /// The fixed level of the headline numbers (checked where the config is read).
+    pub test_difficulty: crate::arena::Difficulty,
     /// The curriculum evaluation's seeds (`own`; a run directory written before the
     /// field existed reads as `test`, which is what it ran).
     pub curriculum_eval_seeds: CurriculumSeeds,
@@ -242,7 +242,7 @@ impl TrainConfig {
             packed_sequences: true,
             test_interval: 10_000,
             test_nepisode: 32,
-            test_difficulty: 7,
+            test_difficulty: crate::arena::Difficulty::TEST,
             curriculum_eval_seeds: CurriculumSeeds::Own,
             schedule: ScheduleSpec::Fixed(crate::arena::Difficulty::TEST),
             flexdiff: FlexDiffConfig::calibrated(),
@@ -446,7 +446,6 @@ impl TrainConfig {
     /// the ranges and the values with a special meaning, such as 0 = never).
     pub fn validate(&self) -> Result<()> {
         crate::arena::map_by_name(&self.map)?;
-        crate::arena::Difficulty::new(self.test_difficulty as i64).context("test_difficulty")?;
         self.flexdiff.validate().map_err(anyhow::Error::msg)?;
         let mut r = Ranges::default();
         r.int("t_max", self.t_max, 1, MAX_STEPS as i128);
@@ -824,8 +823,9 @@ mod tests {
                 .contains("unknown map")
         );
         let mut c = TrainConfig::pymarl();
-        c.test_difficulty = 11;
-        assert!(c.validate().is_err());
+        let err = format!("{:#}", c.set("test_difficulty=11").unwrap_err());
+        assert!(err.contains("out of range"), "{err}");
+        assert!(c.merge_toml("test_difficulty = 0").is_err());
         let mut c = TrainConfig::pymarl();
         assert!(c.set("schedule=fixed:0").is_err());
         assert!(c.merge_toml("schedule = \"linear:1\"").is_err());

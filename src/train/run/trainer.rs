@@ -861,11 +861,7 @@ impl Trainer {
             wants(BattleKind::Test) || (!curriculum && wants(BattleKind::Current)),
             wants(BattleKind::Current),
         );
-        let test = self.evaluate(
-            Difficulty::new(self.cfg.test_difficulty as i64)?,
-            k,
-            record_test,
-        )?;
+        let test = self.evaluate(self.cfg.test_difficulty, k, record_test)?;
         let level = self.state.schedule.difficulty();
         let current = if curriculum {
             Some(self.evaluate_on(EvalStream::Curriculum, level, k, record_current)?)
@@ -880,7 +876,7 @@ impl Trainer {
             wall_time_s: self.wall(),
             epsilon: self.epsilon_now(),
             difficulty: level.level(),
-            test_difficulty: self.cfg.test_difficulty,
+            test_difficulty: self.cfg.test_difficulty.level(),
             test_win_rate: test.win_rate,
             test_return: test.mean_return,
             train_episodes: self.state.cycle_episodes,
