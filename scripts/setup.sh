@@ -53,11 +53,12 @@ fi
 # The Python package's build and test tools (python/: `make test` builds it with maturin
 # and runs its pytest suite), in a venv of their own beside libtorch's.
 PYVENV="$CACHE/pyvenv"
-if [ ! -x "$PYVENV/bin/maturin" ] || [ ! -d "$PYVENV/lib/python3.11/site-packages/pettingzoo" ]; then
-  echo "setup: creating the Python package's venv at $PYVENV (maturin, numpy, pytest, pettingzoo)"
+if [ ! -x "$PYVENV/bin/maturin" ] || [ ! -d "$PYVENV/lib/python3.11/site-packages/pettingzoo" ] \
+  || [ ! -x "$PYVENV/bin/rerun" ]; then
+  echo "setup: creating the Python package's venv at $PYVENV (maturin, numpy, pytest, pettingzoo, rerun-sdk)"
   [ -x "$PYVENV/bin/python" ] || python3 -m venv "$PYVENV"
   "$PYVENV/bin/pip" install -q "maturin==1.16.0" "numpy==2.4.6" "pytest==9.2.0" \
-    "pettingzoo==1.28.0" "gymnasium==1.4.0"
+    "pettingzoo==1.28.0" "gymnasium==1.4.0" "rerun-sdk==$RERUN_VERSION"
 fi
 
 # Links from the clone into the cache, so plain `cargo build` / `cargo test` work too:

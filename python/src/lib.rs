@@ -304,6 +304,85 @@ impl Arena {
         PyArray1::from_vec(py, v).reshape([units.len(), 4])
     }
 
+    /// The units for drawing and recording [n_units, 9]: x, y, health, health_max,
+    /// shield, shield_max, radius, is_enemy, alive (agents first, then enemies).
+    fn unit_table<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n_agents = self.env.n_agents();
+        let units = self.env.units();
+        let mut v = Vec::with_capacity(units.len() * 9);
+        for (i, u) in units.iter().enumerate() {
+            v.extend([
+                u.x,
+                u.y,
+                u.health,
+                u.health_max,
+                u.shield,
+                u.shield_max,
+                u.stats().radius,
+                if i < n_agents { 0.0 } else { 1.0 },
+                if u.alive() { 1.0 } else { 0.0 },
+            ]);
+        }
+        PyArray1::from_vec(py, v).reshape([units.len(), 9])
+    }
+
+    /// What the last step did: ("attack", from, to), ("heal", from, to),
+    /// ("splash", x, y, radius) and ("death", unit), units indexed as in `unit_table`.
+    fn events<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, pyo3::types::PyTuple>>> {
+        use clmarl_core::arena::sim::Event;
+        use pyo3::IntoPyObjectExt;
+        self.env
+            .events()
+            .iter()
+            .map(|e| {
+                let items: Vec<Bound<'py, PyAny>> = match *e {
+                    Event::Attack { from, to } => {
+                        vec![
+                            "attack".into_bound_py_any(py)?,
+                            from.into_bound_py_any(py)?,
+                            to.into_bound_py_any(py)?,
+                        ]
+                    }
+                    Event::Heal { from, to } => {
+                        vec![
+                            "heal".into_bound_py_any(py)?,
+                            from.into_bound_py_any(py)?,
+                            to.into_bound_py_any(py)?,
+                        ]
+                    }
+                    Event::Splash { x, y, radius, .. } => vec![
+                        "splash".into_bound_py_any(py)?,
+                        x.into_bound_py_any(py)?,
+                        y.into_bound_py_any(py)?,
+                        radius.into_bound_py_any(py)?,
+                    ],
+                    Event::Death { unit } => {
+                        vec!["death".into_bound_py_any(py)?, unit.into_bound_py_any(py)?]
+                    }
+                };
+                pyo3::types::PyTuple::new(py, items)
+            })
+            .collect()
+    }
+
+    /// The map's size and terrain: (map_x, map_y, [(x0, y0, x1, y1, "wall" | "cliff")]).
+    fn geometry(&self) -> (f32, f32, Vec<Obstacle>) {
+        use clmarl_core::arena::maps::ObstacleKind;
+        let m = self.env.map();
+        let terrain = m
+            .terrain
+            .iter()
+            .map(|o| {
+                let kind = match o.kind {
+                    ObstacleKind::Wall => "wall",
+                    ObstacleKind::Cliff => "cliff",
+                };
+                (o.x0, o.y0, o.x1, o.y1, kind)
+            })
+            .collect();
+        (m.map_x, m.map_y, terrain)
+    }
+
     /// A panic inside the guard, for the test that shows it reaches Python as an
     /// ordinary exception.
     fn _panic_for_test(&self) -> PyResult<()> {
@@ -539,6 +618,9 @@ impl VecArena {
         self.arenas.len()
     }
 }
+
+/// A terrain rectangle: x0, y0, x1, y1, "wall" or "cliff".
+type Obstacle = (f32, f32, f32, f32, &'static str);
 
 /// One step of a reference rollout: reward, done, obs (flat), state.
 type RolloutStep<'py> = (
