@@ -54,21 +54,79 @@ def test_smacs_readme_loop_runs_unchanged():
     assert all(1 <= n <= 120 for n in lengths)
 
 
-def test_a_pymarl_style_runner_sees_smacs_shapes():
-    env = StarCraft2Env(map_name="2s3z", difficulty="7", seed=0, state_last_action=True)
-    info = env.get_env_info()
-    env.reset()
-    rng = np.random.default_rng(0)
-    t = 0
-    terminated = False
-    while not terminated:
-        avail = np.array(env.get_avail_actions())
-        assert avail.shape == (info["n_agents"], info["n_actions"])
-        assert np.array(env.get_obs()).shape == (info["n_agents"], info["obs_shape"])
-        reward, terminated, step_info = env.step(random_actions(env, rng))
-        t += 1
-    # pymarl reads info["episode_limit"] to tell a time-out from a termination.
-    assert step_info.get("episode_limit", False) == (t >= info["episode_limit"])
+class PymarlEpisodeRunner:
+    """pymarl's EpisodeRunner.run (src/runners/episode_runner.py) with its env calls and
+    bookkeeping as they are, and a random controller in place of the agents' networks."""
+
+    def __init__(self, env, rng):
+        self.env, self.rng = env, rng
+        self.env_info = self.env.get_env_info()
+        self.episode_limit = self.env_info["episode_limit"]
+        self.t_env = 0
+        self.train_stats = {}
+
+    def reset(self):
+        self.batch = []
+        self.env.reset()
+        self.t = 0
+
+    def select_actions(self, avail_actions):
+        return [int(self.rng.choice(np.nonzero(a)[0])) for a in avail_actions]
+
+    def run(self):
+        self.reset()
+        terminated = False
+        episode_return = 0
+        while not terminated:
+            pre_transition_data = {
+                "state": [self.env.get_state()],
+                "avail_actions": [self.env.get_avail_actions()],
+                "obs": [self.env.get_obs()],
+            }
+            actions = self.select_actions(pre_transition_data["avail_actions"][0])
+            reward, terminated, env_info = self.env.step(actions)
+            episode_return += reward
+            post_transition_data = {
+                "actions": actions,
+                "reward": [(reward,)],
+                "terminated": [(terminated != env_info.get("episode_limit", False),)],
+            }
+            self.batch.append((pre_transition_data, post_transition_data))
+            self.t += 1
+        last_data = {
+            "state": [self.env.get_state()],
+            "avail_actions": [self.env.get_avail_actions()],
+            "obs": [self.env.get_obs()],
+        }
+        self.batch.append((last_data, None))
+        cur_stats = self.train_stats
+        cur_stats.update({k: cur_stats.get(k, 0) + env_info.get(k, 0)
+                          for k in set(cur_stats) | set(env_info)})
+        cur_stats["n_episodes"] = 1 + cur_stats.get("n_episodes", 0)
+        cur_stats["ep_length"] = self.t + cur_stats.get("ep_length", 0)
+        self.t_env += self.t
+        return episode_return, env_info
+
+
+def test_pymarls_episode_runner_runs_unchanged():
+    env = StarCraft2Env(map_name="2s3z", difficulty="7", seed=0)
+    runner = PymarlEpisodeRunner(env, np.random.default_rng(0))
+    info = runner.env_info
+    for _ in range(3):
+        _, env_info = runner.run()
+        pre, post = runner.batch[0]
+        assert np.array(pre["avail_actions"][0]).shape == (info["n_agents"], info["n_actions"])
+        assert np.array(pre["obs"][0]).shape == (info["n_agents"], info["obs_shape"])
+        assert pre["state"][0].shape == (info["state_shape"],)
+        # pymarl tells a time-out from a termination by info["episode_limit"].
+        timed_out = env_info.get("episode_limit", False)
+        assert timed_out == (runner.t >= info["episode_limit"])
+        assert post is not None and runner.batch[-1][1] is None
+        assert runner.batch[-2][1]["terminated"] == [(not timed_out,)]
+    stats = runner.train_stats
+    assert stats["n_episodes"] == 3 and stats["ep_length"] == runner.t_env
+    assert stats["battle_won"] == env.get_stats()["battles_won"]
+    assert stats["dead_allies"] >= 0 and stats["dead_enemies"] >= 0
 
 
 # pymarl's src/config/envs/sc2.yaml, as pymarl passes it (with the run's seed).
