@@ -292,18 +292,6 @@ impl Arena {
         Ok(d)
     }
 
-    /// The units' positions and health [n_units, 4]: x, y, health, is_enemy (for drawing
-    /// and recording a battle from Python).
-    fn units<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let n_agents = self.env.n_agents();
-        let units = self.env.units();
-        let mut v = Vec::with_capacity(units.len() * 4);
-        for (i, u) in units.iter().enumerate() {
-            v.extend([u.x, u.y, u.health, if i < n_agents { 0.0 } else { 1.0 }]);
-        }
-        PyArray1::from_vec(py, v).reshape([units.len(), 4])
-    }
-
     /// The units for drawing and recording [n_units, 9]: x, y, health, health_max,
     /// shield, shield_max, radius, is_enemy, alive (agents first, then enemies).
     fn unit_table<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
@@ -406,9 +394,6 @@ impl Arena {
     }
 }
 
-/// The same battle as `Arena` would play, driven from Rust with no Python in the loop:
-/// per step (reward, done, obs, state). The test that Python's trajectory equals the
-/// Rust arena's compares against this.
 /// N arenas stepped in one call, for loops where the per-call cost dominates (small
 /// maps): arrays of shape [N, ...] in and out. Every arena plays the same map, level and
 /// switches; each has its own episode seed.
@@ -630,6 +615,9 @@ type RolloutStep<'py> = (
     Bound<'py, PyArray1<f32>>,
 );
 
+/// The same battle as `Arena` would play, driven from Rust with no Python in the loop:
+/// per step (reward, done, obs, state). The test that Python's trajectory equals the
+/// Rust arena's compares against this.
 #[pyfunction]
 #[pyo3(signature = (map_name, difficulty, seed, actions, ladder=None))]
 fn reference_rollout<'py>(

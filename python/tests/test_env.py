@@ -47,6 +47,8 @@ def test_smacs_readme_loop_runs_unchanged():
         assert set(info) >= {"dead_allies", "dead_enemies"}
         assert "battle_won" in info or info.get("episode_limit")
         lengths.append(steps)
+    units = env.get_units()
+    assert units.shape == (16, 9) and units[:8, 7].sum() == 0 and units[8:, 7].all()
     env.close()
     stats = env.get_stats()
     assert stats["battles_game"] == n_episodes

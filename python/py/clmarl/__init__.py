@@ -236,8 +236,9 @@ class StarCraft2Env:
         return self._arena.ladder
 
     def get_units(self) -> np.ndarray:
-        """Units [n_units, 4]: x, y, health, is_enemy (agents first)."""
-        return self._arena.units()
+        """Units [n_units, 9]: x, y, health, health_max, shield, shield_max, radius,
+        is_enemy, alive (agents first, then enemies)."""
+        return self._arena.unit_table()
 
 
 class VecEnv:
