@@ -38,19 +38,38 @@ impl Recording {
         let reader = std::io::BufReader::new(file);
         let mut rec = Recording::empty();
         let mut decoder = DecoderApp::decode_lazy(reader);
-        for msg in decoder.by_ref() {
-            let msg = match msg {
-                Ok(m) => m,
-                Err(e) if rec.messages.is_empty() => {
+        loop {
+            // Rerun's decoder panics where damage hits a length field (it asks for an
+            // impossible allocation): that is damage too, not a crash of the reader.
+            let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decoder.next()));
+            let msg = match next {
+                Ok(None) => break,
+                Ok(Some(Ok(m))) => m,
+                Ok(Some(Err(e))) if rec.messages.is_empty() => {
                     bail!(
                         "{} is not a readable Rerun recording (.rrd): {e}",
                         path.display()
                     );
                 }
-                Err(e) => {
+                Ok(Some(Err(e))) => {
                     let n = rec.messages.len();
                     rec.corrupted = Some(format!("message {} does not decode: {e}", n + 1));
                     break;
+                }
+                Err(_) if rec.messages.is_empty() => {
+                    bail!(
+                        "{} is not a readable Rerun recording (.rrd): its first message is damaged",
+                        path.display()
+                    );
+                }
+                Err(_) => {
+                    let n = rec.messages.len();
+                    rec.corrupted = Some(format!(
+                        "message {} does not decode: its length is damaged",
+                        n + 1
+                    ));
+                    // The decoder's state is not to be trusted after it gave up.
+                    return Ok(rec);
                 }
             };
             if !rec.push(msg) {
@@ -226,5 +245,38 @@ impl Recording {
             .filter(|c| c.entity_path().to_string() == entity)
             .map(|c| c.num_rows())
             .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Damage anywhere in a file, a length field included (Rerun's decoder then asks for
+    /// an impossible allocation and panics), reads as damage or as an error: never a
+    /// panic. 256 scribbled bytes (as the reliability test scribbles) at 400 places
+    /// across a recorded battle.
+    #[test]
+    fn damage_at_any_place_is_an_error_or_damage_never_a_panic() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/recordings/3m_battle.rrd");
+        let bytes = std::fs::read(path).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let (mut damaged, mut refused) = (0, 0);
+        for k in 1..400 {
+            let mut bad = bytes.clone();
+            let from = bytes.len() * k / 400;
+            let to = (from + 256).min(bad.len());
+            bad[from..to].fill(0xA5);
+            let file = tmp.path().join(format!("bad{k}.rrd"));
+            std::fs::write(&file, &bad).unwrap();
+            match std::panic::catch_unwind(|| Recording::open(&file)) {
+                Ok(Ok(rec)) => {
+                    damaged += usize::from(rec.corrupted.is_some() || rec.truncated.is_some())
+                }
+                Ok(Err(_)) => refused += 1,
+                Err(_) => panic!("reading a file damaged at byte {from} panicked"),
+            }
+        }
+        assert!(damaged + refused > 0, "no damage was seen");
     }
 }
