@@ -64,6 +64,7 @@ fn map_names() -> Vec<String> {
 
 /// One arena: a battle on one map against the scripted opponent.
 #[pyclass(module = "clmarl._clmarl")]
+#[derive(Clone)]
 struct Arena {
     env: Env,
     ladder: Ladder,
@@ -206,14 +207,10 @@ impl Arena {
             self.actions[i] = a as usize;
         }
         let r = guarded("arena", || {
-            let actions = &self.actions;
-            let env = &mut self.env;
-            match env.step(actions) {
-                Ok(r) => Ok(Ok(r)),
-                Err(e) => Ok(Err(e)),
-            }
-        })?;
-        let r = r.map_err(|e| action_error(e, &self.env))?;
+            let (env, actions) = (&mut self.env, &self.actions);
+            Ok(env.step(actions))
+        })?
+        .map_err(|e| action_error(e, &self.env))?;
         let done = r.done();
         Ok((r.reward, done, step_info(py, &r)?))
     }
@@ -412,61 +409,16 @@ type VecStep<'py> = (
 
 #[pymethods]
 impl VecArena {
+    /// `num_envs` copies of `template` (its map, level, ladder and switches); each is
+    /// reset with its own seed before it plays.
     #[new]
-    #[pyo3(signature = (
-        map_name, num_envs, difficulty=7, ladder=None, episode_limit=None,
-        obs_last_action=false, obs_timestep_number=false,
-        state_last_action=true, state_timestep_number=false,
-        reward_sparse=false, reward_only_positive=true, reward_death_value=10.0,
-        reward_win=200.0, reward_defeat=0.0, reward_negative_scale=0.5,
-        reward_scale=true, reward_scale_rate=20.0,
-    ))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        map_name: &str,
-        num_envs: usize,
-        difficulty: i64,
-        ladder: Option<&str>,
-        episode_limit: Option<u32>,
-        obs_last_action: bool,
-        obs_timestep_number: bool,
-        state_last_action: bool,
-        state_timestep_number: bool,
-        reward_sparse: bool,
-        reward_only_positive: bool,
-        reward_death_value: f32,
-        reward_win: f32,
-        reward_defeat: f32,
-        reward_negative_scale: f32,
-        reward_scale: bool,
-        reward_scale_rate: f32,
-    ) -> PyResult<VecArena> {
+    fn new(template: PyRef<'_, Arena>, num_envs: usize) -> PyResult<VecArena> {
         if num_envs == 0 {
             return Err(PyValueError::new_err("num_envs must be at least 1"));
         }
-        let arenas = (0..num_envs)
-            .map(|_| {
-                Arena::new(
-                    map_name,
-                    difficulty,
-                    ladder,
-                    episode_limit,
-                    obs_last_action,
-                    obs_timestep_number,
-                    state_last_action,
-                    state_timestep_number,
-                    reward_sparse,
-                    reward_only_positive,
-                    reward_death_value,
-                    reward_win,
-                    reward_defeat,
-                    reward_negative_scale,
-                    reward_scale,
-                    reward_scale_rate,
-                )
-            })
-            .collect::<PyResult<Vec<_>>>()?;
-        Ok(VecArena { arenas })
+        Ok(VecArena {
+            arenas: vec![template.clone(); num_envs],
+        })
     }
 
     /// Reset the arenas `indices` from `seeds`, one each.

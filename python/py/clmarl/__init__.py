@@ -39,6 +39,17 @@ def ladders() -> List[str]:
     return _clmarl.ladders()[0]
 
 
+def _checked_seed(seed: Any) -> int:
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def _episode_seed(seed: int, episode: int) -> int:
+    """The arena seed of episode ``episode`` (from 0) of an env seeded ``seed``."""
+    return seed * 1_000_003 + episode
+
+
 def _level(difficulty: Union[str, int]) -> int:
     if isinstance(difficulty, bool):
         raise ValueError(f"difficulty {difficulty!r}: give a level 1-10 or SMAC's '1'..'9', 'A'")
@@ -105,10 +116,8 @@ class StarCraft2Env:
                  seed: Optional[int] = None, ladder: Optional[str] = None,
                  episode_limit: Optional[int] = None, **kwargs: Any):
         passed = _switches(kwargs)
-        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         self.map_name = map_name
-        self._seed = 0 if seed is None else int(seed)
+        self._seed = 0 if seed is None else _checked_seed(seed)
         self._arena = _clmarl.Arena(map_name, _level(difficulty), ladder=ladder,
                                     episode_limit=episode_limit, **passed)
         info = self._arena.info()
@@ -128,7 +137,7 @@ class StarCraft2Env:
 
     def reset(self):
         """Start an episode; returns (obs, state) as SMAC's does."""
-        self._arena.reset(self._seed * 1_000_003 + self._episodes)
+        self._arena.reset(_episode_seed(self._seed, self._episodes))
         self._episodes += 1
         self._over = False
         self._started = True
@@ -218,9 +227,7 @@ class StarCraft2Env:
     def seed_episodes(self, seed: int) -> None:
         """Start the episode sequence over from ``seed``: the next episode is episode 0
         of ``StarCraft2Env(seed=seed)``."""
-        if not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        self._seed = int(seed)
+        self._seed = _checked_seed(seed)
         self._episodes = 0
 
     def set_difficulty(self, difficulty: Union[str, int]) -> None:
@@ -255,12 +262,11 @@ class VecEnv:
                  seed: int = 0, ladder: Optional[str] = None,
                  episode_limit: Optional[int] = None, **kwargs: Any):
         passed = _switches(kwargs)
-        if not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        self._vec = _clmarl.VecArena(map_name, int(num_envs), _level(difficulty), ladder=ladder,
-                                     episode_limit=episode_limit, **passed)
+        template = _clmarl.Arena(map_name, _level(difficulty), ladder=ladder,
+                                 episode_limit=episode_limit, **passed)
+        self._vec = _clmarl.VecArena(template, int(num_envs))
         self.num_envs = int(num_envs)
-        self._seed = int(seed)
+        self._seed = _checked_seed(seed)
         self._episodes = np.zeros(self.num_envs, dtype=np.int64)
         info = self._vec.info()
         self.n_agents, self.n_actions = info["n_agents"], info["n_actions"]
@@ -268,7 +274,7 @@ class VecEnv:
 
     def _reset(self, indices) -> None:
         indices = [int(i) for i in indices]
-        seeds = [(self._seed + i) * 1_000_003 + int(self._episodes[i]) for i in indices]
+        seeds = [_episode_seed(self._seed + i, int(self._episodes[i])) for i in indices]
         self._vec.reset(indices, seeds)
         self._episodes[indices] += 1
 

@@ -22,6 +22,7 @@ const FOCUS_SLACK: f32 = 0.0;
 const RETREAT_HEALTH: f32 = 0.3;
 const KITE_DISTANCE: f32 = 2.0;
 
+#[derive(Clone)]
 pub struct Opponent {
     priority: Vec<(usize, f32)>,
 }

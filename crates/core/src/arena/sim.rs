@@ -179,6 +179,8 @@ pub struct EnvInfo {
     pub enemy_types: Vec<UnitKind>,
 }
 
+/// Clone: the Python package's batched arenas start as copies of one configured arena.
+#[derive(Clone)]
 pub struct Env {
     map: MapSpec,
     cfg: EnvConfig,
