@@ -1,22 +1,15 @@
-//! Ladder v4 graded on the archived checkpoints of real training runs
-//! (results/ladder-policies.toml, docs/arena.md "Ladders"): every check passes but the
-//! ones docs/arena.md reports as failing, and those are named here, so that a change to
-//! the arena that breaks another shows at once.
+//! Ladder v5 graded on the archived checkpoints of real training runs
+//! (results/ladder-policies.toml, docs/arena.md "Ladders"): every check passes, so that
+//! a change to the arena that breaks one shows at once.
 
 mod common;
 
 use common::{clmarl, text};
 
-/// The checks v4 fails on these policies, as docs/arena.md reports them.
-const KNOWN_FAILURES: [&str; 1] = [
-    // A policy that stalls to the time limit (not a master: 0.75 at 7) wins less at 1-6.
-    "8m s2 993k [held out]: no level harder than the one above it beyond noise",
-];
-
 #[test]
-fn ladder_v4_grades_the_archived_policies() {
+fn ladder_v5_passes_every_check_on_the_archived_policies() {
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/results/ladder-policies.toml");
-    let out = clmarl(&["grade-ladder", file, "--ladder", "v4", "--json"]);
+    let out = clmarl(&["grade-ladder", file, "--ladder", "v5", "--json"]);
     // Exit status 1 is a failed check; anything else is an error.
     assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -29,9 +22,7 @@ fn ladder_v4_grades_the_archived_policies() {
         .filter(|c| !c["passed"].as_bool().unwrap())
         .map(what)
         .collect();
-    for f in &failed {
-        assert!(KNOWN_FAILURES.contains(&f.as_str()), "a new failure: {f}");
-    }
+    assert!(failed.is_empty(), "failed checks: {failed:#?}");
     // Every kind of check was made: per map (masters, median steps, level 10), for the
     // early policies, and for every policy.
     for map in ["8m", "5m_vs_6m", "2s3z"] {

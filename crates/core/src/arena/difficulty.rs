@@ -5,10 +5,12 @@
 //! real. Level 7, the test level, plays like the opponent on SMAC's maps (attack-move
 //! toward the agents, acquire the nearest attacker, keep it, no coordinated focus fire,
 //! no kiting), so results at 7 stay comparable with SMAC's. The levels around it come
-//! in ladders: v4, the default, keeps level 7's behaviour everywhere and moves one
+//! in ladders: v5, the default, keeps level 7's behaviour everywhere and moves one
 //! lever, how often a shot lands (the agents' below 7, the enemy's above), because
 //! behaviours a trained policy never met play as a different game, not a harder one;
-//! v3 is v4 with a bigger last step; v1 (slower reactions, random targets and lapses at
+//! below 7 it also never lets a game sit in the stalemate SMAC's attack-move leaves when
+//! the agents keep out of sight. v4 is v5 without that, v3 is v4 with a bigger last
+//! step; v1 (slower reactions, random targets and lapses at
 //! 1-6, focus fire, global vision, kiting and stat bonuses at 8-10) and the v2 draft stay
 //! selectable (docs/arena.md).
 
@@ -32,14 +34,17 @@ pub enum Ladder {
     /// or the enemy's (8-10) landing twice on a share of shots; its last step (80% of
     /// the enemy's shots at 10) is too big for strong 8m policies (docs/arena.md).
     V3,
-    /// The default for new runs: v3 with a smaller last step (70% of the enemy's shots
-    /// land twice at 10); graded on learned policies in docs/arena.md.
-    #[default]
+    /// v3 with a smaller last step (70% of the enemy's shots land twice at 10).
     V4,
+    /// The default for new runs: v4, but below 7 an enemy that has seen no agent for 20
+    /// steps marches on them, so an easier level never ends in a stalemate that level 7
+    /// would leave standing; graded on learned policies in docs/arena.md.
+    #[default]
+    V5,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 4] = [Ladder::V1, Ladder::V2, Ladder::V3, Ladder::V4];
+    pub const ALL: [Ladder; 5] = [Ladder::V1, Ladder::V2, Ladder::V3, Ladder::V4, Ladder::V5];
 
     pub fn levels(self) -> &'static [LevelProfile; 10] {
         match self {
@@ -47,6 +52,7 @@ impl Ladder {
             Ladder::V2 => &LEVELS_V2,
             Ladder::V3 => &LEVELS_V3,
             Ladder::V4 => &LEVELS_V4,
+            Ladder::V5 => &LEVELS_V5,
         }
     }
 }
@@ -58,6 +64,7 @@ impl fmt::Display for Ladder {
             Ladder::V2 => "v2",
             Ladder::V3 => "v3",
             Ladder::V4 => "v4",
+            Ladder::V5 => "v5",
         })
     }
 }
@@ -70,7 +77,10 @@ impl std::str::FromStr for Ladder {
             "v2" => Ok(Ladder::V2),
             "v3" => Ok(Ladder::V3),
             "v4" => Ok(Ladder::V4),
-            other => Err(format!("unknown ladder '{other}': use v1, v2, v3 or v4")),
+            "v5" => Ok(Ladder::V5),
+            other => Err(format!(
+                "unknown ladder '{other}': use v1, v2, v3, v4 or v5"
+            )),
         }
     }
 }
@@ -233,6 +243,13 @@ pub struct LevelProfile {
     /// The same for the agents' shots: above 1 the enemy dies sooner while it still
     /// deals the damage of level 7.
     pub ally_hits_per_shot: f32,
+    /// When no living agent has been in any enemy's sight for this many steps, the
+    /// enemy marches on the nearest agents for the rest of the episode. SMAC's
+    /// attack-move stops at the agents' start, so agents that keep away (a lone enemy
+    /// left after a won fight, a team that ran) otherwise stand off to the time limit;
+    /// below 7 that stalemate would make an easier level lose games level 7 also times
+    /// out on. `None`: never (level 7 and every level of v1-v4).
+    pub hunt_after_unseen: Option<u32>,
     pub summary: &'static str,
 }
 
@@ -261,6 +278,7 @@ const fn level(
         reach_focus,
         hits_per_shot: 1.0,
         ally_hits_per_shot: 1.0,
+        hunt_after_unseen: None,
         summary,
     }
 }
@@ -352,6 +370,24 @@ pub static LEVELS_V4: [LevelProfile; 10] = {
     t
 };
 
+/// Steps without an agent in sight after which v5's easier levels march on the agents:
+/// about a sixth of a 120-step episode (8m's limit), longer than a fight's lulls.
+pub const HUNT_AFTER_UNSEEN: u32 = 20;
+
+/// The fifth ladder: v4, but levels 1-6 break the stalemate SMAC's attack-move can
+/// leave (the enemy standing at the agents' start, the agents out of sight) by marching
+/// on the agents after `HUNT_AFTER_UNSEEN` steps. Levels 7-10 are v4's, row for row; a
+/// fight the agents stay in plays exactly as on v4 (docs/arena.md, "v5").
+pub static LEVELS_V5: [LevelProfile; 10] = {
+    let mut t = LEVELS_V4;
+    let mut i = 0;
+    while i < 6 {
+        t[i].hunt_after_unseen = Some(HUNT_AFTER_UNSEEN);
+        i += 1;
+    }
+    t
+};
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -410,10 +446,14 @@ mod tests {
         }
         assert_eq!("v2".parse::<Ladder>(), Ok(Ladder::V2));
         assert!(
-            "v5".parse::<Ladder>()
+            "v6".parse::<Ladder>()
                 .unwrap_err()
-                .contains("v1, v2, v3 or v4")
+                .contains("v1, v2, v3, v4 or v5")
         );
+        for l in Ladder::ALL {
+            assert_eq!(l.to_string().parse::<Ladder>(), Ok(l));
+            assert_eq!(Difficulty::TEST.profile_on(l).hunt_after_unseen, None);
+        }
         // v2 below 7: one lever, the units' strength, and SMAC's own targeting.
         let v2 = Ladder::V2.levels();
         for w in v2[..7].windows(2) {
@@ -479,6 +519,25 @@ mod tests {
                 ..v3[9]
             }
         );
+    }
+
+    #[test]
+    fn v5_is_v4_with_stalemates_broken_below_seven() {
+        let (v4, v5) = (Ladder::V4.levels(), Ladder::V5.levels());
+        assert_eq!(v4[6..], v5[6..]);
+        for (a, b) in v4[..6].iter().zip(&v5[..6]) {
+            assert_eq!(b.hunt_after_unseen, Some(HUNT_AFTER_UNSEEN));
+            assert_eq!(
+                *a,
+                LevelProfile {
+                    hunt_after_unseen: None,
+                    ..*b
+                }
+            );
+        }
+        for l in [&LEVELS, &LEVELS_V2, &LEVELS_V3, &LEVELS_V4] {
+            assert!(l.iter().all(|p| p.hunt_after_unseen.is_none()));
+        }
     }
 
     #[test]

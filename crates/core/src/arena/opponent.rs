@@ -8,7 +8,9 @@
 //! where the level kites, ranged units step back while reloading and hurt units fall
 //! back. v2's upper levels mix the two: on each step a unit plays v1's focus fire with
 //! probability `chase_focus`, else fires at the focus target if it is in reach with
-//! probability `reach_focus`, else attack-moves as at 7.
+//! probability `reach_focus`, else attack-moves as at 7. v5's easier levels break a
+//! stalemate: once no agent has been in sight for `hunt_after_unseen` steps, the enemy
+//! attack-moves on the nearest agent instead of the agents' start.
 
 use super::difficulty::{LevelProfile, TargetRule};
 use super::units::UnitKind;
@@ -25,13 +27,26 @@ const KITE_DISTANCE: f32 = 2.0;
 #[derive(Clone)]
 pub struct Opponent {
     priority: Vec<(usize, f32)>,
+    /// Consecutive steps in which no living agent was in any living enemy's sight.
+    unseen_steps: u32,
+    /// Set once the level's `hunt_after_unseen` is reached; kept for the episode, so
+    /// the march does not turn back at the first glimpse.
+    hunting: bool,
 }
 
 impl Opponent {
     pub fn new(n_agents: usize) -> Opponent {
         Opponent {
             priority: Vec::with_capacity(n_agents),
+            unseen_steps: 0,
+            hunting: false,
         }
+    }
+
+    /// Forget the last episode's stalemate count.
+    pub fn reset(&mut self) {
+        self.unseen_steps = 0;
+        self.hunting = false;
     }
 
     pub fn decide(
@@ -90,6 +105,40 @@ impl Opponent {
                 && let Some(target) = self.focus_in_reach(units, i)
             {
                 units[i].order = Order::Attack { target };
+            }
+        }
+        if let Some(after) = p.hunt_after_unseen {
+            self.hunt_if_stalemate(after, units, na);
+        }
+    }
+
+    /// After `after` steps with no agent in sight, every enemy attack-moves on its
+    /// nearest living agent (engaging what it meets on the way), for the episode's rest.
+    fn hunt_if_stalemate(&mut self, after: u32, units: &mut [Unit], na: usize) {
+        if !self.hunting {
+            let (agents, enemies) = units.split_at(na);
+            let seen = enemies.iter().filter(|e| e.alive()).any(|e| {
+                let sight = e.stats().sight;
+                agents
+                    .iter()
+                    .any(|a| a.alive() && dist2(a, e) <= sight * sight)
+            });
+            self.unseen_steps = if seen { 0 } else { self.unseen_steps + 1 };
+            self.hunting = self.unseen_steps >= after;
+        }
+        if !self.hunting {
+            return;
+        }
+        for i in na..units.len() {
+            if !units[i].alive() || units[i].kind == UnitKind::Medivac {
+                continue;
+            }
+            let nearest = units[..na]
+                .iter()
+                .filter(|a| a.alive())
+                .min_by(|a, b| dist2(a, &units[i]).total_cmp(&dist2(b, &units[i])));
+            if let Some(a) = nearest {
+                units[i].order = Order::AttackMove { x: a.x, y: a.y };
             }
         }
     }
@@ -205,5 +254,53 @@ fn medivac_order(units: &[Unit], na: usize, i: usize) -> Order {
             y: units[j].y,
         },
         _ => Order::Idle,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arena::difficulty::{Difficulty, HUNT_AFTER_UNSEEN, Ladder};
+    use crate::arena::world::new_unit;
+    use rand::SeedableRng;
+
+    /// One marine per side, far out of each other's sight; the orders the enemy gets on
+    /// each of `steps` steps, with the agent moved into sight on `glimpse`.
+    fn enemy_orders(ladder: Ladder, level: i64, steps: u32, glimpse: Option<u32>) -> Vec<Order> {
+        let profile = *Difficulty::new(level).unwrap().profile_on(ladder);
+        let mut units = vec![
+            new_unit(UnitKind::Marine, Team::Ally, 2.0, 2.0, 1.0),
+            new_unit(UnitKind::Marine, Team::Enemy, 30.0, 30.0, 1.0),
+        ];
+        let (home, enemy_home) = ((10.0, 10.0), (30.0, 30.0));
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut opponent = Opponent::new(1);
+        (0..steps)
+            .map(|step| {
+                let at = if glimpse == Some(step) { 26.0 } else { 2.0 };
+                (units[0].x, units[0].y) = (at, at);
+                opponent.decide(&profile, &mut units, 1, home, enemy_home, &mut rng);
+                units[1].order
+            })
+            .collect()
+    }
+
+    #[test]
+    fn easier_levels_of_v5_march_on_agents_kept_out_of_sight() {
+        let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
+        let to_agent = Order::AttackMove { x: 2.0, y: 2.0 };
+        let n = HUNT_AFTER_UNSEEN;
+        let orders = enemy_orders(Ladder::V5, 3, n + 5, None);
+        assert!(orders[..n as usize - 1].iter().all(|o| *o == to_start));
+        assert!(orders[n as usize - 1..].iter().all(|o| *o == to_agent));
+        // A glimpse restarts the count.
+        let orders = enemy_orders(Ladder::V5, 3, 2 * n, Some(10));
+        assert!(orders[..(10 + n) as usize].iter().all(|o| *o == to_start));
+        assert_eq!(orders[(10 + n) as usize], to_agent);
+        // Level 7, and every level of v4, keep SMAC's attack-move to the agents' start.
+        for (ladder, level) in [(Ladder::V5, 7), (Ladder::V4, 3), (Ladder::V5, 8)] {
+            let orders = enemy_orders(ladder, level, 3 * n, None);
+            assert!(orders.iter().all(|o| *o == to_start), "{ladder} {level}");
+        }
     }
 }

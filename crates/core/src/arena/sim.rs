@@ -102,7 +102,7 @@ impl Default for EnvConfig {
             reward_scale: true,
             reward_scale_rate: 20.0,
             episode_limit: None,
-            ladder: crate::arena::Ladder::V4,
+            ladder: crate::arena::Ladder::V5,
         }
     }
 }
@@ -316,6 +316,7 @@ impl Env {
     /// Start a new episode. The same seed gives the same episode.
     pub fn reset(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.opponent.reset();
         self.episode_step = 0;
         self.over = false;
         self.events.clear();
