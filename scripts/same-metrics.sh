@@ -9,6 +9,8 @@ set -euo pipefail
 old=${1:?usage: same-metrics.sh OLD_CLMARL NEW_CLMARL [METHODS]}
 new=${2:?usage: same-metrics.sh OLD_CLMARL NEW_CLMARL [METHODS]}
 methods=${3:-qmix vdn iql qmix+cgrpa qmix+flexdiff}
+# Extra train options for both sides, e.g. EXTRA="--set fused_kernels=false" for libtorch's path.
+read -r -a extra <<< "${EXTRA:-}"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 status=0
@@ -16,7 +18,7 @@ for m in $methods; do
   for side in old new; do
     bin=$old; [[ $side == new ]] && bin=$new
     "$bin" train --headless --quiet --map 3m --method "$m" --steps 3000 --seed 3 \
-      --run-dir "$work/$side-$m" --set test_interval=1000 --set test_nepisode=4 --no-rrd >/dev/null 2>&1
+      --run-dir "$work/$side-$m" --set test_interval=1000 --set test_nepisode=4 --no-rrd "${extra[@]}" >/dev/null 2>&1
   done
   python3 - "$work/old-$m/metrics.jsonl" "$work/new-$m/metrics.jsonl" "$m" <<'PY' || status=1
 import json, sys

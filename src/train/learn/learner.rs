@@ -176,8 +176,7 @@ pub struct Learner {
     cgrpa: CgrpaConfig,
     /// 1: the whole batch on this thread; 2: two halves on two threads.
     threads: usize,
-    fused_kernels: bool,
-    packed_sequences: bool,
+    compute: Compute,
     pub agent_vs: VarStore,
     pub agent: AgentNet,
     pub mixer_vs: VarStore,
@@ -248,8 +247,7 @@ impl Learner {
             grad_clip: cfg.grad_norm_clip,
             cgrpa: cfg.cgrpa.clone(),
             threads: cfg.learner_threads.max(1),
-            fused_kernels: cfg.fused_kernels && device == Device::Cpu,
-            packed_sequences: cfg.packed_sequences,
+            compute: Compute::choose(cfg, device),
             agent_vs,
             agent,
             mixer_vs,
@@ -275,13 +273,11 @@ impl Learner {
     fn spec(&self) -> LossSpec {
         LossSpec {
             dims: self.dims,
-            mixer_kind: self.mixer_kind,
             gamma: self.gamma,
             double_q: self.double_q,
             td_lambda: self.td_lambda,
             cgrpa: self.cgrpa.clone(),
-            fused_kernels: self.fused_kernels,
-            packed_sequences: self.packed_sequences,
+            compute: self.compute,
         }
     }
 
@@ -309,7 +305,7 @@ impl Learner {
     pub fn loss(&self, bt: &BatchTensors) -> (Tensor, TrainStats) {
         let norms = Norms::of(bt, self.mixer_kind);
         let spec = LossSpec {
-            fused_kernels: false,
+            compute: Compute::Torch,
             ..self.spec()
         };
         let (loss, stats, _) = loss_on(&spec, &self.nets(), bt, &norms);
@@ -377,14 +373,6 @@ impl Learner {
     }
 }
 
-/// Mix per-step utilities [B, T, n] with states [B, T, S] into [B, T].
-fn mix(mixer: &Mixer, qs: &Tensor, states: &Tensor) -> Tensor {
-    let s = qs.size();
-    let (b, t, n) = (s[0], s[1], s[2]);
-    let st = states.reshape([b * t, -1]);
-    mixer.forward(&qs.reshape([b * t, 1, n]), &st).view([b, t])
-}
-
 /// The batch's agent inputs for the fused kernel, each episode cut after its last real
 /// step and the bootstrap step that follows it (L + 1 of the T + 1 steps): the cells
 /// after those are masked out of every loss term, so computing them only costs time.
@@ -449,13 +437,11 @@ impl Norms {
 #[derive(Debug, Clone)]
 struct LossSpec {
     dims: Dims,
-    mixer_kind: MixerKind,
     gamma: f64,
     double_q: bool,
     td_lambda: Option<f64>,
     cgrpa: CgrpaConfig,
-    fused_kernels: bool,
-    packed_sequences: bool,
+    compute: Compute,
 }
 
 /// The four networks of a loss.
@@ -619,28 +605,98 @@ impl Steps {
     }
 }
 
-/// Which CGRPA runs in a loss, decided from the spec once.
-#[derive(Clone, Copy)]
-struct CgrpaUse {
-    /// CGRPA's advantage enters the utilities (not with IQL, which has no mixer).
-    on: bool,
-    /// The paper's variant on QMIX with the fused CPU kernel.
-    fused: bool,
+/// How a loss computes its two costly parts, the agents' utilities over every step and
+/// CGRPA's paper terms: libtorch's ops (any device; their backward reaches every input)
+/// or the fused CPU kernels (their own backward passes, joined to libtorch's autograd by
+/// cuts, `fused_cgrpa`). Chosen once, when the learner is built; the loss below reads
+/// the same on both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Compute {
+    Torch,
+    /// `packed`: each episode cut after its last real step (else the padded layout).
+    Fused {
+        packed: bool,
+    },
 }
 
-impl CgrpaUse {
-    fn of(spec: &LossSpec) -> CgrpaUse {
-        CgrpaUse {
-            on: spec.cgrpa.variant != CgrpaVariant::Off && spec.mixer_kind != MixerKind::None,
-            fused: spec.fused_kernels
-                && spec.cgrpa.variant == CgrpaVariant::Paper
-                && spec.mixer_kind == MixerKind::Qmix,
+impl Compute {
+    /// The fused kernels where the config asks for them and the tensors are on the CPU.
+    fn choose(cfg: &LearnerConfig, device: Device) -> Compute {
+        if cfg.fused_kernels && device == Device::Cpu {
+            Compute::Fused {
+                packed: cfg.packed_sequences,
+            }
+        } else {
+            Compute::Torch
+        }
+    }
+
+    /// The agent network's inputs as this path reads them (the fused kernel's packed
+    /// copy, made once per loss for the online and the target network).
+    fn agent_inputs(self, bt: &BatchTensors) -> Option<PackedInputs> {
+        match self {
+            Compute::Torch => None,
+            Compute::Fused { packed } => Some(packed_inputs(bt, packed)),
+        }
+    }
+
+    /// CGRPA's paper terms on the online side (utilities `chosen` [N, n]) and the
+    /// mixing to build Q_tot with; the fused path also gives the chosen utilities to
+    /// build it on (its cut leaves). The kernel runs on QMIX's weights only.
+    fn cgrpa_online(
+        self,
+        cfg: &CgrpaConfig,
+        mixing: Mixing,
+        at: CgrpaInputs,
+        chosen: &Tensor,
+        trace: &mut Option<CgrpaTrace>,
+    ) -> (Mixing, Option<Tensor>, CgrpaTerms) {
+        match (self, mixing) {
+            (Compute::Fused { .. }, Mixing::Qmix(weights)) => {
+                let on = fused_cgrpa::online(cfg, &weights, at.q_all, at.avail, at.actions);
+                *trace = Some(on.trace);
+                (Mixing::Qmix(on.weights), Some(on.chosen), on.terms)
+            }
+            (_, mixing) => {
+                let terms = cgrpa_paper(cfg, &mixing, at.q_all, at.avail, chosen).0;
+                (mixing, None, terms)
+            }
+        }
+    }
+
+    /// CGRPA's paper advantage on the target side (no gradients) at the inputs' actions
+    /// (the argmax), whose utilities are `chosen` [N, n].
+    fn cgrpa_target(
+        self,
+        cfg: &CgrpaConfig,
+        mixing: &Mixing,
+        at: CgrpaInputs,
+        chosen: &Tensor,
+    ) -> Tensor {
+        match (self, mixing) {
+            (Compute::Fused { .. }, Mixing::Qmix(weights)) => {
+                fused_cgrpa::target_advantage(cfg, weights, at.q_all, at.avail, at.actions)
+            }
+            _ => {
+                cgrpa_paper(cfg, mixing, at.q_all, at.avail, chosen)
+                    .0
+                    .advantage
+            }
         }
     }
 }
 
-/// The agents' utilities for every step: the fused kernel (its trace kept for the
-/// backward pass) or libtorch's ops [B, T+1, n, A].
+/// One side of a loss as CGRPA reads it, over N = B x T states: every utility
+/// [N, n, A], the available actions [N, n, A] and the actions it scores [N, n].
+#[derive(Clone, Copy)]
+struct CgrpaInputs<'a> {
+    q_all: &'a Tensor,
+    avail: &'a Tensor,
+    actions: &'a Tensor,
+}
+
+/// The agents' utilities for every step [B, T+1, n, A]: the fused kernel on its packed
+/// inputs (its trace kept for the backward pass where asked), else libtorch's ops.
 fn agent_utilities(
     agent: &AgentNet,
     bt: &BatchTensors,
@@ -659,6 +715,11 @@ fn agent_utilities(
     }
 }
 
+/// Whether CGRPA's advantage enters the utilities: not with IQL, which has no mixer.
+fn cgrpa_runs(spec: &LossSpec, nets: &Nets) -> bool {
+    spec.cgrpa.variant != CgrpaVariant::Off && nets.mixer.is_some()
+}
+
 /// Q_tot of the actions taken [B, T], with CGRPA's advantage infused into the utilities
 /// (Q~_i = Q_i + lambda A_i) where it runs, and CGRPA's terms for the loss.
 fn online_q_tot(
@@ -666,71 +727,48 @@ fn online_q_tot(
     nets: &Nets,
     bt: &BatchTensors,
     s: &Steps,
-    cgrpa: CgrpaUse,
     cgrpa_trace: &mut Option<CgrpaTrace>,
 ) -> (Tensor, Option<CgrpaTerms>) {
     let (b, t, n, na, nb) = (s.b, s.t, s.n, s.na, s.nb());
-    let (q_now, chosen, avail_now, states_now) = (&s.q_now, &s.chosen, &s.avail_now, &s.states_now);
-    let flat = |x: &Tensor, last: i64| s.flat(x, last);
-    let (use_cgrpa, fused_cgrpa) = (cgrpa.on, cgrpa.fused);
-    let lambda = spec.cgrpa.lambda;
-    match nets.mixer {
-        // IQL: each agent's utility is its own value.
-        None => (chosen.shallow_clone(), None),
-        Some(mixer) if fused_cgrpa => {
-            let weights = qmix_weights(mixer.mixing(&states_now.reshape([nb, -1])));
-            let on = fused_cgrpa::online(
-                &spec.cgrpa,
-                &weights,
-                &flat(q_now, na),
-                &flat(avail_now, na),
-                &bt.actions.reshape([nb, n]),
-            );
-            let adv = if spec.cgrpa.detach_advantage {
-                on.terms.advantage.detach()
-            } else {
-                on.terms.advantage.shallow_clone()
-            };
-            let tilde = &on.chosen + adv * lambda;
-            *cgrpa_trace = Some(on.trace);
-            (
-                on.weights.apply(&tilde.view([nb, 1, n])).view([b, t]),
-                Some(on.terms),
-            )
-        }
-        Some(mixer) if use_cgrpa => {
-            let mixing = mixer.mixing(&states_now.reshape([nb, -1]));
-            let terms = match spec.cgrpa.variant {
-                CgrpaVariant::Paper => {
-                    cgrpa_paper(
-                        &spec.cgrpa,
-                        &mixing,
-                        &flat(q_now, na),
-                        &flat(avail_now, na),
-                        &chosen.reshape([nb, n]),
-                    )
-                    .0
-                }
-                _ => cgrpa_reference(
-                    &flat(q_now, na),
-                    &flat(avail_now, na),
-                    &bt.actions.reshape([nb, n]),
-                    &chosen.reshape([nb, n]),
-                ),
-            };
-            let adv = if spec.cgrpa.detach_advantage {
-                terms.advantage.detach()
-            } else {
-                terms.advantage.shallow_clone()
-            };
-            let tilde = chosen.reshape([nb, n]) + adv * lambda;
-            (
-                mixing.apply(&tilde.view([nb, 1, n])).view([b, t]),
-                Some(terms),
-            )
-        }
-        Some(mixer) => (mix(mixer, chosen, states_now), None),
+    // IQL: each agent's utility is its own value.
+    let Some(mixer) = nets.mixer else {
+        return (s.chosen.shallow_clone(), None);
+    };
+    let mixing = mixer.mixing(&s.states_now.reshape([nb, -1]));
+    // A fresh view of Q_i(u_i) [N, n] at each use, as libtorch's autograd has always
+    // summed its gradients (one node per use keeps the sums' order, bit for bit).
+    let chosen = || s.chosen.reshape([nb, n]);
+    let q_tot = |mixing: &Mixing, utilities: &Tensor| {
+        mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
+    };
+    if !cgrpa_runs(spec, nets) {
+        return (q_tot(&mixing, &chosen()), None);
     }
+    let (q_all, avail) = (s.flat(&s.q_now, na), s.flat(&s.avail_now, na));
+    let actions = bt.actions.reshape([nb, n]);
+    let (mixing, chosen_leaves, terms) = match spec.cgrpa.variant {
+        CgrpaVariant::Paper => {
+            let at = CgrpaInputs {
+                q_all: &q_all,
+                avail: &avail,
+                actions: &actions,
+            };
+            spec.compute
+                .cgrpa_online(&spec.cgrpa, mixing, at, &chosen(), cgrpa_trace)
+        }
+        _ => {
+            let terms = cgrpa_reference(&q_all, &avail, &actions, &chosen());
+            (mixing, None, terms)
+        }
+    };
+    let chosen = chosen_leaves.unwrap_or_else(chosen);
+    let adv = if spec.cgrpa.detach_advantage {
+        terms.advantage.detach()
+    } else {
+        terms.advantage.shallow_clone()
+    };
+    let tilde = chosen + adv * spec.cgrpa.lambda;
+    (q_tot(&mixing, &tilde), Some(terms))
 }
 
 /// The TD target's bootstrap values [B, T] (or [B, T, n] for IQL) from the target
@@ -742,13 +780,10 @@ fn target_values(
     bt: &BatchTensors,
     s: &Steps,
     packed: Option<&PackedInputs>,
-    cgrpa: CgrpaUse,
 ) -> Tensor {
     let (b, t, n, na, nb) = (s.b, s.t, s.n, s.na, s.nb());
     let (mac_out, avail_next, states_next) = (&s.mac_out, &s.avail_next, &s.states_next);
-    let flat = |x: &Tensor, last: i64| s.flat(x, last);
-    let (use_cgrpa, fused_cgrpa) = (cgrpa.on, cgrpa.fused);
-    let lambda = spec.cgrpa.lambda;
+    let use_cgrpa = cgrpa_runs(spec, nets);
 
     let target_out = agent_utilities(nets.target_agent, bt, packed, None);
     let tq_next = target_out
@@ -771,23 +806,15 @@ fn target_values(
     let mixing = target_mixer.mixing(&states_next.reshape([nb, -1]));
     let mut utilities = tmax.reshape([nb, n]);
     if use_cgrpa && spec.cgrpa.variant == CgrpaVariant::Paper {
-        let q_next = flat(&target_out.narrow(1, 1, t), na);
-        let advantage = match &mixing {
-            Mixing::Qmix(weights) if fused_cgrpa => fused_cgrpa::target_advantage(
-                &spec.cgrpa,
-                weights,
-                &q_next,
-                &flat(avail_next, na),
-                &best.reshape([nb, n]),
-            ),
-            _ => {
-                let avail = flat(avail_next, na);
-                cgrpa_paper(&spec.cgrpa, &mixing, &q_next, &avail, &utilities)
-                    .0
-                    .advantage
-            }
+        let at = CgrpaInputs {
+            q_all: &s.flat(&target_out.narrow(1, 1, t), na),
+            avail: &s.flat(avail_next, na),
+            actions: &best.reshape([nb, n]),
         };
-        utilities = &utilities + advantage * lambda;
+        let advantage = spec
+            .compute
+            .cgrpa_target(&spec.cgrpa, &mixing, at, &utilities);
+        utilities = &utilities + advantage * spec.cgrpa.lambda;
     }
     mixing.apply(&utilities.view([nb, 1, n])).view([b, t])
 }
@@ -804,14 +831,11 @@ fn loss_on(
 ) -> (Tensor, PartStats, Traces) {
     let (n, na) = (spec.dims.n_agents as i64, spec.dims.n_actions as i64);
     let mut traces = Traces::default();
-    let packed = spec
-        .fused_kernels
-        .then(|| packed_inputs(bt, spec.packed_sequences));
+    let packed = spec.compute.agent_inputs(bt);
     let mac_out = agent_utilities(nets.agent, bt, packed.as_ref(), Some(&mut traces.agent));
     let s = Steps::new(bt, n, na, mac_out);
-    let cgrpa = CgrpaUse::of(spec);
-    let (q_tot, cg) = online_q_tot(spec, nets, bt, &s, cgrpa, &mut traces.cgrpa);
-    let target = tch::no_grad(|| target_values(spec, nets, bt, &s, packed.as_ref(), cgrpa));
+    let (q_tot, cg) = online_q_tot(spec, nets, bt, &s, &mut traces.cgrpa);
+    let target = tch::no_grad(|| target_values(spec, nets, bt, &s, packed.as_ref()));
     let (b, t, nb) = (s.b, s.t, s.nb());
     let mask = &s.mask;
     let mut stats = PartStats::default();
@@ -875,14 +899,6 @@ fn loss_on(
         stats.target_mean = mean_of(&(&y * &m));
     });
     (loss, stats, traces)
-}
-
-/// QMIX's per-state weights (the fused CGRPA path runs on QMIX only).
-fn qmix_weights(mixing: Mixing) -> mixers::MixWeights {
-    match mixing {
-        Mixing::Qmix(w) => w,
-        Mixing::Vdn => unreachable!("the fused CGRPA path is taken for QMIX only"),
-    }
 }
 
 /// TD(lambda) returns (pymarl2's build_td_lambda_targets, with the bootstrap taken at
