@@ -7,6 +7,9 @@ export CARGO_TARGET_DIR := $(CLMARL_CACHE)/target
 BIN := $(CARGO_TARGET_DIR)/release/clmarl
 # Arguments for `make run`, e.g. make run ARGS="--map 8m --steps 200000"
 ARGS ?=
+# Where `make run` trains: cpu, or cuda on a GPU machine (setup installs the CUDA
+# libraries there; README, "On a GPU").
+DEVICE ?= cpu
 
 # The Python package (python/): built into its own venv with its own target dir, so
 # that it never waits on the main crate's build.
@@ -21,7 +24,7 @@ build: setup
 	cargo build --release --locked
 
 run: build
-	$(BIN) train --map 3m --method cl-marl --demo $(ARGS)
+	$(BIN) train --map 3m --method cl-marl --demo --device $(DEVICE) $(ARGS)
 
 test: setup
 	cargo fmt --all --check

@@ -36,6 +36,19 @@ if [ ! -f "$VENV/lib/python3.11/site-packages/torch/lib/libtorch_cpu.so" ]; then
   "$VENV/bin/pip" install -q --no-deps "torch==$TORCH_VERSION" \
     nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
 fi
+# A GPU machine (an NVIDIA GPU that nvidia-smi lists, or CLMARL_CUDA=1; CLMARL_CUDA=0
+# skips it): the CUDA libraries libtorch_cuda.so needs, i.e. the nvidia-* wheels the
+# torch wheel depends on (a few GB), for `clmarl train --device cuda`.
+want_cuda=${CLMARL_CUDA:-auto}
+if [ "$want_cuda" = auto ]; then
+  want_cuda=0
+  if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L 2>/dev/null | grep -q GPU; then want_cuda=1; fi
+fi
+TORCH_LIB="$VENV/lib/python3.11/site-packages/torch/lib"
+if [ "$want_cuda" = 1 ] && ! "$VENV/bin/python" -c "import ctypes; ctypes.CDLL('$TORCH_LIB/libtorch_cuda.so')" 2>/dev/null; then
+  echo "setup: installing the CUDA libraries of torch $TORCH_VERSION (for --device cuda)"
+  "$VENV/bin/pip" install -q "torch==$TORCH_VERSION"
+fi
 if [ ! -x "$VENV/bin/rerun" ]; then
   echo "setup: installing the Rerun viewer (rerun-sdk==$RERUN_VERSION)"
   "$VENV/bin/pip" install -q "rerun-sdk==$RERUN_VERSION"

@@ -114,7 +114,15 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
         killed.len() < reference.len(),
         "the child was killed before the end"
     );
-    let out = clmarl(&["train", "--quiet", "--resume", run_dir.to_str().unwrap()]);
+    // Resuming on a device this machine lacks is refused and touches nothing.
+    let dir_arg = run_dir.to_str().unwrap();
+    if clmarl::train::learn::device::cuda_status().is_err() {
+        let out = clmarl(&["train", "--quiet", "--resume", dir_arg, "--device", "cuda"]);
+        assert!(!out.status.success());
+        assert!(text(&out).contains("--device cpu"), "{}", text(&out));
+        assert_eq!(read_jsonl(&run_dir.join("metrics.jsonl")).unwrap(), killed);
+    }
+    let out = clmarl(&["train", "--quiet", "--resume", dir_arg, "--device", "cpu"]);
     assert!(out.status.success(), "{}", text(&out));
     let resumed = read_jsonl(&run_dir.join("metrics.jsonl")).unwrap();
     assert_eq!(comparable(&resumed), comparable(&reference));
@@ -269,6 +277,14 @@ fn bad_input_is_refused_before_training() {
             "out of range",
         ),
         (&["train", "--ui-nice", "20", "--headless"], "0..=19"),
+        (
+            &["train", "--device", "tpu", "--headless"],
+            "unknown device 'tpu'",
+        ),
+        (
+            &["train", "--set", "device=gpu", "--headless"],
+            "unknown device 'gpu'",
+        ),
         (
             &["train", "--init-from", "/nonexistent", "--headless"],
             "init_from = /nonexistent: no such checkpoint or run directory",

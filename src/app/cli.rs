@@ -322,6 +322,11 @@ pub struct TrainArgs {
     /// No per-cycle lines or progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Where the learner runs: cpu (the default; the fused kernels) or cuda[:N]
+    /// (libtorch's ops on GPU N; README, "On a GPU"). With --resume, where this part of
+    /// the run trains (its config keeps where it started).
+    #[arg(long)]
+    pub device: Option<crate::train::config::device::DeviceSpec>,
     /// Settings where the curriculum acts within minutes, for a first look (`make run`):
     /// a test every 2000 env steps with 8 episodes, a FlexDiff window of 4 cycles,
     /// 300000 env steps unless --steps; --set still overrides each.

@@ -13,10 +13,14 @@ struct Info {
     /// The fused kernels' SIMD path (`train::kernels::simd`; CLMARL_SIMD narrows it).
     simd: crate::train::kernels::simd::Simd,
     simd_detected: crate::train::kernels::simd::Simd,
+    /// Why `--device cuda` cannot run here, where it cannot.
+    cuda_unavailable: Option<String>,
 }
 
 pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
     torch_env::configure(threads);
+    // First: libtorch reports CUDA only once its CUDA library is loaded.
+    let cuda_unavailable = crate::train::learn::device::cuda_status().err();
     let info = Info {
         clmarl_version: env!("CARGO_PKG_VERSION"),
         libtorch: torch_env::info(),
@@ -24,6 +28,7 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
         cpu: crate::train::kernels::simd::cpu_model(),
         simd: crate::train::kernels::simd::process(),
         simd_detected: crate::train::kernels::simd::Simd::detected(),
+        cuda_unavailable,
     };
     if json {
         println!("{}", serde_json::to_string_pretty(&info)?);
@@ -36,8 +41,13 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
             t.threads.intra_op, t.threads.inter_op
         );
         println!(
-            "cuda available  {} ({} devices)",
-            t.cuda_available, t.cuda_devices
+            "cuda available  {} ({} devices){}",
+            t.cuda_available,
+            t.cuda_devices,
+            info.cuda_unavailable
+                .as_ref()
+                .map(|why| format!(": {why} (README, \"On a GPU\")"))
+                .unwrap_or_default()
         );
         println!("mkldnn          {}", t.mkldnn);
         println!("rerun sdk       {}", info.rerun_sdk_version);

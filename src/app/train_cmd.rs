@@ -75,6 +75,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     if let Some(p) = &args.init_from {
         cfg.init_from = Some(p.clone());
     }
+    if let Some(d) = args.device {
+        cfg.device = d;
+    }
     // Decided once, here: where the fused kernels would be slower than libtorch's ops,
     // a new run uses libtorch's (unless its config names `fused_kernels` itself); the
     // run's config records what it uses, so a resume takes the same path.
@@ -141,6 +144,7 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
     let opts = RunOptions {
         pin: args.pin_difficulty,
         progress: !args.quiet,
+        device: args.device,
         ..RunOptions::default()
     };
     // Before anything is written: a flag this build cannot honour is an error, and so is

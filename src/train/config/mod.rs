@@ -2,6 +2,7 @@
 //! overridable with `--set key=value`, the resolved config saved in the run directory.
 
 pub mod cgrpa;
+pub mod device;
 
 use crate::arena::sim::EnvConfig;
 use crate::train::config::cgrpa::CgrpaConfig;
@@ -76,6 +77,10 @@ pub struct TrainConfig {
     /// Threads of a training step: 2 splits the batch in two halves computed at once
     /// (the second core); 1 keeps it on one thread.
     pub learner_threads: usize,
+    /// Where the learner's tensors live (`--device`): `cpu`, or `cuda[:N]`, where the
+    /// fused kernels give way to libtorch's ops. A run records where it started; a
+    /// resume may name another (`--device`), and the run's events say so.
+    pub device: device::DeviceSpec,
     /// Fused CPU kernels for the agent network's sequences (`train::kernels::agent`) and
     /// CGRPA's terms (`train::kernels::cgrpa`): the same values and gradients as libtorch's
     /// composed ops at a fraction of their cost. false runs libtorch's ops and autograd
@@ -238,6 +243,7 @@ impl TrainConfig {
             target_update_interval: 200,
             train_steps_per_episode: 1,
             learner_threads: 2,
+            device: device::DeviceSpec::Cpu,
             fused_kernels: true,
             packed_sequences: true,
             test_interval: 10_000,

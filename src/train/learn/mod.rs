@@ -3,6 +3,7 @@
 
 pub mod buffer;
 pub mod cgrpa;
+pub mod device;
 pub mod fused_cgrpa;
 pub mod learner;
 pub mod mixers;

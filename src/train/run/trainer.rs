@@ -21,7 +21,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use tch::Device;
 
 /// Counters and random state that a checkpoint restores.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -66,6 +65,9 @@ pub struct RunOptions {
     pub pin: Option<Difficulty>,
     /// Print one line per cycle and show a progress bar on a terminal.
     pub progress: bool,
+    /// The learner's device for this process, over the config's (`--device`; a resumed
+    /// run may move from a GPU machine to a CPU one and back).
+    pub device: Option<crate::train::config::device::DeviceSpec>,
 }
 
 pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
@@ -349,6 +351,13 @@ impl Trainer {
             t.event("recover", note.clone())?;
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
+        if let Some(d) = t.opts.device.filter(|d| *d != t.cfg.device) {
+            let started = t.cfg.device;
+            t.event(
+                "device",
+                format!("this part trains on {d} (the run started on {started})"),
+            )?;
+        }
         if let Some(pin) = t.opts.pin {
             t.apply(Command::Pin(pin).by(Origin::CommandLine))?;
         }
@@ -367,7 +376,9 @@ impl Trainer {
         let eval_env = Env::new(map, cfg.env.clone());
         let info = env.info();
         let dims = Dims::from_info(&info);
-        let learner = Learner::new(&cfg.learner(), dims, Device::Cpu);
+        let device_spec = opts.device.unwrap_or(cfg.device);
+        let device = crate::train::learn::device::open(device_spec)?;
+        let learner = Learner::new(&cfg.learner(), dims, device);
         let cycles = cfg.t_max / cfg.test_interval + 1;
         let resumed = state.is_some();
         let state = match state {
