@@ -101,13 +101,25 @@ pub fn log_battle_start(
     )
 }
 
-/// One step of a battle (the state after the step).
+/// One step of a battle (the state after the step): the units, what they did, and at
+/// the end the battle's outcome.
 pub fn log_step(
     rec: &RecordingStream,
     env: &Env,
     result: &StepResult,
     episode_return: f64,
 ) -> rerun::RecordingStreamResult<()> {
+    log_units(rec, env)?;
+    log_events(rec, env)?;
+    if result.done() {
+        log_outcome(rec, result, episode_return)?;
+    }
+    Ok(())
+}
+
+/// Every living unit as a disc with its health and shield bars; a unit that died this
+/// step is cleared (one that died earlier is gone already).
+fn log_units(rec: &RecordingStream, env: &Env) -> rerun::RecordingStreamResult<()> {
     let units = env.units();
     let died: Vec<usize> = env
         .events()
@@ -142,26 +154,34 @@ pub fn log_step(
                 .with_labels([label(u, team, idx)])
                 .with_show_labels(units.len() <= MAX_LABELLED_UNITS),
         )?;
-        // Bars above the unit: health (green) then shield (blue), width 2r at full.
-        let y = u.y + r + 0.25;
-        let hf = (u.health / u.health_max).clamp(0.0, 1.0);
-        let mut strips = vec![vec![[u.x - r, y], [u.x - r + 2.0 * r * hf, y]]];
-        let mut colors = vec![HEALTH_COLOR];
-        if u.shield_max > 0.0 {
-            let sf = (u.shield / u.shield_max).clamp(0.0, 1.0);
-            strips.push(vec![
-                [u.x - r, y + 0.15],
-                [u.x - r + 2.0 * r * sf, y + 0.15],
-            ]);
-            colors.push(SHIELD_COLOR);
-        }
-        rec.log(
-            format!("{path}/bars"),
-            &rerun::LineStrips2D::new(strips)
-                .with_colors(colors)
-                .with_radii([0.06]),
-        )?;
+        rec.log(format!("{path}/bars"), &bars(u, r))?;
     }
+    Ok(())
+}
+
+/// Bars above a unit: health (green) then shield (blue), width 2r at full.
+fn bars(u: &Unit, r: f32) -> rerun::LineStrips2D {
+    let y = u.y + r + 0.25;
+    let hf = (u.health / u.health_max).clamp(0.0, 1.0);
+    let mut strips = vec![vec![[u.x - r, y], [u.x - r + 2.0 * r * hf, y]]];
+    let mut colors = vec![HEALTH_COLOR];
+    if u.shield_max > 0.0 {
+        let sf = (u.shield / u.shield_max).clamp(0.0, 1.0);
+        strips.push(vec![
+            [u.x - r, y + 0.15],
+            [u.x - r + 2.0 * r * sf, y + 0.15],
+        ]);
+        colors.push(SHIELD_COLOR);
+    }
+    rerun::LineStrips2D::new(strips)
+        .with_colors(colors)
+        .with_radii([0.06])
+}
+
+/// This step's shots, heal beams and splashes (each logged every step, empty when none,
+/// so the last step's lines do not linger).
+fn log_events(rec: &RecordingStream, env: &Env) -> rerun::RecordingStreamResult<()> {
+    let units = env.units();
     let (mut attacks, mut attack_colors, mut beams, mut splash, mut splash_r) =
         (vec![], vec![], vec![], vec![], vec![]);
     for e in env.events() {
@@ -203,37 +223,42 @@ pub fn log_step(
         &rerun::Points2D::new(splash)
             .with_radii(splash_r)
             .with_colors([SPLASH_COLOR]),
+    )
+}
+
+/// The battle's end: return, won, and a line of text (units still standing stay
+/// visible until the next battle clears them).
+fn log_outcome(
+    rec: &RecordingStream,
+    result: &StepResult,
+    episode_return: f64,
+) -> rerun::RecordingStreamResult<()> {
+    let outcome = if result.battle_won {
+        "won"
+    } else if result.terminated {
+        "lost"
+    } else {
+        "timeout"
+    };
+    rec.log(
+        "battle/meta/return",
+        &rerun::Scalars::single(episode_return),
     )?;
-    if result.done() {
-        let outcome = if result.battle_won {
-            "won"
-        } else if result.terminated {
-            "lost"
-        } else {
-            "timeout"
-        };
-        rec.log(
-            "battle/meta/return",
-            &rerun::Scalars::single(episode_return),
-        )?;
-        rec.log(
-            "battle/meta/won",
-            &rerun::Scalars::single(f64::from(u8::from(result.battle_won))),
-        )?;
-        rec.log(
-            "battle/outcome",
-            &rerun::TextDocument::new(format!(
-                "{outcome} after {} steps, return {episode_return:.2} ({} allies and {} enemies dead)",
-                result.episode_step, result.dead_allies, result.dead_enemies
-            )),
-        )?;
-        rec.log(
-            "battle/log",
-            &rerun::TextLog::new(format!("battle end: {outcome}, return {episode_return:.2}")),
-        )?;
-        // Units still standing stay visible until the next battle clears them.
-    }
-    Ok(())
+    rec.log(
+        "battle/meta/won",
+        &rerun::Scalars::single(f64::from(u8::from(result.battle_won))),
+    )?;
+    rec.log(
+        "battle/outcome",
+        &rerun::TextDocument::new(format!(
+            "{outcome} after {} steps, return {episode_return:.2} ({} allies and {} enemies dead)",
+            result.episode_step, result.dead_allies, result.dead_enemies
+        )),
+    )?;
+    rec.log(
+        "battle/log",
+        &rerun::TextLog::new(format!("battle end: {outcome}, return {episode_return:.2}")),
+    )
 }
 
 /// Remove every unit of the previous battle.

@@ -355,6 +355,17 @@ unsafe fn shifted_values<const SUMS: bool, X: ExpLanes>(
     }
 }
 
+/// CGRPA's forward pass over every row (state), in the order of cgrpa.md's equations:
+/// c = q W1 + b1 and Q_tot, the softmax policies, the counterfactual baseline B_i, the
+/// group policy and KL_i, then A_i; each stage is marked below.
+///
+/// Why one long function: it is inlined into each SIMD path's `target_feature` entry
+/// (`forward_avx512`, `forward_avx2`), and a row's scratch (its policies, the spread
+/// per-agent values, the baseline's sums) stays in this frame's buffers across the
+/// stages; split into functions, each stage would need those buffers passed through and
+/// its own `target_feature` copy to keep the vector code. `forward_equals_the_definition`
+/// and the learner's tests check it against the composed definition.
+///
 /// # Safety
 /// The CPU has what `X` uses.
 #[inline(always)]
@@ -671,6 +682,11 @@ fn backward_avx2(
     backward_rows(s, set, x, fwd, g)
 }
 
+/// The backward pass of `forward_rows`, row by row, the stages in reverse: A_i and KL_i,
+/// B_i through the forward pass's sums, Q_tot = f(c), c = q W1 + b1, then the softmax.
+/// One function for the reason `forward_rows` is one: it is inlined into each SIMD path's
+/// entry and keeps a row's scratch across the stages; finite-difference tests and the
+/// learner's autograd comparisons check it.
 #[inline(always)]
 fn backward_rows(
     s: CgShape,

@@ -176,9 +176,31 @@ fn featurise_into(
     Ok(())
 }
 
+/// One map's cases through our featurisation, compared with the file's values.
 fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
     let spec = map_by_name(name).map_err(|e| e.to_string())?;
     let layout = FeatureLayout::new(&spec, FeatureFlags::default());
+    check_sizes(name, &layout, vm)?;
+    let mut report = MapReport {
+        map: name.to_string(),
+        cases: vm.cases.len(),
+        max_obs_diff: 0.0,
+        max_state_diff: 0.0,
+        avail_mismatches: 0,
+        first_mismatch: None,
+    };
+    let mut out = Features::new(&layout);
+    for (ci, case) in vm.cases.iter().enumerate() {
+        let at = |what: String| format!("map {name} case {ci}: {what}");
+        check_lengths(&layout, case).map_err(|what| at(format!("{what} has the wrong length")))?;
+        featurise_into(&layout, case, &mut out).map_err(at)?;
+        compare_case(&mut report, &layout, ci, case, &out);
+    }
+    Ok(report)
+}
+
+/// The file's map sizes must be the arena's, or no case can be compared.
+fn check_sizes(name: &str, layout: &FeatureLayout, vm: &VectorMap) -> Result<(), String> {
     let ours = (
         layout.n_agents,
         layout.n_enemies,
@@ -198,89 +220,93 @@ fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
             "map {name}: the file's (agents, enemies, actions, obs, state) {theirs:?} differ from the arena's {ours:?}"
         ));
     }
-    let mut report = MapReport {
-        map: name.to_string(),
-        cases: vm.cases.len(),
-        max_obs_diff: 0.0,
-        max_state_diff: 0.0,
-        avail_mismatches: 0,
-        first_mismatch: None,
+    Ok(())
+}
+
+/// Which of a case's vectors, if any, has the wrong length for the map.
+fn check_lengths(layout: &FeatureLayout, case: &VectorCase) -> Result<(), &'static str> {
+    let rows_of =
+        |rows: usize, len: usize, v: &[Vec<_>]| v.len() == rows && v.iter().all(|r| r.len() == len);
+    if !rows_of(layout.n_agents, layout.obs_size, &case.obs) {
+        return Err("obs");
+    }
+    if case.state.len() != layout.state_size {
+        return Err("state");
+    }
+    if case.avail_actions.len() != layout.n_agents
+        || case
+            .avail_actions
+            .iter()
+            .any(|a| a.len() != layout.n_actions)
+    {
+        return Err("avail_actions");
+    }
+    Ok(())
+}
+
+/// Our features of one case against the file's, into the report: the largest
+/// differences, the available-action mismatches and the first mismatch of any kind.
+fn compare_case(
+    report: &mut MapReport,
+    layout: &FeatureLayout,
+    ci: usize,
+    case: &VectorCase,
+    out: &Features,
+) {
+    let first = &mut report.first_mismatch;
+    let mismatch = |what: &str, agent, index, meaning, (expected, actual)| Mismatch {
+        case: ci,
+        what: what.into(),
+        agent,
+        index,
+        meaning,
+        expected,
+        actual,
     };
-    let mut out = Features::new(&layout);
-    for (ci, case) in vm.cases.iter().enumerate() {
-        let shape_err = |what: &str| format!("map {name} case {ci}: {what} has the wrong length");
-        if case.obs.len() != layout.n_agents || case.obs.iter().any(|o| o.len() != layout.obs_size)
-        {
-            return Err(shape_err("obs"));
-        }
-        if case.state.len() != layout.state_size {
-            return Err(shape_err("state"));
-        }
-        if case.avail_actions.len() != layout.n_agents
-            || case
-                .avail_actions
-                .iter()
-                .any(|a| a.len() != layout.n_actions)
-        {
-            return Err(shape_err("avail_actions"));
-        }
-        featurise_into(&layout, case, &mut out)
-            .map_err(|e| format!("map {name} case {ci}: {e}"))?;
-        let mut note = |m: Mismatch| {
-            if report.first_mismatch.is_none() {
-                report.first_mismatch = Some(m);
-            }
-        };
-        for a in 0..layout.n_agents {
-            let got = out.agent_obs(&layout, a);
-            for (i, (&e, &g)) in case.obs[a].iter().zip(got).enumerate() {
-                let d = (e - g as f64).abs();
-                report.max_obs_diff = report.max_obs_diff.max(d);
-                if d > TOLERANCE {
-                    note(Mismatch {
-                        case: ci,
-                        what: "obs".into(),
-                        agent: Some(a),
-                        index: i,
-                        meaning: layout.describe_obs(i),
-                        expected: e,
-                        actual: g as f64,
-                    });
-                }
-            }
-            let got = out.agent_avail(&layout, a);
-            for (i, (&e, &g)) in case.avail_actions[a].iter().zip(got).enumerate() {
-                if e != g {
-                    report.avail_mismatches += 1;
-                    note(Mismatch {
-                        case: ci,
-                        what: "avail".into(),
-                        agent: Some(a),
-                        index: i,
-                        meaning: format!("action {i}"),
-                        expected: e as f64,
-                        actual: g as f64,
-                    });
-                }
-            }
-        }
-        for (i, (&e, &g)) in case.state.iter().zip(&out.state).enumerate() {
-            let d = (e - g as f64).abs();
-            report.max_state_diff = report.max_state_diff.max(d);
-            if d > TOLERANCE {
-                note(Mismatch {
-                    case: ci,
-                    what: "state".into(),
-                    agent: None,
-                    index: i,
-                    meaning: layout.describe_state(i),
-                    expected: e,
-                    actual: g as f64,
-                });
+    for a in 0..layout.n_agents {
+        let d = largest_diff(&case.obs[a], out.agent_obs(layout, a), first, |i, v| {
+            mismatch("obs", Some(a), i, layout.describe_obs(i), v)
+        });
+        report.max_obs_diff = report.max_obs_diff.max(d);
+        let got = out.agent_avail(layout, a);
+        for (i, (&e, &g)) in case.avail_actions[a].iter().zip(got).enumerate() {
+            if e != g {
+                report.avail_mismatches += 1;
+                let m = mismatch(
+                    "avail",
+                    Some(a),
+                    i,
+                    format!("action {i}"),
+                    (e as f64, g as f64),
+                );
+                first.get_or_insert(m);
             }
         }
     }
-    Ok(report)
+    let d = largest_diff(&case.state, &out.state, first, |i, v| {
+        mismatch("state", None, i, layout.describe_state(i), v)
+    });
+    report.max_state_diff = report.max_state_diff.max(d);
+}
+
+/// The largest |expected - ours| of two feature vectors; the first entry beyond
+/// `TOLERANCE` becomes `first` (made by `mismatch` from its index and both values) if
+/// no mismatch was found before it.
+fn largest_diff(
+    expected: &[f64],
+    ours: &[f32],
+    first: &mut Option<Mismatch>,
+    mismatch: impl Fn(usize, (f64, f64)) -> Mismatch,
+) -> f64 {
+    let mut largest = 0.0f64;
+    for (i, (&e, &g)) in expected.iter().zip(ours).enumerate() {
+        let d = (e - g as f64).abs();
+        largest = largest.max(d);
+        if d > TOLERANCE && first.is_none() {
+            *first = Some(mismatch(i, (e, g as f64)));
+        }
+    }
+    largest
 }
 
 #[cfg(test)]
