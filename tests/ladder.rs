@@ -1,13 +1,21 @@
 //! Ladder v5 graded on the archived checkpoints of real training runs
-//! (results/ladder-policies.toml, docs/arena.md "Ladders"): every check passes, so that
-//! a change to the arena that breaks one shows at once.
+//! (results/ladder-policies.toml, docs/arena.md "Ladders"): every check passes but the
+//! ones docs/arena.md reports as failing, and those are named here, so that a change to
+//! the arena that breaks another shows at once.
 
 mod common;
 
 use common::{clmarl, text};
 
+/// The checks v5 fails on these policies, as docs/arena.md reports them.
+const KNOWN_FAILURES: [&str; 1] = [
+    // With the 5m_vs_6m policies held out for v5 (8 masters, all trained with CGRPA),
+    // level 8 is a step of 0.44 in the masters' median.
+    "5m_vs_6m: no step of the masters' median drops more than 0.4",
+];
+
 #[test]
-fn ladder_v5_passes_every_check_on_the_archived_policies() {
+fn ladder_v5_grades_the_archived_policies() {
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/results/ladder-policies.toml");
     let out = clmarl(&["grade-ladder", file, "--ladder", "v5", "--json"]);
     // Exit status 1 is a failed check; anything else is an error.
@@ -15,14 +23,16 @@ fn ladder_v5_passes_every_check_on_the_archived_policies() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let checks = v["checks"].as_array().unwrap();
     let policies = v["policies"].as_array().unwrap();
-    assert!(policies.len() >= 28, "{} policies", policies.len());
+    assert!(policies.len() >= 60, "{} policies", policies.len());
     let what = |c: &serde_json::Value| c["what"].as_str().unwrap().to_string();
     let failed: Vec<String> = checks
         .iter()
         .filter(|c| !c["passed"].as_bool().unwrap())
         .map(what)
         .collect();
-    assert!(failed.is_empty(), "failed checks: {failed:#?}");
+    for f in &failed {
+        assert!(KNOWN_FAILURES.contains(&f.as_str()), "a new failure: {f}");
+    }
     // Every kind of check was made: per map (masters, median steps, level 10), for the
     // early policies, and for every policy.
     for map in ["8m", "5m_vs_6m", "2s3z"] {

@@ -61,7 +61,12 @@ pub fn grade_ladder(args: &GradeLadderArgs) -> Result<ExitCode> {
         for r in &results {
             win_rates[r.difficulty.level() as usize - 1] = r.win_rate;
         }
-        let mut name = format!("{} s{} {}k", cfg.map, cfg.seed, steps / 1000);
+        // QMIX's policies by map, seed and steps; another learner's say which it is.
+        let learner = match cfg.method.as_str() {
+            "qmix" => String::new(),
+            other => format!(" {other}"),
+        };
+        let mut name = format!("{}{learner} s{} {}k", cfg.map, cfg.seed, steps / 1000);
         if entry.early {
             name.push_str(" (early)");
         }
