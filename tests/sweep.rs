@@ -128,6 +128,46 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         let len = std::fs::metadata(rep.join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 100, "{f} was written ({len} bytes)");
     }
+    // Above the test level: each run's last checkpoint at levels 1 and 7, the numbers
+    // `clmarl eval` gives for it.
+    let r = clmarl(&[
+        "report",
+        out_s,
+        "--out",
+        rep.to_str().unwrap(),
+        "--levels",
+        "1,7",
+        "--level-episodes",
+        "4",
+    ]);
+    assert!(r.status.success(), "{}", text(&r));
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(md.contains("## Last policies above the test level"), "{md}");
+    assert!(md.contains("| method | seeds | 1 | 7 |"), "{md}");
+    let ev = clmarl(&[
+        "eval",
+        "--checkpoint",
+        run0.to_str().unwrap(),
+        "--difficulty",
+        "1,7",
+        "--episodes",
+        "4",
+        "--json",
+    ]);
+    let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+    let w = |i: usize| ev[i]["win_rate"].as_f64().unwrap();
+    let row = format!(
+        "| qmix [lr=0.0005] | 1 | {0:.2} [{0:.2}-{0:.2}] | {1:.2} [{1:.2}-{1:.2}] |",
+        w(0),
+        w(1)
+    );
+    assert!(md.contains(&row), "{row} in {md}");
+    let csv = std::fs::read_to_string(rep.join("levels.csv")).unwrap();
+    assert!(
+        csv.starts_with("map,method,seed,env_steps,level,win_rate\n3m,"),
+        "{csv}"
+    );
+
     let curves = std::fs::read_to_string(rep.join("curves.csv")).unwrap();
     // Evaluations at 0, 500, 1000, 1500 env steps (about) for each of the groups.
     assert!(

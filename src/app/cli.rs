@@ -396,6 +396,6 @@ fn memory_limit(s: &str) -> Result<rerun::MemoryLimit, String> {
 #[derive(Debug, Clone)]
 pub struct LevelList(pub Vec<crate::arena::Difficulty>);
 
-fn level_list(s: &str) -> Result<LevelList, String> {
+pub fn level_list(s: &str) -> Result<LevelList, String> {
     crate::arena::parse_levels(s).map(LevelList)
 }

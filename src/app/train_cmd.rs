@@ -453,6 +453,8 @@ pub fn evaluate_checkpoint(
     cfg.seed = seed;
     // The model is the checkpoint's own; the run it started from is not needed.
     cfg.init_from = None;
+    // Greedy episodes act on the CPU's kernel whatever device the run trained on.
+    cfg.device = crate::train::config::device::DeviceSpec::Cpu;
     if let Some(l) = ladder {
         cfg.env.ladder = l;
     }

@@ -2,6 +2,7 @@
 //! and PNG/SVG figures.
 
 pub mod aggregate;
+pub mod levels;
 pub mod plots;
 
 use crate::arena::Ladder;
@@ -35,6 +36,14 @@ pub struct ReportArgs {
     /// lengths are compared at one budget.
     #[arg(long)]
     pub budget: Option<u64>,
+    /// Also evaluate each run's last checkpoint at these levels (7-10, 1,7,10 or all;
+    /// greedy, on the run's own ladder), for methods that all master the test level:
+    /// a table per map and levels.csv. Runs kept without checkpoints are skipped.
+    #[arg(long, value_parser = crate::app::cli::level_list)]
+    pub levels: Option<crate::app::cli::LevelList>,
+    /// Episodes per level of `--levels` (the same seeds for every run and level).
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub level_episodes: u32,
 }
 
 /// The evaluations a run of `budget` env steps would have made: those before it and the
@@ -409,6 +418,7 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         dirs.extend(found);
     }
     let mut runs = vec![];
+    let mut run_dirs = vec![];
     for d in &dirs {
         match load_run(d) {
             Ok(r) if r.points.is_empty() => {
@@ -418,7 +428,8 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
                 if let Some(b) = args.budget {
                     cut_at_budget(&mut r.points, b);
                 }
-                runs.push(r)
+                runs.push(r);
+                run_dirs.push(d.clone());
             }
             Err(e) => eprintln!("skipping {}: {e:#}", d.display()),
         }
@@ -488,7 +499,13 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         }
     }
     let title = args.title.clone().unwrap_or_else(|| "clmarl report".into());
-    let md = markdown(&title, args.reach, &groups, &speedups, &figures);
+    let mut md = markdown(&title, args.reach, &groups, &speedups, &figures);
+    if let Some(levels) = &args.levels {
+        let episodes = args.level_episodes as usize;
+        let rows = levels::evaluate_runs(&run_dirs, &runs, &levels.0, episodes)?;
+        md.push_str(&levels::markdown(&rows, &levels.0, episodes));
+        levels::write_csv(&args.out.join("levels.csv"), &rows, &levels.0)?;
+    }
     std::fs::write(args.out.join("report.md"), &md)?;
     write_csvs(&args.out, &groups)?;
     std::fs::write(

@@ -1,0 +1,147 @@
+//! `clmarl report --levels`: each run's last checkpoint evaluated greedily at chosen
+//! levels, so that methods that all master the test level can still be told apart above
+//! it. The evaluation is the I/O edge; the table is plain data in, text out.
+
+use super::aggregate::RunSeries;
+use crate::arena::Difficulty;
+use anyhow::Result;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// `clmarl eval`'s default episode seed, so a row can be remade with `clmarl eval`.
+pub const SEED: u64 = 12345;
+
+/// One run's last policy at the levels asked for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LevelRow {
+    pub map: String,
+    pub label: String,
+    pub seed: u64,
+    /// env steps of the checkpoint.
+    pub env_steps: u64,
+    pub win_rates: Vec<f64>,
+}
+
+/// Every run's last checkpoint at `levels` (`episodes` each, on the run's own ladder);
+/// a run without a checkpoint is skipped, and said so.
+pub fn evaluate_runs(
+    dirs: &[PathBuf],
+    runs: &[RunSeries],
+    levels: &[Difficulty],
+    episodes: usize,
+) -> Result<Vec<LevelRow>> {
+    let mut rows = vec![];
+    for (dir, run) in dirs.iter().zip(runs) {
+        if !crate::train::run::checkpoint::has_any(dir) {
+            eprintln!("--levels: skipping {}: no checkpoint kept", dir.display());
+            continue;
+        }
+        let (_, ckpt, results) =
+            crate::app::train_cmd::evaluate_checkpoint(dir, levels, episodes, SEED, None)?;
+        rows.push(LevelRow {
+            map: run.map.clone(),
+            label: run.label(),
+            seed: run.seed,
+            env_steps: crate::train::run::checkpoint::read_state_steps(&ckpt)?,
+            win_rates: results.iter().map(|r| r.win_rate).collect(),
+        });
+    }
+    Ok(rows)
+}
+
+/// Per map, one line per method: the seeds' mean win rate at each level, with their
+/// range, so that a gap between methods reads against the spread within each.
+pub fn markdown(rows: &[LevelRow], levels: &[Difficulty], episodes: usize) -> String {
+    let mut md = format!(
+        "\n## Last policies above the test level\n\nEach run's last checkpoint, {episodes} greedy episodes per level (seed {SEED}, the run's own ladder): the seeds' mean win rate, and in brackets their lowest and highest.\n"
+    );
+    let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
+    maps.sort();
+    maps.dedup();
+    for map in maps {
+        let _ = write!(md, "\n### {map}\n\n| method | seeds |");
+        for l in levels {
+            let _ = write!(md, " {l} |");
+        }
+        md.push_str("\n|---|---|");
+        md.push_str(&"---|".repeat(levels.len()));
+        md.push('\n');
+        let mut labels: Vec<&str> = rows
+            .iter()
+            .filter(|r| r.map == map)
+            .map(|r| r.label.as_str())
+            .collect();
+        labels.sort();
+        labels.dedup();
+        for label in labels {
+            let of: Vec<&LevelRow> = rows
+                .iter()
+                .filter(|r| r.map == map && r.label == label)
+                .collect();
+            let _ = write!(md, "| {label} | {} |", of.len());
+            for i in 0..levels.len() {
+                let v: Vec<f64> = of.iter().map(|r| r.win_rates[i]).collect();
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                let (lo, hi) = v
+                    .iter()
+                    .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+                let _ = write!(md, " {mean:.2} [{lo:.2}-{hi:.2}] |");
+            }
+            md.push('\n');
+        }
+    }
+    md
+}
+
+/// One row per run and level: map, method, seed, checkpoint env steps, level, win rate.
+pub fn write_csv(path: &Path, rows: &[LevelRow], levels: &[Difficulty]) -> Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(["map", "method", "seed", "env_steps", "level", "win_rate"])?;
+    for r in rows {
+        for (level, wr) in levels.iter().zip(&r.win_rates) {
+            w.write_record([
+                r.map.clone(),
+                r.label.clone(),
+                r.seed.to_string(),
+                r.env_steps.to_string(),
+                level.to_string(),
+                format!("{wr}"),
+            ])?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_gives_each_methods_mean_and_range_per_level() {
+        let row = |label: &str, seed, w: [f64; 2]| LevelRow {
+            map: "8m".into(),
+            label: label.into(),
+            seed,
+            env_steps: 1000,
+            win_rates: w.to_vec(),
+        };
+        let rows = [
+            row("qmix", 1, [1.0, 0.5]),
+            row("qmix", 2, [0.8, 0.25]),
+            row("cl-marl", 1, [1.0, 0.75]),
+        ];
+        let levels = [Difficulty::new(7).unwrap(), Difficulty::new(8).unwrap()];
+        let md = markdown(&rows, &levels, 16);
+        assert!(md.contains("| method | seeds | 7 | 8 |"), "{md}");
+        assert!(
+            md.contains("| qmix | 2 | 0.90 [0.80-1.00] | 0.38 [0.25-0.50] |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| cl-marl | 1 | 1.00 [1.00-1.00] | 0.75 [0.75-0.75] |"),
+            "{md}"
+        );
+        assert!(md.contains("16 greedy episodes per level"), "{md}");
+    }
+}
