@@ -169,6 +169,35 @@ fn a_cut_file_decodes_its_prefix_and_foreign_files_are_refused() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open recording"));
 }
 
+/// Damage on a message's length field makes Rerun's decoder panic inside the reader:
+/// `clmarl replay` says the file is damaged, in words, and prints no panic.
+#[test]
+fn a_damaged_length_field_reads_as_damage_without_a_panic_message() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/recordings/3m_battle.rrd");
+    let bytes = std::fs::read(path).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut seen = 0;
+    // Places of the committed battle where the decoder panicked before it was caught.
+    for k in [33, 122, 130] {
+        let from = bytes.len() * k / 400;
+        let mut bad = bytes.clone();
+        bad[from..from + 256].fill(0xA5);
+        let file = dir.path().join(format!("bad{k}.rrd"));
+        std::fs::write(&file, &bad).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_clmarl"))
+            .args(["replay", "--list", file.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr),
+        );
+        assert!(!stderr.contains("panicked"), "place {k}: {stderr}");
+        seen += usize::from(stdout.contains("its length is damaged"));
+    }
+    assert!(seen > 0, "no scribble hit a length field");
+}
+
 #[test]
 fn a_killed_writer_leaves_a_readable_file_and_rollover_splits_files() {
     let dir = tempfile::tempdir().unwrap();

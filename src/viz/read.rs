@@ -28,6 +28,27 @@ pub struct Recording {
     messages: Vec<LogMsg>,
 }
 
+/// `f`, with a panic caught and not printed: the caller reports it in words. The
+/// process's panic hook is wrapped once, to stay silent only on this thread and only
+/// while `f` runs; every other panic prints as before.
+fn quietly_catch<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
+    use std::cell::Cell;
+    thread_local! { static QUIET: Cell<bool> = const { Cell::new(false) }; }
+    static WRAPPED: std::sync::Once = std::sync::Once::new();
+    WRAPPED.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET.with(Cell::get) {
+                previous(info);
+            }
+        }));
+    });
+    QUIET.with(|q| q.set(true));
+    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    QUIET.with(|q| q.set(false));
+    out
+}
+
 impl Recording {
     /// Decode a file. A missing file, or one that is not an `.rrd`, is an error that says
     /// so; a cut-off file decodes up to the cut.
@@ -41,7 +62,7 @@ impl Recording {
         loop {
             // Rerun's decoder panics where damage hits a length field (it asks for an
             // impossible allocation): that is damage too, not a crash of the reader.
-            let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decoder.next()));
+            let next = quietly_catch(|| decoder.next());
             let msg = match next {
                 Ok(None) => break,
                 Ok(Some(Ok(m))) => m,
