@@ -93,6 +93,49 @@ pub fn markdown(rows: &[LevelRow], levels: &[Difficulty], episodes: usize) -> St
     md
 }
 
+/// For each `--compare` pair A,B on each map where both are present: at every level, the
+/// two methods' mean win rates over seeds and the permutation p of their difference.
+pub fn compare(
+    rows: &[LevelRow],
+    levels: &[Difficulty],
+    pairs: &[(String, String)],
+) -> Vec<String> {
+    let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
+    maps.sort();
+    maps.dedup();
+    let mut lines = vec![];
+    for map in maps {
+        for (a, b) in pairs {
+            let of = |label: &str, i: usize| -> Vec<f64> {
+                rows.iter()
+                    .filter(|r| r.map == map && r.label == label)
+                    .map(|r| r.win_rates[i])
+                    .collect()
+            };
+            if of(a, 0).is_empty() || of(b, 0).is_empty() {
+                continue;
+            }
+            let cells: Vec<String> = levels
+                .iter()
+                .enumerate()
+                .map(|(i, l)| {
+                    let (va, vb) = (of(a, i), of(b, i));
+                    let (p, _) = super::aggregate::permutation_p(&va, &vb);
+                    let m = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+                    format!("{l}: {:.2} vs {:.2} (p = {p:.3})", m(&va), m(&vb))
+                })
+                .collect();
+            lines.push(format!(
+                "{map}: {a} against {b}, {} seeds against {}, last policies: {}",
+                of(a, 0).len(),
+                of(b, 0).len(),
+                cells.join("; ")
+            ));
+        }
+    }
+    lines
+}
+
 /// One row per run and level: map, method, seed, checkpoint env steps, level, win rate.
 pub fn write_csv(path: &Path, rows: &[LevelRow], levels: &[Difficulty]) -> Result<()> {
     let mut w = csv::Writer::from_path(path)?;
@@ -143,5 +186,15 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("16 greedy episodes per level"), "{md}");
+        let pairs = [("cl-marl".to_string(), "qmix".to_string())];
+        let lines = compare(&rows, &levels, &pairs);
+        // One seed against two: 3 splits. At 7 every split is as far apart as the data
+        // ({0.8} against {1, 1} is further); at 8 two are ({0.75} and its mirror {0.25}).
+        assert_eq!(
+            lines,
+            [
+                "8m: cl-marl against qmix, 1 seeds against 2, last policies: 7: 1.00 vs 0.90 (p = 1.000); 8: 0.75 vs 0.38 (p = 0.667)"
+            ]
+        );
     }
 }

@@ -504,6 +504,19 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         let episodes = args.level_episodes as usize;
         let rows = levels::evaluate_runs(&run_dirs, &runs, &levels.0, episodes)?;
         md.push_str(&levels::markdown(&rows, &levels.0, episodes));
+        let pairs: Vec<(String, String)> = args
+            .compare
+            .iter()
+            .filter_map(|p| p.split_once(','))
+            .map(|(a, b)| (a.trim().to_string(), b.trim().to_string()))
+            .collect();
+        for line in levels::compare(&rows, &levels.0, &pairs) {
+            md.push_str(&format!(
+                "
+{line}
+"
+            ));
+        }
         levels::write_csv(&args.out.join("levels.csv"), &rows, &levels.0)?;
     }
     std::fs::write(args.out.join("report.md"), &md)?;
