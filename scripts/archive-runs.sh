@@ -1,15 +1,22 @@
 #!/usr/bin/env bash
 # Copies the small, report-ready part of finished runs into the repository, so that runs
 # made on one machine survive it and later reports can pool them with new ones:
-#   scripts/archive-runs.sh sweeps/curriculum-1m results/runs/curriculum-1m
+#   scripts/archive-runs.sh [--with-policy] sweeps/curriculum-1m results/runs/curriculum-1m
 # For every run directory under SRC (one with config.toml and metrics.jsonl) whose
 # events.jsonl holds its `end` event, it copies config.toml, metrics.jsonl and
 # events.jsonl to the same relative path under DEST (checkpoints and logs stay behind;
-# a 1M-step run is ~100 KB). Unfinished runs are listed and skipped. `clmarl report DEST`
-# reads the archive like a sweep's output.
+# a 1M-step run is ~100 KB). With --with-policy it also keeps the run's last checkpoint
+# without its replay buffer (about 1 MB), so that `clmarl report DEST --levels 7-10`
+# and `clmarl eval` work from the archive. Unfinished runs are listed and skipped.
+# `clmarl report DEST` reads the archive like a sweep's output.
 set -euo pipefail
+with_policy=0
+if [[ ${1:-} == --with-policy ]]; then
+    with_policy=1
+    shift
+fi
 if [[ $# -ne 2 ]]; then
-    echo "usage: $0 SRC DEST   (SRC: a run directory or any directory above runs)" >&2
+    echo "usage: $0 [--with-policy] SRC DEST   (SRC: a run directory or any directory above runs)" >&2
     exit 2
 fi
 src=${1%/}
@@ -29,6 +36,21 @@ while IFS= read -r -d '' cfg; do
         && ! tail -n 2 "$run/events.jsonl" | grep -q '"kind":"stop","message":"interrupted'; then
         mkdir -p "$dest/$rel"
         cp "$run/config.toml" "$run/metrics.jsonl" "$run/events.jsonl" "$dest/$rel/"
+        if ((with_policy)) && [[ -f $run/checkpoints/latest ]]; then
+            name=$(tr -d '[:space:]' < "$run/checkpoints/latest")
+            from=$run/checkpoints/$name
+            to=$dest/$rel/checkpoints/$name
+            mkdir -p "$to"
+            cp "$from/model.safetensors" "$from/state.json" "$to/"
+            # The manifest without the buffer it no longer holds (checksums unchanged).
+            python3 - "$from/manifest.json" "$to/manifest.json" <<'PY'
+import json, sys
+m = json.load(open(sys.argv[1]))
+m["files"].pop("buffer.bin", None)
+json.dump(m, open(sys.argv[2], "w"), indent=2)
+PY
+            printf '%s' "$name" > "$dest/$rel/checkpoints/latest"
+        fi
         copied=$((copied + 1))
     else
         echo "not finished, skipped: $run" >&2

@@ -167,6 +167,40 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         csv.starts_with("map,method,seed,env_steps,level,win_rate\n3m,"),
         "{csv}"
     );
+    // Archived with its last policy, a run gives the same row from the archive.
+    let archive = tmp.path().join("archive");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/archive-runs.sh");
+    let a = Command::new("bash")
+        .args([script, "--with-policy", out_s, archive.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(a.status.success(), "{}", text(&a));
+    let rep2 = tmp.path().join("report2");
+    let r = clmarl(&[
+        "report",
+        archive.to_str().unwrap(),
+        "--out",
+        rep2.to_str().unwrap(),
+        "--levels",
+        "1,7",
+        "--level-episodes",
+        "4",
+    ]);
+    assert!(r.status.success(), "{}", text(&r));
+    let md2 = std::fs::read_to_string(rep2.join("report.md")).unwrap();
+    assert!(md2.contains(&row), "{row} in {md2}");
+    let kept = archive.join("3m/qmix/lr=0.0005/seed1/checkpoints");
+    let names: Vec<_> = std::fs::read_dir(&kept)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "one checkpoint and latest: {names:?}");
+    assert!(
+        !kept
+            .join(std::fs::read_to_string(kept.join("latest")).unwrap())
+            .join("buffer.bin")
+            .exists()
+    );
 
     let curves = std::fs::read_to_string(rep.join("curves.csv")).unwrap();
     // Evaluations at 0, 500, 1000, 1500 env steps (about) for each of the groups.

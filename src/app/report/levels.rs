@@ -36,8 +36,15 @@ pub fn evaluate_runs(
             eprintln!("--levels: skipping {}: no checkpoint kept", dir.display());
             continue;
         }
-        let (_, ckpt, results) =
-            crate::app::train_cmd::evaluate_checkpoint(dir, levels, episodes, SEED, None)?;
+        let evaluated =
+            crate::app::train_cmd::evaluate_checkpoint(dir, levels, episodes, SEED, None);
+        let (_, ckpt, results) = match evaluated {
+            Ok(e) => e,
+            Err(e) => {
+                eprintln!("--levels: skipping {}: {e:#}", dir.display());
+                continue;
+            }
+        };
         rows.push(LevelRow {
             map: run.map.clone(),
             label: run.label(),
