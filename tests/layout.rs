@@ -257,11 +257,12 @@ fn the_training_folders_import_in_order_and_the_pure_ones_hold_no_tensors() {
         wrong.is_empty(),
         "imports against the folders' order: {wrong:#?}"
     );
-    // curriculum and kernels are pure: plain data in and out, no libtorch.
+    // curriculum, kernels and config are pure: plain data in and out, no libtorch (the
+    // device is named in config and opened in learn).
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let pure: Vec<(String, PathBuf)> = file_modules(&src)
         .into_iter()
-        .filter(|(m, _)| train_folder(m).is_some_and(|f| f < 2))
+        .filter(|(m, _)| train_folder(m).is_some_and(|f| f < 3))
         .collect();
     assert!(pure.len() >= 9, "{pure:?}");
     assert!(uses_tch("use tch::Tensor;") && !uses_tch("AfterSwitch::ClearWindow"));
