@@ -31,7 +31,8 @@ if [ ! -x "$VENV/bin/python" ]; then
   echo "setup: creating venv at $VENV"
   python3 -m venv "$VENV"
 fi
-if [ ! -f "$VENV/lib/python3.11/site-packages/torch/lib/libtorch_cpu.so" ]; then
+TORCH_LIB="$VENV/lib/python3.11/site-packages/torch/lib"
+if [ ! -f "$TORCH_LIB/libtorch_cpu.so" ]; then
   echo "setup: installing libtorch $TORCH_VERSION (torch wheel, no deps)"
   "$VENV/bin/pip" install -q --no-deps "torch==$TORCH_VERSION" \
     nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
@@ -44,7 +45,6 @@ if [ "$want_cuda" = auto ]; then
   want_cuda=0
   if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L 2>/dev/null | grep -q GPU; then want_cuda=1; fi
 fi
-TORCH_LIB="$VENV/lib/python3.11/site-packages/torch/lib"
 if [ "$want_cuda" = 1 ] && ! "$VENV/bin/python" -c "import ctypes; ctypes.CDLL('$TORCH_LIB/libtorch_cuda.so')" 2>/dev/null; then
   echo "setup: installing the CUDA libraries of torch $TORCH_VERSION (for --device cuda)"
   "$VENV/bin/pip" install -q "torch==$TORCH_VERSION"

@@ -130,18 +130,21 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
     }
     // Above the test level: each run's last checkpoint at levels 1 and 7, the numbers
     // `clmarl eval` gives for it.
-    let r = clmarl(&[
-        "report",
-        out_s,
-        "--out",
-        rep.to_str().unwrap(),
-        "--levels",
-        "1,7",
-        "--level-episodes",
-        "4",
-    ]);
-    assert!(r.status.success(), "{}", text(&r));
-    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    let report_levels = |runs: &Path, out: &Path| {
+        let r = clmarl(&[
+            "report",
+            runs.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--levels",
+            "1,7",
+            "--level-episodes",
+            "4",
+        ]);
+        assert!(r.status.success(), "{}", text(&r));
+        std::fs::read_to_string(out.join("report.md")).unwrap()
+    };
+    let md = report_levels(&out, &rep);
     assert!(md.contains("## Last policies above the test level"), "{md}");
     assert!(md.contains("| method | seeds | 1 | 7 |"), "{md}");
     let ev = clmarl(&[
@@ -175,19 +178,7 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         .output()
         .unwrap();
     assert!(a.status.success(), "{}", text(&a));
-    let rep2 = tmp.path().join("report2");
-    let r = clmarl(&[
-        "report",
-        archive.to_str().unwrap(),
-        "--out",
-        rep2.to_str().unwrap(),
-        "--levels",
-        "1,7",
-        "--level-episodes",
-        "4",
-    ]);
-    assert!(r.status.success(), "{}", text(&r));
-    let md2 = std::fs::read_to_string(rep2.join("report.md")).unwrap();
+    let md2 = report_levels(&archive, &tmp.path().join("report2"));
     assert!(md2.contains(&row), "{row} in {md2}");
     let kept = archive.join("3m/qmix/lr=0.0005/seed1/checkpoints");
     let names: Vec<_> = std::fs::read_dir(&kept)

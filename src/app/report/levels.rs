@@ -2,7 +2,7 @@
 //! levels, so that methods that all master the test level can still be told apart above
 //! it. The evaluation is the I/O edge; the table is plain data in, text out.
 
-use super::aggregate::RunSeries;
+use super::aggregate::{RunSeries, mean};
 use crate::arena::Difficulty;
 use anyhow::Result;
 use std::fmt::Write as _;
@@ -23,7 +23,7 @@ pub struct LevelRow {
 }
 
 /// Every run's last checkpoint at `levels` (`episodes` each, on the run's own ladder);
-/// a run without a checkpoint is skipped, and said so.
+/// a run whose checkpoint is missing or unreadable is skipped, and said so.
 pub fn evaluate_runs(
     dirs: &[PathBuf],
     runs: &[RunSeries],
@@ -32,10 +32,6 @@ pub fn evaluate_runs(
 ) -> Result<Vec<LevelRow>> {
     let mut rows = vec![];
     for (dir, run) in dirs.iter().zip(runs) {
-        if !crate::train::run::checkpoint::has_any(dir) {
-            eprintln!("--levels: skipping {}: no checkpoint kept", dir.display());
-            continue;
-        }
         let evaluated =
             crate::app::train_cmd::evaluate_checkpoint(dir, levels, episodes, SEED, None);
         let (_, ckpt, results) = match evaluated {
@@ -56,16 +52,21 @@ pub fn evaluate_runs(
     Ok(rows)
 }
 
+/// The maps of `rows`, each once, in order.
+fn maps_of(rows: &[LevelRow]) -> Vec<&str> {
+    let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
+    maps.sort();
+    maps.dedup();
+    maps
+}
+
 /// Per map, one line per method: the seeds' mean win rate at each level, with their
 /// range, so that a gap between methods reads against the spread within each.
 pub fn markdown(rows: &[LevelRow], levels: &[Difficulty], episodes: usize) -> String {
     let mut md = format!(
         "\n## Last policies above the test level\n\nEach run's last checkpoint, {episodes} greedy episodes per level (seed {SEED}, the run's own ladder): the seeds' mean win rate, and in brackets their lowest and highest.\n"
     );
-    let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
-    maps.sort();
-    maps.dedup();
-    for map in maps {
+    for map in maps_of(rows) {
         let _ = write!(md, "\n### {map}\n\n| method | seeds |");
         for l in levels {
             let _ = write!(md, " {l} |");
@@ -88,11 +89,11 @@ pub fn markdown(rows: &[LevelRow], levels: &[Difficulty], episodes: usize) -> St
             let _ = write!(md, "| {label} | {} |", of.len());
             for i in 0..levels.len() {
                 let v: Vec<f64> = of.iter().map(|r| r.win_rates[i]).collect();
-                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                let avg = mean(&v);
                 let (lo, hi) = v
                     .iter()
                     .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
-                let _ = write!(md, " {mean:.2} [{lo:.2}-{hi:.2}] |");
+                let _ = write!(md, " {avg:.2} [{lo:.2}-{hi:.2}] |");
             }
             md.push('\n');
         }
@@ -102,17 +103,10 @@ pub fn markdown(rows: &[LevelRow], levels: &[Difficulty], episodes: usize) -> St
 
 /// For each `--compare` pair A,B on each map where both are present: at every level, the
 /// two methods' mean win rates over seeds and the permutation p of their difference.
-pub fn compare(
-    rows: &[LevelRow],
-    levels: &[Difficulty],
-    pairs: &[(String, String)],
-) -> Vec<String> {
-    let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
-    maps.sort();
-    maps.dedup();
+pub fn compare(rows: &[LevelRow], levels: &[Difficulty], pairs: &[(&str, &str)]) -> Vec<String> {
     let mut lines = vec![];
-    for map in maps {
-        for (a, b) in pairs {
+    for map in maps_of(rows) {
+        for &(a, b) in pairs {
             let of = |label: &str, i: usize| -> Vec<f64> {
                 rows.iter()
                     .filter(|r| r.map == map && r.label == label)
@@ -128,8 +122,7 @@ pub fn compare(
                 .map(|(i, l)| {
                     let (va, vb) = (of(a, i), of(b, i));
                     let (p, _) = super::aggregate::permutation_p(&va, &vb);
-                    let m = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-                    format!("{l}: {:.2} vs {:.2} (p = {p:.3})", m(&va), m(&vb))
+                    format!("{l}: {:.2} vs {:.2} (p = {p:.3})", mean(&va), mean(&vb))
                 })
                 .collect();
             lines.push(format!(
@@ -193,7 +186,7 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("16 greedy episodes per level"), "{md}");
-        let pairs = [("cl-marl".to_string(), "qmix".to_string())];
+        let pairs = [("cl-marl", "qmix")];
         let lines = compare(&rows, &levels, &pairs);
         // One seed against two: 3 splits. At 7 every split is as far apart as the data
         // ({0.8} against {1, 1} is further); at 8 two are ({0.75} and its mirror {0.25}).

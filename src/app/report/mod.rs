@@ -475,11 +475,15 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         plots::write_map_figure(&args.out, &stem, map, &members)?;
         figures.push((map.clone(), format!("{stem}.png")));
     }
-    let mut speedups = vec![];
+    let mut pairs = vec![];
     for pair in &args.compare {
-        let Some((a, b)) = pair.split_once(',') else {
+        let Some(ab) = pair.split_once(',') else {
             bail!("--compare expects A,B (two labels), got '{pair}'");
         };
+        pairs.push(ab);
+    }
+    let mut speedups = vec![];
+    for &(a, b) in &pairs {
         for map in &maps {
             match aggregate::peak_speedup(&groups, map, a.trim(), b.trim()) {
                 Some(x) if x >= 1.0 => speedups.push(format!(
@@ -504,18 +508,9 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
         let episodes = args.level_episodes as usize;
         let rows = levels::evaluate_runs(&run_dirs, &runs, &levels.0, episodes)?;
         md.push_str(&levels::markdown(&rows, &levels.0, episodes));
-        let pairs: Vec<(String, String)> = args
-            .compare
-            .iter()
-            .filter_map(|p| p.split_once(','))
-            .map(|(a, b)| (a.trim().to_string(), b.trim().to_string()))
-            .collect();
-        for line in levels::compare(&rows, &levels.0, &pairs) {
-            md.push_str(&format!(
-                "
-{line}
-"
-            ));
+        let trimmed: Vec<(&str, &str)> = pairs.iter().map(|(a, b)| (a.trim(), b.trim())).collect();
+        for line in levels::compare(&rows, &levels.0, &trimmed) {
+            let _ = write!(md, "\n{line}\n");
         }
         levels::write_csv(&args.out.join("levels.csv"), &rows, &levels.0)?;
     }
