@@ -30,10 +30,18 @@ while IFS= read -r -d '' cfg; do
     [[ -f $run/metrics.jsonl ]] || continue
     rel=${run#"$src"}
     rel=${rel#/}
-    # Finished: an `end` event that does not follow an interrupt (an interrupted run also
-    # ends with `end`, right after its "interrupted: checkpointing" stop).
-    if [[ -f $run/events.jsonl ]] && tail -n 1 "$run/events.jsonl" | grep -q '"kind":"end"' \
-        && ! tail -n 2 "$run/events.jsonl" | grep -q '"kind":"stop","message":"interrupted'; then
+    # Finished: its last event is `end` at its budget (config.toml's t_max). A run stopped
+    # early (a signal, the panel's stop) also ends with `end`, at fewer env steps.
+    if [[ -f $run/events.jsonl ]] && python3 - "$run" <<'PY'
+import json, re, sys
+run = sys.argv[1]
+budget = re.search(r"^t_max = (\d+)", open(run + "/config.toml").read(), re.M)
+lines = [l for l in open(run + "/events.jsonl") if l.strip()]
+last = json.loads(lines[-1]) if lines else {}
+done = budget and last.get("kind") == "end" and last.get("env_steps", 0) >= int(budget[1])
+sys.exit(0 if done else 1)
+PY
+    then
         mkdir -p "$dest/$rel"
         cp "$run/config.toml" "$run/metrics.jsonl" "$run/events.jsonl" "$dest/$rel/"
         if ((with_policy)) && [[ -f $run/checkpoints/latest ]]; then

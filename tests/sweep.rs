@@ -170,14 +170,59 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         csv.starts_with("map,method,seed,env_steps,level,win_rate\n3m,"),
         "{csv}"
     );
-    // Archived with its last policy, a run gives the same row from the archive.
+    // Archived with its last policy, a run gives the same row from the archive. A run
+    // that ended short of its budget (stopped by a signal or the panel: it ends with an
+    // `end` event too) is not archived as finished.
+    let stopped = tmp.path().join("stopped/3m/qmix/lr=0.0005/seed1");
+    std::fs::create_dir_all(&stopped).unwrap();
+    for f in ["metrics.jsonl", "events.jsonl"] {
+        std::fs::copy(run0.join(f), stopped.join(f)).unwrap();
+    }
+    let cfg = std::fs::read_to_string(run0.join("config.toml")).unwrap();
+    let budget = cfg.lines().find(|l| l.starts_with("t_max = ")).unwrap();
+    std::fs::write(
+        stopped.join("config.toml"),
+        cfg.replace(budget, "t_max = 1000000"),
+    )
+    .unwrap();
     let archive = tmp.path().join("archive");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/archive-runs.sh");
-    let a = Command::new("bash")
-        .args([script, "--with-policy", out_s, archive.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(a.status.success(), "{}", text(&a));
+    let archive_runs = |src: &Path| {
+        let a = Command::new("bash")
+            .args([
+                script,
+                "--with-policy",
+                src.to_str().unwrap(),
+                archive.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        assert!(a.status.success(), "{}", text(&a));
+        text(&a)
+    };
+    let t = archive_runs(&tmp.path().join("stopped"));
+    assert!(
+        t.contains("not finished, skipped") && t.contains("archived 0 run(s)"),
+        "{t}"
+    );
+    // A report that reads it says it stands short of its budget.
+    let r = clmarl(&[
+        "report",
+        tmp.path().join("stopped").to_str().unwrap(),
+        "--out",
+        tmp.path().join("report-stopped").to_str().unwrap(),
+    ]);
+    let md = std::fs::read_to_string(tmp.path().join("report-stopped/report.md")).unwrap();
+    assert!(
+        md.contains("## Runs short of their budget") && md.contains("of 1000000 env steps"),
+        "{md}"
+    );
+    assert!(
+        text(&r).contains("warning: 3m qmix [lr=0.0005] seed 1: "),
+        "{}",
+        text(&r)
+    );
+    archive_runs(&out);
     let md2 = report_levels(&archive, &tmp.path().join("report2"));
     assert!(md2.contains(&row), "{row} in {md2}");
     let kept = archive.join("3m/qmix/lr=0.0005/seed1/checkpoints");

@@ -41,10 +41,24 @@ pub struct RunSeries {
     /// The opponent's ladder the run played (`v1` for runs written before ladders
     /// were named): level 7 is the same on every ladder, the levels above are not.
     pub ladder: Ladder,
+    /// The run's budget (config.toml's `t_max`; None where the config lacks it).
+    pub t_max: Option<u64>,
     pub points: Vec<Point>,
 }
 
 impl RunSeries {
+    /// (env steps of its last evaluation, budget) where the run stands short of its
+    /// budget (or of `cut`, the report's `--budget`, if smaller): still running, or
+    /// stopped early, so a report that pools it with finished runs must say so.
+    pub fn short_of_budget(&self, cut: Option<u64>) -> Option<(u64, u64)> {
+        let budget = match (self.t_max, cut) {
+            (Some(t), Some(c)) => t.min(c),
+            (t, c) => t.or(c)?,
+        };
+        let last = self.points.last().map_or(0, |p| p.env_steps);
+        (last < budget).then_some((last, budget))
+    }
+
     /// Whether the ladder could change the run: it trained at some level other than 7,
     /// which is the same level on every ladder (a fixed-7 run plays the same game on
     /// all of them).
@@ -442,6 +456,7 @@ mod tests {
     fn run(method: &str, seed: u64, wins: &[f64]) -> RunSeries {
         RunSeries {
             ladder: Ladder::V1,
+            t_max: None,
             map: "3m".into(),
             method: method.into(),
             variant: "base".into(),
@@ -575,6 +590,24 @@ mod tests {
         other.points[0].difficulty = 6.0;
         let g = summarise(&[fixed(1, Ladder::V1), climbed, other], 0.8);
         assert_eq!(g[0].ladders, vec![Ladder::V3, Ladder::V4]);
+    }
+
+    #[test]
+    fn a_run_short_of_its_budget_is_named() {
+        // Evaluations at 0, 10k and 20k env steps (+ seed).
+        let mut r = run("qmix", 1, &[0.2, 0.5, 0.9]);
+        assert_eq!(r.short_of_budget(None), None, "no budget known");
+        r.t_max = Some(20_000);
+        assert_eq!(r.short_of_budget(None), None, "finished");
+        r.t_max = Some(1_000_000);
+        assert_eq!(r.short_of_budget(None), Some((20_001, 1_000_000)));
+        assert_eq!(
+            r.short_of_budget(Some(15_000)),
+            None,
+            "cut at a smaller budget"
+        );
+        r.t_max = None;
+        assert_eq!(r.short_of_budget(Some(30_000)), Some((20_001, 30_000)));
     }
 
     fn run_at_7(seed: u64) -> RunSeries {

@@ -102,6 +102,10 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
     let seed = field("seed")?.as_integer().unwrap_or_default() as u64;
     let ladder = crate::train::config::ladder_of_run(&cfg)
         .with_context(|| format!("{}", cfg_path.display()))?;
+    let t_max = cfg
+        .get("t_max")
+        .and_then(|v| v.as_integer())
+        .map(|t| t as u64);
     let k = cfg
         .get("test_nepisode")
         .and_then(|v| v.as_integer())
@@ -143,8 +147,24 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
         variant,
         seed,
         ladder,
+        t_max,
         points,
     })
+}
+
+/// One line per run whose last evaluation stands short of its budget.
+fn short_of_budget(runs: &[RunSeries], cut: Option<u64>) -> Vec<String> {
+    runs.iter()
+        .filter_map(|r| {
+            let (at, budget) = r.short_of_budget(cut)?;
+            Some(format!(
+                "{} {} seed {}: {at} of {budget} env steps",
+                r.map,
+                r.label(),
+                r.seed
+            ))
+        })
+        .collect()
 }
 
 fn slug(s: &str) -> String {
@@ -440,6 +460,10 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
             dirs.len()
         );
     }
+    let short = short_of_budget(&runs, args.budget);
+    for line in &short {
+        eprintln!("warning: {line}");
+    }
     let groups = aggregate::summarise(&runs, args.reach);
     for g in groups.iter().filter(|g| g.ladders.len() > 1) {
         eprintln!(
@@ -504,6 +528,12 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
     }
     let title = args.title.clone().unwrap_or_else(|| "clmarl report".into());
     let mut md = markdown(&title, args.reach, &groups, &speedups, &figures);
+    if !short.is_empty() {
+        md.push_str("\n## Runs short of their budget\n\nStill running or stopped early; reported as they stand:\n\n");
+        for line in &short {
+            let _ = writeln!(md, "- {line}");
+        }
+    }
     if let Some(levels) = &args.levels {
         let episodes = args.level_episodes as usize;
         let rows = levels::evaluate_runs(&run_dirs, &runs, &levels.0, episodes)?;
