@@ -179,6 +179,7 @@ fn stat_bonuses_apply_at_nine_and_ten_of_v1() {
         (Ladder::V3, [1.0; 3]),
         (Ladder::V4, [1.0; 3]),
         (Ladder::V5, [1.0; 3]),
+        (Ladder::V6, [1.0; 3]),
     ] {
         let cfg = EnvConfig {
             ladder,
@@ -281,6 +282,8 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
         ("2s3z", Ladder::V4),
         ("3m", Ladder::V5),
         ("2s3z", Ladder::V5),
+        ("3m", Ladder::V6),
+        ("2s3z", Ladder::V6),
     ] {
         let map = map_by_name(name).unwrap();
         let cfg = EnvConfig {

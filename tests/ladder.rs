@@ -1,4 +1,4 @@
-//! Ladder v5 graded on the archived checkpoints of real training runs
+//! Ladder v6 graded on the archived checkpoints of real training runs
 //! (results/ladder-policies.toml, docs/arena.md "Ladders"): every check passes but the
 //! ones docs/arena.md reports as failing, and those are named here, so that a change to
 //! the arena that breaks another shows at once.
@@ -7,17 +7,14 @@ mod common;
 
 use common::{clmarl, text};
 
-/// The checks v5 fails on these policies, as docs/arena.md reports them.
-const KNOWN_FAILURES: [&str; 1] = [
-    // With the 5m_vs_6m policies held out for v5 (8 masters, all trained with CGRPA),
-    // level 8 is a step of 0.44 in the masters' median.
-    "5m_vs_6m: no step of the masters' median drops more than 0.4",
-];
+/// The checks v6 fails on these policies, as docs/arena.md reports them (v5's one,
+/// 5m_vs_6m's 0.44 step from 7 to 8, is what v6 changed).
+const KNOWN_FAILURES: [&str; 0] = [];
 
 #[test]
-fn ladder_v5_grades_the_archived_policies() {
+fn ladder_v6_grades_the_archived_policies() {
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/results/ladder-policies.toml");
-    let out = clmarl(&["grade-ladder", file, "--ladder", "v5", "--json"]);
+    let out = clmarl(&["grade-ladder", file, "--ladder", "v6", "--json"]);
     // Exit status 1 is a failed check; anything else is an error.
     assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

@@ -229,12 +229,12 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         many[0]["mean_return"] != v["mean_return"],
         "levels 1 and 7 gave the same episodes"
     );
-    // The run played ladder v5 (the default); graded on v2, level 7 is the same level,
+    // The run played ladder v6 (the default); graded on v2, level 7 is the same level,
     // level 1 is not.
     let v2 = eval(&["--difficulty", "1,7", "--ladder", "v2"]);
     assert_eq!(v2[1], v);
     assert_ne!(v2[0], many[0]);
-    // The same on v1; on the run's own v5, level 1 (level 7 with the agents' shots
+    // The same on v1; on the run's own v6, level 1 (level 7 with the agents' shots
     // landing twice on 80% of shots) deals the enemy more damage on the same seeds.
     let v1 = eval(&["--difficulty", "1,7", "--ladder", "v1"]);
     assert_eq!(v1[1], v);

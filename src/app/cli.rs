@@ -100,11 +100,11 @@ pub enum Command {
 pub struct CalibrateArgs {
     #[arg(long)]
     pub map: String,
-    /// The ladder of levels: v5 (the default: level 7 with the agents' or the enemy's
+    /// The ladder of levels: v6 (the default: level 7 with the agents' or the enemy's
     /// shots landing twice on a share of shots, and no stalemates below 7;
-    /// docs/arena.md), v4 (v5 with stalemates), v3 (v4 with a bigger last step), v2 (a
-    /// draft) or v1.
-    #[arg(long, default_value = "v5")]
+    /// docs/arena.md), v5 (v6 with bigger steps above 7), v4 (v5 with stalemates), v3
+    /// (v4 with a bigger last step), v2 (a draft) or v1.
+    #[arg(long, default_value_t = crate::arena::Ladder::default())]
     pub ladder: crate::arena::Ladder,
     /// Episodes per level and policy.
     #[arg(long, default_value_t = 200)]
@@ -356,7 +356,7 @@ pub struct GradeLadderArgs {
     /// `early` (true for a run's first checkpoint with a level-7 test win rate of
     /// 0.2-0.5) and an optional `note` (results/ladder-policies.toml).
     pub file: PathBuf,
-    #[arg(long, default_value = "v5")]
+    #[arg(long, default_value_t = crate::arena::Ladder::default())]
     pub ladder: crate::arena::Ladder,
     #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
     pub episodes: u32,

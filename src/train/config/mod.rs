@@ -764,10 +764,10 @@ mod tests {
         then.merge_run_toml(&shared).unwrap();
         assert_eq!(then.curriculum_eval_seeds, CurriculumSeeds::Test);
         assert_eq!(now.curriculum_eval_seeds, CurriculumSeeds::Own);
-        // New runs play ladder v5 and say so; a run from before ladders were named
+        // New runs play ladder v6 and say so; a run from before ladders were named
         // played v1 and reads as v1.
-        assert_eq!(now.env.ladder, crate::arena::Ladder::V5);
-        assert!(text.contains("ladder = \"v5\""), "{text}");
+        assert_eq!(now.env.ladder, crate::arena::Ladder::V6);
+        assert!(text.contains("ladder = \"v6\""), "{text}");
         let unnamed = written_before(&text, &["ladder"]);
         let mut then = TrainConfig::pymarl();
         then.merge_run_toml(&unnamed).unwrap();

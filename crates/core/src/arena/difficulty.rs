@@ -36,15 +36,25 @@ pub enum Ladder {
     V3,
     /// v3 with a smaller last step (70% of the enemy's shots land twice at 10).
     V4,
-    /// The default for new runs: v4, but below 7 an enemy that has seen no agent for 20
-    /// steps marches on them, so an easier level never ends in a stalemate that level 7
-    /// would leave standing; graded on learned policies in docs/arena.md.
-    #[default]
+    /// v4, but below 7 an enemy that has seen no agent for 20 steps marches on them, so
+    /// an easier level never ends in a stalemate that level 7 would leave standing.
     V5,
+    /// The default for new runs: v5 with smaller steps above 7 (20%, 42% and 68% of the
+    /// enemy's shots land twice at 8, 9 and 10), so that no map's masters lose more than
+    /// 0.4 from one level to the next; graded on learned policies in docs/arena.md.
+    #[default]
+    V6,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 5] = [Ladder::V1, Ladder::V2, Ladder::V3, Ladder::V4, Ladder::V5];
+    pub const ALL: [Ladder; 6] = [
+        Ladder::V1,
+        Ladder::V2,
+        Ladder::V3,
+        Ladder::V4,
+        Ladder::V5,
+        Ladder::V6,
+    ];
 
     pub fn levels(self) -> &'static [LevelProfile; 10] {
         match self {
@@ -53,6 +63,7 @@ impl Ladder {
             Ladder::V3 => &LEVELS_V3,
             Ladder::V4 => &LEVELS_V4,
             Ladder::V5 => &LEVELS_V5,
+            Ladder::V6 => &LEVELS_V6,
         }
     }
 }
@@ -65,6 +76,7 @@ impl fmt::Display for Ladder {
             Ladder::V3 => "v3",
             Ladder::V4 => "v4",
             Ladder::V5 => "v5",
+            Ladder::V6 => "v6",
         })
     }
 }
@@ -78,8 +90,9 @@ impl std::str::FromStr for Ladder {
             "v3" => Ok(Ladder::V3),
             "v4" => Ok(Ladder::V4),
             "v5" => Ok(Ladder::V5),
+            "v6" => Ok(Ladder::V6),
             other => Err(format!(
-                "unknown ladder '{other}': use v1, v2, v3, v4 or v5"
+                "unknown ladder '{other}': use v1, v2, v3, v4, v5 or v6"
             )),
         }
     }
@@ -388,6 +401,34 @@ pub static LEVELS_V5: [LevelProfile; 10] = {
     t
 };
 
+/// The sixth ladder: v5 with smaller steps above 7. On v5 the 5m_vs_6m masters held out
+/// for it lost 0.44 in median from 7 to 8 (over the 0.4 a step may take) and 2s3z's
+/// 0.38; 20% / 42% / 68% of the enemy's shots landing twice at 8 / 9 / 10 take every
+/// map's median down in steps of at most 0.36 to at most 0.16 at 10, on every graded
+/// policy (docs/arena.md, "v6"). Levels 1-7 are v5's, row for row.
+pub static LEVELS_V6: [LevelProfile; 10] = {
+    let mut t = LEVELS_V5;
+    t[7] = level7_landing(
+        8,
+        "CheatVision",
+        (1.0, 1.2),
+        "level 7, but 20% of the enemy's shots land twice",
+    );
+    t[8] = level7_landing(
+        9,
+        "CheatMoney",
+        (1.0, 1.42),
+        "level 7, 42% of the enemy's shots land twice",
+    );
+    t[9] = level7_landing(
+        10,
+        "CheatInsane",
+        (1.0, 1.68),
+        "level 7, 68% of the enemy's shots land twice",
+    );
+    t
+};
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -446,9 +487,9 @@ mod tests {
         }
         assert_eq!("v2".parse::<Ladder>(), Ok(Ladder::V2));
         assert!(
-            "v6".parse::<Ladder>()
+            "v7".parse::<Ladder>()
                 .unwrap_err()
-                .contains("v1, v2, v3, v4 or v5")
+                .contains("v1, v2, v3, v4, v5 or v6")
         );
         for l in Ladder::ALL {
             assert_eq!(l.to_string().parse::<Ladder>(), Ok(l));
@@ -538,6 +579,26 @@ mod tests {
         for l in [&LEVELS, &LEVELS_V2, &LEVELS_V3, &LEVELS_V4] {
             assert!(l.iter().all(|p| p.hunt_after_unseen.is_none()));
         }
+    }
+
+    #[test]
+    fn v6_is_v5_with_smaller_steps_above_seven() {
+        let (v5, v6) = (Ladder::V5.levels(), Ladder::V6.levels());
+        assert_eq!(v5[..7], v6[..7]);
+        let hits: Vec<f32> = v6[6..].iter().map(|p| p.hits_per_shot).collect();
+        assert_eq!(hits, [1.0, 1.2, 1.42, 1.68]);
+        for (a, b) in v5[7..].iter().zip(&v6[7..]) {
+            assert!(b.hits_per_shot < a.hits_per_shot);
+            assert_eq!(
+                *a,
+                LevelProfile {
+                    hits_per_shot: a.hits_per_shot,
+                    summary: a.summary,
+                    ..*b
+                }
+            );
+        }
+        assert_eq!(Ladder::default(), Ladder::V6);
     }
 
     #[test]

@@ -102,7 +102,7 @@ impl Default for EnvConfig {
             reward_scale: true,
             reward_scale_rate: 20.0,
             episode_limit: None,
-            ladder: crate::arena::Ladder::V5,
+            ladder: crate::arena::Ladder::default(),
         }
     }
 }
