@@ -20,7 +20,7 @@ fn ladder_v6_grades_the_archived_policies() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let checks = v["checks"].as_array().unwrap();
     let policies = v["policies"].as_array().unwrap();
-    assert!(policies.len() >= 60, "{} policies", policies.len());
+    assert!(policies.len() >= 69, "{} policies", policies.len());
     let what = |c: &serde_json::Value| c["what"].as_str().unwrap().to_string();
     let failed: Vec<String> = checks
         .iter()
