@@ -51,10 +51,7 @@ impl RunSeries {
     /// budget (or of `cut`, the report's `--budget`, if smaller): still running, or
     /// stopped early, so a report that pools it with finished runs must say so.
     pub fn short_of_budget(&self, cut: Option<u64>) -> Option<(u64, u64)> {
-        let budget = match (self.t_max, cut) {
-            (Some(t), Some(c)) => t.min(c),
-            (t, c) => t.or(c)?,
-        };
+        let budget = [self.t_max, cut].into_iter().flatten().min()?;
         let last = self.points.last().map_or(0, |p| p.env_steps);
         (last < budget).then_some((last, budget))
     }
