@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerates every report in docs/results/ that comes from archived runs
-# (results/runs/, scripts/archive-runs.sh), so that a new run or a new report column
+# (results/runs/, `clmarl archive`), so that a new run or a new report column
 # reaches all of them the same way:
 #   scripts/reports.sh [CLMARL]     (default: the release binary in the cargo target dir)
 # Reports whose runs were lost before the archive existed (3m-300k, quick-*,

@@ -185,22 +185,35 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         cfg.replace(budget, "t_max = 1000000"),
     )
     .unwrap();
+    // It also holds a checkpoint with its replay buffer (run0's latest, copied), which
+    // `--drop-buffers` must leave alone: the run is not finished.
+    let latest = std::fs::read_to_string(run0.join("checkpoints/latest")).unwrap();
+    let from = run0.join("checkpoints").join(latest.trim());
+    let to = stopped.join("checkpoints").join(latest.trim());
+    std::fs::create_dir_all(&to).unwrap();
+    for e in std::fs::read_dir(&from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+    std::fs::write(stopped.join("checkpoints/latest"), latest.trim()).unwrap();
+    assert!(to.join("buffer.bin").exists());
     let archive = tmp.path().join("archive");
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/archive-runs.sh");
+    let archive_with = |src: &Path, extra: &[&str]| {
+        let mut args = vec!["archive", "--with-policy"];
+        args.extend_from_slice(extra);
+        args.extend([src.to_str().unwrap(), archive.to_str().unwrap()]);
+        clmarl(&args)
+    };
     let archive_runs = |src: &Path| {
-        let a = Command::new("bash")
-            .args([
-                script,
-                "--with-policy",
-                src.to_str().unwrap(),
-                archive.to_str().unwrap(),
-            ])
-            .output()
-            .unwrap();
+        let a = archive_with(src, &["--drop-buffers"]);
         assert!(a.status.success(), "{}", text(&a));
         text(&a)
     };
     let t = archive_runs(&tmp.path().join("stopped"));
+    assert!(
+        to.join("buffer.bin").exists(),
+        "an unfinished run keeps its buffer"
+    );
     assert!(
         t.contains("not finished, skipped") && t.contains("archived 0 run(s)"),
         "{t}"
@@ -222,7 +235,38 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
         "{}",
         text(&r)
     );
-    archive_runs(&out);
+    let t = archive_runs(&out);
+    assert!(t.contains("archived 2 run(s)"), "{t}");
+    // The finished runs' buffers are gone from the sweep's output, and their last
+    // checkpoints still verify and evaluate.
+    let source_ckpt = run0.join("checkpoints").join(latest.trim());
+    assert!(!source_ckpt.join("buffer.bin").exists(), "{t}");
+    let ev = clmarl(&[
+        "eval",
+        "--checkpoint",
+        run0.to_str().unwrap(),
+        "--difficulty",
+        "1",
+        "--episodes",
+        "2",
+    ]);
+    assert!(ev.status.success(), "{}", text(&ev));
+    // Archiving again adds nothing; a different run at an archived path is left as it is
+    // and makes the command fail, saying so.
+    let t = archive_runs(&out);
+    assert!(t.contains("archived 0 run(s)"), "{t}");
+    let archived_metrics = archive.join("3m/vdn/lr=0.0005/seed1/metrics.jsonl");
+    let other = std::fs::read_to_string(&archived_metrics).unwrap() + "{}\n";
+    std::fs::write(&archived_metrics, &other).unwrap();
+    let a = archive_with(&out, &[]);
+    assert!(!a.status.success());
+    assert!(text(&a).contains("holds a different run"), "{}", text(&a));
+    assert_eq!(std::fs::read_to_string(&archived_metrics).unwrap(), other);
+    std::fs::copy(
+        out.join("3m/vdn/lr=0.0005/seed1/metrics.jsonl"),
+        &archived_metrics,
+    )
+    .unwrap();
     let md2 = report_levels(&archive, &tmp.path().join("report2"));
     assert!(md2.contains(&row), "{row} in {md2}");
     let kept = archive.join("3m/qmix/lr=0.0005/seed1/checkpoints");

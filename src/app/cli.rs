@@ -68,6 +68,9 @@ pub enum Command {
     FlexdiffCounterfactual(crate::app::flexdiff_cmds::CounterfactualArgs),
     /// Run an experiment file: maps x methods x grid x seeds as independent processes.
     Sweep(crate::app::sweep::SweepArgs),
+    /// Copy finished runs' config, metrics and events (with --with-policy their last
+    /// checkpoint without its replay buffer) to an archive such as results/runs/.
+    Archive(crate::app::archive_cmd::ArchiveArgs),
     /// Aggregate run directories over seeds: markdown table, CSVs, PNG and SVG figures.
     Report(crate::app::report::ReportArgs),
     /// Send a command to a running run through its control endpoint: pause, resume,

@@ -1,5 +1,6 @@
 //! The CLI front and the dashboard. egui stays in this module.
 
+mod archive_cmd;
 mod arena_cmds;
 mod bench;
 pub mod bench_serve;
@@ -85,6 +86,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Report(args) => report::report(&args),
+        Command::Archive(args) => archive_cmd::archive(&args),
         Command::FlexdiffStudy { seeds, json } => flexdiff_cmds::study(seeds, json),
         Command::FlexdiffCounterfactual(args) => flexdiff_cmds::counterfactual(&args),
     }

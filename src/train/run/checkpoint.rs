@@ -243,11 +243,7 @@ pub fn verify(dir: &Path) -> Result<()> {
         }
         return Ok(());
     }
-    let m: Manifest = serde_json::from_str(
-        &std::fs::read_to_string(&mpath)
-            .with_context(|| format!("cannot read {}", mpath.display()))?,
-    )
-    .with_context(|| format!("{} is damaged", mpath.display()))?;
+    let m = read_manifest(dir)?;
     for (name, want) in &m.files {
         let p = dir.join(name);
         let got = file_sum(&p)?;
@@ -269,6 +265,36 @@ pub fn verify(dir: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn read_manifest(dir: &Path) -> Result<Manifest> {
+    let mpath = dir.join(MANIFEST_FILE);
+    let text = std::fs::read_to_string(&mpath)
+        .with_context(|| format!("cannot read {}", mpath.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is damaged", mpath.display()))
+}
+
+/// Copy a checkpoint's policy (model and state, without the replay buffer) to `to`,
+/// verified first, with a manifest that lists what was copied (its checksums
+/// unchanged), so that `eval` and `report --levels` can read the copy. `to` must not
+/// exist yet.
+pub fn copy_policy(from: &Path, to: &Path) -> Result<()> {
+    verify(from)?;
+    std::fs::create_dir_all(to).with_context(|| format!("cannot create {}", to.display()))?;
+    for name in [MODEL_FILE, STATE_FILE] {
+        let (src, dst) = (from.join(name), to.join(name));
+        std::fs::copy(&src, &dst)
+            .with_context(|| format!("cannot copy {} to {}", src.display(), dst.display()))?;
+    }
+    if from.join(MANIFEST_FILE).exists() {
+        let mut m = read_manifest(from)?;
+        m.files.remove(BUFFER_FILE);
+        durable::write_atomic(
+            &to.join(MANIFEST_FILE),
+            serde_json::to_string_pretty(&m)?.as_bytes(),
+        )?;
+    }
+    verify(to)
 }
 
 /// Write a checkpoint named `name` atomically and point `latest` at it. Older
@@ -341,16 +367,24 @@ pub fn save(
     Ok(fin)
 }
 
-/// Remove an older checkpoint's buffer, its manifest first so it stays complete.
-fn drop_buffer(ckpt: &Path) -> Result<()> {
-    let mpath = ckpt.join(MANIFEST_FILE);
-    if mpath.exists() {
-        let mut m: Manifest = serde_json::from_str(&std::fs::read_to_string(&mpath)?)?;
+/// Remove a checkpoint's replay buffer (an older checkpoint's, or a finished run's: it
+/// is never read again), its manifest first so that the checkpoint stays complete at
+/// every moment; the bytes freed.
+pub fn drop_buffer(ckpt: &Path) -> Result<u64> {
+    let path = ckpt.join(BUFFER_FILE);
+    let Ok(meta) = std::fs::metadata(&path) else {
+        return Ok(0);
+    };
+    if ckpt.join(MANIFEST_FILE).exists() {
+        let mut m = read_manifest(ckpt)?;
         m.files.remove(BUFFER_FILE);
-        durable::write_atomic(&mpath, serde_json::to_string_pretty(&m)?.as_bytes())?;
+        durable::write_atomic(
+            &ckpt.join(MANIFEST_FILE),
+            serde_json::to_string_pretty(&m)?.as_bytes(),
+        )?;
     }
-    std::fs::remove_file(ckpt.join(BUFFER_FILE))?;
-    Ok(())
+    std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
+    Ok(meta.len())
 }
 
 /// A checkpoint directory, or a run directory's latest checkpoint, verified against its
