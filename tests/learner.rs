@@ -444,7 +444,7 @@ fn td_lambda_by_hand() {
 /// The fused kernels (agent network, CGRPA) take the same training step as libtorch's
 /// composed ops and autograd (the reference), for every mixer and CGRPA with its default
 /// and with other coefficients (a policy-gradient term, a detached advantage, T != 1,
-/// the target's own argmax), on one and two threads.
+/// the target's own argmax), QMIX with one hypernetwork layer, on one and two threads.
 #[test]
 fn the_fused_kernels_take_the_same_step_as_libtorch() {
     use clmarl::train::config::cgrpa::TargetArgmax;
@@ -455,11 +455,16 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
         "cgrpa-options",
         "cgrpa-detached",
         "cl-marl-ref",
+        "qmix-one-hyper-layer",
         "vdn",
         "iql",
     ] {
         let mut cfg = TrainConfig::pymarl();
-        if method.starts_with("cgrpa-") {
+        if method == "qmix-one-hyper-layer" {
+            // One hypernetwork layer (the reference code's mixer).
+            cfg.apply_method("qmix").unwrap();
+            cfg.hypernet_layers = 1;
+        } else if method.starts_with("cgrpa-") {
             cfg.apply_method("qmix+cgrpa").unwrap();
             cfg.cgrpa.pg_coef = 0.5;
             cfg.cgrpa.temperature = 0.5;
