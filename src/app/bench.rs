@@ -252,7 +252,7 @@ fn bench_learner_map(
         learner.train(b)?;
         step_ms.push(start.elapsed().as_secs_f64() * 1000.0);
     }
-    let ms = super::report::aggregate::quantile(&step_ms, 0.5);
+    let ms = clmarl_core::stats::median(&step_ms);
     let (_, hwm) = memory_kb();
     // Acting: one forward of the agent network per env step for all agents.
     let mut env = Env::new(map_by_name(map)?, EnvConfig::default());

@@ -9,6 +9,7 @@
 use super::dashboard::attach::{Attached, attach};
 use crate::viz::read::Recording;
 use anyhow::{Context, Result, bail};
+use clmarl_core::stats::median;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
@@ -46,10 +47,6 @@ struct ServeFigure {
     cycles_streamed: Vec<usize>,
     cycles_run: Vec<usize>,
     watcher: &'static str,
-}
-
-fn median(v: &[f64]) -> f64 {
-    super::report::aggregate::quantile(v, 0.5)
 }
 
 fn train(exe: &Path, args: &BenchServeArgs, dir: &Path, serve: Option<u16>) -> Result<Child> {

@@ -4,6 +4,8 @@
 //!
 //! - [`arena`]: the simulator (pure, no tensors, threads or I/O).
 //! - [`flexdiff`]: the FlexDiff rule, a pure function of the evaluations.
+//! - [`stats`]: medians and quantiles.
 
 pub mod arena;
 pub mod flexdiff;
+pub mod stats;

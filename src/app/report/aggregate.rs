@@ -154,17 +154,8 @@ pub fn std_dev(v: &[f64]) -> f64 {
     (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
-/// Quantile with linear interpolation between order statistics (numpy's default).
-pub fn quantile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
-}
+/// Quantiles live in the core crate, one definition for the whole project.
+pub use clmarl_core::stats::quantile;
 
 /// Student's t quantile at 0.925 (a two-sided 85% interval) for `df` degrees of
 /// freedom; computed numerically for df 1..=30, the normal value beyond.

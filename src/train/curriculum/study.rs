@@ -203,17 +203,9 @@ pub struct StudyRow {
     pub test7_late: Option<f64>,
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    })
+/// The median, None for no values.
+fn median(v: Vec<f64>) -> Option<f64> {
+    (!v.is_empty()).then(|| clmarl_core::stats::median(&v))
 }
 
 pub fn study(preset: &str, cfg: &FlexDiffConfig, stream: Stream, seeds: usize) -> StudyRow {

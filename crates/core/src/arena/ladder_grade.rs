@@ -63,16 +63,6 @@ pub fn harder_beyond_noise(easy: f64, hard: f64, episodes: usize) -> bool {
     hard > easy + NOISE_Z * se.max(1e-9)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
-
 fn rates(r: &[f64]) -> String {
     r.iter()
         .map(|w| format!("{w:.2}"))
@@ -104,7 +94,9 @@ pub fn grade(policies: &[GradedPolicy]) -> Vec<Check> {
             continue;
         }
         let med: Vec<f64> = (6..10)
-            .map(|l| median(masters.iter().map(|p| p.win_rates[l]).collect()))
+            .map(|l| {
+                crate::stats::median(&masters.iter().map(|p| p.win_rates[l]).collect::<Vec<_>>())
+            })
             .collect();
         let falls = med.windows(2).all(|w| w[1] < w[0]);
         let worst = med
