@@ -19,6 +19,12 @@ pub fn median(v: &[f64]) -> f64 {
     quantile(v, 0.5)
 }
 
+/// The median of the values there are; None for no values (where "no figure" must not
+/// read as a number).
+pub fn median_if_any(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| median(v))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -30,5 +36,7 @@ mod tests {
         assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.25), 2.0);
         assert_eq!(quantile(&[0.0, 10.0], 0.85), 8.5);
         assert!(median(&[]).is_nan());
+        assert_eq!(median_if_any(&[1.0, 5.0]), Some(3.0));
+        assert_eq!(median_if_any(&[]), None);
     }
 }

@@ -8,6 +8,7 @@
 //!   threshold (how the learning targets are stated: "0.8 within 1M"), returns, levels.
 
 use crate::arena::Ladder;
+use clmarl_core::stats::{median, median_if_any, quantile};
 use serde::Serialize;
 
 /// One evaluation cycle of a run.
@@ -154,9 +155,6 @@ pub fn std_dev(v: &[f64]) -> f64 {
     (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
-/// Quantiles live in the core crate, one definition for the whole project.
-pub use clmarl_core::stats::quantile;
-
 /// Student's t quantile at 0.925 (a two-sided 85% interval) for `df` degrees of
 /// freedom; computed numerically for df 1..=30, the normal value beyond.
 pub fn t_0925(df: usize) -> f64 {
@@ -211,7 +209,7 @@ fn stat<F: Fn(&RunFigures) -> f64>(runs: &[RunFigures], f: F) -> Vec<f64> {
 
 impl GroupSummary {
     pub fn median_of<F: Fn(&RunFigures) -> f64>(&self, f: F) -> f64 {
-        quantile(&stat(&self.runs, f), 0.5)
+        median(&stat(&self.runs, f))
     }
     pub fn mean_of<F: Fn(&RunFigures) -> f64>(&self, f: F) -> f64 {
         mean(&stat(&self.runs, f))
@@ -219,7 +217,7 @@ impl GroupSummary {
     /// The median over the runs that have the figure (None when none has).
     pub fn median_present<F: Fn(&RunFigures) -> Option<f64>>(&self, f: F) -> Option<f64> {
         let v: Vec<f64> = self.runs.iter().filter_map(f).collect();
-        (!v.is_empty()).then(|| quantile(&v, 0.5))
+        median_if_any(&v)
     }
     /// Median env steps to the threshold, a run that never got there counting as beyond
     /// the budget; None when the median is such a run.
@@ -275,7 +273,7 @@ pub fn curve(runs: &[&RunSeries]) -> Vec<CurvePoint> {
             } else {
                 0.0
             },
-            median: quantile(&w, 0.5),
+            median: median(&w),
             q25: quantile(&w, 0.25),
             q75: quantile(&w, 0.75),
             mean_return: mean(&at.iter().map(|p| p.test_return).collect::<Vec<_>>()),

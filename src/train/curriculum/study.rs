@@ -205,7 +205,7 @@ pub struct StudyRow {
 
 /// The median, None for no values.
 fn median(v: Vec<f64>) -> Option<f64> {
-    (!v.is_empty()).then(|| clmarl_core::stats::median(&v))
+    clmarl_core::stats::median_if_any(&v)
 }
 
 pub fn study(preset: &str, cfg: &FlexDiffConfig, stream: Stream, seeds: usize) -> StudyRow {
