@@ -13,17 +13,16 @@ pub fn open(spec: DeviceSpec) -> Result<Device> {
     let DeviceSpec::Cuda(index) = spec else {
         return Ok(Device::Cpu);
     };
-    if let Err(why) = load_cuda_library() {
-        bail!(
+    let count = match gpus() {
+        Ok(n) => n,
+        Err(NoCuda::Library(why)) => bail!(
             "--device {spec}: libtorch's CUDA library could not be loaded ({why}). A CPU machine's set-up installs only what libtorch's CPU library needs; on a GPU machine run `CLMARL_CUDA=1 scripts/setup.sh` (README, \"On a GPU\"), or train with --device cpu"
-        );
-    }
-    let count = tch::Cuda::device_count().max(0) as usize;
-    if count == 0 {
-        bail!(
-            "--device {spec}: libtorch's CUDA library is loaded but sees no GPU (no NVIDIA driver or device here): train with --device cpu"
-        );
-    }
+        ),
+        Err(NoCuda::NoGpu) => bail!(
+            "--device {spec}: {}: train with --device cpu",
+            NoCuda::NoGpu
+        ),
+    };
     if index >= count {
         bail!(
             "--device {spec}: this machine has {count} GPU(s), cuda:0 to cuda:{}",
@@ -35,10 +34,33 @@ pub fn open(spec: DeviceSpec) -> Result<Device> {
 
 /// Whether CUDA can be used here, and if not, why (for `clmarl info`).
 pub fn cuda_status() -> Result<usize, String> {
-    load_cuda_library()?;
+    gpus().map_err(|e| e.to_string())
+}
+
+/// Why CUDA cannot run here.
+enum NoCuda {
+    Library(String),
+    NoGpu,
+}
+
+impl std::fmt::Display for NoCuda {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NoCuda::Library(why) => f.write_str(why),
+            NoCuda::NoGpu => f.write_str(
+                "libtorch's CUDA library is loaded but sees no GPU (no NVIDIA driver or device here)",
+            ),
+        }
+    }
+}
+
+/// How many GPUs libtorch sees, once its CUDA library is loaded: the one count that
+/// `open` and `cuda_status` read.
+fn gpus() -> Result<usize, NoCuda> {
+    load_cuda_library().map_err(NoCuda::Library)?;
     match tch::Cuda::device_count() {
         n if n > 0 => Ok(n as usize),
-        _ => Err("libtorch's CUDA library is loaded but sees no GPU".into()),
+        _ => Err(NoCuda::NoGpu),
     }
 }
 
