@@ -367,3 +367,61 @@ fn the_shipped_experiments_are_valid_at_both_budgets() {
         "the main comparison and the ablations ship ({n} files)"
     );
 }
+
+/// `--set` changes how the runs it starts execute (here the learner's threads, over the
+/// experiment's own `learner_threads = 1`) and is refused for what they learn.
+#[test]
+fn a_sweeps_set_reaches_the_runs_it_starts_and_only_for_how_they_execute() {
+    let tmp = tempfile::tempdir().unwrap();
+    let exp = tmp.path().join("one.toml");
+    std::fs::write(
+        &exp,
+        "name = 'one'\nmaps = ['3m']\nmethods = ['qmix']\nseeds = [1]\nsteps = 300\n\
+         [set]\nlearner_threads = 1\ntest_interval = 300\ntest_nepisode = 2\nbatch_size = 2\nbuffer_size = 8\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let (exp_s, out_s) = (exp.to_str().unwrap(), out.to_str().unwrap());
+
+    let list = clmarl(&[
+        "sweep",
+        exp_s,
+        "--out",
+        out_s,
+        "--list",
+        "--set",
+        "learner_threads=2",
+    ]);
+    let listed = String::from_utf8_lossy(&list.stdout).to_string();
+    let at = |needle: &str| {
+        listed
+            .find(needle)
+            .unwrap_or_else(|| panic!("{needle}: {listed}"))
+    };
+    assert!(
+        at("--set learner_threads=2") > at("--set learner_threads=1"),
+        "the sweep's --set comes after the experiment's: {listed}"
+    );
+
+    for (set, want) in [
+        ("lr=0.1", "belongs in the experiment file's [set]"),
+        ("learner_threads=3", "run 3m/qmix/base/seed1 is not valid"),
+    ] {
+        let o = clmarl(&["sweep", exp_s, "--out", out_s, "--set", set]);
+        assert!(!o.status.success(), "{set}: {}", text(&o));
+        assert!(text(&o).contains(want), "{set}: {}", text(&o));
+        assert!(!out.exists(), "{set}: nothing was started");
+    }
+
+    let o = clmarl(&["sweep", exp_s, "--out", out_s, "--set", "learner_threads=2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = out.join("3m/qmix/base/seed1");
+    let cfg: toml::Table =
+        toml::from_str(&std::fs::read_to_string(run.join("config.toml")).unwrap()).unwrap();
+    assert_eq!(cfg["learner_threads"].as_integer(), Some(2));
+    assert_eq!(
+        cfg["test_nepisode"].as_integer(),
+        Some(2),
+        "the experiment's [set] still holds"
+    );
+}

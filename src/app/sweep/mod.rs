@@ -6,6 +6,7 @@
 //! without stopping the others. `--list` prints the plan as commands and `--index I`
 //! runs one entry, which is all a batch scheduler's job array needs (docs/results.md).
 
+pub mod execution;
 pub mod plan;
 
 use anyhow::{Context, Result, bail};
@@ -44,6 +45,13 @@ pub struct SweepArgs {
     /// port; each run's URL is in its RUN_DIR/serve.json.
     #[arg(long, value_name = "HOST:PORT")]
     pub serve: Option<std::net::SocketAddr>,
+    /// How the runs this invocation starts execute on this machine, after the
+    /// experiment's [set]: learner_threads, device, fused_kernels, packed_sequences,
+    /// save_every_cycles or save_every_secs (e.g. `--set learner_threads=2` where one run
+    /// has the machine to itself). Each run's config.toml records it; a run that resumes
+    /// keeps its own.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<execution::ExecutionSet>,
 }
 
 /// Where run `index` of a sweep served from `base` serves: the port `index` above.
@@ -175,7 +183,10 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&args.file)
         .with_context(|| format!("cannot read the experiment file {}", args.file.display()))?;
     let exp = Experiment::parse(&text).with_context(|| format!("in {}", args.file.display()))?;
-    let runs = plan::plan(&exp, args.full)?;
+    let mut runs = plan::plan(&exp, args.full)?;
+    for r in &mut runs {
+        r.sets.extend(args.set.iter().map(ToString::to_string));
+    }
     validate(&runs)?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sweeps").join(if args.full {
@@ -220,6 +231,17 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
             );
         }
         return Ok(ExitCode::SUCCESS);
+    }
+    if !args.set.is_empty() {
+        let resuming = selected
+            .iter()
+            .filter(|r| run_state(&out.join(&r.id)) == RunState::Resumable)
+            .count();
+        if resuming > 0 {
+            eprintln!(
+                "note: {resuming} run(s) resume with their own config.toml; --set applies to the runs this sweep starts"
+            );
+        }
     }
     // Every port is checked to exist before any run starts.
     let serve: Vec<Option<std::net::SocketAddr>> = selected
