@@ -571,8 +571,12 @@ struct GemmFigure {
     n: usize,
     kernel_us: f64,
     reference_us: f64,
+    /// libtorch's `addmm_` on the same operands (MKL's sgemm in the torch wheel), one
+    /// thread: what the products would cost handed to libtorch instead.
+    libtorch_us: f64,
     kernel_gflops: f64,
     reference_gflops: f64,
+    libtorch_gflops: f64,
 }
 
 /// Median microseconds of `f` over repetitions filling about `seconds`.
@@ -617,6 +621,20 @@ pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
         let reference_us = time_us(args.seconds, || {
             gemm_reference((m, k, n), &a, sa, &b, (n, 1), 1.0, &mut c, n)
         });
+        let libtorch_us = {
+            let dims = |r: usize, c: usize| [r as i64, c as i64];
+            let at = tch::Tensor::from_slice(&a);
+            let at = if a_transposed {
+                at.view(dims(k, m)).tr()
+            } else {
+                at.view(dims(m, k))
+            };
+            let bt = tch::Tensor::from_slice(&b).view(dims(k, n));
+            let mut ct = tch::Tensor::zeros(dims(m, n), (tch::Kind::Float, tch::Device::Cpu));
+            time_us(args.seconds, || {
+                let _ = ct.addmm_(&at, &bt);
+            })
+        };
         let flop = 2.0 * (m * k * n) as f64;
         figs.push(GemmFigure {
             name,
@@ -625,13 +643,15 @@ pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
             n,
             kernel_us,
             reference_us,
+            libtorch_us,
             kernel_gflops: flop / kernel_us / 1e3,
             reference_gflops: flop / reference_us / 1e3,
+            libtorch_gflops: flop / libtorch_us / 1e3,
         });
     }
     emit(&figs, args.json, |f| {
         format!(
-            "{:<26} {:>4}x{:>4}x{:>3}: kernel {:>8.1} us ({:>5.1} GFLOP/s), matrixmultiply {:>8.1} us ({:>5.1} GFLOP/s), {:.2}x",
+            "{:<26} {:>4}x{:>4}x{:>3}: kernel {:>8.1} us ({:>5.1} GFLOP/s), matrixmultiply {:>8.1} us ({:>5.1} GFLOP/s), {:.2}x, libtorch {:>8.1} us ({:>5.1} GFLOP/s), {:.2}x",
             f.name,
             f.m,
             f.k,
@@ -640,7 +660,10 @@ pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
             f.kernel_gflops,
             f.reference_us,
             f.reference_gflops,
-            f.reference_us / f.kernel_us
+            f.reference_us / f.kernel_us,
+            f.libtorch_us,
+            f.libtorch_gflops,
+            f.libtorch_us / f.kernel_us
         )
     })
 }

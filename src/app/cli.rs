@@ -126,8 +126,9 @@ pub enum BenchWhat {
     Learner(BenchLearnerArgs),
     /// Wall-time cost of recording one evaluation battle per cycle, and file sizes.
     Telemetry(BenchTelemetryArgs),
-    /// The agent kernel's matrix products: the register-blocked AVX-512 path against
-    /// matrixmultiply's packed sgemm, microseconds and GFLOP/s per shape.
+    /// The agent kernel's matrix products: the project's GEMM (its register-blocked
+    /// AVX-512 / AVX2 path where it takes the shape) against matrixmultiply's packed sgemm
+    /// and libtorch's addmm (MKL), one thread, microseconds and GFLOP/s per shape.
     Gemm(BenchGemmArgs),
     /// What watching costs a run: env steps per second plain, and with --serve while an
     /// attached dashboard and a stream reader follow it.
