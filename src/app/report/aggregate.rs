@@ -81,8 +81,10 @@ pub struct RunFigures {
     pub best_win_rate: f64,
     /// Mean of the 20 best evaluations (of all of them when a run has fewer).
     pub top20: f64,
-    /// Env steps of the first evaluation that reached the run's best.
-    pub steps_to_peak: u64,
+    /// Env steps of the first evaluation that reached the run's best; None for a run
+    /// that never won a test episode, whose "best" is every evaluation alike (counting its
+    /// first evaluation as its peak would make a run that never learned the fastest).
+    pub steps_to_peak: Option<u64>,
     /// Env steps of the first evaluation at or above the report's threshold (None: never).
     pub steps_to_reach: Option<u64>,
     pub final_return: f64,
@@ -116,8 +118,8 @@ pub fn run_figures(points: &[Point], reach: f64) -> Option<RunFigures> {
     let top: Vec<f64> = sorted.into_iter().take(20).collect();
     let peak = points
         .iter()
-        .find(|p| p.test_win_rate == best)
-        .map_or(0, |p| p.env_steps);
+        .find(|p| p.test_win_rate == best && best > 0.0)
+        .map(|p| p.env_steps);
     Some(RunFigures {
         final_win_rate: last.test_win_rate,
         best_win_rate: best,
@@ -222,17 +224,12 @@ impl GroupSummary {
     /// Median env steps to the threshold, a run that never got there counting as beyond
     /// the budget; None when the median is such a run.
     pub fn reach_median(&self) -> Option<f64> {
-        let mut v: Vec<Option<u64>> = self.runs.iter().map(|r| r.steps_to_reach).collect();
-        v.sort_by_key(|x| x.unwrap_or(u64::MAX));
-        let n = v.len();
-        if n == 0 {
-            return None;
-        }
-        if n % 2 == 1 {
-            v[n / 2].map(|x| x as f64)
-        } else {
-            Some((v[n / 2 - 1]? as f64 + v[n / 2]? as f64) / 2.0)
-        }
+        median_beyond_budget(self.runs.iter().map(|r| r.steps_to_reach).collect())
+    }
+    /// Median env steps to the peak, a run that never won counting as beyond the budget;
+    /// None when the median is such a run.
+    pub fn peak_median(&self) -> Option<f64> {
+        median_beyond_budget(self.runs.iter().map(|r| r.steps_to_peak).collect())
     }
     /// How many runs reached the threshold.
     pub fn reached(&self) -> usize {
@@ -240,6 +237,21 @@ impl GroupSummary {
             .iter()
             .filter(|r| r.steps_to_reach.is_some())
             .count()
+    }
+}
+
+/// The median of env steps where None (never) sorts after every number; None when the
+/// median falls on such a run.
+fn median_beyond_budget(mut v: Vec<Option<u64>>) -> Option<f64> {
+    v.sort_by_key(|x| x.unwrap_or(u64::MAX));
+    let n = v.len();
+    if n == 0 {
+        return None;
+    }
+    if n % 2 == 1 {
+        v[n / 2].map(|x| x as f64)
+    } else {
+        Some((v[n / 2 - 1]? as f64 + v[n / 2]? as f64) / 2.0)
     }
 }
 
@@ -323,14 +335,27 @@ pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
         .collect()
 }
 
-/// Median env steps to the peak of `b` over that of `a` on one map: how many times
-/// faster `a` reaches its best evaluation than `b` (the paper's "1.28x faster").
-pub fn peak_speedup(groups: &[GroupSummary], map: &str, a: &str, b: &str) -> Option<f64> {
+/// How `a`'s median env steps to its peak compare with `b`'s on one map.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PeakSpeedup {
+    /// One of the two groups is not in the report.
+    NotBothPresent,
+    /// The median run of one group never won a test episode: it has no peak to reach.
+    NoPeak,
+    /// How many times faster `a` reaches its best evaluation than `b` (the paper's
+    /// "1.28x faster").
+    Times(f64),
+}
+
+pub fn peak_speedup(groups: &[GroupSummary], map: &str, a: &str, b: &str) -> PeakSpeedup {
     let find = |l: &str| groups.iter().find(|g| g.map == map && g.label == l);
-    let (ga, gb) = (find(a)?, find(b)?);
-    let sa = ga.median_of(|r| r.steps_to_peak as f64);
-    let sb = gb.median_of(|r| r.steps_to_peak as f64);
-    (sa > 0.0).then_some(sb / sa)
+    let (Some(ga), Some(gb)) = (find(a), find(b)) else {
+        return PeakSpeedup::NotBothPresent;
+    };
+    match (ga.peak_median(), gb.peak_median()) {
+        (Some(sa), Some(sb)) if sa > 0.0 => PeakSpeedup::Times(sb / sa),
+        _ => PeakSpeedup::NoPeak,
+    }
 }
 
 /// Two-sided permutation test of the difference in means of `a` and `b`: the share of
@@ -471,7 +496,7 @@ mod tests {
         let f = run_figures(&r.points, 0.8).unwrap();
         assert_eq!(f.final_win_rate, 0.7);
         assert_eq!(f.best_win_rate, 0.9);
-        assert_eq!(f.steps_to_peak, 20_001);
+        assert_eq!(f.steps_to_peak, Some(20_001));
         assert_eq!(f.steps_to_reach, Some(20_001));
         assert_eq!(
             run_figures(&r.points, 0.5).unwrap().steps_to_reach,
@@ -537,9 +562,38 @@ mod tests {
         assert_eq!(g[0].seeds, vec![1, 2]);
         assert!((g[0].median_of(|r| r.final_win_rate) - 0.85).abs() < 1e-12);
         // cl-marl peaks at ~10k steps, qmix at ~20k: cl-marl is 2x faster to its peak.
-        let s = peak_speedup(&g, "3m", "cl-marl", "qmix").unwrap();
+        let PeakSpeedup::Times(s) = peak_speedup(&g, "3m", "cl-marl", "qmix") else {
+            panic!("both groups peak");
+        };
         assert!((s - 20_001.5 / 10_001.5).abs() < 1e-9, "{s}");
-        assert!(peak_speedup(&g, "8m", "cl-marl", "qmix").is_none());
+        assert_eq!(
+            peak_speedup(&g, "8m", "cl-marl", "qmix"),
+            PeakSpeedup::NotBothPresent
+        );
+        // A run that never won has no peak: with it as the median run of three, cl-marl
+        // has no median peak (not the fastest one, at its first evaluation).
+        let with_a_dud = [
+            runs.clone(),
+            vec![
+                run("cl-marl", 3, &[0.0, 0.0, 0.0]),
+                run("cl-marl", 4, &[0.0, 0.0, 0.0]),
+            ],
+        ]
+        .concat();
+        let g4 = summarise(&with_a_dud, 0.8);
+        assert_eq!(g4[0].runs[2].steps_to_peak, None);
+        assert_eq!(g4[0].peak_median(), None, "two of four never won");
+        assert_eq!(
+            peak_speedup(&g4, "3m", "cl-marl", "qmix"),
+            PeakSpeedup::NoPeak
+        );
+        let one_dud = [runs.clone(), vec![run("cl-marl", 3, &[0.0, 0.0, 0.0])]].concat();
+        let g3 = summarise(&one_dud, 0.8);
+        assert_eq!(
+            g3[0].peak_median(),
+            Some(10_002.0),
+            "the later of the two that won"
+        );
         // Threshold 0.8: cl-marl both at cycle 1 (10_001, 10_002), qmix both at cycle 2.
         assert_eq!(g[0].reach_median(), Some(10_001.5));
         assert_eq!((g[1].reach_median(), g[1].reached()), (Some(20_001.5), 2));

@@ -191,7 +191,7 @@ pub fn markdown(
     let _ = writeln!(s, "# {title}\n");
     let _ = writeln!(
         s,
-        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final); updates: gradient updates (median); curriculum evals: greedy episodes the curriculum's own evaluation played (median), env steps outside the training budget; CGRPA shift / KL share: CGRPA's |lambda| * rms(A) against |Q_tot| and the KL term's share of the loss, each the mean over a run's cycles (median over runs; - without CGRPA), i.e. whether CGRPA could change learning at all.\n"
+        "Test win rate at the fixed test level, over seeds. final: last evaluation (mean +- sd, median); best: median of the runs' best evaluations; TOP-20: mean of each run's 20 best evaluations (median over seeds); steps to peak: env steps of a run's first best evaluation (median, a run that never won counting as beyond the budget); first >= {reach:.2}: env steps of a run's first evaluation at or above {reach:.2} (median, a run that never got there counting as beyond the budget; in brackets the runs that got there); d: training level (mean over the run, final); updates: gradient updates (median); curriculum evals: greedy episodes the curriculum's own evaluation played (median), env steps outside the training budget; CGRPA shift / KL share: CGRPA's |lambda| * rms(A) against |Q_tot| and the KL term's share of the loss, each the mean over a run's cycles (median over runs; - without CGRPA), i.e. whether CGRPA could change learning at all.\n"
     );
     let short: Vec<String> = groups
         .iter()
@@ -226,7 +226,7 @@ pub fn markdown(
             let finals: Vec<f64> = g.runs.iter().map(|r| r.final_win_rate).collect();
             let _ = writeln!(
                 s,
-                "| {} | {} | {:.0}k | {:.0}k | {:.0} | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {:.0}k | {} ({}/{}) | {:.2} | {:.1} / {:.1} | {} |",
+                "| {} | {} | {:.0}k | {:.0}k | {:.0} | {:.3} +- {:.3} | {:.3} | {:.3} | {:.3} | {} | {} ({}/{}) | {:.2} | {:.1} / {:.1} | {} |",
                 g.label,
                 g.seeds
                     .iter()
@@ -241,7 +241,8 @@ pub fn markdown(
                 g.median_of(|r| r.final_win_rate),
                 g.median_of(|r| r.best_win_rate),
                 g.median_of(|r| r.top20),
-                g.median_of(|r| r.steps_to_peak as f64) / 1000.0,
+                g.peak_median()
+                    .map_or("never".to_string(), |x| format!("{:.0}k", x / 1000.0)),
                 g.reach_median()
                     .map_or("never".to_string(), |x| format!("{:.0}k", x / 1000.0)),
                 g.reached(),
@@ -369,7 +370,7 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
             format!("{:.4}", g.median_of(|r| r.best_win_rate)),
             format!("{:.4}", g.mean_of(|r| r.top20)),
             format!("{:.4}", g.median_of(|r| r.top20)),
-            format!("{:.0}", g.median_of(|r| r.steps_to_peak as f64)),
+            g.peak_median().map_or(String::new(), |x| format!("{x:.0}")),
             g.reach_median()
                 .map_or(String::new(), |x| format!("{x:.0}")),
             g.reached().to_string(),
@@ -509,15 +510,21 @@ pub fn report(args: &ReportArgs) -> Result<ExitCode> {
     let mut speedups = vec![];
     for &(a, b) in &pairs {
         for map in &maps {
+            use aggregate::PeakSpeedup;
             match aggregate::peak_speedup(&groups, map, a.trim(), b.trim()) {
-                Some(x) if x >= 1.0 => speedups.push(format!(
+                PeakSpeedup::Times(x) if x >= 1.0 => speedups.push(format!(
                     "{map}: {a} reaches its peak {x:.2}x faster than {b} (median env steps to the best evaluation)"
                 )),
-                Some(x) => speedups.push(format!(
+                PeakSpeedup::Times(x) => speedups.push(format!(
                     "{map}: {a} needs {:.2}x the env steps of {b} to reach its peak (median env steps to the best evaluation)",
                     1.0 / x
                 )),
-                None => speedups.push(format!("{map}: {a} vs {b}: not both present")),
+                PeakSpeedup::NoPeak => speedups.push(format!(
+                    "{map}: {a} vs {b}: no speed to the peak, since the median run of one of them never won a test episode"
+                )),
+                PeakSpeedup::NotBothPresent => {
+                    speedups.push(format!("{map}: {a} vs {b}: not both present"))
+                }
             }
             if let Some(line) =
                 aggregate::compare_groups(&groups, map, a.trim(), b.trim(), args.reach)
