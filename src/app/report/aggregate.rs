@@ -248,11 +248,12 @@ fn median_beyond_budget(mut v: Vec<Option<u64>>) -> Option<f64> {
     if n == 0 {
         return None;
     }
-    if n % 2 == 1 {
-        v[n / 2].map(|x| x as f64)
-    } else {
-        Some((v[n / 2 - 1]? as f64 + v[n / 2]? as f64) / 2.0)
-    }
+    // The middle one or two runs; every one of them must have got there.
+    let middle: Option<Vec<f64>> = v[(n - 1) / 2..=n / 2]
+        .iter()
+        .map(|x| x.map(|s| s as f64))
+        .collect();
+    middle.map(|m| median(&m))
 }
 
 /// Curve over cycles: at each cycle, the seeds that reached it.

@@ -241,10 +241,8 @@ pub fn markdown(
                 g.median_of(|r| r.final_win_rate),
                 g.median_of(|r| r.best_win_rate),
                 g.median_of(|r| r.top20),
-                g.peak_median()
-                    .map_or("never".to_string(), |x| format!("{:.0}k", x / 1000.0)),
-                g.reach_median()
-                    .map_or("never".to_string(), |x| format!("{:.0}k", x / 1000.0)),
+                thousands_or_never(g.peak_median()),
+                thousands_or_never(g.reach_median()),
                 g.reached(),
                 g.runs.len(),
                 g.mean_of(|r| r.final_return),
@@ -331,6 +329,17 @@ fn cgrpa_cell(g: &GroupSummary) -> String {
     }
 }
 
+/// Median env steps for the markdown table, in thousands; "never" where the median run
+/// did not get there.
+fn thousands_or_never(steps: Option<f64>) -> String {
+    steps.map_or("never".to_string(), |x| format!("{:.0}k", x / 1000.0))
+}
+
+/// Median env steps for the CSV; empty where the median run did not get there.
+fn steps_or_empty(steps: Option<f64>) -> String {
+    steps.map_or(String::new(), |x| format!("{x:.0}"))
+}
+
 fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
     let mut agg = csv::Writer::from_path(out.join("aggregates.csv"))?;
     agg.write_record([
@@ -370,9 +379,8 @@ fn write_csvs(out: &Path, groups: &[GroupSummary]) -> Result<()> {
             format!("{:.4}", g.median_of(|r| r.best_win_rate)),
             format!("{:.4}", g.mean_of(|r| r.top20)),
             format!("{:.4}", g.median_of(|r| r.top20)),
-            g.peak_median().map_or(String::new(), |x| format!("{x:.0}")),
-            g.reach_median()
-                .map_or(String::new(), |x| format!("{x:.0}")),
+            steps_or_empty(g.peak_median()),
+            steps_or_empty(g.reach_median()),
             g.reached().to_string(),
             format!("{:.4}", g.mean_of(|r| r.final_return)),
             format!("{:.3}", g.mean_of(|r| r.mean_difficulty)),
