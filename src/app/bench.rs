@@ -312,10 +312,11 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
             .map(|c| format!(", libtorch capped at {c} (ATEN_CPU_CAPABILITY)"))
             .unwrap_or_default();
         println!(
-            "CPU {}: fused kernels on the {} path (the CPU's widest: {}){aten}",
+            "CPU {}: fused kernels on the {} path (the CPU's widest: {}){aten}; GEMM: {}",
             simd::cpu_model(),
             simd::process(),
-            Simd::detected()
+            Simd::detected(),
+            crate::train::kernels::gemm::routes(simd::process())
         );
     }
     // --compare: libtorch's ops and the fused kernels, each (map, method) both ways.

@@ -13,6 +13,8 @@ struct Info {
     /// The fused kernels' SIMD path (`train::kernels::simd`; CLMARL_SIMD narrows it).
     simd: crate::train::kernels::simd::Simd,
     simd_detected: crate::train::kernels::simd::Simd,
+    /// Which matrix products run where on that path (`train::kernels::gemm::routes`).
+    gemm: String,
     /// Why `--device cuda` cannot run here, where it cannot.
     cuda_unavailable: Option<String>,
 }
@@ -28,6 +30,7 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
         cpu: crate::train::kernels::simd::cpu_model(),
         simd: crate::train::kernels::simd::process(),
         simd_detected: crate::train::kernels::simd::Simd::detected(),
+        gemm: crate::train::kernels::gemm::routes(crate::train::kernels::simd::process()),
         cuda_unavailable,
     };
     if json {
@@ -62,6 +65,7 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
                 "new runs use libtorch's ops (the portable path is slower)"
             }
         );
+        println!("gemm            {}", info.gemm);
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -8,7 +8,10 @@
 //! a register-blocked kernel straight on the operands: on AVX-512, 4 rows of A against up
 //! to 96 columns of B (24 accumulators of 16 lanes); on AVX2, 4 rows against 24 columns
 //! (12 accumulators of 8 lanes); the last vector masked so that any width works.
-//! Everything else goes to matrixmultiply.
+//! On AVX2 the larger products go to libtorch's BLAS (MKL, `kernels::blas`), which runs
+//! them faster than matrixmultiply there; everything else goes to matrixmultiply.
+
+use super::operands::check;
 
 /// Deepest product the direct kernel takes. Deeper ones (the weight gradients, summed
 /// over every row of a batch) stream B through the cache once per 4 rows of A, and there
@@ -18,19 +21,92 @@ const DIRECT_MAX_DEPTH: usize = 512;
 /// Most rows the AVX2 direct kernel takes (see `gemm`).
 const AVX2_DIRECT_MAX_ROWS: usize = 16;
 
-/// Which direct kernel runs: the kernels' path (`train::kernels::simd`: AVX-512 or AVX2), unless
-/// `CLMARL_GEMM` is set to `matrixmultiply` (the switch lets a benchmark time both with
-/// one binary).
+/// On AVX2, the products of more rows than the direct kernel takes go to BLAS if they have
+/// at least this many columns: MKL takes 0.87x matrixmultiply's time at 48 rows and
+/// 0.8x from 96 on, but 2.8x on the 9-column output layer (`clmarl bench gemm` on an AMD
+/// EPYC).
+const AVX2_BLAS_MIN_COLS: usize = 16;
+
+/// Which GEMMs `gemm` may use besides matrixmultiply: `CLMARL_GEMM` lets a benchmark or
+/// a test time each with one binary.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Choice {
+    /// The direct kernels and, on AVX2, libtorch's BLAS (unset: the default).
+    All,
+    /// The direct kernels, no BLAS (`CLMARL_GEMM=no-blas`).
+    NoBlas,
+    /// matrixmultiply alone (`CLMARL_GEMM=matrixmultiply`).
+    Matrixmultiply,
+}
+
+fn choice() -> Choice {
+    static CHOICE: std::sync::OnceLock<Choice> = std::sync::OnceLock::new();
+    *CHOICE.get_or_init(|| match std::env::var("CLMARL_GEMM").as_deref() {
+        Err(_) | Ok("") => Choice::All,
+        Ok("no-blas") => Choice::NoBlas,
+        Ok("matrixmultiply") => Choice::Matrixmultiply,
+        Ok(other) => {
+            log::warn!(
+                "CLMARL_GEMM={other} is not one of no-blas, matrixmultiply: using every GEMM"
+            );
+            Choice::All
+        }
+    })
+}
+
+/// Which direct kernel runs: the kernels' path (`train::kernels::simd`: AVX-512 or AVX2),
+/// unless `CLMARL_GEMM=matrixmultiply`.
 #[cfg(target_arch = "x86_64")]
 fn direct_kernel() -> Option<crate::train::kernels::simd::Simd> {
     use crate::train::kernels::simd::{self, Simd};
-    static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let allowed = *ALLOWED
-        .get_or_init(|| std::env::var("CLMARL_GEMM").map_or(true, |v| v != "matrixmultiply"));
     match simd::active() {
-        s @ (Simd::Avx512 | Simd::Avx2) if allowed => Some(s),
+        s @ (Simd::Avx512 | Simd::Avx2) if choice() != Choice::Matrixmultiply => Some(s),
         _ => None,
     }
+}
+
+/// Whether `gemm` hands an AVX2 product of this shape to libtorch's BLAS.
+#[cfg(target_arch = "x86_64")]
+fn avx2_blas_takes(m: usize, n: usize) -> bool {
+    choice() == Choice::All && m > AVX2_DIRECT_MAX_ROWS && n >= AVX2_BLAS_MIN_COLS
+}
+
+/// Which GEMMs `gemm` uses on the path `simd`, in words (`clmarl info`, `bench learner`).
+pub fn routes(simd: crate::train::kernels::simd::Simd) -> String {
+    use crate::train::kernels::simd::Simd;
+    let choice = choice();
+    let direct = match simd {
+        _ if choice == Choice::Matrixmultiply => None,
+        Simd::Avx512 => Some(format!(
+            "the direct avx512 kernel up to depth {DIRECT_MAX_DEPTH}"
+        )),
+        Simd::Avx2 => Some(format!(
+            "the direct avx2 kernel up to {AVX2_DIRECT_MAX_ROWS} rows"
+        )),
+        Simd::Portable => None,
+    };
+    let blas = (simd == Simd::Avx2 && choice == Choice::All).then(|| {
+        if super::blas::available() {
+            format!("libtorch's BLAS above that with {AVX2_BLAS_MIN_COLS}+ columns")
+        } else {
+            "no BLAS (this libtorch exports no sgemm_)".to_string()
+        }
+    });
+    let mut parts: Vec<String> = direct.into_iter().chain(blas).collect();
+    parts.push(
+        if parts.is_empty() {
+            "matrixmultiply for every product"
+        } else {
+            "matrixmultiply otherwise"
+        }
+        .to_string(),
+    );
+    let switch = match choice {
+        Choice::All => "",
+        Choice::NoBlas => " (CLMARL_GEMM=no-blas)",
+        Choice::Matrixmultiply => " (CLMARL_GEMM=matrixmultiply)",
+    };
+    format!("{}{switch}", parts.join(", "))
 }
 
 /// C [m, n] = A [m, k] B [k, n] + beta C, with A and B given by (row, column) strides and
@@ -71,6 +147,13 @@ pub fn gemm(
             _ => {}
         }
     }
+    #[cfg(target_arch = "x86_64")]
+    if direct_kernel() == Some(crate::train::kernels::simd::Simd::Avx2)
+        && avx2_blas_takes(m, n)
+        && super::blas::sgemm((m, k, n), a, (rsa, csa), b, (rsb, csb), beta, c, ldc)
+    {
+        return;
+    }
     packed_sgemm((m, k, n), a, (rsa, csa), b, (rsb, csb), beta, c, ldc);
 }
 
@@ -89,32 +172,6 @@ pub fn gemm_reference(
     if check(dims, a, sa, b, sb, c, ldc) {
         packed_sgemm(dims, a, sa, b, sb, beta, c, ldc);
     }
-}
-
-/// Panics unless every element the strides reach lies inside its slice and C's rows do
-/// not overlap; false when the product is empty (nothing to do).
-fn check(
-    (m, k, n): (usize, usize, usize),
-    a: &[f32],
-    (rsa, csa): (usize, usize),
-    b: &[f32],
-    (rsb, csb): (usize, usize),
-    c: &[f32],
-    ldc: usize,
-) -> bool {
-    if m == 0 || n == 0 {
-        return false;
-    }
-    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
-        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs + 1
-    };
-    if k > 0 {
-        assert!(a.len() >= last(rsa, csa, m, k), "gemm: A is too short");
-        assert!(b.len() >= last(rsb, csb, k, n), "gemm: B is too short");
-    }
-    assert!(c.len() >= last(ldc, 1, m, n), "gemm: C is too short");
-    assert!(ldc >= n, "gemm: C's rows overlap");
-    true
 }
 
 /// matrixmultiply's packed sgemm on operands `check` has accepted.
@@ -520,7 +577,8 @@ mod tests {
     fn every_shape_and_layout_equals_the_written_out_product() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         // Rows and columns around the tile edges (4 rows, 16-lane vectors, 96 columns),
-        // depths around the 256 pass, transposed and strided A, row- and column-major B.
+        // depths around the 256 pass, transposed and strided A, row- and column-major B;
+        // on AVX2 the products of 17+ rows and 16+ columns are BLAS's.
         for &(m, k, n) in &[
             (1, 1, 1),
             (3, 5, 7),
@@ -528,6 +586,7 @@ mod tests {
             (7, 64, 193),
             (9, 300, 17),
             (96, 64, 192),
+            (70, 600, 16),
             (5, 513, 64),
             (13, 31, 96),
         ] {

@@ -3,7 +3,9 @@
 //! libtorch path uses, and the tests check them against libtorch's autograd.
 
 pub mod agent;
+pub mod blas;
 pub mod cgrpa;
 pub mod fastmath;
 pub mod gemm;
+pub mod operands;
 pub mod simd;
