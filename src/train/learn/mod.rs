@@ -1,6 +1,7 @@
 //! Learning, where the tensors live: the agent network, the mixers, CGRPA's terms, the
 //! optimisers, the replay buffer and the learner that puts them together.
 
+pub mod arithmetic;
 pub mod buffer;
 pub mod cgrpa;
 pub mod device;
