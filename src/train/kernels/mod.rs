@@ -8,4 +8,5 @@ pub mod cgrpa;
 pub mod fastmath;
 pub mod gemm;
 pub mod operands;
+pub mod peak;
 pub mod simd;
