@@ -121,6 +121,23 @@ struct LearnerFigure {
     /// The replay buffer's heap at the end of that run (episodes at their own length), MB.
     #[serde(default)]
     run_buffer_mb: Option<f64>,
+    /// The step's matrix products (`train::learn::arithmetic`) over the rows the timed
+    /// batches ran, GFLOP; the project GEMM's best rate on this map's GRU products, one
+    /// thread; and the time those products take at that rate on every learner thread at
+    /// once: no implementation of the step runs faster here (CGRPA's own terms, which
+    /// are not products, are not counted).
+    #[serde(default)]
+    step_gflop: f64,
+    #[serde(default)]
+    gemm_gflops_per_thread: f64,
+    #[serde(default)]
+    floor_ms: f64,
+    /// One core's multiply-add peak on the kernels' SIMD path (`kernels::peak`), and the
+    /// step's products at that rate on every learner thread: the hard floor.
+    #[serde(default)]
+    fma_peak_gflops_per_thread: f64,
+    #[serde(default)]
+    peak_floor_ms: f64,
 }
 
 /// (VmRSS, VmHWM) in kB from the text of `/proc/self/status`.
@@ -239,6 +256,8 @@ fn bench_learner_map(
         batches.push(buf.batch(&buf.sample_indices(32, &mut rng)));
     }
     let mean_len = batches.iter().map(|b| b.t as f64).sum::<f64>() / batches.len() as f64;
+    let packed = cfg.fused_kernels && cfg.packed_sequences;
+    let arithmetic = timed_arithmetic(&cfg, &buf.dims, &batches[2..], packed);
     // glibc keeps freed memory in the heap (torch_env's mallopt), so the high-water
     // mark after the steps minus the resident size before them is the step's peak.
     let (rss_before, _) = memory_kb();
@@ -267,6 +286,13 @@ fn bench_learner_map(
         actor.act(&learner.agent, &env, 0.0, i % 50 == 0, &mut rng);
     }
     let acting = start.elapsed().as_secs_f64() * 1e6 / n as f64;
+    let rows_per_step = 32usize.div_ceil(learner_threads.max(1)) * buf.dims.n_agents;
+    let gemm_rate = gru_gemm_rate(
+        rows_per_step,
+        rows_per_step * (mean_len as usize + 1),
+        cfg.rnn_hidden_dim as usize,
+    );
+    let fma_peak = crate::train::kernels::peak::active_peak_gflops(0.3);
     let (run_rate, run_buffer_mb) = if run_steps > 0 {
         let (rate, mb) = whole_run_rate(&cfg, run_steps)?;
         (Some(rate), Some(mb))
@@ -297,7 +323,88 @@ fn bench_learner_map(
         run_env_steps_per_s: run_rate,
         hours_per_2m_steps: run_rate.map(|r| 2e6 / r / 3600.0),
         run_buffer_mb,
+        step_gflop: arithmetic.gflop(),
+        gemm_gflops_per_thread: gemm_rate,
+        floor_ms: arithmetic.floor_ms(gemm_rate, learner_threads),
+        fma_peak_gflops_per_thread: fma_peak,
+        peak_floor_ms: arithmetic.floor_ms(fma_peak, learner_threads),
     })
+}
+
+/// The mean arithmetic of the timed steps: the agent network over the cells each batch
+/// computes (each episode's own steps and its bootstrap step when packed, all T + 1
+/// otherwise), the mixer over all B x T states.
+fn timed_arithmetic(
+    cfg: &crate::train::config::TrainConfig,
+    dims: &crate::train::learn::buffer::Dims,
+    batches: &[crate::train::learn::buffer::Batch],
+    packed: bool,
+) -> crate::train::learn::arithmetic::StepArithmetic {
+    use crate::train::config::MixerKind;
+    use crate::train::learn::arithmetic::{QmixShape, StepArithmetic, StepShape};
+    use crate::train::learn::arithmetic::{agent_products, step_arithmetic};
+    let n = dims.n_agents;
+    let qmix = (cfg.mixer == MixerKind::Qmix).then(|| QmixShape {
+        state: dims.state,
+        n_agents: n,
+        embed: cfg.mixing_embed_dim as usize,
+        hypernet_embed: (cfg.hypernet_layers >= 2).then_some(cfg.hypernet_embed as usize),
+    });
+    let agent = agent_products(
+        dims.agent_input(),
+        cfg.rnn_hidden_dim as usize,
+        dims.n_actions,
+    );
+    let mut sum = StepArithmetic {
+        agent_macs: 0.0,
+        mixer_macs: 0.0,
+    };
+    for b in batches {
+        let cells: usize = if packed {
+            (0..b.b)
+                .map(|e| {
+                    b.filled[e * b.t..(e + 1) * b.t]
+                        .iter()
+                        .filter(|&&f| f != 0.0)
+                        .count()
+                        + 1
+                })
+                .sum()
+        } else {
+            b.b * (b.t + 1)
+        };
+        let a = step_arithmetic(&StepShape {
+            agent_rows: cells * n,
+            mixer_rows: b.b * b.t,
+            agent: agent.clone(),
+            qmix,
+        });
+        sum.agent_macs += a.agent_macs;
+        sum.mixer_macs += a.mixer_macs;
+    }
+    let k = batches.len().max(1) as f64;
+    StepArithmetic {
+        agent_macs: sum.agent_macs / k,
+        mixer_macs: sum.mixer_macs / k,
+    }
+}
+
+/// The project GEMM's best rate (GFLOP/s, one thread) on the GRU's products at this
+/// map's sizes: one step's recurrent product and the input product over all steps.
+fn gru_gemm_rate(rows_per_step: usize, rows_all_steps: usize, hidden: usize) -> f64 {
+    use crate::train::kernels::gemm::gemm;
+    let mut best = 0f64;
+    for m in [rows_per_step, rows_all_steps] {
+        let (k, n) = (hidden, 3 * hidden);
+        let a: Vec<f32> = (0..m * k).map(|i| ((i % 17) as f32 - 8.0) / 8.0).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| ((i % 13) as f32 - 6.0) / 6.0).collect();
+        let mut c = vec![0f32; m * n];
+        let us = time_us(0.25, || {
+            gemm((m, k, n), &a, (k, 1), &b, (n, 1), 0.0, &mut c, n)
+        });
+        best = best.max(2.0 * (m * k * n) as f64 / us / 1e3);
+    }
+    best
 }
 
 pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> {
@@ -357,7 +464,7 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
     }
     emit(&figs, args.json, |f| {
         format!(
-            "{:<10} {:<12} batch 32 x {:>5.1} steps ({}), {} thread(s), {} kernels: {:7.2} ms/train step, step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
+            "{:<10} {:<12} batch 32 x {:>5.1} steps ({}), {} thread(s), {} kernels: {:7.2} ms/train step ({:.2}x its products' {:.2} GFLOP at the GEMM's {:.1} GFLOP/s a thread: {:.1} ms; at the FMA peak's {:.1}: {:.1} ms), step memory {:7.1} MB (process peak {:7.1} MB), acting {:5.1} us/env step{}",
             f.map,
             f.variant,
             f.batch_len,
@@ -369,6 +476,12 @@ pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> 
                 format!("{} {}", f.kernels, f.simd)
             },
             f.ms_per_train_step,
+            f.ms_per_train_step / f.floor_ms,
+            f.step_gflop,
+            f.gemm_gflops_per_thread,
+            f.floor_ms,
+            f.fma_peak_gflops_per_thread,
+            f.peak_floor_ms,
             f.step_peak_mb,
             f.peak_rss_mb,
             f.acting_us_per_env_step,
@@ -608,6 +721,14 @@ pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
         ("dW_hh, all steps", 192, 5760, 64, true),
         ("output layer, all steps", 5760, 64, 9, false),
     ];
+    if !args.json {
+        let path = crate::train::kernels::simd::active();
+        println!(
+            "CPU {}: one core's multiply-add peak on the {path} path {:.1} GFLOP/s (kernels::peak)",
+            crate::train::kernels::simd::cpu_model(),
+            crate::train::kernels::peak::active_peak_gflops(args.seconds.max(0.1))
+        );
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut figs = vec![];
     for (name, m, k, n, a_transposed) in shapes {
@@ -671,7 +792,7 @@ pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
 
 #[cfg(test)]
 mod tests {
-    use super::{parse_proc_status, played_buffer};
+    use super::{parse_proc_status, played_buffer, timed_arithmetic};
 
     /// Played batches hold what the synthetic worst case does not: episodes of several
     /// lengths (padding) and dead agents (only no-op available) inside real steps.
@@ -698,6 +819,45 @@ mod tests {
             .filter(|&k| b.avail[k + 1] == 0.0 && b.avail[k] == 1.0)
             .count();
         assert!(dead_in_real_steps > 0, "random play at level 7 loses units");
+    }
+
+    /// A packed step computes each episode's own steps and its bootstrap step, a padded
+    /// one all T + 1 of every episode; the mixer runs over all B x T states either way.
+    #[test]
+    fn timed_arithmetic_counts_the_cells_a_step_computes() {
+        use crate::train::config::TrainConfig;
+        use crate::train::learn::arithmetic::{StepShape, agent_products, step_arithmetic};
+        let (buf, _) = played_buffer("3m", 16).unwrap();
+        let batch = buf.batch(&(0..16).collect::<Vec<_>>());
+        let mut cfg = TrainConfig::pymarl();
+        cfg.apply_method("qmix").unwrap();
+        let padded = timed_arithmetic(&cfg, &buf.dims, std::slice::from_ref(&batch), false);
+        let packed = timed_arithmetic(&cfg, &buf.dims, std::slice::from_ref(&batch), true);
+        let real_steps = batch.filled.iter().filter(|&&f| f != 0.0).count();
+        let per_agent_row = step_arithmetic(&StepShape {
+            agent_rows: 1,
+            mixer_rows: 0,
+            agent: agent_products(
+                buf.dims.agent_input(),
+                cfg.rnn_hidden_dim as usize,
+                buf.dims.n_actions,
+            ),
+            qmix: None,
+        })
+        .agent_macs;
+        let n = buf.dims.n_agents as f64;
+        let rows = |cells: usize| cells as f64 * n * per_agent_row;
+        assert_eq!(padded.agent_macs, rows(batch.b * (batch.t + 1)));
+        assert_eq!(packed.agent_macs, rows(real_steps + batch.b));
+        assert!(
+            packed.agent_macs < padded.agent_macs,
+            "some episode is padded"
+        );
+        assert_eq!(packed.mixer_macs, padded.mixer_macs);
+        assert!(padded.mixer_macs > 0.0);
+        cfg.apply_method("vdn").unwrap();
+        let vdn = timed_arithmetic(&cfg, &buf.dims, std::slice::from_ref(&batch), true);
+        assert_eq!(vdn.mixer_macs, 0.0);
     }
 
     #[test]
