@@ -355,37 +355,27 @@ fn timed_arithmetic(
         cfg.rnn_hidden_dim as usize,
         dims.n_actions,
     );
-    let mut sum = StepArithmetic {
-        agent_macs: 0.0,
-        mixer_macs: 0.0,
-    };
+    // Arithmetic is linear in the rows, so the mean step is the rows' sum over the batches.
+    let (mut agent_rows, mut mixer_rows) = (0, 0);
     for b in batches {
         let cells: usize = if packed {
-            (0..b.b)
-                .map(|e| {
-                    b.filled[e * b.t..(e + 1) * b.t]
-                        .iter()
-                        .filter(|&&f| f != 0.0)
-                        .count()
-                        + 1
-                })
-                .sum()
+            b.real_steps().iter().map(|l| l + 1).sum()
         } else {
             b.b * (b.t + 1)
         };
-        let a = step_arithmetic(&StepShape {
-            agent_rows: cells * n,
-            mixer_rows: b.b * b.t,
-            agent: agent.clone(),
-            qmix,
-        });
-        sum.agent_macs += a.agent_macs;
-        sum.mixer_macs += a.mixer_macs;
+        agent_rows += cells * n;
+        mixer_rows += b.b * b.t;
     }
+    let all = step_arithmetic(&StepShape {
+        agent_rows,
+        mixer_rows,
+        agent,
+        qmix,
+    });
     let k = batches.len().max(1) as f64;
     StepArithmetic {
-        agent_macs: sum.agent_macs / k,
-        mixer_macs: sum.mixer_macs / k,
+        agent_macs: all.agent_macs / k,
+        mixer_macs: all.mixer_macs / k,
     }
 }
 
@@ -801,14 +791,7 @@ mod tests {
         let (buf, info) = played_buffer("3m", 16).unwrap();
         let b = buf.batch(&(0..16).collect::<Vec<_>>());
         let (n, na) = (info.n_agents, info.n_actions);
-        let lens: Vec<usize> = (0..b.b)
-            .map(|e| {
-                b.filled[e * b.t..(e + 1) * b.t]
-                    .iter()
-                    .filter(|&&f| f != 0.0)
-                    .count()
-            })
-            .collect();
+        let lens = b.real_steps();
         assert!(
             lens.iter().any(|&l| l < b.t),
             "some episode is padded: {lens:?}"

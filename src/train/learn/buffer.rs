@@ -139,6 +139,20 @@ pub struct Batch {
     pub filled: Vec<f32>,
 }
 
+impl Batch {
+    /// Each episode's real transitions (its filled steps of T), in batch order.
+    pub fn real_steps(&self) -> Vec<usize> {
+        (0..self.b)
+            .map(|e| {
+                self.filled[e * self.t..(e + 1) * self.t]
+                    .iter()
+                    .filter(|&&f| f != 0.0)
+                    .count()
+            })
+            .collect()
+    }
+}
+
 /// Build the agent network's input for one step: obs, last action one-hot, id one-hot.
 pub fn write_agent_inputs(d: &Dims, obs: &[f32], last_actions: Option<&[u16]>, out: &mut [f32]) {
     let w = d.agent_input();
@@ -324,6 +338,7 @@ mod tests {
         let b = buf.batch(&[0, 1]);
         assert_eq!((b.b, b.t), (2, 4));
         assert_eq!(b.filled, vec![1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(b.real_steps(), vec![2, 4]);
         assert_eq!(b.terminated[1], 1.0);
         let w = dims().agent_input();
         // episode 0, step 1 (rows 2, 3 are its two agents), agent 0: obs [1, 1], last
