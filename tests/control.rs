@@ -266,6 +266,33 @@ fn strangers_and_bad_requests_are_refused_while_training_goes_on() {
         took >= server::READ_TIMEOUT - Duration::from_millis(100),
         "{took:?}"
     );
+    // Clients that connect and say nothing hold nobody else up.
+    let idle: Vec<UnixStream> = (0..10)
+        .map(|_| UnixStream::connect(client::endpoint(dir.path()).unwrap().socket).unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(100));
+    let asked = Instant::now();
+    status(dir.path());
+    let took = asked.elapsed();
+    assert!(
+        took < server::READ_TIMEOUT / 2,
+        "status took {took:?} behind {} idle clients",
+        idle.len()
+    );
+    drop(idle);
+    // Every refusal is in the run's events (folded to one line a second).
+    let events = std::fs::read_to_string(dir.path().join("events.jsonl")).unwrap();
+    let refused: Vec<TrainEvent> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<TrainEvent>(l).ok())
+        .filter(|e| e.kind == "refused")
+        .collect();
+    assert!(
+        refused
+            .first()
+            .is_some_and(|e| e.message.contains("one JSON object per line")),
+        "{events}"
+    );
     // None of that paused or pinned anything, and training went on meanwhile.
     let after = status(dir.path());
     assert!(
@@ -283,6 +310,19 @@ fn strangers_and_bad_requests_are_refused_while_training_goes_on() {
         assert_eq!(mode, 0o600, "{}", p.display());
     }
     another_user_is_refused(&ep.socket);
+
+    // One episode on a running run: it then holds, as the reply says.
+    let r = client::ask(dir.path(), Ask::Do(Command::StepEpisode)).unwrap();
+    assert!(r.ok && r.message.contains("then paused"), "{r:?}");
+    until("the pause after one episode", || status(dir.path()).paused);
+    std::thread::sleep(Duration::from_millis(300));
+    let held = status(dir.path()).t_env;
+    std::thread::sleep(Duration::from_millis(400));
+    assert_eq!(
+        status(dir.path()).t_env,
+        held,
+        "step-episode paused the run"
+    );
 
     assert!(client::ask(dir.path(), Ask::Do(Command::Stop)).unwrap().ok);
     run.join().unwrap();

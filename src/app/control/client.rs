@@ -26,9 +26,33 @@ pub fn endpoint(run_dir: &Path) -> Result<Endpoint> {
     serde_json::from_str(&text).with_context(|| format!("{} is damaged", file.display()))
 }
 
-/// Whether someone listens on the run's endpoint now.
+/// Whether the run's own process (one of this user's) listens on its endpoint now.
 pub fn is_live(run_dir: &Path) -> bool {
-    endpoint(run_dir).is_ok_and(|e| UnixStream::connect(&e.socket).is_ok())
+    endpoint(run_dir).is_ok_and(|e| {
+        UnixStream::connect(&e.socket).is_ok_and(|s| check_server(&s, &e.socket).is_ok())
+    })
+}
+
+/// A socket is talked to only when its server runs as this user: anyone who could put
+/// a socket at that path (a shared temporary directory) could otherwise pose as the run.
+pub fn check_server(s: &UnixStream, socket: &Path) -> Result<()> {
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    expect_server_uid(super::server::peer_uid(s), me, socket)
+}
+
+fn expect_server_uid(server: Option<u32>, me: u32, socket: &Path) -> Result<()> {
+    match server {
+        Some(uid) if uid == me => Ok(()),
+        Some(uid) => bail!(
+            "{} is served by uid {uid}, not by you (uid {me}): nothing was sent to it; it is not this run's process",
+            socket.display()
+        ),
+        None => bail!(
+            "cannot tell who serves {}: nothing was sent to it",
+            socket.display()
+        ),
+    }
 }
 
 /// Send `ask` to the run in `run_dir` and wait for its reply.
@@ -41,9 +65,35 @@ pub fn ask(run_dir: &Path, ask: Ask) -> Result<Reply> {
             ep.pid
         )
     })?;
+    check_server(&s, &ep.socket)?;
     s.set_read_timeout(Some(ACK_TIMEOUT + std::time::Duration::from_secs(5)))?;
     writeln!(s, "{}", protocol::request_line(ask))?;
     let mut line = String::new();
     BufReader::new(&s).read_line(&mut line)?;
     serde_json::from_str(line.trim()).with_context(|| format!("not a reply: {line:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_server_of_this_user_is_talked_to() {
+        let p = Path::new("/tmp/x.sock");
+        assert!(expect_server_uid(Some(1000), 1000, p).is_ok());
+        let err = expect_server_uid(Some(65534), 1000, p)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("served by uid 65534, not by you (uid 1000)"),
+            "{err}"
+        );
+        assert!(expect_server_uid(None, 1000, p).is_err());
+        // A real socket of ours passes the real check.
+        let dir = tempfile::tempdir().unwrap();
+        let sock = dir.path().join("s.sock");
+        let _listener = std::os::unix::net::UnixListener::bind(&sock).unwrap();
+        let s = UnixStream::connect(&sock).unwrap();
+        check_server(&s, &sock).unwrap();
+    }
 }
