@@ -255,6 +255,38 @@ fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
     // and makes the command fail, saying so.
     let t = archive_runs(&out);
     assert!(t.contains("archived 0 run(s)"), "{t}");
+    // A damaged run is skipped whole (nothing of it is copied) and the runs after it
+    // are archived; the command fails, naming it.
+    let mixed = tmp.path().join("mixed");
+    copy_dir(&run0, &mixed.join("a"));
+    copy_dir(&run0, &mixed.join("b"));
+    let model = mixed
+        .join("a/checkpoints")
+        .join(latest.trim())
+        .join("model.safetensors");
+    let mut bytes = std::fs::read(&model).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x55;
+    std::fs::write(&model, bytes).unwrap();
+    let mixed_archive = tmp.path().join("mixed-archive");
+    let a = clmarl(&[
+        "archive",
+        "--with-policy",
+        mixed.to_str().unwrap(),
+        mixed_archive.to_str().unwrap(),
+    ]);
+    assert!(!a.status.success(), "{}", text(&a));
+    assert!(
+        text(&a).contains("damaged, skipped") && text(&a).contains("model.safetensors"),
+        "{}",
+        text(&a)
+    );
+    assert!(!mixed_archive.join("a").exists(), "{}", text(&a));
+    assert!(
+        mixed_archive.join("b/metrics.jsonl").exists(),
+        "{}",
+        text(&a)
+    );
     let archived_metrics = archive.join("3m/vdn/lr=0.0005/seed1/metrics.jsonl");
     let other = std::fs::read_to_string(&archived_metrics).unwrap() + "{}\n";
     std::fs::write(&archived_metrics, &other).unwrap();
@@ -317,6 +349,20 @@ fn bad_experiments_are_refused_before_anything_runs() {
                 &format!("{base}maps = ['3m']\n[grid]\nlr = [-1]"),
             ),
             "lr = -1 is out of range: it must be a finite number in (0, 1e30]",
+        ),
+        (
+            write(
+                "seeds.toml",
+                "name = 'x'\nmethods = ['qmix']\nseeds = [1, 2, 1]\nsteps = 100\nmaps = ['3m']",
+            ),
+            "seeds lists 1 twice",
+        ),
+        (
+            write(
+                "grid.toml",
+                &format!("{base}maps = ['3m']\n[grid]\nlr = [0.001, 0.001]"),
+            ),
+            "grid.lr lists 0.001 twice",
         ),
     ];
     for (path, want) in cases {
@@ -424,4 +470,17 @@ fn a_sweeps_set_reaches_the_runs_it_starts_and_only_for_how_they_execute() {
         Some(2),
         "the experiment's [set] still holds"
     );
+}
+
+/// Copy a directory tree.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
 }

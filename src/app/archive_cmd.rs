@@ -39,6 +39,8 @@ enum Outcome {
     Unfinished,
     /// DEST holds a different run at this path: left alone.
     Conflict,
+    /// A file the archive would keep cannot be read back (why): nothing was copied.
+    Damaged(String),
 }
 
 pub fn archive(args: &ArchiveArgs) -> Result<ExitCode> {
@@ -52,7 +54,7 @@ pub fn archive(args: &ArchiveArgs) -> Result<ExitCode> {
             args.src.display()
         );
     }
-    let (mut archived, mut unfinished, mut conflicts, mut freed) = (0, 0, 0, 0u64);
+    let (mut archived, mut unfinished, mut conflicts, mut damaged, mut freed) = (0, 0, 0, 0, 0u64);
     for run in &runs {
         let rel = run.strip_prefix(&args.src).expect("found under SRC");
         let to = args.dest.join(rel);
@@ -68,6 +70,13 @@ pub fn archive(args: &ArchiveArgs) -> Result<ExitCode> {
             Outcome::Unfinished => {
                 eprintln!("not finished, skipped: {}", run.display());
                 unfinished += 1;
+            }
+            Outcome::Damaged(why) => {
+                eprintln!(
+                    "damaged, skipped (nothing copied): {}: {why}",
+                    run.display()
+                );
+                damaged += 1;
             }
             Outcome::Conflict => {
                 eprintln!(
@@ -89,8 +98,15 @@ pub fn archive(args: &ArchiveArgs) -> Result<ExitCode> {
             freed as f64 / 1e6
         );
     }
+    if damaged > 0 {
+        eprintln!(
+            "{damaged} damaged run(s) not archived: repair or resume them (`clmarl train --resume RUN`), then archive again"
+        );
+    }
     if conflicts > 0 {
         eprintln!("{conflicts} run(s) not archived: the archive holds different runs there");
+    }
+    if damaged + conflicts > 0 {
         return Ok(ExitCode::FAILURE);
     }
     Ok(ExitCode::SUCCESS)
@@ -120,7 +136,29 @@ fn run_dirs(root: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// Why a run's files cannot be archived as they are (read before anything is copied, so
+/// a damaged run leaves no part-copy in DEST): its config, its metrics, and with
+/// `--with-policy` its last checkpoint.
+fn damage(run: &Path, with_policy: bool) -> Option<String> {
+    if let Err(e) = crate::train::config::TrainConfig::of_run(run) {
+        return Some(format!("{e:#}"));
+    }
+    if let Err(e) = crate::train::run::metrics::read_jsonl(&run.join("metrics.jsonl")) {
+        return Some(format!("{e:#}"));
+    }
+    if with_policy && checkpoint::has_any(run) {
+        let checked = checkpoint::latest(run).and_then(|c| checkpoint::verify(&c));
+        if let Err(e) = checked {
+            return Some(format!("{e:#}"));
+        }
+    }
+    None
+}
+
 fn archive_one(run: &Path, to: &Path, with_policy: bool) -> Result<Outcome> {
+    if let Some(why) = damage(run, with_policy) {
+        return Ok(Outcome::Damaged(why));
+    }
     if run_state(run) != RunState::Finished {
         return Ok(Outcome::Unfinished);
     }

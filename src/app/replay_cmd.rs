@@ -55,7 +55,11 @@ fn run_curves(path: &Path) -> Result<Option<super::dashboard::Curves>> {
 
 pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
     let files = recording_files(&args.file)?;
-    let curves = run_curves(&args.file)?;
+    // Damaged metrics cost the curves, never the recordings.
+    let curves = run_curves(&args.file).unwrap_or_else(|e| {
+        eprintln!("warning: no curves for {}: {e:#}", args.file.display());
+        None
+    });
     if let (Some(c), false) = (&curves, args.json) {
         println!(
             "{}: {} in metrics.jsonl{}",
@@ -75,6 +79,13 @@ pub fn replay(args: &ReplayArgs) -> Result<ExitCode> {
         let list = battles(&rec);
         let repaired = if args.repair && (rec.truncated.is_some() || rec.corrupted.is_some()) {
             let out = repaired_path(file);
+            if out.exists() {
+                anyhow::bail!(
+                    "{} already exists: a recording is never overwritten; move or remove it, then repair {} again",
+                    out.display(),
+                    file.display()
+                );
+            }
             let n = rec.write_closed_copy(&out)?;
             Some((out, n))
         } else {

@@ -25,9 +25,9 @@ pub struct SweepArgs {
     /// Where the run directories go (default sweeps/NAME, or sweeps/NAME-full).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Runs at a time (default: one per core).
-    #[arg(long)]
-    pub jobs: Option<usize>,
+    /// Runs at a time, 1 or more (default: one per core).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub jobs: Option<u64>,
     /// Use the experiment's [full] budget (the paper's steps and seeds).
     #[arg(long)]
     pub full: bool,
@@ -78,7 +78,8 @@ pub enum RunState {
 }
 
 /// Read a run directory's state from its files. A run is finished when an `end` event
-/// reached its `t_max` (an interrupted run also writes `end`, at fewer steps).
+/// reached its `t_max` (an interrupted run also writes `end`, at fewer steps; one whose
+/// `end` line was cut resumes, reaches `t_max` at once and writes it again).
 pub fn run_state(dir: &Path) -> RunState {
     if !dir.exists() {
         return RunState::Missing;
@@ -255,6 +256,7 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     std::fs::write(out.join("experiment.toml"), &text)?;
     let jobs = args
         .jobs
+        .map(|j| j as usize)
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     eprintln!(

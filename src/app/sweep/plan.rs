@@ -120,6 +120,15 @@ fn grid_points(grid: &BTreeMap<String, Vec<toml::Value>>) -> Vec<Vec<(String, Op
     points
 }
 
+fn no_repeats<T: PartialEq + std::fmt::Display>(list: &str, values: &[T]) -> Result<()> {
+    for (i, v) in values.iter().enumerate() {
+        if values[..i].contains(v) {
+            bail!("{list} lists {v} twice: each run would be planned twice; give every value once");
+        }
+    }
+    Ok(())
+}
+
 /// The runs of an experiment, in a stable order (map, method, grid point, seed).
 pub fn plan(exp: &Experiment, full: bool) -> Result<Vec<PlannedRun>> {
     let (steps, seeds) = match (&exp.full, full) {
@@ -130,6 +139,15 @@ pub fn plan(exp: &Experiment, full: bool) -> Result<Vec<PlannedRun>> {
         (None, true) => bail!("the experiment '{}' has no [full] budget", exp.name),
         (_, false) => (exp.steps, exp.seeds.clone()),
     };
+    // A value given twice would plan one run twice (one directory, two lanes racing
+    // for its lock): refused by name.
+    no_repeats("seeds", &seeds)?;
+    no_repeats("maps", &exp.maps)?;
+    no_repeats("methods", &exp.methods)?;
+    for (key, values) in &exp.grid {
+        let texts: Vec<String> = values.iter().map(value_text).collect();
+        no_repeats(&format!("grid.{key}"), &texts)?;
+    }
     let fixed: Vec<String> = exp
         .set
         .iter()
