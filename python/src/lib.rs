@@ -144,6 +144,25 @@ impl Arena {
         if episode_limit == Some(0) {
             return Err(PyValueError::new_err("episode_limit must be at least 1"));
         }
+        // The trainer's config refuses the same: a NaN or an infinite reward makes every
+        // step's reward NaN, a zero scale rate makes every reward 0.
+        for (name, v) in [
+            ("reward_death_value", reward_death_value),
+            ("reward_win", reward_win),
+            ("reward_defeat", reward_defeat),
+            ("reward_negative_scale", reward_negative_scale),
+        ] {
+            if !v.is_finite() {
+                return Err(PyValueError::new_err(format!(
+                    "{name} = {v} must be a finite number"
+                )));
+            }
+        }
+        if !(reward_scale_rate.is_finite() && reward_scale_rate > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "reward_scale_rate = {reward_scale_rate} must be a finite number above 0"
+            )));
+        }
         let cfg = EnvConfig {
             features: FeatureFlags {
                 obs_last_action,
@@ -380,7 +399,8 @@ impl Arena {
         let n = self.env.n_agents();
         if agent >= n {
             return Err(PyValueError::new_err(format!(
-                "agent {agent} does not exist: this map has agents 0..{n}"
+                "agent {agent} does not exist: this map has agents 0-{}",
+                n - 1
             )));
         }
         Ok(())
@@ -407,6 +427,9 @@ type VecStep<'py> = (
     Bound<'py, PyArray1<bool>>,
 );
 
+/// The most arenas one VecArena holds (as `clmarl.MAX_NUM_ENVS`): each takes a few KB.
+const MAX_NUM_ENVS: usize = 1 << 20;
+
 #[pymethods]
 impl VecArena {
     /// `num_envs` copies of `template` (its map, level, ladder and switches); each is
@@ -416,9 +439,19 @@ impl VecArena {
         if num_envs == 0 {
             return Err(PyValueError::new_err("num_envs must be at least 1"));
         }
-        Ok(VecArena {
-            arenas: vec![template.clone(); num_envs],
-        })
+        if num_envs > MAX_NUM_ENVS {
+            return Err(PyValueError::new_err(format!(
+                "num_envs = {num_envs} is out of range: give 1..{MAX_NUM_ENVS}"
+            )));
+        }
+        let mut arenas = Vec::new();
+        arenas.try_reserve_exact(num_envs).map_err(|_| {
+            pyo3::exceptions::PyMemoryError::new_err(format!(
+                "not enough memory for {num_envs} arenas: give a smaller num_envs"
+            ))
+        })?;
+        arenas.resize(num_envs, template.clone());
+        Ok(VecArena { arenas })
     }
 
     /// Reset the arenas `indices` from `seeds`, one each.

@@ -299,3 +299,40 @@ def test_a_vec_env_steps_n_arenas_each_as_its_own_env_would():
         vec.step(np.zeros((3, 3), dtype=np.int64))
     # A refused step moves no arena.
     assert np.array_equal(vec.get_obs(), before)
+
+
+def test_bad_input_is_refused_not_truncated_or_crashed():
+    env = StarCraft2Env(map_name="3m", seed=1)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step([1, 1, 1])
+    env.reset()
+    with pytest.raises(ValueError, match="whole numbers.*1.5"):
+        env.step([1.5, 1, 1])
+    with pytest.raises(TypeError, match="string"):
+        env.step("111")
+    # Whole numbers in any integer or float form are actions.
+    env.step(np.array([1.0, 1.0, 1.0]))
+    env.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step([1, 1, 1])
+    for kwargs, field in [({"reward_win": float("nan")}, "reward_win"),
+                          ({"reward_scale_rate": 0}, "reward_scale_rate"),
+                          ({"reward_death_value": float("inf")}, "reward_death_value")]:
+        with pytest.raises(ValueError, match=field):
+            StarCraft2Env(map_name="3m", **kwargs)
+    with pytest.raises(TypeError, match="num_envs must be an integer"):
+        clmarl.VecEnv(map_name="3m", num_envs=2.5)
+    with pytest.raises(ValueError, match="num_envs = 1000000000 is out of range"):
+        clmarl.VecEnv(map_name="3m", num_envs=10**9)
+    with pytest.raises(ValueError, match="out of range"):
+        _clmarl.VecArena(_clmarl.Arena("3m", 7), 10**9)
+    vec = clmarl.VecEnv(map_name="3m", num_envs=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        vec.step(np.ones((2, 3), dtype=np.int64))
+    vec.reset()
+    with pytest.raises(ValueError, match=r"shape \[2, 3\].*got \[6\]"):
+        vec.step(np.ones(6))
+    vec.step(np.ones((2, 3), dtype=np.int64))
+    vec.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        vec.step(np.ones((2, 3), dtype=np.int64))

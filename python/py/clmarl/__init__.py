@@ -45,6 +45,37 @@ def _checked_seed(seed: Any) -> int:
     return int(seed)
 
 
+# The most arenas one VecEnv holds: each takes a few KB, so this is gigabytes already.
+MAX_NUM_ENVS = 1 << 20
+
+
+def _checked_count(name: str, value: Any, most: int) -> int:
+    """A count given as an integer (not a float, a bool or a string) in 1..=most."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if not 1 <= value <= most:
+        raise ValueError(f"{name} = {value} is out of range: give 1..{most}")
+    return int(value)
+
+
+def _checked_actions(actions: Any, shape_hint: str) -> np.ndarray:
+    """Actions as int64, refusing what is not a whole number (a float with a fraction,
+    a string, a bool) instead of truncating it."""
+    if isinstance(actions, (str, bytes)):
+        raise TypeError(f"actions must be integers ({shape_hint}), got the string {actions!r}")
+    arr = np.asarray(actions)
+    if arr.dtype.kind in "iu":
+        return arr.astype(np.int64, copy=False)
+    if arr.dtype.kind == "f":
+        fractional = arr[~np.isfinite(arr) | (arr != np.round(arr))]
+        if fractional.size:
+            raise ValueError(
+                f"actions must be whole numbers ({shape_hint}): {fractional.flat[0]!r} is not"
+            )
+        return arr.astype(np.int64)
+    raise TypeError(f"actions must be integers ({shape_hint}), got {arr.dtype} values")
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     """The arena seed of episode ``episode`` (from 0) of an env seeded ``seed``."""
     return seed * 1_000_003 + episode
@@ -132,11 +163,14 @@ class StarCraft2Env:
         self._timeouts = 0
         self._over = True
         self._started = False
+        self._closed = False
 
     # --- SMAC's API ---------------------------------------------------------------
 
     def reset(self):
         """Start an episode; returns (obs, state) as SMAC's does."""
+        if self._closed:
+            raise RuntimeError("this env is closed: make a new StarCraft2Env")
         self._arena.reset(_episode_seed(self._seed, self._episodes))
         self._episodes += 1
         self._over = False
@@ -145,9 +179,16 @@ class StarCraft2Env:
 
     def step(self, actions: Sequence[int]):
         """Every agent's action -> (reward, terminated, info)."""
+        if self._closed:
+            raise RuntimeError("this env is closed: make a new StarCraft2Env")
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        reward, terminated, info = self._arena.step([int(a) for a in actions])
+        acts = _checked_actions(actions, f"one per agent, {self.n_agents} agents")
+        if acts.ndim != 1:
+            raise ValueError(
+                f"step needs one action per agent: a list of {self.n_agents}, got shape {acts.shape}"
+            )
+        reward, terminated, info = self._arena.step(acts.tolist())
         self._steps += 1
         if terminated:
             self._over = True
@@ -166,8 +207,17 @@ class StarCraft2Env:
     def get_obs_array(self) -> np.ndarray:
         return self._arena.obs()
 
+    def _agent(self, agent_id: Any) -> int:
+        if isinstance(agent_id, bool) or not isinstance(agent_id, (int, np.integer)):
+            raise TypeError(f"agent_id must be an integer, got {agent_id!r}")
+        if not 0 <= agent_id < self.n_agents:
+            raise ValueError(
+                f"agent {agent_id} does not exist: this map has agents 0-{self.n_agents - 1}"
+            )
+        return int(agent_id)
+
     def get_obs_agent(self, agent_id: int) -> np.ndarray:
-        return self._arena.obs_agent(int(agent_id))
+        return self._arena.obs_agent(self._agent(agent_id))
 
     def get_obs_size(self) -> int:
         return self._arena.info()["obs_shape"]
@@ -185,7 +235,7 @@ class StarCraft2Env:
         return self._arena.avail()
 
     def get_avail_agent_actions(self, agent_id: int) -> np.ndarray:
-        return self._arena.avail_agent(int(agent_id))
+        return self._arena.avail_agent(self._agent(agent_id))
 
     def get_total_actions(self) -> int:
         return self.n_actions
@@ -214,7 +264,7 @@ class StarCraft2Env:
         raise NotImplementedError("the arena has no game window: record battles with clmarl.record")
 
     def close(self) -> None:
-        pass
+        self._closed = True
 
     def seed(self) -> int:
         return self._seed
@@ -264,9 +314,11 @@ class VecEnv:
         passed = _switches(kwargs)
         template = _clmarl.Arena(map_name, _level(difficulty), ladder=ladder,
                                  episode_limit=episode_limit, **passed)
-        self._vec = _clmarl.VecArena(template, int(num_envs))
-        self.num_envs = int(num_envs)
+        self.num_envs = _checked_count("num_envs", num_envs, MAX_NUM_ENVS)
+        self._vec = _clmarl.VecArena(template, self.num_envs)
         self._seed = _checked_seed(seed)
+        self._started = False
+        self._closed = False
         self._episodes = np.zeros(self.num_envs, dtype=np.int64)
         info = self._vec.info()
         self.n_agents, self.n_actions = info["n_agents"], info["n_actions"]
@@ -280,11 +332,24 @@ class VecEnv:
 
     def reset(self):
         """Start every arena's next episode; returns (obs, state)."""
+        if self._closed:
+            raise RuntimeError("this VecEnv is closed: make a new one")
         self._reset(range(self.num_envs))
+        self._started = True
         return self.get_obs(), self.get_state()
 
     def step(self, actions):
-        reward, done, won, timed_out = self._vec.step(np.asarray(actions, dtype=np.int64))
+        if self._closed:
+            raise RuntimeError("this VecEnv is closed: make a new one")
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        shape = (self.num_envs, self.n_agents)
+        acts = _checked_actions(actions, f"shape [{shape[0]}, {shape[1]}]: arenas, agents")
+        if acts.shape != shape:
+            raise ValueError(
+                f"actions must have shape [{shape[0]}, {shape[1]}] (arenas, agents), got {list(acts.shape)}"
+            )
+        reward, done, won, timed_out = self._vec.step(np.ascontiguousarray(acts))
         ended = np.nonzero(done)[0]
         if len(ended):
             self._reset(ended)
@@ -308,7 +373,7 @@ class VecEnv:
         self._vec.set_difficulty(_level(difficulty))
 
     def close(self) -> None:
-        pass
+        self._closed = True
 
 
 @dataclass(frozen=True)
