@@ -8,5 +8,6 @@
 
 pub mod app;
 pub use clmarl_core::arena;
+pub mod panics;
 pub mod train;
 pub mod viz;

@@ -96,14 +96,17 @@ fn comparable(rs: &[CycleRecord]) -> Vec<CycleRecord> {
         .collect()
 }
 
-/// The latest checkpoint's state without its wall time.
+/// The latest checkpoint's state without its wall time and the config it records.
 fn final_state(run_dir: &Path) -> serde_json::Value {
     let p = checkpoint::latest(run_dir)
         .unwrap()
         .join(checkpoint::STATE_FILE);
     let mut v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
-    v.as_object_mut().unwrap().remove("wall_time_s");
+    // The config it trained with differs by `save_every_secs` where a test sets it.
+    for field in ["wall_time_s", "config"] {
+        v.as_object_mut().unwrap().remove(field);
+    }
     v
 }
 
@@ -233,6 +236,26 @@ fn resume_err(dir: &Path) -> String {
     }
 }
 
+/// Rewrite a checkpoint's manifest to match its files as they are now.
+fn reseal(ckpt: &Path) {
+    let mut m = checkpoint::Manifest::default();
+    for e in std::fs::read_dir(ckpt).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().to_string();
+        if name == checkpoint::MANIFEST_FILE {
+            continue;
+        }
+        let bytes = std::fs::read(&p).unwrap();
+        let sum = checkpoint::FileSum {
+            bytes: bytes.len() as u64,
+            crc32: crc32fast::hash(&bytes),
+        };
+        m.files.insert(name, sum);
+    }
+    let text = serde_json::to_string_pretty(&m).unwrap();
+    std::fs::write(ckpt.join(checkpoint::MANIFEST_FILE), text).unwrap();
+}
+
 #[test]
 fn a_damaged_checkpoint_is_an_error_naming_the_file_and_resume_falls_back() {
     let tmp = tempfile::tempdir().unwrap();
@@ -278,23 +301,44 @@ fn a_damaged_checkpoint_is_an_error_naming_the_file_and_resume_falls_back() {
     }
     checkpoint::verify(&latest).unwrap();
 
-    // Without a manifest (an older checkpoint), NaNs in a tensor are still refused.
+    // Without a manifest nothing can be checked: the checkpoint is refused by name, a
+    // resume falls back to the newest checked one, eval and init_from refuse it.
     let manifest = latest.join(checkpoint::MANIFEST_FILE);
     let kept_manifest = std::fs::read(&manifest).unwrap();
     std::fs::remove_file(&manifest).unwrap();
+    let err = format!("{:#}", checkpoint::verify(&latest).unwrap_err());
+    assert!(
+        err.contains("manifest.json") && err.contains("not used"),
+        "{err}"
+    );
+    let point = checkpoint::resume_point(dir).unwrap();
+    assert_ne!(point.dir, latest);
+    assert!(point.note.unwrap().contains("manifest.json"));
+    let err = format!("{:#}", checkpoint::resolve(&latest).unwrap_err());
+    assert!(err.contains("manifest.json"), "{err}");
+    std::fs::write(&manifest, &kept_manifest).unwrap();
+    std::fs::write(dir.join("checkpoints/latest"), name(&latest).as_bytes()).unwrap();
+
+    // NaNs in a tensor under a manifest that matches them (weights that diverged before
+    // the save): not usable either, and a resume falls back past them.
     let mut nan = good.clone();
     let n = nan.len();
     for k in 0..6 {
         nan[n - 4 * (k + 1)..n - 4 * k].copy_from_slice(&f32::NAN.to_le_bytes());
     }
     std::fs::write(&model, &nan).unwrap();
-    let err = resume_err(dir);
+    reseal(&latest);
+    checkpoint::verify(&latest).unwrap();
+    let point = checkpoint::resume_point(dir).unwrap();
+    assert_ne!(point.dir, latest);
+    let note = point.note.unwrap();
     assert!(
-        err.contains("non-finite") && err.contains("model.safetensors"),
-        "{err}"
+        note.contains("non-finite") && note.contains("model.safetensors"),
+        "{note}"
     );
     std::fs::write(&model, &good).unwrap();
     std::fs::write(&manifest, kept_manifest).unwrap();
+    std::fs::write(dir.join("checkpoints/latest"), name(&latest).as_bytes()).unwrap();
 
     // `latest` pointing at nothing (a crash between two renames of an older layout).
     std::fs::write(dir.join("checkpoints/latest"), b"cycle_999999").unwrap();
@@ -321,6 +365,102 @@ fn a_damaged_checkpoint_is_an_error_naming_the_file_and_resume_falls_back() {
     assert!(point.note.unwrap().contains("adopted"));
     assert!(!tmp_ckpt.exists());
     Trainer::resume(dir, RunOptions::default()).unwrap();
+}
+
+fn events_of(dir: &Path) -> Vec<clmarl::train::run::telemetry::TrainEvent> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// A resume says what it changed or found missing, on the terminal under --quiet too,
+/// and one that fails leaves the run's files as they were.
+#[test]
+fn a_resume_says_what_changed_and_a_failed_one_changes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let latest = finished_run(dir);
+    let name = latest.file_name().unwrap().to_string_lossy().to_string();
+    let read = |f: &str| std::fs::read(dir.join(f)).unwrap();
+
+    // From an earlier checkpoint a resume drops the later metrics, but one that fails
+    // (a network the checkpoint does not fit) has dropped nothing, nor written its config.
+    std::fs::write(dir.join("checkpoints/latest"), b"cycle_000002").unwrap();
+    let (metrics, config) = (read("metrics.jsonl"), read("config.toml"));
+    let err = match Trainer::resume_with(dir, RunOptions::default(), &["rnn_hidden_dim=32".into()])
+    {
+        Ok(_) => panic!("a resume with another network"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(err.contains("shape"), "{err}");
+    assert_eq!(
+        read("metrics.jsonl"),
+        metrics,
+        "a failed resume kept every line"
+    );
+    assert_eq!(read("config.toml"), config);
+    std::fs::write(dir.join("checkpoints/latest"), name.as_bytes()).unwrap();
+    let err = match Trainer::resume_with(dir, RunOptions::default(), &["map=8m".into()]) {
+        Ok(_) => panic!("a resume onto another map"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(err.contains("keeps its map"), "{err}");
+
+    // --set on a resume: written to config.toml and said, as is a hand edit.
+    drop(Trainer::resume_with(dir, RunOptions::default(), &["lr=0.0001".into()]).unwrap());
+    let cfg = TrainConfig::of_run(dir).unwrap();
+    assert_eq!(cfg.lr, 0.0001);
+    let said = |kind: &str, what: &str| {
+        events_of(dir)
+            .iter()
+            .any(|e| e.kind == kind && e.message.contains(what))
+    };
+    assert!(
+        said("config", "lr: 0.0005 -> 0.0001"),
+        "{:?}",
+        events_of(dir)
+    );
+    let edited = std::fs::read_to_string(dir.join("config.toml"))
+        .unwrap()
+        .replace("t_max = 1500", "t_max = 2000");
+    std::fs::write(dir.join("config.toml"), edited).unwrap();
+    let out = resume(dir, &["--no-rrd", "--headless"], &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        said("config", "t_max: 1500 -> 2000"),
+        "{:?}",
+        events_of(dir)
+    );
+    assert!(text(&out).contains("warning: [config]"), "{}", text(&out));
+
+    // A deleted metrics.jsonl is said, not passed over.
+    std::fs::remove_file(dir.join("metrics.jsonl")).unwrap();
+    drop(Trainer::resume(dir, RunOptions::default()).unwrap());
+    assert!(
+        said("recover", "metrics.jsonl was missing"),
+        "{:?}",
+        events_of(dir)
+    );
+
+    // --quiet still shows a fallback to an older checkpoint.
+    let latest = checkpoint::latest(dir).unwrap();
+    let model = latest.join(checkpoint::MODEL_FILE);
+    let mut bytes = std::fs::read(&model).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x10;
+    std::fs::write(&model, bytes).unwrap();
+    let out = resume(dir, &["--no-rrd", "--headless"], &[]);
+    assert!(text(&out).contains("warning: [recover]"), "{}", text(&out));
+
+    // Checkpoints deleted from a run that had evaluations: said as that.
+    std::fs::remove_dir_all(dir.join("checkpoints")).unwrap();
+    let err = resume_err(dir);
+    assert!(
+        err.contains("deleted or moved") && !err.contains("stopped before its first one"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -457,6 +597,18 @@ fn refused_input_leaves_no_files_and_never_panics() {
         ),
         (&["--set", "test_nepisode=0"], "test_nepisode = 0"),
         (&["--map", "4x4"], "unknown map"),
+        (&["--threads", "0"], "0 is not in 1..=1024"),
+        (&["--interop-threads", "0"], "0 is not in 1..=1024"),
+        (&["--rrd-rollover", "0"], "--rrd-rollover"),
+        (
+            &["--record-battles", "bogus"],
+            "every:K (K >= 1) or current",
+        ),
+        (
+            &["--record-battles", "every:0"],
+            "every:K (K >= 1) or current",
+        ),
+        (&["--connect", "rerun+http://[bad"], "cannot connect"),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["train", "--headless", "--quiet", "--run-dir", d];
@@ -468,6 +620,43 @@ fn refused_input_leaves_no_files_and_never_panics() {
         assert!(!said.contains("panicked"), "{extra:?}: {said}");
         assert!(!dir.exists(), "{extra:?} left {}", dir.display());
     }
+    for sub in [&["maps"][..], &["info"], &["eval", "--checkpoint", d]] {
+        let mut args = sub.to_vec();
+        args.extend(["--threads", "0"]);
+        let out = clmarl_env(&args, &[]);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(!text(&out).contains("panicked"), "{args:?}: {}", text(&out));
+    }
+    // A port that is taken is refused before the run directory exists, so the same
+    // command on a free port then starts.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port().to_string();
+    let base = [
+        "train",
+        "--headless",
+        "--quiet",
+        "--no-rrd",
+        "--run-dir",
+        d,
+        "--steps",
+        "200",
+    ];
+    for flag in [
+        vec!["--serve", &*format!("127.0.0.1:{port}")],
+        vec!["--serve-web", &*port],
+    ] {
+        let mut args = base.to_vec();
+        args.extend(flag.iter().copied());
+        let out = clmarl_env(&args, &[]);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(text(&out).contains("choose a free port"), "{}", text(&out));
+        assert!(!dir.exists(), "{args:?} left {}", dir.display());
+    }
+    let mut args = base.to_vec();
+    args.extend(["--set", "test_interval=100", "--set", "test_nepisode=1"]);
+    let out = clmarl_env(&args, &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    std::fs::remove_dir_all(&dir).unwrap();
     let out = common::clmarl(&["eval", "--checkpoint", d, "--episodes", "0"]);
     assert!(!out.status.success());
     assert!(text(&out).contains("--episodes"), "{}", text(&out));
@@ -477,6 +666,107 @@ fn refused_input_leaves_no_files_and_never_panics() {
     assert!(!out.status.success());
     assert!(text(&out).contains("holds no maps"), "{}", text(&out));
     assert!(!text(&out).contains("all maps match"));
+}
+
+/// Networks too large for memory are an error naming their sizes (libtorch's allocator
+/// panics), and the run directory is gone again. The child's address space is capped so
+/// that the allocation fails on any machine.
+#[test]
+fn networks_that_do_not_fit_are_an_error_naming_their_size() {
+    use std::os::unix::process::CommandExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let mut c = Command::new(env!("CARGO_BIN_EXE_clmarl"));
+    c.args([
+        "train",
+        "--headless",
+        "--quiet",
+        "--no-rrd",
+        "--map",
+        "3m",
+        "--steps",
+        "500",
+    ])
+    .args([
+        "--set",
+        "rnn_hidden_dim=65536",
+        "--run-dir",
+        dir.to_str().unwrap(),
+    ])
+    .env_remove(KILL)
+    .env_remove(DISK);
+    // SAFETY: setrlimit is async-signal-safe and touches only the child.
+    unsafe {
+        c.pre_exec(|| {
+            let cap = libc::rlimit {
+                rlim_cur: 16 << 30,
+                rlim_max: 16 << 30,
+            };
+            if libc::setrlimit(libc::RLIMIT_AS, &cap) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let out = c.output().unwrap();
+    let said = text(&out);
+    assert!(!out.status.success(), "{said}");
+    assert!(
+        said.contains("cannot build the networks with rnn_hidden_dim = 65536"),
+        "{said}"
+    );
+    assert!(
+        !said.contains("panicked") && !said.contains("backtrace"),
+        "{said}"
+    );
+    assert!(!dir.exists(), "left {}", dir.display());
+}
+
+/// A viewer that never answers (`--connect` to a closed port) costs the live stream,
+/// never the process: the run ends and exits.
+#[test]
+fn an_unreachable_viewer_never_keeps_the_process_alive() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_clmarl"))
+        .args([
+            "train",
+            "--headless",
+            "--quiet",
+            "--map",
+            "3m",
+            "--steps",
+            "300",
+        ])
+        .args(["--set", "test_interval=150", "--set", "test_nepisode=1"])
+        .args([
+            "--connect",
+            "127.0.0.1:1",
+            "--run-dir",
+            dir.to_str().unwrap(),
+        ])
+        .env_remove(KILL)
+        .env_remove(DISK)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let limit = std::time::Duration::from_secs(120);
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let status = status.unwrap_or_else(|| panic!("still running after {limit:?}"));
+    assert!(status.success(), "{status:?}");
+    assert!(!dir.join("control.sock").exists() && !dir.join("control.json").exists());
 }
 
 #[test]
@@ -706,6 +996,24 @@ fn replay_tells_damage_from_a_missing_footer_and_repairs_both() {
     assert!(back.truncated.is_none() && back.corrupted.is_none());
     assert_eq!(rows(&repaired), rows(&cut));
     assert!(rows(&cut) > 0);
+    // A second repair never overwrites the first copy (nor anything else at its name).
+    std::fs::write(&repaired, "precious").unwrap();
+    let again = clmarl_env(
+        &["replay", "--list", "--repair", cut.to_str().unwrap()],
+        &[],
+    );
+    assert!(!again.status.success());
+    assert!(text(&again).contains("already exists"), "{}", text(&again));
+    assert_eq!(std::fs::read_to_string(&repaired).unwrap(), "precious");
+    std::fs::remove_file(&repaired).unwrap();
+    assert!(
+        clmarl_env(
+            &["replay", "--list", "--repair", cut.to_str().unwrap()],
+            &[]
+        )
+        .status
+        .success()
+    );
     // Rerun's own verifier accepts the repaired copy and refuses the cut one.
     let rerun = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/rerun");
     if rerun.exists() {
@@ -771,6 +1079,20 @@ fn replay_tells_damage_from_a_missing_footer_and_repairs_both() {
         damaged_seen >= 2,
         "only {damaged_seen} of 4 scribbles read as damage"
     );
+
+    // A run directory whose metrics.jsonl has a bad line still lists its recording.
+    let run = tmp.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    std::fs::copy(&full, run.join("recording.rrd")).unwrap();
+    std::fs::write(run.join("metrics.jsonl"), "{\"cycle\":0}\n{3: 4}\n{}\n").unwrap();
+    let out = clmarl_env(&["replay", "--list", run.to_str().unwrap()], &[]);
+    let said = text(&out);
+    assert!(out.status.success(), "{said}");
+    assert!(
+        said.contains("no curves") && said.contains("metrics.jsonl line 1"),
+        "{said}"
+    );
+    assert!(said.contains("recording.rrd"), "{said}");
 }
 
 /// `--set schedule=flexdiff:PRESET` is the preset's fields, and `--set flexdiff.*`
@@ -840,6 +1162,21 @@ fn one_run_directory_trains_in_one_process_at_a_time() {
     let out = resume(&dir, &["--no-rrd"], &[]);
     assert!(!out.status.success());
     assert!(text(&out).contains("in use"), "{}", text(&out));
+    // A fresh start there is told the same (not to --resume or --restart a live run).
+    let fresh_start = Trainer::new(
+        small(500),
+        RunOptions {
+            run_dir: dir.clone(),
+            ..Default::default()
+        },
+    );
+    let err = format!("{:#}", fresh_start.err().unwrap());
+    assert!(
+        err.contains("in use by another clmarl process")
+            && err.contains(&std::process::id().to_string())
+            && !err.contains("--restart"),
+        "{err}"
+    );
     drop(first);
     Trainer::resume(&dir, RunOptions::default()).unwrap();
     // A run starting in a directory that another process has locked but not written to
@@ -857,4 +1194,17 @@ fn one_run_directory_trains_in_one_process_at_a_time() {
     assert!(format!("{:#}", refused.err().unwrap()).contains("in use"));
     assert!(fresh.join(".lock").exists() && !fresh.join("config.toml").exists());
     drop(held);
+    // What a kill in the first moments leaves (the lock and a half-written config under
+    // its temporary name) takes a new run as it is.
+    std::fs::write(fresh.join(".config.toml.tmp-99999"), "map = \"3").unwrap();
+    Trainer::new(
+        small(500),
+        RunOptions {
+            run_dir: fresh.clone(),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(!fresh.join(".config.toml.tmp-99999").exists());
+    assert!(fresh.join("config.toml").exists());
 }

@@ -141,6 +141,18 @@ fn a_non_finite_loss_stops_with_a_clear_error_and_keeps_the_checkpoint() {
     assert!(err.contains("last good checkpoint"), "{err}");
     let latest = clmarl::train::run::checkpoint::latest(dir.path()).unwrap();
     assert!(latest.join("model.safetensors").exists());
+    // The advice can be followed as given: a resume with a lower lr trains on.
+    assert!(
+        err.contains("--resume") && err.contains("--set lr="),
+        "{err}"
+    );
+    drop(t);
+    let at = clmarl::train::run::checkpoint::read_state_steps(&latest).unwrap();
+    let sets = ["lr=0.0005".to_string(), format!("t_max={}", at + 600)];
+    let opts = RunOptions::default();
+    let mut resumed = Trainer::resume_with(dir.path(), opts, &sets).unwrap();
+    resumed.run().unwrap();
+    assert!(resumed.state.t_env >= at + 600);
 }
 
 #[derive(Clone, Default)]
@@ -265,7 +277,7 @@ fn bad_input_is_refused_before_training() {
             &["train", "--set", "schedule=flexdiff:nope", "--headless"],
             "unknown FlexDiff preset",
         ),
-        (&["eval", "--checkpoint", "/nonexistent"], "no checkpoint"),
+        (&["eval", "--checkpoint", "/nonexistent"], "/nonexistent does not exist"),
         (
             &[
                 "eval",

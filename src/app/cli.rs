@@ -10,11 +10,11 @@ use std::path::PathBuf;
     about = "CL-MARL: curriculum QMIX agents in a SMAC-compatible arena"
 )]
 pub struct Cli {
-    /// libtorch intra-op threads (1 is fastest for QMIX-sized networks on 2 cores).
-    #[arg(long, global = true, default_value_t = 1)]
+    /// libtorch intra-op threads, 1..=1024 (1 is fastest for QMIX-sized networks on 2 cores).
+    #[arg(long, global = true, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..=1024))]
     pub threads: i32,
-    /// libtorch inter-op threads.
-    #[arg(long, global = true, default_value_t = 1)]
+    /// libtorch inter-op threads, 1..=1024.
+    #[arg(long, global = true, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..=1024))]
     pub interop_threads: i32,
     #[command(subcommand)]
     pub command: Command,
@@ -245,8 +245,10 @@ pub struct TrainArgs {
     /// Run directory (default runs/MAP/METHOD/seedS-TIMESTAMP).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the run in this directory from its newest complete checkpoint.
-    #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "set", "run_dir", "init_from"])]
+    /// Continue the run in this directory from its newest complete checkpoint. With
+    /// --set, the run's config changes from here on (e.g. --set lr=0.0001 after a NaN;
+    /// written to its config.toml and said in its events); map and method stay.
+    #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "run_dir", "init_from"])]
     pub resume: Option<PathBuf>,
     /// Start a run that stopped before its first checkpoint again from step 0 (with
     /// --resume RUN_DIR, or --run-dir RUN_DIR and a new config); its files are kept in
@@ -275,13 +277,13 @@ pub struct TrainArgs {
     /// Do not write a recording file.
     #[arg(long, conflicts_with = "rrd")]
     pub no_rrd: bool,
-    /// Start a new recording file every N evaluation cycles.
-    #[arg(long)]
+    /// Start a new recording file every N evaluation cycles (N >= 1).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub rrd_rollover: Option<u64>,
     /// Which evaluation battles to record: none, every, every:K (the first test battle of
     /// every K-th cycle), current (the first battle at the current training level).
     #[arg(long, default_value = "every:5")]
-    pub record_battles: String,
+    pub record_battles: crate::viz::sink::BattleSelection,
     /// Stream live to a Rerun viewer that this run starts (needs a display).
     #[arg(long)]
     pub spawn_viewer: bool,

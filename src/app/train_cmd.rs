@@ -159,9 +159,23 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             p.display()
         );
     }
+    // Every server and connection the run streams to is up before the run directory is
+    // touched: a taken port or a bad address leaves nothing that blocks the retry.
+    let serving = bind_servers(args)?;
+    let connected = match &args.connect {
+        Some(addr) => Some(crate::viz::viewer::connect(addr)?),
+        None => None,
+    };
     let mut trainer = match (&args.resume, args.restart) {
-        (Some(dir), false) => Trainer::resume(dir, opts)?,
-        (Some(dir), true) => Trainer::restart(dir, None, opts)?,
+        (Some(dir), false) => Trainer::resume_with(dir, opts, &args.set)?,
+        (Some(dir), true) if args.set.is_empty() => Trainer::restart(dir, None, opts)?,
+        (Some(dir), true) => {
+            let mut cfg = TrainConfig::of_run(dir)?;
+            for s in &args.set {
+                cfg.set(s)?;
+            }
+            Trainer::restart(dir, Some(cfg), opts)?
+        }
         (None, restart) => {
             let cfg = resolve_config(args)?;
             match (&args.run_dir, restart) {
@@ -176,11 +190,14 @@ pub fn train(args: &TrainArgs, threads: Threads) -> Result<ExitCode> {
             }
         }
     };
-    let served = serve_stream(args, &trainer.opts.run_dir)?;
+    let served = match serving {
+        Some(s) => Some(announce_servers(s, args, &trainer.opts.run_dir)?),
+        None => None,
+    };
     let viewer = attach_rerun(
         &mut trainer,
         args,
-        embedded_stream,
+        embedded_stream.or(connected),
         served.as_ref().map(|s| &s.served),
     )?;
     // The run's commands: from its dashboard and from its control endpoint alike.
@@ -239,18 +256,25 @@ impl Drop for Serving {
     }
 }
 
-/// `--serve` / `--serve-web`: Rerun's servers for this run, their URLs printed and
-/// written to RUN_DIR/serve.json. A port that cannot be served is an error before the
-/// run starts.
-fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<Serving>> {
+/// `--serve` / `--serve-web`: Rerun's servers for this run. A port that cannot be served
+/// is an error before the run starts.
+fn bind_servers(args: &TrainArgs) -> Result<Option<crate::viz::serve::Served>> {
     use crate::viz::serve;
     let Some(addr) = args.serve.or(args.serve_web.map(|_| serve::DEFAULT_ADDR)) else {
         return Ok(None);
     };
-    let served = serve::serve(addr, args.serve_memory, args.serve_web)?;
-    std::fs::create_dir_all(run_dir)?;
-    let file = run_dir.join(serve::SERVE_FILE);
-    std::fs::write(&file, serde_json::to_string_pretty(&served.urls)?)?;
+    serve::serve(addr, args.serve_memory, args.serve_web).map(Some)
+}
+
+/// The served URLs, printed and written to RUN_DIR/serve.json.
+fn announce_servers(
+    served: crate::viz::serve::Served,
+    args: &TrainArgs,
+    run_dir: &Path,
+) -> Result<Serving> {
+    let file = run_dir.join(crate::viz::serve::SERVE_FILE);
+    std::fs::write(&file, serde_json::to_string_pretty(&served.urls)?)
+        .with_context(|| format!("writing {}", file.display()))?;
     if !args.quiet {
         eprintln!(
             "serving the Rerun stream at {} (open it with `rerun {}`), keeping up to {} of history",
@@ -260,7 +284,7 @@ fn serve_stream(args: &TrainArgs, run_dir: &Path) -> Result<Option<Serving>> {
             eprintln!("serving Rerun's web viewer at {web}");
         }
     }
-    Ok(Some(Serving { served, file }))
+    Ok(Serving { served, file })
 }
 
 /// The run's control endpoint (`app::control`): `clmarl control` and `clmarl dashboard`
@@ -347,17 +371,18 @@ fn use_dashboard(args: &TrainArgs) -> bool {
     !args.headless && crate::viz::viewer::has_display()
 }
 
-/// Add the Rerun sink: a file (default RUN_DIR/recording.rrd) and/or a live viewer.
+/// Add the Rerun sink: a file (default RUN_DIR/recording.rrd) and/or a live viewer
+/// (`given`: the embedded viewer's stream or `--connect`'s, made before the run started).
 /// Returns the viewer process we started, if any (it is closed when dropped).
 fn attach_rerun(
     trainer: &mut Trainer,
     args: &TrainArgs,
-    embedded: Option<rerun::RecordingStream>,
+    given: Option<rerun::RecordingStream>,
     served: Option<&crate::viz::serve::Served>,
 ) -> Result<Option<crate::viz::viewer::ViewerProcess>> {
     use crate::viz::sink::{BattleSelection, RerunSink};
-    use crate::viz::viewer::{ViewerProcess, connect, has_display};
-    let battles: BattleSelection = args.record_battles.parse().map_err(anyhow::Error::msg)?;
+    use crate::viz::viewer::{ViewerProcess, has_display};
+    let battles: BattleSelection = args.record_battles;
     // The run's own recording goes on in its next part (a resume never overwrites what
     // was recorded before); an --rrd file was checked before the run started.
     let rrd = match (&args.rrd, args.no_rrd) {
@@ -380,14 +405,12 @@ fn attach_rerun(
             }
         );
     }
-    let want_viewer = embedded.is_none()
+    let want_viewer = given.is_none()
         && !args.no_viewer
         && (args.spawn_viewer
             || (use_dashboard(args) && crate::viz::viewer::find_viewer().is_some()));
-    let live = if embedded.is_some() {
-        embedded
-    } else if let Some(addr) = &args.connect {
-        Some(connect(addr)?)
+    let live = if given.is_some() {
+        given
     } else if want_viewer {
         if has_display() {
             let mut v = ViewerProcess::spawn(&[], args.ui_nice)?;

@@ -3,6 +3,7 @@
 //! Decoding stops at the first message that does not decode, so a file whose writer was
 //! killed mid-write still yields its complete prefix (and says that it was cut).
 
+use crate::panics::quietly_catch;
 use anyhow::{Context, Result, bail};
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
@@ -26,27 +27,6 @@ pub struct Recording {
     pub corrupted: Option<String>,
     /// Every message up to the first that does not decode (for `repair`).
     messages: Vec<LogMsg>,
-}
-
-/// `f`, with a panic caught and not printed: the caller reports it in words. The
-/// process's panic hook is wrapped once, to stay silent only on this thread and only
-/// while `f` runs; every other panic prints as before.
-fn quietly_catch<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
-    use std::cell::Cell;
-    thread_local! { static QUIET: Cell<bool> = const { Cell::new(false) }; }
-    static WRAPPED: std::sync::Once = std::sync::Once::new();
-    WRAPPED.call_once(|| {
-        let previous = std::panic::take_hook();
-        std::panic::set_hook(Box::new(move |info| {
-            if !QUIET.with(Cell::get) {
-                previous(info);
-            }
-        }));
-    });
-    QUIET.with(|q| q.set(true));
-    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
-    QUIET.with(|q| q.set(false));
-    out
 }
 
 impl Recording {

@@ -74,9 +74,7 @@ fn hostname() -> Option<String> {
 fn check_free(addr: SocketAddr, flag: &str) -> Result<()> {
     std::net::TcpListener::bind(addr)
         .map(drop)
-        .with_context(|| {
-            format!("cannot serve on {addr}; choose a free port with {flag} HOST:PORT")
-        })
+        .with_context(|| format!("cannot serve on {addr}; choose a free port with {flag}"))
 }
 
 /// Serve a new stream at `addr`, keeping at most `memory` of history; with `web_port`,
@@ -86,9 +84,9 @@ pub fn serve(
     memory: rerun::MemoryLimit,
     web_port: Option<u16>,
 ) -> Result<Served> {
-    check_free(addr, "--serve")?;
+    check_free(addr, "--serve HOST:PORT")?;
     if let Some(port) = web_port {
-        check_free(SocketAddr::new(addr.ip(), port), "--serve-web")?;
+        check_free(SocketAddr::new(addr.ip(), port), "--serve-web PORT")?;
     }
     let options = rerun::ServerOptions {
         memory_limit: memory,

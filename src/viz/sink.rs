@@ -35,7 +35,7 @@ impl std::str::FromStr for BattleSelection {
                 .filter(|&k: &u64| k > 0)
                 .map(BattleSelection::EveryKthCycle)
                 .ok_or_else(|| {
-                    format!("--record-battles takes none, every or every:K, got '{other}'")
+                    format!("--record-battles takes none, every, every:K (K >= 1) or current, got '{other}'")
                 }),
         }
     }
@@ -328,6 +328,25 @@ impl Sink for RerunSink {
         }
         for r in &self.live {
             let _ = r.flush_with_timeout(std::time::Duration::from_millis(50));
+        }
+    }
+}
+
+/// How long a live stream may take to deliver what it holds when the sink goes away.
+const LIVE_CLOSE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
+impl Drop for RerunSink {
+    /// A live stream that cannot deliver (a viewer that never answered, or went away)
+    /// is let go without the SDK's shutdown, which would wait on it forever: the run's
+    /// process must end whatever the viewer does. The file stream closes as usual.
+    fn drop(&mut self) {
+        for r in self.live.drain(..) {
+            if let Err(e) = r.flush_with_timeout(LIVE_CLOSE_TIMEOUT) {
+                log::warn!(
+                    "a live Rerun stream could not deliver its last data ({e}); closing without it"
+                );
+                std::mem::forget(r);
+            }
         }
     }
 }

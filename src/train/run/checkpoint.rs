@@ -50,8 +50,9 @@ pub fn save_model(l: &Learner, path: &Path) -> Result<()> {
     Tensor::write_safetensors(&refs, path).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Load tensors written by `save_model` into `l` (same architecture).
-pub fn load_model(l: &mut Learner, path: &Path, optimizer_steps: i64) -> Result<()> {
+/// The tensors of a model file, every one of them finite: a NaN or an infinity (a
+/// checkpoint written from diverged weights) is an error that names the tensor.
+fn read_finite(path: &Path) -> Result<Vec<(String, Tensor)>> {
     let loaded =
         Tensor::read_safetensors(path).with_context(|| format!("reading {}", path.display()))?;
     for (name, t) in &loaded {
@@ -62,11 +63,24 @@ pub fn load_model(l: &mut Learner, path: &Path, optimizer_steps: i64) -> Result<
             .int64_value(&[]);
         if bad > 0 {
             bail!(
-                "{} is damaged: tensor {name} holds {bad} non-finite values (NaN or inf); resume from an earlier checkpoint",
+                "{} is damaged: tensor {name} holds {bad} non-finite values (NaN or inf)",
                 path.display()
             );
         }
     }
+    Ok(loaded)
+}
+
+/// Whether a checkpoint can be continued from: its files match its manifest and its
+/// weights are finite.
+pub fn usable(dir: &Path) -> Result<()> {
+    verify(dir)?;
+    read_finite(&dir.join(MODEL_FILE)).map(drop)
+}
+
+/// Load tensors written by `save_model` into `l` (same architecture).
+pub fn load_model(l: &mut Learner, path: &Path, optimizer_steps: i64) -> Result<()> {
+    let loaded = read_finite(path)?;
     let mut by_name: std::collections::HashMap<String, Tensor> = loaded.into_iter().collect();
     for (prefix, vs) in [
         ("agent", &mut l.agent_vs),
@@ -228,20 +242,17 @@ fn write_manifest(dir: &Path, names: &[&str]) -> Result<()> {
     )
 }
 
-/// Check every file of a checkpoint against its manifest. A checkpoint written before
-/// manifests existed (no manifest, but a model and a state) is accepted as it is.
+/// Check every file of a checkpoint against its manifest. A checkpoint without one is
+/// refused: its files cannot be told from damaged ones (every checkpoint this program
+/// writes has one, written before the directory takes its name, so only outside damage
+/// or a hand-made directory lacks it).
 pub fn verify(dir: &Path) -> Result<()> {
     let mpath = dir.join(MANIFEST_FILE);
     if !mpath.exists() {
-        for f in [MODEL_FILE, STATE_FILE] {
-            if !dir.join(f).exists() {
-                bail!(
-                    "checkpoint {} is incomplete: it has no {f} and no {MANIFEST_FILE}",
-                    dir.display()
-                );
-            }
-        }
-        return Ok(());
+        bail!(
+            "checkpoint {} has no {MANIFEST_FILE}, so its files cannot be checked against damage: it is not used (a resume falls back to the newest checked checkpoint; to evaluate it anyway, restore its manifest)",
+            dir.display()
+        );
     }
     let m = read_manifest(dir)?;
     for (name, want) in &m.files {
@@ -286,14 +297,12 @@ pub fn copy_policy(from: &Path, to: &Path) -> Result<()> {
         std::fs::copy(&src, &dst)
             .with_context(|| format!("cannot copy {} to {}", src.display(), dst.display()))?;
     }
-    if from.join(MANIFEST_FILE).exists() {
-        let mut m = read_manifest(from)?;
-        m.files.remove(BUFFER_FILE);
-        durable::write_atomic(
-            &to.join(MANIFEST_FILE),
-            serde_json::to_string_pretty(&m)?.as_bytes(),
-        )?;
-    }
+    let mut m = read_manifest(from)?;
+    m.files.remove(BUFFER_FILE);
+    durable::write_atomic(
+        &to.join(MANIFEST_FILE),
+        serde_json::to_string_pretty(&m)?.as_bytes(),
+    )?;
     verify(to)
 }
 
@@ -390,6 +399,12 @@ pub fn drop_buffer(ckpt: &Path) -> Result<u64> {
 /// A checkpoint directory, or a run directory's latest checkpoint, verified against its
 /// checksums (a damaged file is an error that names it): `(run directory, checkpoint)`.
 pub fn resolve(path: &Path) -> Result<(PathBuf, PathBuf)> {
+    if !path.exists() {
+        bail!(
+            "{} does not exist: give a run directory or one of its checkpoints (RUN/checkpoints/cycle_N)",
+            path.display()
+        );
+    }
     // Absolute, so that `cycle_N` named from inside RUN/checkpoints finds its run.
     let path = &path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
     if path.join(MODEL_FILE).exists() {
@@ -438,7 +453,7 @@ pub fn resume_point(run_dir: &Path) -> Result<ResumePoint> {
     let dir = checkpoints_dir(run_dir);
     let pointed = latest(run_dir);
     let why = match &pointed {
-        Ok(p) => match verify(p) {
+        Ok(p) => match usable(p) {
             Ok(()) => {
                 return Ok(ResumePoint {
                     dir: p.clone(),
@@ -454,10 +469,16 @@ pub fn resume_point(run_dir: &Path) -> Result<ResumePoint> {
     };
     let mut found: Vec<(bool, u64, bool, PathBuf)> = vec![];
     let mut rejected = vec![];
-    for entry in
-        std::fs::read_dir(&dir).with_context(|| format!("cannot read {}", dir.display()))?
-    {
-        let path = entry?.path();
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    entries.sort();
+    for path in entries {
+        // `latest`'s own checkpoint was refused above, with its reason.
+        if pointed.as_ref().is_ok_and(|p| *p == path) {
+            continue;
+        }
         let name = path
             .file_name()
             .unwrap_or_default()
@@ -471,7 +492,7 @@ pub fn resume_point(run_dir: &Path) -> Result<ResumePoint> {
         if is_tmp && !path.join(MANIFEST_FILE).exists() {
             continue;
         }
-        match verify(&path).and_then(|()| read_state_steps(&path)) {
+        match usable(&path).and_then(|()| read_state_steps(&path)) {
             Ok(t_env) => found.push((path.join(BUFFER_FILE).exists(), t_env, is_tmp, path)),
             Err(e) => rejected.push(format!("{e:#}")),
         }

@@ -89,6 +89,26 @@ pub fn lock_run(run_dir: &Path) -> Result<RunLock> {
     Ok(RunLock { _file: file })
 }
 
+/// The pid of the process that trains in `run_dir` now, if one does (its lock is held).
+pub fn lock_holder(run_dir: &Path) -> Option<String> {
+    use std::io::Read;
+    use std::os::unix::io::AsRawFd;
+    let mut file = std::fs::File::open(run_dir.join(LOCK_FILE)).ok()?;
+    // SAFETY: flock on a descriptor this function owns; closing it releases the lock.
+    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if rc == 0 {
+        return None;
+    }
+    let mut holder = String::new();
+    let _ = file.read_to_string(&mut holder);
+    Some(holder.trim().to_string())
+}
+
+/// Whether `name` is a temporary file of [`write_with`] (`.NAME.tmp-PID`).
+pub fn is_temp_name(name: &str) -> bool {
+    name.starts_with('.') && name.contains(".tmp-")
+}
+
 /// Bytes the disk-full hook still lets through (u64::MAX without the hook).
 fn disk_budget() -> &'static AtomicU64 {
     static BUDGET: std::sync::OnceLock<AtomicU64> = std::sync::OnceLock::new();
@@ -210,7 +230,7 @@ pub fn remove_stray_temps(dir: &Path) {
     };
     for e in entries.filter_map(|e| e.ok()) {
         let name = e.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') && name.contains(".tmp-") && e.path().is_file() {
+        if is_temp_name(&name) && e.path().is_file() {
             let _ = std::fs::remove_file(e.path());
         }
     }
@@ -222,16 +242,23 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Append one line to `path` and fsync it (events, metrics): a crash loses at most the
-/// line being written, and the readers skip a torn last line.
+/// line being written, and the readers skip a torn line. A file that ends in a torn
+/// line (a kill, a cut file) gets its newline first, so the new line stands on its own
+/// instead of being glued onto the torn one.
 pub fn append_line(path: &Path, line: &str) -> Result<()> {
     let run = || -> Result<()> {
         let file = std::fs::OpenOptions::new()
             .create(true)
+            .read(true)
             .append(true)
             .open(path)?;
         let len = file.metadata()?.len();
+        let mut bytes = Vec::with_capacity(line.len() + 2);
+        if len > 0 && !ends_with_newline(&file, len)? {
+            bytes.push(b'\n');
+        }
         let mut f = CountedFile { file };
-        let mut bytes = line.as_bytes().to_vec();
+        bytes.extend_from_slice(line.as_bytes());
         bytes.push(b'\n');
         if let Err(e) = f.write_all(&bytes) {
             // Take a partial line back, so the file ends on a whole record.
@@ -242,6 +269,14 @@ pub fn append_line(path: &Path, line: &str) -> Result<()> {
         Ok(())
     };
     run().with_context(|| format!("writing {}", path.display()))
+}
+
+/// Whether the last of a file's `len` bytes is a newline.
+fn ends_with_newline(file: &std::fs::File, len: u64) -> std::io::Result<bool> {
+    use std::os::unix::fs::FileExt;
+    let mut last = [0u8; 1];
+    file.read_exact_at(&mut last, len - 1)?;
+    Ok(last[0] == b'\n')
 }
 
 /// Exchange two paths atomically (Linux `renameat2(RENAME_EXCHANGE)`): both exist
@@ -297,6 +332,27 @@ mod tests {
         exchange(&x, &y).unwrap();
         assert_eq!(std::fs::read_to_string(y.join("f")).unwrap(), "new");
         assert_eq!(std::fs::read_to_string(x.join("f")).unwrap(), "old");
+    }
+
+    #[test]
+    fn a_line_appended_after_a_torn_one_stands_on_its_own() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("events.jsonl");
+        append_line(&p, r#"{"kind":"start"}"#).unwrap();
+        let mut f = std::fs::OpenOptions::new().append(true).open(&p).unwrap();
+        f.write_all(br#"{"kind":"con"#).unwrap();
+        append_line(&p, r#"{"kind":"resume"}"#).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                r#"{"kind":"start"}"#,
+                r#"{"kind":"con"#,
+                r#"{"kind":"resume"}"#
+            ]
+        );
+        assert!(text.ends_with('\n'));
     }
 
     #[test]

@@ -160,26 +160,55 @@ pub struct MetricsWriter {
 }
 
 impl MetricsWriter {
-    /// Open a run's metrics, keeping existing records up to `keep_until_cycle` (resume).
+    /// Open a run's metrics, keeping existing records up to `keep_until_cycle` (resume),
+    /// and write them back at once.
     pub fn open(run_dir: &Path, keep_until_cycle: Option<u64>) -> Result<MetricsWriter> {
+        let (w, _) = MetricsWriter::read(run_dir, keep_until_cycle)?;
+        w.commit()?;
+        Ok(w)
+    }
+
+    /// A run's metrics up to `keep_until_cycle` (a resume keeps cycles 0..=it), read but
+    /// not yet written back ([`MetricsWriter::commit`]), so a resume that fails later
+    /// leaves the files as they were. What does not hold up is said, not hidden: a
+    /// missing file, missing cycles, lines out of order (dropped).
+    pub fn read(
+        run_dir: &Path,
+        keep_until_cycle: Option<u64>,
+    ) -> Result<(MetricsWriter, Vec<String>)> {
         let jsonl = run_dir.join("metrics.jsonl");
         let csv = run_dir.join("metrics.csv");
-        let mut records = if jsonl.exists() {
-            read_jsonl(&jsonl)?
-        } else {
-            vec![]
+        let mut notes = vec![];
+        let exists = jsonl.exists();
+        let read = if exists { read_jsonl(&jsonl)? } else { vec![] };
+        let records = match keep_until_cycle {
+            Some(c) if !exists => {
+                notes.push(format!(
+                    "metrics.jsonl was missing: the records of cycles 0-{c} are lost (the file starts again at cycle {})",
+                    c + 1
+                ));
+                vec![]
+            }
+            Some(c) => {
+                let (kept, kept_notes) = in_order_until(read, c);
+                notes.extend(kept_notes);
+                kept
+            }
+            None => vec![],
         };
-        match keep_until_cycle {
-            Some(c) => records.retain(|r| r.cycle <= c),
-            None => records.clear(),
-        }
-        let w = MetricsWriter {
-            jsonl,
-            csv,
-            records,
-        };
-        w.rewrite()?;
-        Ok(w)
+        Ok((
+            MetricsWriter {
+                jsonl,
+                csv,
+                records,
+            },
+            notes,
+        ))
+    }
+
+    /// Write the records held back to metrics.jsonl and metrics.csv.
+    pub fn commit(&self) -> Result<()> {
+        self.rewrite()
     }
 
     pub fn records(&self) -> &[CycleRecord] {
@@ -224,6 +253,36 @@ impl MetricsWriter {
     }
 }
 
+/// The records of cycles 0..=`last`, each cycle once and in order (a line that repeats
+/// or goes back is dropped), and what was wrong with them, in words.
+fn in_order_until(read: Vec<CycleRecord>, last: u64) -> (Vec<CycleRecord>, Vec<String>) {
+    let mut notes = vec![];
+    let mut kept: Vec<CycleRecord> = vec![];
+    let mut dropped = 0;
+    for r in read.into_iter().filter(|r| r.cycle <= last) {
+        if kept.last().is_some_and(|k| r.cycle <= k.cycle) {
+            dropped += 1;
+        } else {
+            kept.push(r);
+        }
+    }
+    if dropped > 0 {
+        notes.push(format!(
+            "metrics.jsonl held {dropped} line(s) that repeat or go back to an earlier cycle: dropped"
+        ));
+    }
+    let missing: Vec<u64> = (0..=last)
+        .filter(|c| kept.binary_search_by_key(c, |r| r.cycle).is_err())
+        .collect();
+    if let (Some(first), Some(end)) = (missing.first(), missing.last()) {
+        notes.push(format!(
+            "metrics.jsonl lacks {} of cycles 0-{last} (the first {first}, the last {end}): they are lost",
+            missing.len()
+        ));
+    }
+    (kept, notes)
+}
+
 /// Read a metrics.jsonl file (a torn last line from a killed run is skipped).
 pub fn read_jsonl(path: &Path) -> Result<Vec<CycleRecord>> {
     let text =
@@ -238,4 +297,56 @@ pub fn read_jsonl(path: &Path) -> Result<Vec<CycleRecord>> {
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(cycle: u64) -> CycleRecord {
+        CycleRecord {
+            cycle,
+            env_steps: cycle * 500,
+            ..CycleRecord::default()
+        }
+    }
+
+    #[test]
+    fn a_resume_keeps_each_cycle_once_in_order_and_says_what_is_missing() {
+        let (kept, notes) = in_order_until(vec![at(0), at(1), at(2), at(3)], 2);
+        assert_eq!(kept, vec![at(0), at(1), at(2)]);
+        assert!(notes.is_empty(), "{notes:?}");
+        // A repeated older line at the end, and a gap.
+        let (kept, notes) = in_order_until(vec![at(0), at(2), at(3), at(1)], 3);
+        assert_eq!(kept, vec![at(0), at(2), at(3)]);
+        assert!(notes[0].contains("1 line(s)"), "{notes:?}");
+        assert!(notes[1].contains("lacks 1 of cycles 0-3 (the first 1, the last 1)"));
+        let (kept, notes) = in_order_until(vec![], 4);
+        assert!(kept.is_empty());
+        assert!(notes[0].contains("lacks 5 of cycles 0-4"), "{notes:?}");
+    }
+
+    #[test]
+    fn reading_for_a_resume_writes_nothing_until_committed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = MetricsWriter::open(dir.path(), None).unwrap();
+        for c in 0..4 {
+            w.append(at(c)).unwrap();
+        }
+        let before = std::fs::read(dir.path().join("metrics.jsonl")).unwrap();
+        let (w, notes) = MetricsWriter::read(dir.path(), Some(1)).unwrap();
+        assert!(notes.is_empty());
+        assert_eq!(
+            std::fs::read(dir.path().join("metrics.jsonl")).unwrap(),
+            before
+        );
+        w.commit().unwrap();
+        assert_eq!(
+            read_jsonl(&dir.path().join("metrics.jsonl")).unwrap(),
+            vec![at(0), at(1)]
+        );
+        std::fs::remove_file(dir.path().join("metrics.jsonl")).unwrap();
+        let (_, notes) = MetricsWriter::read(dir.path(), Some(1)).unwrap();
+        assert!(notes.iter().any(|n| n.contains("was missing")), "{notes:?}");
+    }
 }

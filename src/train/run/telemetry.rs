@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 pub enum Command {
     Pause,
     Resume,
-    /// While paused: run one training episode, then pause again.
+    /// Run one training episode, then pause (a running run pauses after it).
     StepEpisode,
     /// Run until the next evaluation cycle has finished, then pause.
     StepCycle,

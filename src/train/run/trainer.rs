@@ -39,6 +39,10 @@ pub struct TrainerState {
     pub cycle_episodes: u64,
     pub cycle_wins: u64,
     pub cycle_return: f64,
+    /// The config (TOML) the run trained with up to this checkpoint: a resume says what
+    /// changed in `config.toml` since, instead of mixing two configs without a word.
+    #[serde(default)]
+    pub config: Option<String>,
 }
 
 static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -70,6 +74,24 @@ pub struct RunOptions {
     pub device: Option<crate::train::config::device::DeviceSpec>,
 }
 
+/// The networks, or an error naming the sizes when they do not fit in memory (libtorch
+/// panics on an allocation it cannot make).
+fn build_learner(cfg: &TrainConfig, dims: Dims, device: tch::Device) -> Result<Learner> {
+    crate::panics::quietly_catch(|| Learner::new(&cfg.learner(), dims, device)).map_err(|p| {
+        let text = crate::panics::message(p.as_ref());
+        let what = text
+            .find("you tried to allocate")
+            .map(|i| text[i..].lines().next().unwrap_or_default().to_string())
+            .unwrap_or_else(|| text.lines().next().unwrap_or_default().to_string());
+        anyhow::anyhow!(
+            "cannot build the networks with rnn_hidden_dim = {}, mixing_embed_dim = {}, hypernet_embed = {} ({what}): choose smaller sizes",
+            cfg.rnn_hidden_dim,
+            cfg.mixing_embed_dim,
+            cfg.hypernet_embed
+        )
+    })
+}
+
 pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
     let mut z = seed
         ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -77,6 +99,77 @@ pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// Event kinds that say something went wrong or changed: on the terminal with --quiet too.
+const WARNINGS: [&str; 3] = ["recover", "nan", "config"];
+
+/// Config keys a resume cannot change: they define the run (its map, its method's
+/// bundle of fields, the model it started from).
+const FIXED_ON_RESUME: [&str; 3] = ["map", "method", "init_from"];
+
+/// Every key whose value differs between two configs (TOML), as `key: old -> new`.
+fn config_changes(before: &str, now: &str) -> Result<Vec<String>> {
+    fn flatten(
+        prefix: &str,
+        t: &toml::Table,
+        out: &mut std::collections::BTreeMap<String, String>,
+    ) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(inner) => flatten(&key, inner, out),
+                other => {
+                    out.insert(key, other.to_string());
+                }
+            }
+        }
+    }
+    let (mut a, mut b) = (Default::default(), Default::default());
+    flatten("", &toml::from_str(before)?, &mut a);
+    flatten("", &toml::from_str(now)?, &mut b);
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let none = "(unset)".to_string();
+    Ok(keys
+        .into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| {
+            format!(
+                "{k}: {} -> {}",
+                a.get(k).unwrap_or(&none),
+                b.get(k).unwrap_or(&none)
+            )
+        })
+        .collect())
+}
+
+/// Why a run directory without checkpoints cannot be resumed, and what to do: a run
+/// stopped before its first checkpoint starts again, one whose checkpoints went missing
+/// is told so.
+fn no_checkpoint_message(run_dir: &Path) -> String {
+    let d = run_dir.display();
+    let restart = format!(
+        "start it again from step 0 with `clmarl train --resume {d} --restart` (its files are kept aside in {d}/{ABORTED_PREFIX}*)"
+    );
+    let cycles = crate::train::run::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))
+        .map(|r| r.len())
+        .unwrap_or(0);
+    if cycles == 0 {
+        return format!("{d} has no checkpoint yet (stopped before its first one): {restart}");
+    }
+    let dir = checkpoint::checkpoints_dir(run_dir);
+    let what = if dir.exists() {
+        format!("{} is empty", dir.display())
+    } else {
+        format!("it has no {} directory", dir.display())
+    };
+    format!(
+        "{d} cannot be continued: {what}, though its metrics.jsonl records {cycles} evaluation cycles, so its checkpoints were deleted or moved; put them back to continue, or {restart}"
+    )
 }
 
 /// A run directory's own files (removed again when a new run cannot start).
@@ -106,6 +199,13 @@ fn refuse_occupied(dir: &Path) -> Result<()> {
             dir.display()
         );
     }
+    if let Some(pid) = durable::lock_holder(dir) {
+        bail!(
+            "{} is in use by another clmarl process (pid {pid}), which is training there now: choose another --run-dir, or wait for that run (`clmarl control {} status`)",
+            dir.display(),
+            dir.display()
+        );
+    }
     if is_run_dir(dir) {
         if checkpoint::resume_point(dir).is_ok() {
             bail!(
@@ -124,7 +224,12 @@ fn refuse_occupied(dir: &Path) -> Result<()> {
     let others = std::fs::read_dir(dir)
         .with_context(|| format!("cannot read {}", dir.display()))?
         .filter_map(|e| e.ok())
-        .filter(|e| !is_aside(&e.path()) && e.file_name() != durable::LOCK_FILE)
+        // A killed start leaves at most the lock and a temporary file of ours.
+        .filter(|e| {
+            !is_aside(&e.path())
+                && e.file_name() != durable::LOCK_FILE
+                && !durable::is_temp_name(&e.file_name().to_string_lossy())
+        })
         .count();
     if others > 0 {
         bail!(
@@ -190,6 +295,8 @@ pub struct Trainer {
     last_save: Instant,
     wall_offset: f64,
     reward_scale_rate: f64,
+    /// What a resume found wrong with metrics.jsonl (said in a `recover` event).
+    metrics_notes: Vec<String>,
 }
 
 impl Trainer {
@@ -221,9 +328,11 @@ impl Trainer {
                 dir.display()
             );
         }
+        durable::remove_stray_temps(&dir);
         let start = || -> Result<Trainer> {
             durable::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
             let mut t = Self::build(cfg, opts, None, lock)?;
+            t.metrics.commit()?;
             if let Some(src) = t.cfg.init_from.clone() {
                 t.load_initial_model(&src)?;
             }
@@ -313,20 +422,34 @@ impl Trainer {
     }
 
     /// Continue the run in `run_dir` from its newest complete checkpoint.
-    pub fn resume(run_dir: &Path, mut opts: RunOptions) -> Result<Trainer> {
+    pub fn resume(run_dir: &Path, opts: RunOptions) -> Result<Trainer> {
+        Self::resume_with(run_dir, opts, &[])
+    }
+
+    /// Continue the run in `run_dir`, its config changed by `sets` (`KEY=VALUE`, as
+    /// `--set`): a lower lr after a NaN, a longer t_max. The change is written to
+    /// `config.toml` and said in a `config` event once the checkpoint has loaded; a
+    /// resume that fails leaves the run directory's files as they were.
+    pub fn resume_with(run_dir: &Path, mut opts: RunOptions, sets: &[String]) -> Result<Trainer> {
         install_interrupt_handler();
-        let cfg = TrainConfig::of_run(run_dir)?;
+        let mut cfg = TrainConfig::of_run(run_dir)?;
+        for s in sets {
+            let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k).trim();
+            if FIXED_ON_RESUME.contains(&key) {
+                bail!(
+                    "--set {s}: a resumed run keeps its {key}; start a new run (with --init-from {} to carry the model over)",
+                    run_dir.display()
+                );
+            }
+            cfg.set(s)
+                .with_context(|| format!("--set {s} on resuming {}", run_dir.display()))?;
+        }
         cfg.validate()?;
         let lock = durable::lock_run(run_dir)?;
         durable::remove_stray_temps(run_dir);
         durable::remove_stray_temps(&checkpoint::checkpoints_dir(run_dir));
         if !checkpoint::has_any(run_dir) {
-            bail!(
-                "{} has no checkpoint yet (stopped before its first one): start it again from step 0 with `clmarl train --resume {} --restart` (its files are kept aside in {}/{ABORTED_PREFIX}*)",
-                run_dir.display(),
-                run_dir.display(),
-                run_dir.display()
-            );
+            bail!("{}", no_checkpoint_message(run_dir));
         }
         let point = checkpoint::resume_point(run_dir)?;
         let ckpt = &point.dir;
@@ -336,6 +459,7 @@ impl Trainer {
                 .with_context(|| format!("cannot read {}", state_path.display()))?,
         )
         .with_context(|| format!("{} is damaged", state_path.display()))?;
+        let trained_with = state.config.clone();
         opts.run_dir = run_dir.to_path_buf();
         let mut t = Self::build(cfg, opts, Some(state), lock)?;
         checkpoint::load_model(
@@ -347,8 +471,31 @@ impl Trainer {
         if buf_path.exists() {
             t.buffer = checkpoint::load_buffer(&buf_path)?;
         }
+        // Everything has loaded: from here on the run's files change.
+        if !sets.is_empty() {
+            durable::write_atomic(&run_dir.join(CONFIG_FILE), t.cfg.to_toml()?.as_bytes())?;
+        }
+        t.metrics.commit()?;
         if let Some(note) = &point.note {
             t.event("recover", note.clone())?;
+        }
+        for note in std::mem::take(&mut t.metrics_notes) {
+            t.event("recover", note)?;
+        }
+        let now = t.cfg.to_toml()?;
+        let changed = match &trained_with {
+            Some(before) => config_changes(before, &now)?,
+            None => sets.to_vec(),
+        };
+        if !changed.is_empty() {
+            t.event(
+                "config",
+                format!(
+                    "this part trains with a changed config ({}); until env step {} the run trained with the one before",
+                    changed.join(", "),
+                    t.state.t_env
+                ),
+            )?;
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
         if let Some(d) = t.opts.device.filter(|d| *d != t.cfg.device) {
@@ -378,7 +525,7 @@ impl Trainer {
         let dims = Dims::from_info(&info);
         let device_spec = opts.device.unwrap_or(cfg.device);
         let device = crate::train::learn::device::open(device_spec)?;
-        let learner = Learner::new(&cfg.learner(), dims, device);
+        let learner = build_learner(&cfg, dims, device)?;
         let cycles = cfg.t_max / cfg.test_interval + 1;
         let resumed = state.is_some();
         let state = match state {
@@ -398,6 +545,7 @@ impl Trainer {
                 cycle_episodes: 0,
                 cycle_wins: 0,
                 cycle_return: 0.0,
+                config: None,
             },
         };
         let keep = if resumed {
@@ -405,8 +553,9 @@ impl Trainer {
         } else {
             None
         };
-        let metrics = MetricsWriter::open(&opts.run_dir, keep)?;
+        let (metrics, metrics_notes) = MetricsWriter::read(&opts.run_dir, keep)?;
         Ok(Trainer {
+            metrics_notes,
             actor: Actor::new(dims, cfg.rnn_hidden_dim),
             buffer: ReplayBuffer::new(dims, cfg.buffer_size),
             reward_scale_rate: cfg.env.reward_scale_rate as f64,
@@ -520,6 +669,9 @@ impl Trainer {
         )?;
         if self.opts.progress {
             self.say(&format!("[{}] {}", ev.kind, ev.message));
+        } else if WARNINGS.contains(&ev.kind.as_str()) {
+            // --quiet hides progress, never what went wrong (a sweep's logs keep it).
+            eprintln!("warning: [{}] {}", ev.kind, ev.message);
         }
         for s in &mut self.sinks {
             s.on_event(&ev);
@@ -569,7 +721,11 @@ impl Trainer {
                 self.paused = false;
                 self.step_cycle = false;
             }
-            Command::StepEpisode => self.step_episodes += 1,
+            // On a running run too: one more episode, then it holds (as it says).
+            Command::StepEpisode => {
+                self.paused = true;
+                self.step_episodes += 1;
+            }
             Command::StepCycle => self.step_cycle = true,
             Command::Pin(d) => self.state.schedule.pin(Some(d)),
             Command::Release => self.state.schedule.pin(None),
@@ -764,9 +920,11 @@ impl Trainer {
                         .unwrap_or_else(|_| "none yet".into());
                     let _ = self.event("nan", format!("{e}; the last good checkpoint is {last}"));
                     anyhow::anyhow!(
-                        "{e} at env step {} (update {}); the last good checkpoint is {last}; resume with a lower lr or grad_norm_clip",
+                        "{e} at env step {} (update {}); the last good checkpoint is {last}; continue from it with a lower lr or grad_norm_clip, e.g. `clmarl train --resume {} --set lr={:.0e}`",
                         self.state.t_env,
-                        self.state.updates
+                        self.state.updates,
+                        self.opts.run_dir.display(),
+                        self.cfg.lr / 10.0
                     )
                 })?;
                 self.state.stats.add(&stats);
@@ -975,6 +1133,7 @@ impl Trainer {
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
         self.state.wall_time_s = self.wall();
         self.state.optimizer_steps = self.learner.optimizer.steps;
+        self.state.config = Some(self.cfg.to_toml()?);
         let json = serde_json::to_string(&self.state)?;
         let name = format!("cycle_{:06}", self.state.cycle);
         let p = checkpoint::save(
