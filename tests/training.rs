@@ -277,7 +277,10 @@ fn bad_input_is_refused_before_training() {
             &["train", "--set", "schedule=flexdiff:nope", "--headless"],
             "unknown FlexDiff preset",
         ),
-        (&["eval", "--checkpoint", "/nonexistent"], "/nonexistent does not exist"),
+        (
+            &["eval", "--checkpoint", "/nonexistent"],
+            "/nonexistent does not exist",
+        ),
         (
             &[
                 "eval",
