@@ -609,6 +609,12 @@ fn refused_input_leaves_no_files_and_never_panics() {
             "every:K (K >= 1) or current",
         ),
         (&["--connect", "rerun+http://[bad"], "cannot connect"),
+        (&["--seed", "9223372036854775808"], "--seed"),
+        (
+            &["--set", "rnn_hidden_dim=99999999999999999999999"],
+            "rnn_hidden_dim = 99999999999999999999999 is out of range",
+        ),
+        (&["--set", "gamma=NaN"], "gamma = NaN is out of range"),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["train", "--headless", "--quiet", "--run-dir", d];

@@ -230,8 +230,9 @@ pub struct TrainArgs {
     /// Total env steps (t_max) [default: 2050000, pymarl's; 300000 with --demo].
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Seed of the run's networks, exploration and episodes [default: 0].
-    #[arg(long)]
+    /// Seed of the run's networks, exploration and episodes, 0..=2^63-1 (the largest a
+    /// TOML config holds) [default: 0].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
     pub seed: Option<u64>,
     /// Hyperparameter preset: pymarl (default) or pymarl2.
     #[arg(long, default_value = "pymarl")]

@@ -416,10 +416,26 @@ impl TrainConfig {
             self.schedule = ScheduleSpec::FlexDiff;
             return Ok(());
         }
-        let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        // TOML spells the special floats `nan` and `inf`; `NaN` or `Inf` mean the same
+        // and go to the range check, as a number too large for an integer does.
+        let special = ["nan", "inf", "+inf", "-inf"]
+            .into_iter()
+            .find(|s| s.eq_ignore_ascii_case(value));
+        let digits = value.strip_prefix('-').unwrap_or(value);
+        if special.is_none()
+            && !digits.is_empty()
+            && digits.bytes().all(|b| b.is_ascii_digit())
+            && value.parse::<i64>().is_err()
+        {
+            bail!(
+                "{key} = {value} is out of range: it is larger than any integer a config holds (2^63-1)"
+            );
+        }
+        let parsed: toml::Value =
+            toml::from_str::<toml::Table>(&format!("v = {}", special.unwrap_or(value)))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.to_string()));
         let mut base = toml::Table::try_from(&*self)?;
         let mut table = &mut base;
         let parts: Vec<&str> = key.split('.').collect();

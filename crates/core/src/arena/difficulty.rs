@@ -144,6 +144,10 @@ pub fn parse_levels(spec: &str) -> Result<Vec<Difficulty>, String> {
         let part = part.trim();
         if part == "all" {
             out.extend(Difficulty::all());
+        } else if part.starts_with('-') {
+            return Err(format!(
+                "difficulty {part} is out of range: levels are 1-10 (a list of levels reads e.g. 7, 6-8, 1,7,10 or all)"
+            ));
         } else if let Some((a, b)) = part.split_once('-') {
             let (a, b) = (level(a)?, level(b)?);
             if a > b {
@@ -446,6 +450,11 @@ mod tests {
         assert!(lv("8-6").unwrap_err().contains("easier level up"));
         assert!(lv("seven").unwrap_err().contains("not a number"));
         assert!(lv("").unwrap_err().contains("not a number"));
+        assert!(
+            lv("-1")
+                .unwrap_err()
+                .contains("difficulty -1 is out of range")
+        );
     }
 
     #[test]
