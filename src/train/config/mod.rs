@@ -606,6 +606,45 @@ impl TrainConfig {
     }
 }
 
+/// Every key whose value differs between two configs (TOML), as `key: old -> new`.
+pub fn changes(before: &str, now: &str) -> Result<Vec<String>> {
+    fn flatten(
+        prefix: &str,
+        t: &toml::Table,
+        out: &mut std::collections::BTreeMap<String, String>,
+    ) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(inner) => flatten(&key, inner, out),
+                other => {
+                    out.insert(key, other.to_string());
+                }
+            }
+        }
+    }
+    let (mut a, mut b) = (Default::default(), Default::default());
+    flatten("", &toml::from_str(before)?, &mut a);
+    flatten("", &toml::from_str(now)?, &mut b);
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let none = "(unset)".to_string();
+    Ok(keys
+        .into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| {
+            format!(
+                "{k}: {} -> {}",
+                a.get(k).unwrap_or(&none),
+                b.get(k).unwrap_or(&none)
+            )
+        })
+        .collect())
+}
+
 /// The most env steps (and step counts) a config may name: far beyond any real run,
 /// small enough that no counter derived from it overflows.
 pub const MAX_STEPS: u64 = 1_000_000_000_000;

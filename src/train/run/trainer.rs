@@ -108,45 +108,6 @@ const WARNINGS: [&str; 3] = ["recover", "nan", "config"];
 /// bundle of fields, the model it started from).
 const FIXED_ON_RESUME: [&str; 3] = ["map", "method", "init_from"];
 
-/// Every key whose value differs between two configs (TOML), as `key: old -> new`.
-fn config_changes(before: &str, now: &str) -> Result<Vec<String>> {
-    fn flatten(
-        prefix: &str,
-        t: &toml::Table,
-        out: &mut std::collections::BTreeMap<String, String>,
-    ) {
-        for (k, v) in t {
-            let key = if prefix.is_empty() {
-                k.clone()
-            } else {
-                format!("{prefix}.{k}")
-            };
-            match v {
-                toml::Value::Table(inner) => flatten(&key, inner, out),
-                other => {
-                    out.insert(key, other.to_string());
-                }
-            }
-        }
-    }
-    let (mut a, mut b) = (Default::default(), Default::default());
-    flatten("", &toml::from_str(before)?, &mut a);
-    flatten("", &toml::from_str(now)?, &mut b);
-    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-    let none = "(unset)".to_string();
-    Ok(keys
-        .into_iter()
-        .filter(|k| a.get(*k) != b.get(*k))
-        .map(|k| {
-            format!(
-                "{k}: {} -> {}",
-                a.get(k).unwrap_or(&none),
-                b.get(k).unwrap_or(&none)
-            )
-        })
-        .collect())
-}
-
 /// Why a run directory without checkpoints cannot be resumed, and what to do: a run
 /// stopped before its first checkpoint starts again, one whose checkpoints went missing
 /// is told so.
@@ -484,7 +445,7 @@ impl Trainer {
         }
         let now = t.cfg.to_toml()?;
         let changed = match &trained_with {
-            Some(before) => config_changes(before, &now)?,
+            Some(before) => crate::train::config::changes(before, &now)?,
             None => sets.to_vec(),
         };
         if !changed.is_empty() {
