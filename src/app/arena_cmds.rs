@@ -156,6 +156,13 @@ pub fn conformance(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
             "map", "cases", "max |d obs|", "max |d st|", "avail≠"
         );
         for r in &reports {
+            if let Some(why) = &r.skipped {
+                println!(
+                    "{:<14} not compared: the reference code itself fails here ({why})",
+                    r.map
+                );
+                continue;
+            }
             let first = r.first_mismatch.as_ref().map_or_else(
                 || "-".to_string(),
                 |m| {
@@ -173,7 +180,7 @@ pub fn conformance(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
         println!(
             "{}",
             if ok {
-                "all maps match SMAC"
+                "all maps match the reference"
             } else {
                 "MISMATCH (tolerance 1e-5)"
             }

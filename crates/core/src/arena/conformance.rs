@@ -2,7 +2,10 @@
 //! compare with the observations, state and available actions SMAC computed for them
 //! (the format of `tests/data/smac_featurisation.json`, produced by SMAC's own code).
 
-use super::features::{FeatureFlags, FeatureLayout, Features, Geometry, UnitView, featurise};
+use super::features::{
+    FeatureFlags, FeatureLayout, Features, Geometry, Smacv2Obs, UnitView, featurise,
+};
+use super::features_v2::{self, Spotting};
 use super::maps::map_by_name;
 use super::units::UnitKind;
 use serde::{Deserialize, Serialize};
@@ -18,8 +21,43 @@ pub struct VectorFile {
     pub maps: BTreeMap<String, VectorMap>,
 }
 
+/// SMACv2's constructor arguments a SMACv2 file's map was featurised with; a missing one
+/// takes SMACv2's constructor default (not its scenario configs').
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Smacv2Kwargs {
+    pub obs_own_pos: Option<bool>,
+    pub use_unit_ranges: Option<bool>,
+    pub min_attack_range: Option<f32>,
+    pub fully_observable: Option<bool>,
+    pub prob_obs_enemy: Option<f32>,
+    pub action_mask: Option<bool>,
+}
+
+impl Smacv2Kwargs {
+    fn obs(&self, observe_types: bool) -> Smacv2Obs {
+        Smacv2Obs {
+            obs_own_pos: self.obs_own_pos.unwrap_or(false),
+            use_unit_ranges: self.use_unit_ranges.unwrap_or(false),
+            min_attack_range: self.min_attack_range.unwrap_or(2.0),
+            observe_types,
+            fully_observable: self.fully_observable.unwrap_or(false),
+            prob_obs_enemy: self.prob_obs_enemy.unwrap_or(1.0),
+            action_mask: self.action_mask.unwrap_or(true),
+        }
+    }
+}
+
 #[derive(Debug, Deserialize)]
 pub struct VectorMap {
+    /// A SMACv2 file's map: the options it ran with (the map then featurises as SMACv2).
+    #[serde(default)]
+    pub options: Option<Smacv2Kwargs>,
+    #[serde(default)]
+    pub observe_types: Option<bool>,
+    /// What SMACv2's own code raised on this map instead of featurising it.
+    #[serde(default)]
+    pub error: Option<String>,
     pub n_agents: usize,
     pub n_enemies: usize,
     pub n_actions: usize,
@@ -57,6 +95,18 @@ pub struct VectorCase {
     pub obs: Vec<Vec<f64>>,
     pub state: Vec<f64>,
     pub avail_actions: Vec<Vec<u8>>,
+    /// SMACv2: who had spotted which enemy before the case and after it, and the order
+    /// in which `get_obs` visited the agents.
+    #[serde(default)]
+    pub enemy_tags_before: Option<Vec<Option<usize>>>,
+    #[serde(default)]
+    pub obs_enemies_before: Option<Vec<Vec<u8>>>,
+    #[serde(default)]
+    pub agent_order: Option<Vec<usize>>,
+    #[serde(default)]
+    pub enemy_tags_after: Option<Vec<Option<usize>>>,
+    #[serde(default)]
+    pub obs_enemies_after: Option<Vec<Vec<u8>>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -75,6 +125,8 @@ pub struct Mismatch {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MapReport {
     pub map: String,
+    /// Why the map was not compared (the reference code's own error on it).
+    pub skipped: Option<String>,
     pub cases: usize,
     pub max_obs_diff: f64,
     pub max_state_diff: f64,
@@ -126,7 +178,7 @@ pub fn check(file: &VectorFile) -> Result<Vec<MapReport>, String> {
         .iter()
         .map(|(name, m)| check_map(name, m))
         .collect::<Result<_, _>>()?;
-    if let Some(empty) = reports.iter().find(|r| r.cases == 0) {
+    if let Some(empty) = reports.iter().find(|r| r.cases == 0 && r.skipped.is_none()) {
         return Err(format!(
             "map {} in the conformance file has no cases: nothing to compare",
             empty.map
@@ -145,11 +197,12 @@ pub fn featurise_case(map: &str, case: &VectorCase) -> Result<(FeatureLayout, Fe
     Ok((layout, out))
 }
 
+/// Featurise one case; a SMACv2 map's spotting state after it comes back.
 fn featurise_into(
     layout: &FeatureLayout,
     case: &VectorCase,
     out: &mut Features,
-) -> Result<(), String> {
+) -> Result<Option<Spotting>, String> {
     if case.allies.len() != layout.n_agents || case.last_action.len() != layout.n_agents {
         return Err("allies/last_action has the wrong length".into());
     }
@@ -164,39 +217,153 @@ fn featurise_into(
     let mut geom = Geometry::new(case.map_x as f32, case.map_y as f32, &[]);
     geom.playable_w = case.playable_w as f32;
     geom.playable_h = case.playable_h as f32;
-    featurise(
+    let Some(v2) = &layout.smacv2 else {
+        featurise(
+            layout,
+            &geom,
+            &allies,
+            &enemies,
+            &case.last_action,
+            case.episode_step,
+            out,
+        );
+        return Ok(None);
+    };
+    let mut spotting = spotting_of(
         layout,
+        case.enemy_tags_before.as_deref(),
+        case.obs_enemies_before.as_deref(),
+    )?;
+    let order = case
+        .agent_order
+        .clone()
+        .unwrap_or_else(|| (0..layout.n_agents).collect());
+    let mut sorted = order.clone();
+    sorted.sort_unstable();
+    if sorted != (0..layout.n_agents).collect::<Vec<_>>() {
+        return Err("agent_order is not an order of the agents".into());
+    }
+    // The file's probabilities are 0 or 1, where SMACv2's draws decide nothing.
+    let mut draw = || 0.5;
+    features_v2::featurise(
+        layout,
+        v2,
         &geom,
         &allies,
         &enemies,
         &case.last_action,
         case.episode_step,
+        &mut spotting,
+        &order,
+        &mut draw,
         out,
     );
-    Ok(())
+    Ok(Some(spotting))
 }
 
-/// One map's cases through our featurisation, compared with the file's values.
+/// A SMACv2 case's spotting state from its `enemy_tags` and `obs_enemies` (none: fresh).
+fn spotting_of(
+    layout: &FeatureLayout,
+    tags: Option<&[Option<usize>]>,
+    seen: Option<&[Vec<u8>]>,
+) -> Result<Spotting, String> {
+    let (na, ne) = (layout.n_agents, layout.n_enemies);
+    let mut s = Spotting::new(ne, na);
+    if let Some(tags) = tags {
+        if tags.len() != ne || tags.iter().flatten().any(|&a| a >= na) {
+            return Err("enemy_tags has the wrong length or names no agent".into());
+        }
+        s.tags = tags.to_vec();
+    }
+    if let Some(seen) = seen {
+        if seen.len() != ne || seen.iter().any(|r| r.len() != na) {
+            return Err("obs_enemies has the wrong shape".into());
+        }
+        s.seen = seen.iter().flatten().map(|&b| b != 0).collect();
+    }
+    Ok(s)
+}
+
+/// One map's cases through our featurisation, compared with the file's values. A SMACv2
+/// map is named `MAP` or `MAP+VARIANT` (the variant says what its options change).
 fn check_map(name: &str, vm: &VectorMap) -> Result<MapReport, String> {
-    let spec = map_by_name(name).map_err(|e| e.to_string())?;
-    let layout = FeatureLayout::new(&spec, FeatureFlags::default());
-    check_sizes(name, &layout, vm)?;
+    let map = name.split('+').next().unwrap_or(name);
+    let spec = map_by_name(map).map_err(|e| e.to_string())?;
+    let layout = match &vm.options {
+        None => FeatureLayout::new(&spec, FeatureFlags::default()),
+        Some(kw) => FeatureLayout::smacv2(
+            &spec,
+            FeatureFlags::default(),
+            kw.obs(vm.observe_types.unwrap_or(true)),
+        ),
+    };
     let mut report = MapReport {
         map: name.to_string(),
+        skipped: vm.error.clone(),
         cases: vm.cases.len(),
         max_obs_diff: 0.0,
         max_state_diff: 0.0,
         avail_mismatches: 0,
         first_mismatch: None,
     };
+    if report.skipped.is_some() {
+        return Ok(report);
+    }
+    check_sizes(name, &layout, vm)?;
     let mut out = Features::new(&layout);
     for (ci, case) in vm.cases.iter().enumerate() {
         let at = |what: String| format!("map {name} case {ci}: {what}");
         check_lengths(&layout, case).map_err(|what| at(format!("{what} has the wrong length")))?;
-        featurise_into(&layout, case, &mut out).map_err(at)?;
+        let spotted = featurise_into(&layout, case, &mut out).map_err(at)?;
         compare_case(&mut report, &layout, ci, case, &out);
+        if let Some(ours) = spotted {
+            compare_spotting(&mut report, &layout, ci, case, &ours).map_err(at)?;
+        }
     }
     Ok(report)
+}
+
+/// A SMACv2 case's spotting state after featurisation, against SMACv2's.
+fn compare_spotting(
+    report: &mut MapReport,
+    layout: &FeatureLayout,
+    ci: usize,
+    case: &VectorCase,
+    ours: &Spotting,
+) -> Result<(), String> {
+    let want = spotting_of(
+        layout,
+        case.enemy_tags_after.as_deref(),
+        case.obs_enemies_after.as_deref(),
+    )?;
+    if report.first_mismatch.is_some() || want == *ours {
+        return Ok(());
+    }
+    let (index, expected, actual) =
+        match (0..want.tags.len()).find(|&e| want.tags[e] != ours.tags[e]) {
+            Some(e) => (e, want.tags[e], ours.tags[e]),
+            None => {
+                let i = (0..want.seen.len())
+                    .find(|&i| want.seen[i] != ours.seen[i])
+                    .unwrap_or(0);
+                (
+                    i,
+                    Some(usize::from(want.seen[i])),
+                    Some(usize::from(ours.seen[i])),
+                )
+            }
+        };
+    let as_f64 = |v: Option<usize>| v.map_or(-1.0, |a| a as f64);
+    report.first_mismatch = Some(Mismatch {
+        case: ci,
+        what: "spotting".into(),
+        agent: None,
+        index,
+        meaning: "enemy_tags (agent that spotted enemy i, -1 none), else obs_enemies flat".into(),
+        expected: as_f64(expected),
+        actual: as_f64(actual),
+    });
+    Ok(())
 }
 
 /// The file's map sizes must be the arena's, or no case can be compared.

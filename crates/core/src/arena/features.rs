@@ -6,6 +6,7 @@
 //! from the simulator, so any configuration (a recorded one, a conformance vector) can be
 //! featurised. SMAC's quirks are reproduced on purpose; `docs/arena.md` lists them.
 
+pub use super::features_v2::Smacv2Obs;
 use super::maps::{MapSpec, MapType, Obstacle, ObstacleKind, Race};
 use super::units::UnitKind;
 use serde::Serialize;
@@ -169,9 +170,22 @@ pub struct FeatureLayout {
     pub state_ally_feats: usize,
     pub state_enemy_feats: usize,
     pub state_size: usize,
+    /// SMACv2's featurisation (`features_v2`) instead of SMAC's.
+    pub smacv2: Option<Smacv2Obs>,
 }
 
 impl FeatureLayout {
+    /// SMACv2's layout: SMAC's, with the agent's own position in its own features.
+    pub fn smacv2(map: &MapSpec, flags: FeatureFlags, v2: Smacv2Obs) -> FeatureLayout {
+        let mut l = FeatureLayout::new(map, flags);
+        if v2.obs_own_pos {
+            l.own_feats += 2;
+            l.obs_size += 2;
+        }
+        l.smacv2 = Some(v2);
+        l
+    }
+
     pub fn new(map: &MapSpec, flags: FeatureFlags) -> FeatureLayout {
         let (n_agents, n_enemies, n_actions) = (map.n_agents(), map.n_enemies(), map.n_actions());
         let utb = map.unit_type_bits;
@@ -211,6 +225,7 @@ impl FeatureLayout {
             state_ally_feats,
             state_enemy_feats,
             state_size,
+            smacv2: None,
         }
     }
 

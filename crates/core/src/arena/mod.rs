@@ -1,7 +1,7 @@
 //! The arena: a StarCraft-free, SMAC-compatible micromanagement simulator.
 //!
 //! Pure and deterministic: no tensors, threads or I/O. `maps` and `units` are data,
-//! `features` is SMAC's featurisation as a pure function, `world` the units and orders
+//! `features` is SMAC's featurisation as a pure function (`features_v2` SMACv2's), `world` the units and orders
 //! that `sim` (the environment) and `opponent` share, `opponent` and `difficulty` the
 //! scripted enemy and its ten levels (`ladder_grade`
 //! checks a ladder against learned policies' win rates), `policy` the
@@ -11,6 +11,7 @@ pub mod calibrate;
 pub mod conformance;
 pub mod difficulty;
 pub mod features;
+pub mod features_v2;
 pub mod ladder_grade;
 pub mod maps;
 pub mod opponent;

@@ -11,6 +11,7 @@ use super::features::{
     FeatureFlags, FeatureLayout, Features, Geometry, MOVE_AMOUNT, N_ACTIONS_NO_ATTACK, UnitView,
     featurise,
 };
+use super::features_v2::{self, Smacv2Setting, Spotting};
 use super::maps::MapSpec;
 use super::opponent::Opponent;
 use super::units::{Splash, UnitKind, apply_hits, hit_damage};
@@ -18,6 +19,7 @@ use super::world::new_unit;
 pub use super::world::{
     LOOPS_PER_STEP, LOOPS_PER_TICK, Order, TICKS_PER_STEP, Team, Unit, acquire_range, dist2,
 };
+use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -86,6 +88,8 @@ pub struct EnvConfig {
     /// The opponent's ladder of levels: v4 for new runs (a run directory without the
     /// field ran v1, and reads so).
     pub ladder: crate::arena::Ladder,
+    /// SMACv2's featurisation (`features_v2`): off (SMAC's), or SMACv2's options.
+    pub smacv2: Smacv2Setting,
 }
 
 impl Default for EnvConfig {
@@ -103,6 +107,7 @@ impl Default for EnvConfig {
             reward_scale_rate: 20.0,
             episode_limit: None,
             ladder: crate::arena::Ladder::default(),
+            smacv2: Smacv2Setting::Off,
         }
     }
 }
@@ -179,6 +184,9 @@ pub struct EnvInfo {
     pub enemy_types: Vec<UnitKind>,
 }
 
+/// Mixed into an episode's seed for SMACv2's observation draws.
+const OBS_SEED: u64 = 0x5AC2_0B5E_0000_0001;
+
 /// Clone: the Python package's batched arenas start as copies of one configured arena.
 #[derive(Clone)]
 pub struct Env {
@@ -202,6 +210,11 @@ pub struct Env {
     events: Vec<Event>,
     shots: Vec<(usize, usize)>,
     moves: Vec<(f32, f32)>,
+    /// SMACv2: who has spotted which enemy, the order `get_obs` visits the agents in and
+    /// the draws of `prob_obs_enemy`, from an RNG of their own (the battle's is untouched).
+    spotting: Spotting,
+    obs_order: Vec<usize>,
+    obs_rng: ChaCha8Rng,
     /// The agents' starting centre: where level <= 7 opponents attack-move to.
     ally_home: (f32, f32),
     enemy_home: (f32, f32),
@@ -210,7 +223,10 @@ pub struct Env {
 
 impl Env {
     pub fn new(map: MapSpec, cfg: EnvConfig) -> Env {
-        let layout = FeatureLayout::new(&map, cfg.features);
+        let layout = match cfg.smacv2.options() {
+            Some(v2) => FeatureLayout::smacv2(&map, cfg.features, v2),
+            None => FeatureLayout::new(&map, cfg.features),
+        };
         let geom = Geometry::for_map(&map);
         let features = Features::new(&layout);
         let n = map.n_agents() + map.n_enemies();
@@ -235,6 +251,9 @@ impl Env {
             events: Vec::with_capacity(4 * n),
             shots: Vec::with_capacity(n),
             moves: vec![(0.0, 0.0); n],
+            spotting: Spotting::new(map.n_enemies(), na),
+            obs_order: (0..na).collect(),
+            obs_rng: ChaCha8Rng::seed_from_u64(0),
             ally_home: map.spawn.ally,
             enemy_home: map.spawn.enemy,
             opponent: Opponent::new(na),
@@ -338,6 +357,13 @@ impl Env {
             self.dead_counted[i] = false;
             self.prev_hp[i] = (u.health + u.shield) / u.nominal_hp_divisor();
         }
+        self.spotting = Spotting::new(self.map.n_enemies(), self.na);
+        self.obs_rng = ChaCha8Rng::seed_from_u64(seed ^ OBS_SEED);
+        if self.layout.smacv2.is_some() {
+            // SMACv2's reset returns get_obs(), and pymarl's runner asks for it again: the
+            // second look, with the first one's spotting, is what the learner sees.
+            self.refresh_features();
+        }
         self.refresh_features();
     }
 
@@ -371,6 +397,12 @@ impl Env {
         let mut enemies: Vec<UnitKind> = allies.iter().copied().take(m).collect();
         while enemies.len() < m {
             enemies.push(draw(&mut self.rng));
+        }
+        if self.layout.smacv2.is_some() {
+            // SMACv2 numbers its agents by its unit ids (then position, after the
+            // spawn) and its enemies in the order they were made.
+            allies.sort_by_key(|&k| features_v2::unit_id_rank(k));
+            return (allies, enemies);
         }
         let mt = self.map.map_type;
         allies.sort_by_key(|&k| mt.ally_type_id(k));
@@ -411,6 +443,14 @@ impl Env {
             u.hits_per_shot = profile.hits_per_shot;
             u.wait = profile.reaction_delay;
             self.units.push(u);
+        }
+        if self.layout.smacv2.is_some() && self.map.generated {
+            self.units[..self.na].sort_by(|a, b| {
+                let key = |u: &Unit| (features_v2::unit_id_rank(u.kind), u.x, u.y);
+                key(a)
+                    .partial_cmp(&key(b))
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
         }
         let centre = |us: &[Unit]| {
             let n = us.len().max(1) as f32;
@@ -1056,6 +1096,26 @@ impl Env {
         self.views.clear();
         self.views.extend(self.units.iter().map(Unit::view));
         let (allies, enemies) = self.views.split_at(self.na);
+        if let Some(v2) = self.layout.smacv2 {
+            self.spotting.forget_the_dead(allies, enemies);
+            self.obs_order.sort_unstable();
+            self.obs_order.shuffle(&mut self.obs_rng);
+            let rng = &mut self.obs_rng;
+            features_v2::featurise(
+                &self.layout,
+                &v2,
+                &self.geom,
+                allies,
+                enemies,
+                &self.last_actions,
+                self.episode_step,
+                &mut self.spotting,
+                &self.obs_order,
+                &mut || rng.random::<f32>(),
+                &mut self.features,
+            );
+            return;
+        }
         featurise(
             &self.layout,
             &self.geom,

@@ -1,0 +1,661 @@
+//! SMACv2's featurisation as a pure function (oxwhirl/smacv2 `starcraft2.py`:
+//! `get_obs_agent`, `get_state`, `get_avail_agent_actions` at its scenario configs).
+//!
+//! What SMACv2 adds to SMAC's: per-type sight and shoot ranges (`use_unit_ranges`, the
+//! shoot range at least `min_attack_range`), the agent's own position (`obs_own_pos`),
+//! teammates' unit types shown or zero-padded (`team_gen.observe`), `fully_observable`,
+//! `action_mask`, and a *spotting* state: an enemy is observed by an agent only once
+//! some agent has spotted it (`enemy_tags`), after which every other agent observes it
+//! with probability `prob_obs_enemy`, until the spotter or the enemy dies. SMACv2's code
+//! is followed where it surprises, and `docs/arena.md` says where: an agent for which an
+//! enemy is unspotted loses its features of *every* enemy before it
+//! (`enemy_feats = np.zeros(...)`, smacv2 issue #50), the agents are visited in a
+//! shuffled order (`get_obs`), and a dead enemy within sight is spotted too.
+//! `tests/data/smacv2_featurisation.json` holds SMACv2's own outputs for these.
+
+use super::features::{
+    FeatureLayout, Features, Geometry, MOVE_AMOUNT, N_ACTIONS_NO_ATTACK, UnitView, max_shield,
+};
+use super::maps::{MapType, Race};
+use super::units::UnitKind;
+use serde::{Deserialize, Serialize};
+
+/// SMACv2's observation options, with SMACv2's names; `Default` is its scenario configs'
+/// (`sc2_gen_*.yaml`): own position, unit ranges, attack range at least 2, types observed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Smacv2Obs {
+    pub obs_own_pos: bool,
+    pub use_unit_ranges: bool,
+    pub min_attack_range: f32,
+    /// `capability_config.team_gen.observe`: teammates' unit types in the observation
+    /// (an agent always sees its own). Zero-padded when false.
+    pub observe_types: bool,
+    pub fully_observable: bool,
+    pub prob_obs_enemy: f32,
+    /// False: every living enemy is attackable (the order walks into range).
+    pub action_mask: bool,
+}
+
+impl Default for Smacv2Obs {
+    fn default() -> Self {
+        Smacv2Obs {
+            obs_own_pos: true,
+            use_unit_ranges: true,
+            min_attack_range: 2.0,
+            observe_types: true,
+            fully_observable: false,
+            prob_obs_enemy: 1.0,
+            action_mask: true,
+        }
+    }
+}
+
+impl Smacv2Obs {
+    /// SMACv2's `unit_sight_range`.
+    pub fn sight_range(&self, kind: UnitKind) -> f32 {
+        if !self.use_unit_ranges {
+            return 9.0;
+        }
+        use UnitKind::*;
+        match kind {
+            Stalker | Colossus | Marauder => 10.0,
+            Zealot | Hydralisk | Marine => 9.0,
+            Zergling | Baneling => 8.0,
+            Medivac => 11.0,
+            _ => 9.0,
+        }
+    }
+
+    /// SMACv2's `unit_shoot_range`: the unit's range, at least `min_attack_range`.
+    pub fn shoot_range(&self, kind: UnitKind) -> f32 {
+        if !self.use_unit_ranges {
+            return 6.0;
+        }
+        use UnitKind::*;
+        let range = match kind {
+            Stalker | Marauder => 6.0,
+            Zealot | Zergling => 0.1,
+            Colossus => 7.0,
+            Baneling => 0.25,
+            Hydralisk | Marine => 5.0,
+            Medivac => 4.0,
+            _ => 6.0,
+        };
+        f32::max(range, self.min_attack_range)
+    }
+
+    /// What is not a valid setting, in words naming the field.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.min_attack_range.is_finite() && (0.0..=32.0).contains(&self.min_attack_range)) {
+            return Err(format!(
+                "min_attack_range = {} is out of range: give 0..=32",
+                self.min_attack_range
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.prob_obs_enemy) {
+            return Err(format!(
+                "prob_obs_enemy = {} is out of range: give a probability in [0, 1]",
+                self.prob_obs_enemy
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Whether an environment featurises as SMACv2 (`env.smacv2` in a config): `false` (SMAC,
+/// the default), `true` (SMACv2's scenario options, [`Smacv2Obs::default`]) or a table
+/// of SMACv2's options.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Smacv2Setting {
+    #[default]
+    Off,
+    On(Smacv2Obs),
+}
+
+impl Smacv2Setting {
+    pub fn options(&self) -> Option<Smacv2Obs> {
+        match self {
+            Smacv2Setting::Off => None,
+            Smacv2Setting::On(o) => Some(*o),
+        }
+    }
+}
+
+impl Serialize for Smacv2Setting {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Smacv2Setting::Off => s.serialize_bool(false),
+            Smacv2Setting::On(o) => o.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Smacv2Setting {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Either {
+            Switch(bool),
+            Options(Smacv2Obs),
+        }
+        Ok(match Either::deserialize(d).map_err(|_| {
+            serde::de::Error::custom(
+                "smacv2 takes true, false or a table of SMACv2's options (obs_own_pos, use_unit_ranges, min_attack_range, observe_types, fully_observable, prob_obs_enemy, action_mask)",
+            )
+        })? {
+            Either::Switch(false) => Smacv2Setting::Off,
+            Either::Switch(true) => Smacv2Setting::On(Smacv2Obs::default()),
+            Either::Options(o) => Smacv2Setting::On(o),
+        })
+    }
+}
+
+/// SMACv2's type ids: on the generated maps its own order per race (not the sampling
+/// pool's), elsewhere SMAC's. (SMACv2's own `get_unit_type_id` lost SMAC's ally branch
+/// on the classic maps: allies index past their features on 2s3z, and all read as type 2
+/// on MMM; the arena keeps SMAC's ids there.)
+pub fn type_id(map_type: MapType, kind: UnitKind, ally: bool) -> usize {
+    use UnitKind::*;
+    match map_type {
+        MapType::Generated(Race::Terran) => match kind {
+            Marine => 0,
+            Marauder => 1,
+            _ => 2,
+        },
+        MapType::Generated(Race::Protoss) => match kind {
+            Stalker => 0,
+            Zealot => 1,
+            _ => 2,
+        },
+        MapType::Generated(Race::Zerg) => match kind {
+            Zergling => 0,
+            Hydralisk => 1,
+            _ => 2,
+        },
+        other if ally => other.ally_type_id(kind),
+        other => other.enemy_type_id(kind),
+    }
+}
+
+/// The rank of a unit's id among SMACv2's nine RL unit types on the generated maps
+/// (`_init_ally_unit_types`: alphabetical), by which `init_units` numbers the agents.
+pub fn unit_id_rank(kind: UnitKind) -> usize {
+    use UnitKind::*;
+    match kind {
+        Baneling => 0,
+        Colossus => 1,
+        Hydralisk => 2,
+        Marauder => 3,
+        Marine => 4,
+        Medivac => 5,
+        Stalker => 6,
+        Zealot => 7,
+        Zergling => 8,
+        _ => 9,
+    }
+}
+
+/// Who has spotted which enemy (SMACv2's `enemy_tags` and `obs_enemies`): part of an
+/// episode's state, cleared at reset and updated by deaths and by featurisation.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Spotting {
+    pub n_agents: usize,
+    /// The agent that spotted each enemy first.
+    pub tags: Vec<Option<usize>>,
+    /// Enemy-major: whether agent a observes enemy e, at `e * n_agents + a`.
+    pub seen: Vec<bool>,
+}
+
+impl Spotting {
+    pub fn new(n_enemies: usize, n_agents: usize) -> Spotting {
+        Spotting {
+            n_agents,
+            tags: vec![None; n_enemies],
+            seen: vec![false; n_enemies * n_agents],
+        }
+    }
+
+    fn seen(&self, e: usize, a: usize) -> bool {
+        self.seen[e * self.n_agents + a]
+    }
+
+    fn set(&mut self, e: usize, a: usize, v: bool) {
+        self.seen[e * self.n_agents + a] = v;
+    }
+
+    /// SMACv2's `step` after the units moved: a dead spotter's enemies are unspotted
+    /// (and it observes none), a dead enemy is unspotted.
+    pub fn forget_the_dead(&mut self, allies: &[UnitView], enemies: &[UnitView]) {
+        let na = self.n_agents;
+        for (a, u) in allies.iter().enumerate() {
+            if u.alive() {
+                continue;
+            }
+            for e in 0..self.tags.len() {
+                if self.tags[e] == Some(a) {
+                    self.tags[e] = None;
+                    self.seen[e * na..(e + 1) * na].fill(false);
+                    for f in 0..self.tags.len() {
+                        self.set(f, a, false);
+                    }
+                }
+            }
+        }
+        for (e, v) in enemies.iter().enumerate() {
+            if !v.alive() {
+                self.tags[e] = None;
+                self.seen[e * na..(e + 1) * na].fill(false);
+            }
+        }
+    }
+}
+
+/// The distance of two units, as SMACv2's `math.hypot`.
+fn dist(u: &UnitView, v: &UnitView) -> f32 {
+    (v.x - u.x).hypot(v.y - u.y)
+}
+
+fn is_healer(layout: &FeatureLayout, kind: UnitKind) -> bool {
+    kind == UnitKind::Medivac && layout.map_type.medivac_heals()
+}
+
+/// Every agent's available actions into `avail`. `masked = false` drops the range check
+/// (SMACv2's `action_mask = False`); the enemy features always read the checked ones.
+fn avail_actions(
+    layout: &FeatureLayout,
+    v2: &Smacv2Obs,
+    geom: &Geometry,
+    allies: &[UnitView],
+    enemies: &[UnitView],
+    masked: bool,
+    avail: &mut [u8],
+) {
+    let nact = layout.n_actions;
+    let half = MOVE_AMOUNT / 2.0;
+    for (a, u) in allies.iter().enumerate() {
+        let av = &mut avail[a * nact..(a + 1) * nact];
+        av.fill(0);
+        if !u.alive() {
+            av[0] = 1;
+            continue;
+        }
+        av[1] = 1;
+        av[2] = u8::from(geom.pathable(u.x, u.y + half));
+        av[3] = u8::from(geom.pathable(u.x, u.y - half));
+        av[4] = u8::from(geom.pathable(u.x + half, u.y));
+        av[5] = u8::from(geom.pathable(u.x - half, u.y));
+        let shoot = v2.shoot_range(u.kind);
+        let healer = is_healer(layout, u.kind);
+        let targets: &[UnitView] = if healer { allies } else { enemies };
+        for (t, v) in targets.iter().enumerate() {
+            if healer && v.kind == UnitKind::Medivac {
+                continue;
+            }
+            if v.alive() && (!masked || dist(u, v) <= shoot) {
+                av[N_ACTIONS_NO_ATTACK + t] = 1;
+            }
+        }
+    }
+}
+
+/// One seen unit's features, SMACv2's order: `first` (attackable / visible), distance and
+/// offsets over the agent's sight range, health, shield, one-hot type.
+#[allow(clippy::too_many_arguments)]
+fn seen_unit(
+    f: &mut [f32],
+    first: f32,
+    sight: f32,
+    u: &UnitView,
+    v: &UnitView,
+    shield: bool,
+    type_bit: Option<usize>,
+) {
+    f[0] = first;
+    f[1] = dist(u, v) / sight;
+    f[2] = (v.x - u.x) / sight;
+    f[3] = (v.y - u.y) / sight;
+    f[4] = v.health / v.health_max;
+    let mut ind = 5;
+    if shield {
+        f[ind] = v.shield / max_shield(v.kind);
+        ind += 1;
+    }
+    if let Some(t) = type_bit {
+        f[ind + t] = 1.0;
+    }
+}
+
+/// SMACv2's observations (agents visited in `order`, moving `spotting` on as SMACv2
+/// does; `draw` gives SMACv2's `np.random.rand()` for each other agent when an enemy is
+/// spotted), state and available actions into `out`.
+#[allow(clippy::too_many_arguments)]
+pub fn featurise(
+    layout: &FeatureLayout,
+    v2: &Smacv2Obs,
+    geom: &Geometry,
+    allies: &[UnitView],
+    enemies: &[UnitView],
+    last_actions: &[usize],
+    episode_step: u32,
+    spotting: &mut Spotting,
+    order: &[usize],
+    draw: &mut dyn FnMut() -> f32,
+    out: &mut Features,
+) {
+    let (na, ne, nact) = (layout.n_agents, layout.n_enemies, layout.n_actions);
+    // The enemy features read the range-checked actions, whatever `action_mask` says.
+    let mut true_avail = vec![0u8; na * nact];
+    avail_actions(layout, v2, geom, allies, enemies, true, &mut true_avail);
+    if v2.action_mask {
+        out.avail.copy_from_slice(&true_avail);
+    } else {
+        avail_actions(layout, v2, geom, allies, enemies, false, &mut out.avail);
+    }
+    let utb = layout.unit_type_bits;
+    let size = layout.obs_size;
+    for &a in order {
+        let u = &allies[a];
+        let obs = &mut out.obs[a * size..(a + 1) * size];
+        obs.fill(0.0);
+        if !u.alive() {
+            continue;
+        }
+        let av = &true_avail[a * nact..(a + 1) * nact];
+        let sight = v2.sight_range(u.kind);
+        for (o, &moves) in obs[..4]
+            .iter_mut()
+            .zip(&out.avail[a * nact + 2..a * nact + 6])
+        {
+            *o = f32::from(moves);
+        }
+        let base = layout.move_feats;
+        let block = ne * layout.enemy_feats;
+        for (e, v) in enemies.iter().enumerate() {
+            let mut visible = dist(u, v) < sight;
+            if visible && spotting.tags[e].is_none() {
+                spotting.set(e, a, true);
+                spotting.tags[e] = Some(a);
+                for b in (0..na).filter(|&b| b != a) {
+                    if draw() < v2.prob_obs_enemy {
+                        spotting.set(e, b, true);
+                    }
+                }
+            }
+            if !spotting.seen(e, a) {
+                visible = false;
+            }
+            if (visible || v2.fully_observable) && v.alive() {
+                let start = base + e * layout.enemy_feats;
+                let f = &mut obs[start..start + layout.enemy_feats];
+                let t = (utb > 0).then(|| type_id(layout.map_type, v.kind, false));
+                let first = f32::from(av[N_ACTIONS_NO_ATTACK + e]);
+                seen_unit(f, first, sight, u, v, layout.shield_bits_enemy == 1, t);
+            }
+            if !spotting.seen(e, a) {
+                // SMACv2 zeroes the whole enemy block here, not enemy e's row.
+                obs[base..base + block].fill(0.0);
+            }
+        }
+        let base = base + block;
+        for (slot, (t, v)) in allies
+            .iter()
+            .enumerate()
+            .filter(|(t, _)| *t != a)
+            .enumerate()
+        {
+            if (dist(u, v) < sight || v2.fully_observable) && v.alive() {
+                let start = base + slot * layout.ally_feats;
+                let f = &mut obs[start..start + layout.ally_feats];
+                let shown =
+                    (utb > 0 && v2.observe_types).then(|| type_id(layout.map_type, v.kind, true));
+                seen_unit(f, 1.0, sight, u, v, layout.shield_bits_ally == 1, shown);
+                if layout.flags.obs_last_action {
+                    f[5 + layout.shield_bits_ally + utb + last_actions[t]] = 1.0;
+                }
+            }
+        }
+        let base = base + (na - 1) * layout.ally_feats;
+        let own = &mut obs[base..base + layout.own_feats];
+        own[0] = u.health / u.health_max;
+        let mut ind = 1;
+        if layout.shield_bits_ally == 1 {
+            own[ind] = u.shield / max_shield(u.kind);
+            ind += 1;
+        }
+        if v2.obs_own_pos {
+            own[ind] = u.x / geom.map_x;
+            own[ind + 1] = u.y / geom.map_y;
+            ind += 2;
+        }
+        if utb > 0 {
+            own[ind + type_id(layout.map_type, u.kind, true)] = 1.0;
+            ind += utb;
+        }
+        if layout.flags.obs_timestep_number {
+            own[ind] = episode_step as f32 / layout.episode_limit as f32;
+        }
+    }
+    state(
+        layout,
+        geom,
+        allies,
+        enemies,
+        last_actions,
+        episode_step,
+        &mut out.state,
+    );
+}
+
+/// SMACv2's `get_state`: SMAC's, with SMACv2's type ids.
+fn state(
+    layout: &FeatureLayout,
+    geom: &Geometry,
+    allies: &[UnitView],
+    enemies: &[UnitView],
+    last_actions: &[usize],
+    episode_step: u32,
+    state: &mut [f32],
+) {
+    state.fill(0.0);
+    let (cx, cy) = (geom.map_x / 2.0, geom.map_y / 2.0);
+    let utb = layout.unit_type_bits;
+    let fa = layout.state_ally_feats;
+    for (a, u) in allies.iter().enumerate().filter(|(_, u)| u.alive()) {
+        let row = &mut state[a * fa..(a + 1) * fa];
+        row[0] = u.health / u.health_max;
+        let max_cd = u.kind.stats().smac_max_cooldown;
+        row[1] = if is_healer(layout, u.kind) {
+            u.energy / max_cd
+        } else {
+            u.cooldown / max_cd
+        };
+        row[2] = (u.x - cx) / geom.playable_w;
+        row[3] = (u.y - cy) / geom.playable_h;
+        if layout.shield_bits_ally == 1 {
+            row[4] = u.shield / max_shield(u.kind);
+        }
+        if utb > 0 {
+            row[fa - utb + type_id(layout.map_type, u.kind, true)] = 1.0;
+        }
+    }
+    let base = layout.n_agents * fa;
+    let fe = layout.state_enemy_feats;
+    for (e, v) in enemies.iter().enumerate().filter(|(_, v)| v.alive()) {
+        let row = &mut state[base + e * fe..base + (e + 1) * fe];
+        row[0] = v.health / v.health_max;
+        row[1] = (v.x - cx) / geom.playable_w;
+        row[2] = (v.y - cy) / geom.playable_h;
+        if layout.shield_bits_enemy == 1 {
+            row[3] = v.shield / max_shield(v.kind);
+        }
+        if utb > 0 {
+            row[fe - utb + type_id(layout.map_type, v.kind, false)] = 1.0;
+        }
+    }
+    let mut off = base + layout.n_enemies * fe;
+    if layout.flags.state_last_action {
+        for (a, &act) in last_actions.iter().enumerate() {
+            state[off + a * layout.n_actions + act] = 1.0;
+        }
+        off += layout.n_agents * layout.n_actions;
+    }
+    if layout.flags.state_timestep_number {
+        state[off] = episode_step as f32 / layout.episode_limit as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arena::features::FeatureFlags;
+    use crate::arena::maps::map_by_name;
+
+    fn unit(kind: UnitKind, x: f32, y: f32) -> UnitView {
+        let s = kind.stats();
+        UnitView {
+            kind,
+            x,
+            y,
+            health: s.health,
+            health_max: s.health,
+            shield: s.shield,
+            cooldown: 0.0,
+            energy: 0.0,
+        }
+    }
+
+    #[test]
+    fn an_unspotted_enemy_wipes_every_enemy_before_it_as_smacv2_does() {
+        let map = map_by_name("terran_5_vs_5").unwrap();
+        let v2 = Smacv2Obs::default();
+        let layout = FeatureLayout::smacv2(&map, FeatureFlags::default(), v2);
+        assert_eq!(
+            (layout.obs_size, layout.state_size),
+            (82, 120),
+            "SMACv2's shapes"
+        );
+        let geom = Geometry::new(32.0, 32.0, &[]);
+        let m = UnitKind::Marine;
+        let allies: Vec<UnitView> = (0..5).map(|i| unit(m, 10.0, 10.0 + i as f32)).collect();
+        // Enemy 0 stands beside the agents; enemy 4 is far from everyone.
+        let mut enemies: Vec<UnitView> = (0..4).map(|i| unit(m, 14.0, 10.0 + i as f32)).collect();
+        enemies.push(unit(m, 30.0, 30.0));
+        let mut out = Features::new(&layout);
+        let mut spotting = Spotting::new(5, 5);
+        let order: Vec<usize> = (0..5).collect();
+        let mut draw = || 0.5;
+        featurise(
+            &layout,
+            &v2,
+            &geom,
+            &allies,
+            &enemies,
+            &[1; 5],
+            0,
+            &mut spotting,
+            &order,
+            &mut draw,
+            &mut out,
+        );
+        // Every agent spotted enemies 0-3 and none enemy 4, so all lost enemies 0-3.
+        assert_eq!(spotting.tags[..4], [Some(0); 4]);
+        assert_eq!(spotting.tags[4], None);
+        let enemy_block = 4..4 + 5 * layout.enemy_feats;
+        for a in 0..5 {
+            assert!(
+                out.agent_obs(&layout, a)[enemy_block.clone()]
+                    .iter()
+                    .all(|&v| v == 0.0)
+            );
+        }
+        // With enemy 4 spotted (here: standing in sight), enemy 0 shows again.
+        enemies[4] = unit(m, 13.0, 12.0);
+        featurise(
+            &layout,
+            &v2,
+            &geom,
+            &allies,
+            &enemies,
+            &[1; 5],
+            1,
+            &mut spotting,
+            &order,
+            &mut draw,
+            &mut out,
+        );
+        let o = out.agent_obs(&layout, 0);
+        assert_eq!(
+            o[4], 1.0,
+            "enemy 0 attackable at distance 4 < marine range 5"
+        );
+        assert!(
+            (o[5] - 4.0 / 9.0).abs() < 1e-6,
+            "distance over the marine's sight 9"
+        );
+        // Own position and own type after health: x/32, y/32, marine bit.
+        let own = &o[layout.obs_size - layout.own_feats..];
+        assert_eq!(own, &[1.0, 10.0 / 32.0, 10.0 / 32.0, 1.0, 0.0, 0.0]);
+        // The spotter dies: its enemies are unspotted, and it observes none.
+        let mut dead = allies.clone();
+        dead[0].health = 0.0;
+        spotting.forget_the_dead(&dead, &enemies);
+        assert!(spotting.tags.iter().all(|t| t.is_none()));
+    }
+
+    #[test]
+    fn ranges_follow_the_unit_type_and_the_attack_floor() {
+        let v2 = Smacv2Obs::default();
+        assert_eq!(v2.sight_range(UnitKind::Medivac), 11.0);
+        assert_eq!(
+            v2.shoot_range(UnitKind::Zealot),
+            2.0,
+            "0.1, at least min_attack_range"
+        );
+        assert_eq!(v2.shoot_range(UnitKind::Colossus), 7.0);
+        let smac = Smacv2Obs {
+            use_unit_ranges: false,
+            ..v2
+        };
+        assert_eq!(
+            (
+                smac.sight_range(UnitKind::Zergling),
+                smac.shoot_range(UnitKind::Zergling)
+            ),
+            (9.0, 6.0)
+        );
+        assert!(
+            Smacv2Obs {
+                prob_obs_enemy: 1.5,
+                ..v2
+            }
+            .check()
+            .unwrap_err()
+            .contains("prob_obs_enemy")
+        );
+    }
+
+    #[test]
+    fn the_setting_reads_a_switch_or_a_table() {
+        #[derive(Debug, Deserialize)]
+        struct C {
+            smacv2: Smacv2Setting,
+        }
+        let on: C = serde_json::from_str(r#"{"smacv2": true}"#).unwrap();
+        assert_eq!(on.smacv2, Smacv2Setting::On(Smacv2Obs::default()));
+        let off: C = serde_json::from_str(r#"{"smacv2": false}"#).unwrap();
+        assert_eq!(off.smacv2, Smacv2Setting::Off);
+        let t: C =
+            serde_json::from_str(r#"{"smacv2": {"prob_obs_enemy": 0.0, "action_mask": false}}"#)
+                .unwrap();
+        let Smacv2Setting::On(o) = t.smacv2 else {
+            panic!("a table turns SMACv2 on")
+        };
+        assert_eq!(
+            (o.prob_obs_enemy, o.action_mask, o.obs_own_pos),
+            (0.0, false, true)
+        );
+        let err = serde_json::from_str::<C>(r#"{"smacv2": {"conic_fov": true}}"#).unwrap_err();
+        assert!(err.to_string().contains("SMACv2's options"), "{err}");
+    }
+}
