@@ -312,3 +312,136 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
         assert!(random.win_rate < results[6].win_rate.max(0.01));
     }
 }
+
+/// SMACv2 as SMACv2 runs it: its scenarios default to its observation and starts, a
+/// classic map takes both with one switch, every SMACv2 option refines them, and the env
+/// then has SMACv2's shapes and numbers its agents by unit type.
+#[test]
+fn smacv2_settings_from_the_command_line_and_its_shapes() {
+    use clap::Parser;
+    use clmarl::app::cli::{Cli, Command as Cmd};
+    use clmarl::arena::features_v2::{Smacv2Obs, Smacv2Setting, unit_id_rank};
+    let resolve = |args: &[&str]| {
+        let mut all = vec!["clmarl", "train", "--method", "qmix"];
+        all.extend_from_slice(args);
+        let Cmd::Train(t) = Cli::try_parse_from(all).unwrap().command else {
+            panic!("not train")
+        };
+        clmarl::app::train_cmd::resolve_config(&t).map(|c| (c.env.smacv2, c.env.start_positions))
+    };
+    let on = Smacv2Setting::On(Smacv2Obs::default());
+    let sr = StartPositions::SurroundedAndReflect;
+    assert_eq!(resolve(&["--map", "terran_5_vs_5"]).unwrap(), (on, sr));
+    assert_eq!(
+        resolve(&["--map", "terran_5_vs_5", "--set", "env.smacv2=false"]).unwrap(),
+        (Smacv2Setting::Off, StartPositions::Fixed)
+    );
+    let (v2, _) = resolve(&[
+        "--map",
+        "zerg_5_vs_5",
+        "--set",
+        "env.smacv2.prob_obs_enemy=0",
+    ])
+    .unwrap();
+    assert_eq!(v2.options().unwrap().prob_obs_enemy, 0.0);
+    assert_eq!(
+        resolve(&["--map", "8m_vs_9m"]).unwrap(),
+        (Smacv2Setting::Off, StartPositions::Fixed)
+    );
+    assert_eq!(
+        resolve(&["--map", "8m_vs_9m", "--set", "env.smacv2=true"]).unwrap(),
+        (on, sr)
+    );
+    assert_eq!(
+        resolve(&[
+            "--map",
+            "8m_vs_9m",
+            "--set",
+            "env.smacv2=true",
+            "--set",
+            "env.start_positions=fixed"
+        ])
+        .unwrap(),
+        (on, StartPositions::Fixed)
+    );
+    let err = format!(
+        "{:#}",
+        resolve(&[
+            "--map",
+            "terran_5_vs_5",
+            "--set",
+            "env.smacv2.prob_obs_enemy=2"
+        ])
+        .unwrap_err()
+    );
+    assert!(err.contains("env.smacv2.prob_obs_enemy = 2"), "{err}");
+    let err = format!(
+        "{:#}",
+        resolve(&[
+            "--map",
+            "terran_5_vs_5",
+            "--set",
+            "env.smacv2.conic_fov=true"
+        ])
+        .unwrap_err()
+    );
+    assert!(
+        err.contains("conic_fov is not offered: the arena has no field-of-view cones"),
+        "{err}"
+    );
+
+    // SMACv2's get_env_info: protoss_5_vs_5 92/130/11, terran_10_vs_11 170/306/17.
+    let cfg = EnvConfig {
+        smacv2: on,
+        start_positions: sr,
+        ..EnvConfig::default()
+    };
+    for (name, obs, state, nact) in [
+        ("protoss_5_vs_5", 92, 130, 11),
+        ("terran_10_vs_11", 170, 306, 17),
+    ] {
+        let mut e = Env::new(map_by_name(name).unwrap(), cfg.clone());
+        let i = e.info();
+        assert_eq!(
+            (i.obs_shape, i.state_shape, i.n_actions),
+            (obs, state, nact),
+            "{name}"
+        );
+        for seed in 0..20 {
+            e.reset(seed);
+            let ranks: Vec<usize> = e.units()[..i.n_agents]
+                .iter()
+                .map(|u| unit_id_rank(u.kind))
+                .collect();
+            assert!(
+                ranks.windows(2).all(|w| w[0] <= w[1]),
+                "{name}: agents by unit id {ranks:?}"
+            );
+        }
+    }
+    // The same seed gives the same observations, spotting draws included.
+    let zerg = EnvConfig {
+        smacv2: Smacv2Setting::On(Smacv2Obs {
+            prob_obs_enemy: 0.5,
+            ..Smacv2Obs::default()
+        }),
+        ..cfg
+    };
+    let run = || {
+        let mut e = Env::new(map_by_name("zerg_5_vs_5").unwrap(), zerg.clone());
+        e.reset(3);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut seen = vec![];
+        let mut a = vec![0; 5];
+        for _ in 0..30 {
+            random_actions(&e, &mut rng, &mut a);
+            let r = e.step(&a).unwrap();
+            seen.extend_from_slice(e.obs());
+            if r.done() {
+                break;
+            }
+        }
+        seen
+    };
+    assert_eq!(run(), run());
+}

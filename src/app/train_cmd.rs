@@ -44,6 +44,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
         .or(file_method)
         .unwrap_or_else(|| "cl-marl".into());
     cfg.apply_method(&method)?;
+    let file_keys = file.as_ref().map(|(_, t)| flat_keys("", t));
     if let Some((path, mut table)) = file {
         table.remove("method");
         cfg.merge_toml(&toml::to_string(&table)?)
@@ -63,6 +64,17 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
+    // SMACv2's defaults for its scenarios (and its starts for a map switched to it),
+    // where neither the file nor a --set names them.
+    let file_keys = file_keys.unwrap_or_default();
+    let named = |key: &str| {
+        file_keys.iter().any(|k| k == key)
+            || args
+                .set
+                .iter()
+                .any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+    };
+    cfg.smacv2_defaults(&named)?;
     // A schedule first: `flexdiff:PRESET` sets every FlexDiff field, which the other
     // `--set flexdiff.*` then refine, in whatever order they were given.
     let is_schedule = |s: &&String| sets_key(s, "schedule");
@@ -72,6 +84,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     for s in args.set.iter().filter(|s| !is_method(s) && !is_schedule(s)) {
         cfg.set(s)?;
     }
+    cfg.smacv2_defaults(&named)?;
     if let Some(p) = &args.init_from {
         cfg.init_from = Some(p.clone());
     }
@@ -101,6 +114,24 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     }
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// Every key of a TOML table, dotted (`env.smacv2.prob_obs_enemy`).
+fn flat_keys(prefix: &str, t: &toml::Table) -> Vec<String> {
+    t.iter()
+        .flat_map(|(k, v)| {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            let mut keys = vec![key.clone()];
+            if let toml::Value::Table(inner) = v {
+                keys.extend(flat_keys(&key, inner));
+            }
+            keys
+        })
+        .collect()
 }
 
 /// Whether a `--set KEY=VALUE` assigns `key`.

@@ -199,9 +199,17 @@ impl PlannedRun {
         let mut cfg = crate::train::config::TrainConfig::preset(&self.preset)?;
         cfg.apply_method(&self.method)?;
         cfg.map = self.map.clone();
+        // As `clmarl train` resolves it (train_cmd::resolve_config).
+        let named = |key: &str| {
+            self.sets
+                .iter()
+                .any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+        };
+        cfg.smacv2_defaults(&named)?;
         for s in &self.sets {
             cfg.set(s)?;
         }
+        cfg.smacv2_defaults(&named)?;
         cfg.validate()?;
         Ok(cfg)
     }

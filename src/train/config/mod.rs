@@ -319,6 +319,24 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// SMACv2's settings where the config does not name them (`named(key)`: whether the
+    /// user assigned `key` itself; `env.smacv2.*` refines the defaults instead): its generated scenarios play SMACv2's
+    /// observation and starts, as its scenario configs (`sc2_gen_*.yaml`) do, and a map
+    /// switched to SMACv2 (`env.smacv2 = true`) gets SMACv2's starts with it
+    /// (surrounded_and_reflect, p 0.5). Called before `--set` (so that `env.smacv2.*`
+    /// refines the defaults) and after it (so that the switch brings the starts).
+    pub fn smacv2_defaults(&mut self, named: &dyn Fn(&str) -> bool) -> Result<()> {
+        use crate::arena::features_v2::{Smacv2Obs, Smacv2Setting};
+        let generated = crate::arena::map_by_name(&self.map)?.generated;
+        if generated && !named("env.smacv2") && self.env.smacv2 == Smacv2Setting::Off {
+            self.env.smacv2 = Smacv2Setting::On(Smacv2Obs::default());
+        }
+        if self.env.smacv2 != Smacv2Setting::Off && !named("env.start_positions") {
+            self.env.start_positions = crate::arena::sim::StartPositions::SurroundedAndReflect;
+        }
+        Ok(())
+    }
+
     /// Load a TOML file over `self` (fields not in the file keep their values).
     /// A `method` in the file is applied as `--method` is (mixer, schedule and CGRPA
     /// variant), before the file's other fields, so that a file can name a method and
@@ -439,6 +457,14 @@ impl TrainConfig {
         let mut base = toml::Table::try_from(&*self)?;
         let mut table = &mut base;
         let parts: Vec<&str> = key.split('.').collect();
+        if let (["env", "smacv2", name], Some(why)) = (
+            parts.as_slice(),
+            parts
+                .last()
+                .and_then(|n| crate::arena::features_v2::refused_option(n)),
+        ) {
+            bail!("--set {key}: {name} is not offered: {why}");
+        }
         for (i, part) in parts.iter().enumerate() {
             if i + 1 == parts.len() {
                 if !table.contains_key(*part) && !OPTIONAL_KEYS.contains(part) {
@@ -449,7 +475,13 @@ impl TrainConfig {
                 table = table
                     .get_mut(*part)
                     .and_then(|v| v.as_table_mut())
-                    .with_context(|| format!("unknown config section '{part}' in '{key}'"))?;
+                    .with_context(|| {
+                        if *part == "smacv2" {
+                            format!("--set {key}: SMACv2 is off for this map; switch it on first with --set env.smacv2=true")
+                        } else {
+                            format!("unknown config section '{part}' in '{key}'")
+                        }
+                    })?;
             }
         }
         *self = base
@@ -594,6 +626,9 @@ impl TrainConfig {
             r.int("env.episode_limit", l, 1, 100_000);
         }
         r.finish()?;
+        if let Some(v2) = self.env.smacv2.options() {
+            v2.check().map_err(|e| anyhow::anyhow!("env.smacv2.{e}"))?;
+        }
         if self.flexdiff.phi_min > self.flexdiff.phi_max {
             bail!(
                 "flexdiff.phi_min ({}) must not exceed flexdiff.phi_max ({})",

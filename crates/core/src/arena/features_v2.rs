@@ -103,6 +103,23 @@ impl Smacv2Obs {
     }
 }
 
+/// SMACv2's options the arena does not offer, each with why: an option named anywhere
+/// (a config, `--set`, Python) is refused with this reason rather than ignored.
+pub fn refused_option(name: &str) -> Option<&'static str> {
+    Some(match name {
+        "conic_fov" | "num_fov_actions" => {
+            "the arena has no field-of-view cones yet (SMACv2's conic_fov and its turning actions); SMACv2's scenario configs leave it off"
+        }
+        "attack" | "health" | "enemy_mask" => {
+            "the arena has no stochastic attack, health levels or enemy masks (SMACv2's capability_config attack/health/enemy_mask); SMACv2's scenario configs leave them off"
+        }
+        "obs_starcraft" | "obs_pathing_grid" | "obs_terrain_height" | "obs_instead_of_state" => {
+            "the arena keeps SMAC's defaults for these (on, off, off, off)"
+        }
+        _ => return None,
+    })
+}
+
 /// Whether an environment featurises as SMACv2 (`env.smacv2` in a config): `false` (SMAC,
 /// the default), `true` (SMACv2's scenario options, [`Smacv2Obs::default`]) or a table
 /// of SMACv2's options.
