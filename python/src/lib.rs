@@ -5,7 +5,9 @@
 
 use clmarl_core::arena::conformance;
 use clmarl_core::arena::features::FeatureFlags;
+use clmarl_core::arena::features_v2::Smacv2Setting;
 use clmarl_core::arena::maps::all_maps;
+use clmarl_core::arena::sim::StartPositions;
 use clmarl_core::arena::{self, ActionError, Difficulty, Env, EnvConfig, Ladder, StepResult};
 use clmarl_core::flexdiff::{self, FlexDiffConfig, FlexDiffState};
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
@@ -42,6 +44,31 @@ fn ladder(name: Option<&str>) -> PyResult<Ladder> {
         None => Ok(Ladder::default()),
         Some(n) => n.parse().map_err(PyValueError::new_err),
     }
+}
+
+/// SMACv2's observation options as JSON (the Python side maps SMACv2's keyword
+/// arguments to them), or None for SMAC's.
+fn smacv2_setting(json: Option<&str>) -> PyResult<Smacv2Setting> {
+    let Some(json) = json else {
+        return Ok(Smacv2Setting::Off);
+    };
+    let setting: Smacv2Setting =
+        serde_json::from_str(json).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    if let Some(o) = setting.options() {
+        o.check().map_err(PyValueError::new_err)?;
+    }
+    Ok(setting)
+}
+
+fn start_positions(name: Option<&str>) -> PyResult<StartPositions> {
+    let Some(name) = name else {
+        return Ok(StartPositions::Fixed);
+    };
+    serde_json::from_value(serde_json::Value::String(name.into())).map_err(|_| {
+        PyValueError::new_err(format!(
+            "start_positions {name:?}: give surrounded_and_reflect, surrounded, reflect or fixed"
+        ))
+    })
 }
 
 fn map_spec(name: &str) -> PyResult<arena::MapSpec> {
@@ -118,7 +145,7 @@ impl Arena {
         state_last_action=true, state_timestep_number=false,
         reward_sparse=false, reward_only_positive=true, reward_death_value=10.0,
         reward_win=200.0, reward_defeat=0.0, reward_negative_scale=0.5,
-        reward_scale=true, reward_scale_rate=20.0,
+        reward_scale=true, reward_scale_rate=20.0, smacv2=None, start_positions=None,
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -138,6 +165,8 @@ impl Arena {
         reward_negative_scale: f32,
         reward_scale: bool,
         reward_scale_rate: f32,
+        smacv2: Option<&str>,
+        start_positions: Option<&str>,
     ) -> PyResult<Arena> {
         let map = map_spec(map_name)?;
         let level = self::difficulty(difficulty)?;
@@ -180,6 +209,8 @@ impl Arena {
             reward_scale_rate,
             episode_limit,
             ladder: self::ladder(ladder)?,
+            smacv2: smacv2_setting(smacv2)?,
+            start_positions: self::start_positions(start_positions)?,
             ..EnvConfig::default()
         };
         let ladder = cfg.ladder;
@@ -756,6 +787,12 @@ impl FlexDiffRule {
     }
 }
 
+/// Why the arena does not offer SMACv2's option `name` (None: it does, or it is not one).
+#[pyfunction]
+fn smacv2_refused(name: &str) -> Option<&'static str> {
+    clmarl_core::arena::features_v2::refused_option(name)
+}
+
 #[pymodule]
 fn _clmarl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Arena>()?;
@@ -765,5 +802,6 @@ fn _clmarl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ladders, m)?)?;
     m.add_function(wrap_pyfunction!(reference_rollout, m)?)?;
     m.add_function(wrap_pyfunction!(featurise_case, m)?)?;
+    m.add_function(wrap_pyfunction!(smacv2_refused, m)?)?;
     Ok(())
 }

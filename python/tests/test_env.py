@@ -336,3 +336,62 @@ def test_bad_input_is_refused_not_truncated_or_crashed():
     vec.close()
     with pytest.raises(RuntimeError, match="closed"):
         vec.step(np.ones((2, 3), dtype=np.int64))
+
+
+def test_smacv2s_own_example_runs_unchanged():
+    # SMACv2's README/example configuration (smacv2/examples), with the import changed.
+    distribution_config = {
+        "n_units": 5,
+        "n_enemies": 5,
+        "team_gen": {
+            "dist_type": "weighted_teams",
+            "unit_types": ["marine", "marauder", "medivac"],
+            "exception_unit_types": ["medivac"],
+            "weights": [0.45, 0.45, 0.1],
+            "observe": True,
+        },
+        "start_positions": {
+            "dist_type": "surrounded_and_reflect",
+            "p": 0.5,
+            "n_enemies": 5,
+            "map_x": 32,
+            "map_y": 32,
+        },
+    }
+    env = clmarl.StarCraftCapabilityEnvWrapper(
+        capability_config=distribution_config, map_name="10gen_terran", debug=True,
+        conic_fov=False, obs_own_pos=True, use_unit_ranges=True, min_attack_range=2,
+    )
+    info = env.get_env_info()
+    assert (info["n_agents"], info["n_actions"], info["obs_shape"], info["state_shape"]) == (5, 11, 82, 120)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        env.reset()
+        terminated = False
+        while not terminated:
+            _, terminated, _ = env.step(random_actions(env, rng))
+    # The arena's name for the scenario plays SMACv2's scenario config: the same shapes.
+    assert StarCraft2Env(map_name="terran_5_vs_5").get_env_info()["obs_shape"] == 82
+    # A classic map under SMACv2's options: own position adds two features.
+    assert StarCraft2Env(map_name="8m_vs_9m", obs_own_pos=True).get_env_info()["obs_shape"] == 87
+    assert StarCraft2Env(map_name="8m_vs_9m").get_env_info()["obs_shape"] == 85
+
+
+def test_smacv2_options_the_arena_lacks_are_refused_with_why():
+    with pytest.raises(ValueError, match="conic_fov=True is not offered: the arena has no field-of-view"):
+        StarCraft2Env(map_name="terran_5_vs_5", conic_fov=True)
+    StarCraft2Env(map_name="terran_5_vs_5", conic_fov=False, num_fov_actions=12)
+    base = {"n_units": 5, "n_enemies": 5}
+    with pytest.raises(ValueError, match="pool only"):
+        StarCraft2Env(map_name="10gen_zerg", capability_config={
+            **base, "team_gen": {"unit_types": ["zergling"], "weights": [1.0]}})
+    with pytest.raises(ValueError, match="enemy_mask"):
+        StarCraft2Env(map_name="10gen_zerg", capability_config={
+            **base, "enemy_mask": {"dist_type": "mask", "mask_probability": 0.5}})
+    with pytest.raises(ValueError, match="p 0.5"):
+        StarCraft2Env(map_name="10gen_zerg", capability_config={
+            **base, "start_positions": {"dist_type": "surrounded_and_reflect", "p": 0.3}})
+    with pytest.raises(ValueError, match="needs capability_config"):
+        StarCraft2Env(map_name="10gen_protoss")
+    with pytest.raises(ValueError, match="prob_obs_enemy"):
+        StarCraft2Env(map_name="terran_5_vs_5", prob_obs_enemy=1.5)

@@ -20,8 +20,9 @@ from typing import Any, Dict, List, Optional, Sequence, Union
 import numpy as np
 
 from . import _clmarl
+from . import smacv2 as _smacv2
 
-__all__ = ["StarCraft2Env", "VecEnv", "FlexDiff", "FlexDiffStep", "maps", "ladders", "LEVELS"]
+__all__ = ["StarCraft2Env", "StarCraftCapabilityEnvWrapper", "VecEnv", "FlexDiff", "FlexDiffStep", "maps", "ladders", "LEVELS"]
 
 # SMAC's difficulty spellings ("1".."9", "A") and the numbers 1-10.
 LEVELS: Dict[str, int] = {str(i): i for i in range(1, 10)}
@@ -106,7 +107,7 @@ _CLIENT_ONLY = {
 _FIXED = {
     "obs_all_health": True, "obs_own_health": True, "obs_pathing_grid": False,
     "obs_terrain_height": False, "obs_instead_of_state": False,
-    "heuristic_ai": False, "heuristic_rest": False,
+    "heuristic_ai": False, "heuristic_rest": False, "obs_starcraft": True,
 }
 _PASSED = (
     "obs_last_action", "obs_timestep_number", "state_last_action", "state_timestep_number",
@@ -146,7 +147,8 @@ class StarCraft2Env:
     def __init__(self, map_name: str = "8m", difficulty: Union[str, int] = "7",
                  seed: Optional[int] = None, ladder: Optional[str] = None,
                  episode_limit: Optional[int] = None, **kwargs: Any):
-        passed = _switches(kwargs)
+        map_name, smacv2_args = _smacv2.translate(map_name, kwargs)
+        passed = {**_switches(kwargs), **smacv2_args}
         self.map_name = map_name
         self._seed = 0 if seed is None else _checked_seed(seed)
         self._arena = _clmarl.Arena(map_name, _level(difficulty), ladder=ladder,
@@ -298,6 +300,14 @@ class StarCraft2Env:
         return self._arena.unit_table()
 
 
+class StarCraftCapabilityEnvWrapper(StarCraft2Env):
+    """SMACv2's entry point (``smacv2.env.StarCraftCapabilityEnvWrapper``): the same
+    keyword arguments, ``capability_config`` included (``clmarl.smacv2``)."""
+
+    def __init__(self, **kwargs: Any):
+        super().__init__(**kwargs)
+
+
 class VecEnv:
     """``num_envs`` arenas stepped in one call: arrays of shape [num_envs, ...].
 
@@ -311,7 +321,8 @@ class VecEnv:
     def __init__(self, map_name: str = "3m", num_envs: int = 8, difficulty: Union[str, int] = "7",
                  seed: int = 0, ladder: Optional[str] = None,
                  episode_limit: Optional[int] = None, **kwargs: Any):
-        passed = _switches(kwargs)
+        map_name, smacv2_args = _smacv2.translate(map_name, kwargs)
+        passed = {**_switches(kwargs), **smacv2_args}
         template = _clmarl.Arena(map_name, _level(difficulty), ladder=ladder,
                                  episode_limit=episode_limit, **passed)
         self.num_envs = _checked_count("num_envs", num_envs, MAX_NUM_ENVS)

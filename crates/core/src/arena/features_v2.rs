@@ -113,9 +113,6 @@ pub fn refused_option(name: &str) -> Option<&'static str> {
         "attack" | "health" | "enemy_mask" => {
             "the arena has no stochastic attack, health levels or enemy masks (SMACv2's capability_config attack/health/enemy_mask); SMACv2's scenario configs leave them off"
         }
-        "obs_starcraft" | "obs_pathing_grid" | "obs_terrain_height" | "obs_instead_of_state" => {
-            "the arena keeps SMAC's defaults for these (on, off, off, off)"
-        }
         _ => return None,
     })
 }
