@@ -211,7 +211,6 @@ impl Arena {
             ladder: self::ladder(ladder)?,
             smacv2: smacv2_setting(smacv2)?,
             start_positions: self::start_positions(start_positions)?,
-            ..EnvConfig::default()
         };
         let ladder = cfg.ladder;
         guarded("arena", || {
