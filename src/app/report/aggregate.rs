@@ -42,6 +42,8 @@ pub struct RunSeries {
     /// The opponent's ladder the run played (`v1` for runs written before ladders
     /// were named): level 7 is the same on every ladder, the levels above are not.
     pub ladder: Ladder,
+    /// The game it played (`config::game_of_run`: SMAC or SMACv2, and its starts).
+    pub game: String,
     /// The run's budget (config.toml's `t_max`; None where the config lacks it).
     pub t_max: Option<u64>,
     pub points: Vec<Point>,
@@ -201,6 +203,8 @@ pub struct GroupSummary {
     /// one: runs of different games were pooled, and the report says so; none: every
     /// run trained at level 7 only, the same level on every ladder).
     pub ladders: Vec<Ladder>,
+    /// The games its runs played, sorted (more than one: the report warns).
+    pub games: Vec<String>,
     pub runs: Vec<RunFigures>,
     pub curve: Vec<CurvePoint>,
 }
@@ -319,8 +323,12 @@ pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
                 .collect();
             ladders.sort();
             ladders.dedup();
+            let mut games: Vec<String> = members.iter().map(|r| r.game.clone()).collect();
+            games.sort();
+            games.dedup();
             GroupSummary {
                 ladders,
+                games,
                 method: members[0].method.clone(),
                 variant: members[0].variant.clone(),
                 seeds: members.iter().map(|r| r.seed).collect(),
@@ -468,6 +476,7 @@ mod tests {
     fn run(method: &str, seed: u64, wins: &[f64]) -> RunSeries {
         RunSeries {
             ladder: Ladder::V1,
+            game: "SMAC, fixed spawns".into(),
             t_max: None,
             map: "3m".into(),
             method: method.into(),

@@ -102,6 +102,8 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
     let seed = field("seed")?.as_integer().unwrap_or_default() as u64;
     let ladder = crate::train::config::ladder_of_run(&cfg)
         .with_context(|| format!("{}", cfg_path.display()))?;
+    let game = crate::train::config::game_of_run(&cfg)
+        .with_context(|| format!("{}", cfg_path.display()))?;
     let t_max = cfg
         .get("t_max")
         .and_then(|v| v.as_integer())
@@ -147,6 +149,7 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
         variant,
         seed,
         ladder,
+        game,
         t_max,
         points,
     })
@@ -213,6 +216,7 @@ pub fn markdown(
     }
     for map in maps {
         let _ = writeln!(s, "## {map}\n");
+        let _ = writeln!(s, "{}\n", game_line(groups, map));
         let _ = writeln!(s, "{}\n", ladder_line(groups, map));
         let _ = writeln!(
             s,
@@ -263,6 +267,44 @@ pub fn markdown(
         }
     }
     s
+}
+
+/// Which game the map's runs played (SMAC or SMACv2, and the starts): one line, with a
+/// warning where runs of different games meet, in one group or across the map's groups,
+/// so that a fixed-spawn run and a SMACv2 run are never compared without a word.
+fn game_line(groups: &[GroupSummary], map: &str) -> String {
+    let on_map: Vec<&GroupSummary> = groups.iter().filter(|g| g.map == map).collect();
+    let mut all: Vec<&str> = on_map
+        .iter()
+        .flat_map(|g| g.games.iter().map(String::as_str))
+        .collect();
+    all.sort();
+    all.dedup();
+    match all.as_slice() {
+        [one] => format!("Game: {one} for every run."),
+        _ => {
+            let per: Vec<String> = on_map
+                .iter()
+                .map(|g| format!("{} {}", g.label, g.games.join(" + ")))
+                .collect();
+            let pooled: Vec<&str> = on_map
+                .iter()
+                .filter(|g| g.games.len() > 1)
+                .map(|g| g.label.as_str())
+                .collect();
+            let mut line = format!(
+                "Games: {}. **Warning:** these runs played different games; compare them only as such.",
+                per.join("; ")
+            );
+            if !pooled.is_empty() {
+                line.push_str(&format!(
+                    " {} pool runs of different games.",
+                    pooled.join(", ")
+                ));
+            }
+            line
+        }
+    }
 }
 
 /// Which ladder the map's runs played: one line, and a warning where a group pools
@@ -651,6 +693,7 @@ mod tests {
             variant: "base".into(),
             seeds: vec![1],
             ladders: ladders.to_vec(),
+            games: vec!["SMAC, fixed spawns".into()],
             runs: vec![],
             curve: vec![],
         };
@@ -672,5 +715,40 @@ mod tests {
             ladder_line(&[group("qmix", &[])], "8m"),
             "Opponent ladder: every run trained at level 7 only, the same level on every ladder."
         );
+    }
+
+    #[test]
+    fn the_report_names_the_game_and_warns_when_runs_of_two_meet() {
+        let table = |text: &str| -> toml::Table { toml::from_str(text).unwrap() };
+        let smac = crate::train::config::game_of_run(&table("map = \"8m\"")).unwrap();
+        assert_eq!(smac, "SMAC, fixed spawns");
+        let v2 = crate::train::config::game_of_run(&table(
+            "[env]\nstart_positions = \"surrounded_and_reflect\"\n[env.smacv2]\nprob_obs_enemy = 0.0",
+        ))
+        .unwrap();
+        assert_eq!(
+            v2,
+            "SMACv2 (prob_obs_enemy 0), surrounded_and_reflect starts"
+        );
+        let group = |label: &str, games: &[&str]| GroupSummary {
+            map: "8m".into(),
+            label: label.into(),
+            method: label.into(),
+            variant: "base".into(),
+            seeds: vec![1],
+            ladders: vec![],
+            games: games.iter().map(|g| g.to_string()).collect(),
+            runs: vec![],
+            curve: vec![],
+        };
+        let same = [group("qmix", &[&smac]), group("cl-marl", &[&smac])];
+        assert_eq!(
+            game_line(&same, "8m"),
+            "Game: SMAC, fixed spawns for every run."
+        );
+        let apart = [group("qmix", &[&smac]), group("cl-marl", &[&v2])];
+        assert!(game_line(&apart, "8m").contains("**Warning:** these runs played different games"));
+        let pooled = [group("qmix", &[&smac, &v2])];
+        assert!(game_line(&pooled, "8m").ends_with("qmix pool runs of different games."));
     }
 }

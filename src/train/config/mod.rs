@@ -130,6 +130,86 @@ pub fn ladder_of_run(file: &toml::Table) -> Result<crate::arena::Ladder> {
     }
 }
 
+/// The game a run's config plays, in words for a report: SMAC's observation or SMACv2's
+/// (with its options where they are not its scenario configs'), and the start positions
+/// (a run directory without the fields played SMAC's fixed spawns).
+pub fn game_of_run(file: &toml::Table) -> Result<String> {
+    use crate::arena::features_v2::{Smacv2Obs, Smacv2Setting};
+    let env = file
+        .get("env")
+        .cloned()
+        .unwrap_or(toml::Value::Table(Default::default()));
+    let starts = env
+        .get("start_positions")
+        .and_then(|v| v.as_str())
+        .unwrap_or("fixed")
+        .to_string();
+    let setting: Smacv2Setting = match env.get("smacv2") {
+        None => Smacv2Setting::Off,
+        Some(v) => v
+            .clone()
+            .try_into()
+            .context("env.smacv2 is not a SMACv2 setting")?,
+    };
+    let starts = if starts == "fixed" {
+        "fixed spawns".to_string()
+    } else {
+        format!("{starts} starts")
+    };
+    Ok(match setting {
+        Smacv2Setting::Off => format!("SMAC, {starts}"),
+        Smacv2Setting::On(o) => {
+            let base = Smacv2Obs::default();
+            let mut differs = vec![];
+            let mut note = |name: &str, same: bool, v: String| {
+                if !same {
+                    differs.push(format!("{name} {v}"));
+                }
+            };
+            note(
+                "obs_own_pos",
+                o.obs_own_pos == base.obs_own_pos,
+                o.obs_own_pos.to_string(),
+            );
+            note(
+                "use_unit_ranges",
+                o.use_unit_ranges == base.use_unit_ranges,
+                o.use_unit_ranges.to_string(),
+            );
+            note(
+                "min_attack_range",
+                o.min_attack_range == base.min_attack_range,
+                o.min_attack_range.to_string(),
+            );
+            note(
+                "observe_types",
+                o.observe_types == base.observe_types,
+                o.observe_types.to_string(),
+            );
+            note(
+                "fully_observable",
+                o.fully_observable == base.fully_observable,
+                o.fully_observable.to_string(),
+            );
+            note(
+                "prob_obs_enemy",
+                o.prob_obs_enemy == base.prob_obs_enemy,
+                o.prob_obs_enemy.to_string(),
+            );
+            note(
+                "action_mask",
+                o.action_mask == base.action_mask,
+                o.action_mask.to_string(),
+            );
+            if differs.is_empty() {
+                format!("SMACv2, {starts}")
+            } else {
+                format!("SMACv2 ({}), {starts}", differs.join(", "))
+            }
+        }
+    })
+}
+
 /// Fields that may be absent (None) from a config file, yet `--set` accepts.
 const OPTIONAL_KEYS: [&str; 3] = ["td_lambda", "episode_limit", "init_from"];
 
