@@ -445,3 +445,121 @@ fn smacv2_settings_from_the_command_line_and_its_shapes() {
     };
     assert_eq!(run(), run());
 }
+
+/// The arena's SMACv2 teams and starts have the statistics of SMACv2's own generators
+/// (tests/data/smacv2_distributions.json, from its distributions.py): unit-type
+/// frequencies, the exception rule (no team, nor an extra-enemy team, of exception types
+/// only), the start modes, where the units start, and enemies filling SMACv2's groups in
+/// order (consecutive enemies share a quadrant as often as SMACv2's multinomial groups).
+#[test]
+fn smacv2_teams_and_starts_match_smacv2s_generators() {
+    use clmarl::arena::features_v2::{Smacv2Obs, Smacv2Setting};
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/smacv2_distributions.json"),
+    )
+    .unwrap();
+    let file: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let cfg = EnvConfig {
+        smacv2: Smacv2Setting::On(Smacv2Obs::default()),
+        start_positions: StartPositions::SurroundedAndReflect,
+        ..EnvConfig::default()
+    };
+    let draws = 3000;
+    for (name, want) in file["scenarios"].as_object().unwrap() {
+        let mut e = Env::new(map_by_name(name).unwrap(), cfg.clone());
+        let (n, m) = (e.info().n_agents, e.info().n_enemies);
+        let mut ally_types = std::collections::BTreeMap::<String, f64>::new();
+        let mut extra_types = std::collections::BTreeMap::<String, f64>::new();
+        let (mut surrounded, mut dist, mut quads, mut same, mut pairs) =
+            (0.0, vec![], [0.0; 4], 0.0, 0.0);
+        let (mut ax, mut ay, mut ex) = (vec![], vec![], vec![]);
+        for seed in 0..draws {
+            e.reset(seed);
+            let units = e.units();
+            let kind = |u: &clmarl::arena::world::Unit| format!("{:?}", u.kind).to_lowercase();
+            for u in &units[..n] {
+                *ally_types.entry(kind(u)).or_default() += 1.0 / (draws * n as u64) as f64;
+            }
+            for u in &units[n + n.min(m)..] {
+                *extra_types.entry(kind(u)).or_default() += 1.0 / (draws * (m - n) as u64) as f64;
+            }
+            let is_surrounded = units[..n].iter().all(|u| (12.0..=20.0).contains(&u.x));
+            if is_surrounded {
+                surrounded += 1.0 / draws as f64;
+                let q: Vec<usize> = units[n..]
+                    .iter()
+                    .map(|u| usize::from(u.x >= 16.0) * 2 + usize::from(u.y >= 16.0))
+                    .collect();
+                for (u, &qi) in units[n..].iter().zip(&q) {
+                    dist.push(((u.x - 16.0).hypot(u.y - 16.0)) as f64);
+                    quads[qi] += 1.0;
+                }
+                same += q.windows(2).filter(|w| w[0] == w[1]).count() as f64;
+                pairs += (m - 1) as f64;
+            } else {
+                ax.extend(units[..n].iter().map(|u| u.x as f64));
+                ay.extend(units[..n].iter().map(|u| u.y as f64));
+                ex.extend(units[n..n + n.min(m)].iter().map(|u| u.x as f64));
+            }
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let std = |v: &[f64]| {
+            let mu = mean(v);
+            (v.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        let close = |what: &str, got: f64, tol: f64| {
+            let w = want[what].as_f64().unwrap();
+            assert!(
+                (got - w).abs() <= tol,
+                "{name} {what}: arena {got:.4}, SMACv2 {w:.4}"
+            );
+        };
+        for (k, w) in want["ally_type_freq"].as_object().unwrap() {
+            let got = ally_types.get(k).copied().unwrap_or(0.0);
+            assert!(
+                (got - w.as_f64().unwrap()).abs() < 0.02,
+                "{name} ally {k}: {got}"
+            );
+        }
+        if let Some(extra) = want["extra_enemy_type_freq"].as_object() {
+            for (k, w) in extra {
+                let (got, w) = (
+                    extra_types.get(k).copied().unwrap_or(0.0),
+                    w.as_f64().unwrap(),
+                );
+                assert!(
+                    (got - w).abs() < 0.035,
+                    "{name} extra enemy {k}: {got} vs {w}"
+                );
+                if w == 0.0 {
+                    assert_eq!(
+                        got, 0.0,
+                        "{name}: a lone extra enemy is never an exception type"
+                    );
+                }
+            }
+        }
+        close("surrounded_freq", surrounded, 0.035);
+        close("surrounded_enemy_centre_distance_mean", mean(&dist), 0.6);
+        close("surrounded_enemy_centre_distance_std", std(&dist), 0.6);
+        let total: f64 = quads.iter().sum();
+        for (q, w) in want["surrounded_enemy_quadrant_freq"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .enumerate()
+        {
+            assert!(
+                (quads[q] / total - w.as_f64().unwrap()).abs() < 0.03,
+                "{name} quadrant {q}"
+            );
+        }
+        close("surrounded_consecutive_same_quadrant", same / pairs, 0.04);
+        close("reflect_ally_x_mean", mean(&ax), 0.3);
+        close("reflect_ally_x_std", std(&ax), 0.3);
+        close("reflect_ally_y_mean", mean(&ay), 0.4);
+        close("reflect_ally_y_std", std(&ay), 0.4);
+        close("reflect_enemy_x_mean", mean(&ex), 0.3);
+    }
+}

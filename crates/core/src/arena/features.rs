@@ -6,8 +6,8 @@
 //! from the simulator, so any configuration (a recorded one, a conformance vector) can be
 //! featurised. SMAC's quirks are reproduced on purpose; `docs/arena.md` lists them.
 
-pub use super::features_v2::Smacv2Obs;
 use super::maps::{MapSpec, MapType, Obstacle, ObstacleKind, Race};
+pub use super::smacv2_options::Smacv2Obs;
 use super::units::UnitKind;
 use serde::Serialize;
 

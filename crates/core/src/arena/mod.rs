@@ -17,6 +17,7 @@ pub mod maps;
 pub mod opponent;
 pub mod policy;
 pub mod sim;
+pub mod smacv2_options;
 pub mod units;
 pub mod world;
 

@@ -386,17 +386,18 @@ impl Env {
             pool[0].0
         };
         let (n, m) = (self.map.n_agents(), self.map.n_enemies());
-        let mut allies: Vec<UnitKind>;
-        loop {
-            allies = (0..n).map(|_| draw(&mut self.rng)).collect();
-            if !allies.iter().all(|&k| exception(k)) {
-                break;
+        // SMACv2's `_gen_team`: a team that is all exception types is drawn again.
+        let team = |size: usize, rng: &mut ChaCha8Rng| loop {
+            let t: Vec<UnitKind> = (0..size).map(|_| draw(rng)).collect();
+            if !t.iter().all(|&k| exception(k)) {
+                return t;
             }
-        }
-        // SMACv2: the enemy team copies the allies, extra enemies are drawn separately.
+        };
+        let mut allies = team(n, &mut self.rng);
+        // SMACv2: the enemy team copies the allies, extra enemies are a team of their own.
         let mut enemies: Vec<UnitKind> = allies.iter().copied().take(m).collect();
-        while enemies.len() < m {
-            enemies.push(draw(&mut self.rng));
+        if m > n {
+            enemies.extend(team(m - n, &mut self.rng));
         }
         if self.layout.smacv2.is_some() {
             // SMACv2 numbers its agents by its unit ids (then position, after the
@@ -529,12 +530,19 @@ impl Env {
                 t * (cy + oy) + (1.0 - t) * ky,
             ));
         }
+        // SMACv2: multinomial group sizes, the groups filled with consecutive enemies.
+        let mut sizes = vec![0usize; groups];
+        for _ in 0..m {
+            sizes[self.rng.random_range(0..groups)] += 1;
+        }
         let (mut ex, mut ey) = (Vec::with_capacity(m), Vec::with_capacity(m));
-        for i in 0..m {
-            let g = anchors[i % groups];
-            let slot = (i / groups) as f32;
-            ex.push((g.0 + 0.8 * (slot % 3.0 - 1.0)).clamp(0.5, mx - 0.5));
-            ey.push((g.1 + 0.8 * (slot / 3.0).floor()).clamp(0.5, my - 0.5));
+        for (g, &size) in anchors.iter().zip(&sizes) {
+            for slot in 0..size {
+                // Units SC2 would push apart, a small grid around the group's point.
+                let slot = slot as f32;
+                ex.push((g.0 + 0.8 * (slot % 3.0 - 1.0)).clamp(0.5, mx - 0.5));
+                ey.push((g.1 + 0.8 * (slot / 3.0).floor()).clamp(0.5, my - 0.5));
+            }
         }
         (a.0, a.1, ex, ey)
     }
