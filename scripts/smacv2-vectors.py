@@ -122,6 +122,7 @@ class Controller:
 
 def make_env(map_name, options, n_units=None, n_enemies=None, observe=True):
     kwargs = dict(options)
+    mask_probability = kwargs.pop("mask_probability", None)
     if map_name.startswith("10gen_"):
         kwargs["capability_config"] = {
             "n_units": n_units, "n_enemies": n_enemies,
@@ -135,6 +136,7 @@ def make_env(map_name, options, n_units=None, n_enemies=None, observe=True):
     env.pathing_grid = np.ones((32, 32), dtype=bool)
     env.terrain_height = np.zeros((32, 32))
     env._init_ally_unit_types(MIN_UNIT_TYPE)
+    env._mask_probability = mask_probability
     return env
 
 
@@ -185,6 +187,18 @@ def run_case(env, rng, ally_kinds, enemy_kinds, spotted_before):
                 for a in range(env.n_agents):
                     if a == tagger or rng.random() < 0.7:
                         env.obs_enemies[e, a] = 1
+    if env.conic_fov:
+        # Each agent looks along one of SMACv2's canonical directions (its FOV actions).
+        picks = [rng.randrange(env.n_fov_actions) for _ in range(env.n_agents)]
+        env.fov_directions = env.canonical_fov_directions[picks].copy()
+    masked = None
+    if getattr(env, "_mask_probability", None) is not None:
+        # SMACv2's MaskDistribution: 0 with probability mask_probability, and an enemy
+        # whose entry is 0 shows its health and type.
+        masked = [[int(rng.random() >= env._mask_probability) for _ in range(env.n_enemies)]
+                  for _ in range(env.n_agents)]
+        env.enemy_mask = np.array(masked)
+        env.mask_enemies = True
     tags_before = [t for t in env.enemy_tags]
     seen_before = env.obs_enemies.astype(int).tolist()
     order = list(range(env.n_agents))
@@ -201,6 +215,8 @@ def run_case(env, rng, ally_kinds, enemy_kinds, spotted_before):
         "last_action": last, "episode_step": env._episode_steps,
         "enemy_tags_before": tags_before, "obs_enemies_before": seen_before,
         "agent_order": order,
+        "fov_directions": env.fov_directions.tolist() if env.conic_fov else None,
+        "enemy_mask": masked,
         "obs": obs, "state": state, "avail_actions": avail,
         "enemy_tags_after": [t for t in env.enemy_tags],
         "obs_enemies_after": env.obs_enemies.astype(int).tolist(),
@@ -225,6 +241,10 @@ SCENARIOS = [
      {**SMACV2_DEFAULTS, "prob_obs_enemy": 0.0, "action_mask": False}, True),
     ("terran_5_vs_5+fully_observable", "10gen_terran", 5, 5,
      {**SMACV2_DEFAULTS, "fully_observable": True, "min_attack_range": 3}, True),
+    ("protoss_5_vs_5+conic_fov", "10gen_protoss", 5, 5, {**SMACV2_DEFAULTS, "conic_fov": True}, True),
+    ("terran_10_vs_11+conic_fov", "10gen_terran", 10, 11,
+     {**SMACV2_DEFAULTS, "conic_fov": True, "num_fov_actions": 8, "action_mask": False}, True),
+    ("zerg_5_vs_5+enemy_mask", "10gen_zerg", 5, 5, {**SMACV2_DEFAULTS, "mask_probability": 0.5}, True),
     # Classic maps under SMACv2's code, where it runs. Its marines branch sets
     # marine_id = min_unit_type + 4, an id no marine ally has, so use_unit_ranges raises
     # KeyError on marine maps (3m and 8m_vs_9m run with own position only); and its

@@ -375,18 +375,20 @@ fn smacv2_settings_from_the_command_line_and_its_shapes() {
         .unwrap_err()
     );
     assert!(err.contains("env.smacv2.prob_obs_enemy = 2"), "{err}");
+    let (v2, _) = resolve(&[
+        "--map",
+        "terran_5_vs_5",
+        "--set",
+        "env.smacv2.conic_fov=true",
+    ])
+    .unwrap();
+    assert!(v2.options().unwrap().conic_fov);
     let err = format!(
         "{:#}",
-        resolve(&[
-            "--map",
-            "terran_5_vs_5",
-            "--set",
-            "env.smacv2.conic_fov=true"
-        ])
-        .unwrap_err()
+        resolve(&["--map", "terran_5_vs_5", "--set", "env.smacv2.attack=true"]).unwrap_err()
     );
     assert!(
-        err.contains("conic_fov is not offered: the arena has no field-of-view cones"),
+        err.contains("attack is not offered: the arena has no stochastic attack"),
         "{err}"
     );
 
@@ -419,6 +421,28 @@ fn smacv2_settings_from_the_command_line_and_its_shapes() {
             );
         }
     }
+    // SMACv2's field of view: 12 turning actions before the attacks; one turns agent 0's
+    // cone to north, which its own features then read (before its 3 type bits).
+    let cone = EnvConfig {
+        smacv2: Smacv2Setting::On(Smacv2Obs {
+            conic_fov: true,
+            ..Smacv2Obs::default()
+        }),
+        ..cfg.clone()
+    };
+    let mut e = Env::new(map_by_name("terran_5_vs_5").unwrap(), cone);
+    e.reset(1);
+    assert_eq!((e.info().n_actions, e.info().obs_shape), (23, 84));
+    assert!(e.agent_avail(0)[6..18].iter().all(|&a| a == 1));
+    let mut turn = vec![1; 5];
+    turn[0] = 6 + 3;
+    e.step(&turn).unwrap();
+    let o = e.agent_obs(0);
+    let fov = &o[o.len() - 5..o.len() - 3];
+    assert!(
+        fov[0].abs() < 1e-6 && (fov[1] - 1.0).abs() < 1e-6,
+        "{fov:?}"
+    );
     // The same seed gives the same observations, spotting draws included.
     let zerg = EnvConfig {
         smacv2: Smacv2Setting::On(Smacv2Obs {

@@ -78,11 +78,14 @@ fn every_smacv2_map_matches_smacv2s_own_code() {
             "3s_vs_5z",
             "8m_vs_9m",
             "protoss_5_vs_5",
+            "protoss_5_vs_5+conic_fov",
             "protoss_5_vs_5+unobserved_types",
             "terran_10_vs_11",
+            "terran_10_vs_11+conic_fov",
             "terran_5_vs_5",
             "terran_5_vs_5+fully_observable",
             "zerg_5_vs_5",
+            "zerg_5_vs_5+enemy_mask",
             "zerg_5_vs_5+prob_obs_enemy_0",
         ]
     );

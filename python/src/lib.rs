@@ -246,7 +246,7 @@ impl Arena {
                 actions.len()
             )));
         }
-        let n_actions = self.env.map().n_actions();
+        let n_actions = self.env.n_actions();
         for (i, &a) in actions.iter().enumerate() {
             if a < 0 || a as usize >= n_actions {
                 return Err(PyValueError::new_err(format!(
@@ -282,7 +282,7 @@ impl Arena {
 
     /// Every agent's available actions [n_agents, n_actions] (1 available, 0 not).
     fn avail<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        let (n, a) = (self.env.n_agents(), self.env.map().n_actions());
+        let (n, a) = (self.env.n_agents(), self.env.n_actions());
         let v: Vec<i64> = self.env.avail_actions().iter().map(|&x| x as i64).collect();
         PyArray1::from_vec(py, v).reshape([n, a])
     }
@@ -517,7 +517,7 @@ impl VecArena {
                 a.shape()
             )));
         }
-        let n_actions = self.arenas[0].env.map().n_actions();
+        let n_actions = self.arenas[0].env.n_actions();
         for (k, arena) in self.arenas.iter_mut().enumerate() {
             if arena.env.is_over() {
                 return Err(PyRuntimeError::new_err(format!(
@@ -592,7 +592,7 @@ impl VecArena {
     /// Available actions [N, n_agents, n_actions], 1 or 0.
     fn avail<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray3<i64>>> {
         let e = &self.arenas[0].env;
-        let (n, na) = (e.n_agents(), e.map().n_actions());
+        let (n, na) = (e.n_agents(), e.n_actions());
         let mut v = Vec::with_capacity(self.arenas.len() * n * na);
         for a in &self.arenas {
             v.extend(a.env.avail_actions().iter().map(|&x| x as i64));

@@ -377,17 +377,24 @@ def test_smacv2s_own_example_runs_unchanged():
     assert StarCraft2Env(map_name="8m_vs_9m").get_env_info()["obs_shape"] == 85
 
 
-def test_smacv2_options_the_arena_lacks_are_refused_with_why():
-    with pytest.raises(ValueError, match="conic_fov=True is not offered: the arena has no field-of-view"):
-        StarCraft2Env(map_name="terran_5_vs_5", conic_fov=True)
-    StarCraft2Env(map_name="terran_5_vs_5", conic_fov=False, num_fov_actions=12)
+def test_smacv2_options_work_and_what_the_arena_lacks_is_refused_with_why():
+    # SMACv2's field of view: its 12 turning actions come before the attacks.
+    fov = StarCraft2Env(map_name="terran_5_vs_5", conic_fov=True, num_fov_actions=12)
+    assert (fov.get_env_info()["n_actions"], fov.get_env_info()["obs_shape"]) == (23, 84)
+    fov.reset()
+    assert list(fov.get_avail_agent_actions(0)[6:18]) == [1] * 12
+    fov.step([6 + 3] * 5)
+    with pytest.raises(ValueError, match="attack=.* is not offered: the arena has no stochastic attack"):
+        StarCraft2Env(map_name="10gen_zerg", capability_config={
+            "n_units": 5, "n_enemies": 5, "attack": {"observe": True}})
     base = {"n_units": 5, "n_enemies": 5}
     with pytest.raises(ValueError, match="pool only"):
         StarCraft2Env(map_name="10gen_zerg", capability_config={
             **base, "team_gen": {"unit_types": ["zergling"], "weights": [1.0]}})
-    with pytest.raises(ValueError, match="enemy_mask"):
-        StarCraft2Env(map_name="10gen_zerg", capability_config={
-            **base, "enemy_mask": {"dist_type": "mask", "mask_probability": 0.5}})
+    masked = StarCraft2Env(map_name="10gen_zerg", capability_config={
+        **base, "enemy_mask": {"dist_type": "mask", "mask_probability": 0.5}})
+    # SMACv2's constructor defaults where no option is passed: no own position, 80.
+    assert masked.get_env_info()["obs_shape"] == 80
     with pytest.raises(ValueError, match="p 0.5"):
         StarCraft2Env(map_name="10gen_zerg", capability_config={
             **base, "start_positions": {"dist_type": "surrounded_and_reflect", "p": 0.3}})

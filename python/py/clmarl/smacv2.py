@@ -19,6 +19,7 @@ from . import _clmarl
 OPTIONS = {
     "obs_own_pos": False, "use_unit_ranges": False, "min_attack_range": 2,
     "fully_observable": False, "prob_obs_enemy": 1.0, "action_mask": True,
+    "conic_fov": False, "num_fov_actions": 12,
 }
 # SMACv2's scenario configs (sc2_gen_*.yaml) where they differ from its constructor.
 SCENARIO = {"obs_own_pos": True, "use_unit_ranges": True}
@@ -36,8 +37,6 @@ def _refuse_unoffered(kwargs: Dict[str, Any]) -> None:
         if why is None:
             continue
         value = kwargs.pop(key)
-        if key == "num_fov_actions" or (key == "conic_fov" and not value):
-            continue  # the off position of an option the arena lacks: accepted
         raise ValueError(f"{key}={value!r} is not offered: {why}")
 
 
@@ -72,6 +71,7 @@ def translate(map_name: str, kwargs: Dict[str, Any]) -> Tuple[str, Dict[str, Any
     capability = kwargs.pop("capability_config", None)
     starts: Optional[str] = None
     observe = True
+    shown: Optional[float] = None
     race = None
     if map_name.startswith("10gen_"):
         race = map_name[len("10gen_"):]
@@ -91,15 +91,22 @@ def translate(map_name: str, kwargs: Dict[str, Any]) -> Tuple[str, Dict[str, Any
             observe = _team_gen(race, capability.pop("team_gen"))
         if "start_positions" in capability:
             starts = _start_positions(capability.pop("start_positions"))
+        if "enemy_mask" in capability:
+            mask = capability.pop("enemy_mask")
+            if mask.get("dist_type", "mask") != "mask":
+                raise ValueError(f"enemy_mask dist_type={mask['dist_type']!r}: SMACv2's is 'mask'")
+            shown = float(mask["mask_probability"])
         if capability:
             raise ValueError(f"capability_config: unknown keys {sorted(capability)}")
         if map_name.startswith("10gen_"):
             if not (isinstance(n, int) and isinstance(m, int)):
                 raise ValueError("capability_config needs integer n_units and n_enemies")
             map_name = f"{race}_{n}_vs_{m}"
-    if race is None and not given and starts is None:
+    if race is None and not given and starts is None and shown is None:
         return map_name, {}
-    options = {**OPTIONS, **given, "observe_types": observe}
+    if shown is not None and race is None and not given and starts is None:
+        given = dict(OPTIONS)
+    options = {**OPTIONS, **given, "observe_types": observe, "enemy_mask": shown}
     options["min_attack_range"] = float(options["min_attack_range"])
     options["prob_obs_enemy"] = float(options["prob_obs_enemy"])
     return map_name, {"smacv2": json.dumps(options), "start_positions": starts}

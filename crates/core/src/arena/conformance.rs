@@ -32,6 +32,10 @@ pub struct Smacv2Kwargs {
     pub fully_observable: Option<bool>,
     pub prob_obs_enemy: Option<f32>,
     pub action_mask: Option<bool>,
+    pub conic_fov: Option<bool>,
+    pub num_fov_actions: Option<usize>,
+    /// `capability_config.enemy_mask.mask_probability`.
+    pub mask_probability: Option<f32>,
 }
 
 impl Smacv2Kwargs {
@@ -44,6 +48,9 @@ impl Smacv2Kwargs {
             fully_observable: self.fully_observable.unwrap_or(false),
             prob_obs_enemy: self.prob_obs_enemy.unwrap_or(1.0),
             action_mask: self.action_mask.unwrap_or(true),
+            conic_fov: self.conic_fov.unwrap_or(false),
+            num_fov_actions: self.num_fov_actions.unwrap_or(12),
+            enemy_mask: self.mask_probability,
         }
     }
 }
@@ -107,6 +114,12 @@ pub struct VectorCase {
     pub enemy_tags_after: Option<Vec<Option<usize>>>,
     #[serde(default)]
     pub obs_enemies_after: Option<Vec<Vec<u8>>>,
+    /// SMACv2 with `conic_fov`: where each agent looks.
+    #[serde(default)]
+    pub fov_directions: Option<Vec<[f64; 2]>>,
+    /// SMACv2's `enemy_mask` (agent x enemy, 1: health and type not shown).
+    #[serde(default)]
+    pub enemy_mask: Option<Vec<Vec<u8>>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -234,6 +247,18 @@ fn featurise_into(
         case.enemy_tags_before.as_deref(),
         case.obs_enemies_before.as_deref(),
     )?;
+    if let Some(fov) = &case.fov_directions {
+        if fov.len() != layout.n_agents {
+            return Err("fov_directions has the wrong length".into());
+        }
+        spotting.fov = fov.clone();
+    }
+    if let Some(mask) = &case.enemy_mask {
+        if mask.len() != layout.n_agents || mask.iter().any(|r| r.len() != layout.n_enemies) {
+            return Err("enemy_mask has the wrong shape".into());
+        }
+        spotting.hidden = mask.iter().flatten().map(|&m| m != 0).collect();
+    }
     let order = case
         .agent_order
         .clone()
@@ -336,7 +361,8 @@ fn compare_spotting(
         case.enemy_tags_after.as_deref(),
         case.obs_enemies_after.as_deref(),
     )?;
-    if report.first_mismatch.is_some() || want == *ours {
+    let same = want.tags == ours.tags && want.seen == ours.seen;
+    if report.first_mismatch.is_some() || same {
         return Ok(());
     }
     let (index, expected, actual) =

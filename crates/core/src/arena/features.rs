@@ -156,6 +156,8 @@ pub struct FeatureLayout {
     pub n_agents: usize,
     pub n_enemies: usize,
     pub n_actions: usize,
+    /// The first attack action: 6, after SMACv2's field-of-view actions where they exist.
+    pub n_actions_no_attack: usize,
     pub map_type: MapType,
     pub unit_type_bits: usize,
     pub shield_bits_ally: usize,
@@ -175,13 +177,32 @@ pub struct FeatureLayout {
 }
 
 impl FeatureLayout {
-    /// SMACv2's layout: SMAC's, with the agent's own position in its own features.
+    /// SMACv2's layout: SMAC's, with the agent's own position and field-of-view direction
+    /// in its own features, the direction in the state's ally rows, and the FOV actions
+    /// between the moves and the attacks.
     pub fn smacv2(map: &MapSpec, flags: FeatureFlags, v2: Smacv2Obs) -> FeatureLayout {
         let mut l = FeatureLayout::new(map, flags);
-        if v2.obs_own_pos {
-            l.own_feats += 2;
-            l.obs_size += 2;
+        let fov = v2.fov_actions();
+        let cone = if v2.conic_fov { 2 } else { 0 };
+        l.n_actions += fov;
+        l.n_actions_no_attack += fov;
+        if flags.obs_last_action {
+            l.ally_feats += fov;
         }
+        l.own_feats += cone + if v2.obs_own_pos { 2 } else { 0 };
+        l.state_ally_feats += cone;
+        l.obs_size = l.move_feats
+            + l.n_enemies * l.enemy_feats
+            + (l.n_agents - 1) * l.ally_feats
+            + l.own_feats;
+        l.state_size = l.n_agents * l.state_ally_feats
+            + l.n_enemies * l.state_enemy_feats
+            + if flags.state_last_action {
+                l.n_agents * l.n_actions
+            } else {
+                0
+            }
+            + usize::from(flags.state_timestep_number);
         l.smacv2 = Some(v2);
         l
     }
@@ -211,6 +232,7 @@ impl FeatureLayout {
             n_agents,
             n_enemies,
             n_actions,
+            n_actions_no_attack: N_ACTIONS_NO_ATTACK,
             map_type: map.map_type,
             unit_type_bits: utb,
             shield_bits_ally: sa,

@@ -4,7 +4,8 @@
 //! What SMACv2 adds to SMAC's: per-type sight and shoot ranges (`use_unit_ranges`, the
 //! shoot range at least `min_attack_range`), the agent's own position (`obs_own_pos`),
 //! teammates' unit types shown or zero-padded (`team_gen.observe`), `fully_observable`,
-//! `action_mask`, and a *spotting* state: an enemy is observed by an agent only once
+//! `action_mask`, sight and shooting in a turnable cone (`conic_fov`), enemies' health and
+//! type denied per agent (`enemy_mask`), and a *spotting* state: an enemy is observed by an agent only once
 //! some agent has spotted it (`enemy_tags`), after which every other agent observes it
 //! with probability `prob_obs_enemy`, until the spotter or the enemy dies. SMACv2's code
 //! is followed where it surprises, and `docs/arena.md` says where: an agent for which an
@@ -66,15 +67,22 @@ pub fn unit_id_rank(kind: UnitKind) -> usize {
     }
 }
 
-/// Who has spotted which enemy (SMACv2's `enemy_tags` and `obs_enemies`): part of an
-/// episode's state, cleared at reset and updated by deaths and by featurisation.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// What SMACv2 keeps of each agent's view besides the units: who has spotted which enemy
+/// (`enemy_tags`, `obs_enemies`), where each agent looks (`fov_directions`, with
+/// `conic_fov`) and which enemies' health and type it is denied (`enemy_mask`). Part of an
+/// episode's state: fresh at reset, moved on by deaths, FOV actions and featurisation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Spotting {
     pub n_agents: usize,
     /// The agent that spotted each enemy first.
     pub tags: Vec<Option<usize>>,
     /// Enemy-major: whether agent a observes enemy e, at `e * n_agents + a`.
     pub seen: Vec<bool>,
+    /// Each agent's field-of-view direction (SMACv2 starts every agent looking east).
+    pub fov: Vec<[f64; 2]>,
+    /// Agent-major: whether agent a is denied enemy e's health and type, at
+    /// `a * n_enemies + e`.
+    pub hidden: Vec<bool>,
 }
 
 impl Spotting {
@@ -83,7 +91,20 @@ impl Spotting {
             n_agents,
             tags: vec![None; n_enemies],
             seen: vec![false; n_enemies * n_agents],
+            fov: vec![[1.0, 0.0]; n_agents],
+            hidden: vec![false; n_agents * n_enemies],
         }
+    }
+
+    /// SMACv2's `canonical_fov_directions[i]` of `n` (its FOV action 6 + i).
+    pub fn canonical_fov(i: usize, n: usize) -> [f64; 2] {
+        let t = 2.0 * std::f64::consts::PI * (i as f64 / n as f64);
+        [t.cos(), t.sin()]
+    }
+
+    fn is_hidden(&self, a: usize, e: usize) -> bool {
+        let ne = self.tags.len();
+        self.hidden[a * ne + e]
     }
 
     fn seen(&self, e: usize, a: usize) -> bool {
@@ -126,18 +147,64 @@ fn dist(u: &UnitView, v: &UnitView) -> f32 {
     (v.x - u.x).hypot(v.y - u.y)
 }
 
+/// SMACv2's `EPS`, with which `is_position_in_cone` keeps its divisions finite.
+const EPS: f64 = 1e-7;
+
+/// SMACv2's `is_position_in_cone`: within `range` of `u` and within half the cone's
+/// angle of the direction `fov`, with SMACv2's arithmetic: angles by `arctan`, not by
+/// `atan2`, and the direction's x taken with the sign of the offset's, so the cone also
+/// opens behind the agent (a bow tie), as SMACv2's does.
+fn in_cone(u: &UnitView, v: &UnitView, fov: [f64; 2], range: f32, angle: f64) -> bool {
+    let (ux, uy, vx, vy) = (u.x as f64, u.y as f64, v.x as f64, v.y as f64);
+    if (vx - ux).hypot(vy - uy) > range as f64 {
+        return false;
+    }
+    let dx = vx - ux;
+    let dx = if dx > 0.0 { dx.max(EPS) } else { dx.min(-EPS) };
+    let object = ((vy - uy) / dx).atan();
+    let x = if dx > 0.0 {
+        fov[0].max(EPS)
+    } else {
+        fov[0].min(-EPS)
+    };
+    let facing = (fov[1] / x).atan();
+    (object - facing).abs() < angle / 2.0
+}
+
+/// Whether `u` sees (`range` = its sight, `strict`) or may shoot (its shoot range) `v`:
+/// within the range, and with `conic_fov` within its cone.
+fn reaches(
+    v2: &Smacv2Obs,
+    u: &UnitView,
+    v: &UnitView,
+    fov: [f64; 2],
+    range: f32,
+    strict: bool,
+) -> bool {
+    if v2.conic_fov {
+        let angle = 2.0 * std::f64::consts::PI / v2.num_fov_actions as f64;
+        in_cone(u, v, fov, range, angle)
+    } else if strict {
+        dist(u, v) < range
+    } else {
+        dist(u, v) <= range
+    }
+}
+
 fn is_healer(layout: &FeatureLayout, kind: UnitKind) -> bool {
     kind == UnitKind::Medivac && layout.map_type.medivac_heals()
 }
 
 /// Every agent's available actions into `avail`. `masked = false` drops the range check
 /// (SMACv2's `action_mask = False`); the enemy features always read the checked ones.
+#[allow(clippy::too_many_arguments)]
 fn avail_actions(
     layout: &FeatureLayout,
     v2: &Smacv2Obs,
     geom: &Geometry,
     allies: &[UnitView],
     enemies: &[UnitView],
+    fov: &[[f64; 2]],
     masked: bool,
     avail: &mut [u8],
 ) {
@@ -155,6 +222,7 @@ fn avail_actions(
         av[3] = u8::from(geom.pathable(u.x, u.y - half));
         av[4] = u8::from(geom.pathable(u.x + half, u.y));
         av[5] = u8::from(geom.pathable(u.x - half, u.y));
+        av[N_ACTIONS_NO_ATTACK..layout.n_actions_no_attack].fill(1);
         let shoot = v2.shoot_range(u.kind);
         let healer = is_healer(layout, u.kind);
         let targets: &[UnitView] = if healer { allies } else { enemies };
@@ -162,8 +230,8 @@ fn avail_actions(
             if healer && v.kind == UnitKind::Medivac {
                 continue;
             }
-            if v.alive() && (!masked || dist(u, v) <= shoot) {
-                av[N_ACTIONS_NO_ATTACK + t] = 1;
+            if v.alive() && (!masked || reaches(v2, u, v, fov[a], shoot, false)) {
+                av[layout.n_actions_no_attack + t] = 1;
             }
         }
     }
@@ -216,11 +284,30 @@ pub fn featurise(
     let (na, ne, nact) = (layout.n_agents, layout.n_enemies, layout.n_actions);
     // The enemy features read the range-checked actions, whatever `action_mask` says.
     let mut true_avail = vec![0u8; na * nact];
-    avail_actions(layout, v2, geom, allies, enemies, true, &mut true_avail);
+    let fov = spotting.fov.clone();
+    avail_actions(
+        layout,
+        v2,
+        geom,
+        allies,
+        enemies,
+        &fov,
+        true,
+        &mut true_avail,
+    );
     if v2.action_mask {
         out.avail.copy_from_slice(&true_avail);
     } else {
-        avail_actions(layout, v2, geom, allies, enemies, false, &mut out.avail);
+        avail_actions(
+            layout,
+            v2,
+            geom,
+            allies,
+            enemies,
+            &fov,
+            false,
+            &mut out.avail,
+        );
     }
     let utb = layout.unit_type_bits;
     let size = layout.obs_size;
@@ -242,7 +329,7 @@ pub fn featurise(
         let base = layout.move_feats;
         let block = ne * layout.enemy_feats;
         for (e, v) in enemies.iter().enumerate() {
-            let mut visible = dist(u, v) < sight;
+            let mut visible = reaches(v2, u, v, fov[a], sight, true);
             if visible && spotting.tags[e].is_none() {
                 spotting.set(e, a, true);
                 spotting.tags[e] = Some(a);
@@ -258,9 +345,17 @@ pub fn featurise(
             if (visible || v2.fully_observable) && v.alive() {
                 let start = base + e * layout.enemy_feats;
                 let f = &mut obs[start..start + layout.enemy_feats];
-                let t = (utb > 0).then(|| type_id(layout.map_type, v.kind, false));
-                let first = f32::from(av[N_ACTIONS_NO_ATTACK + e]);
-                seen_unit(f, first, sight, u, v, layout.shield_bits_enemy == 1, t);
+                let first = f32::from(av[layout.n_actions_no_attack + e]);
+                if spotting.is_hidden(a, e) {
+                    // enemy_mask: where it is, not what it is or how it stands.
+                    f[0] = first;
+                    f[1] = dist(u, v) / sight;
+                    f[2] = (v.x - u.x) / sight;
+                    f[3] = (v.y - u.y) / sight;
+                } else {
+                    let t = (utb > 0).then(|| type_id(layout.map_type, v.kind, false));
+                    seen_unit(f, first, sight, u, v, layout.shield_bits_enemy == 1, t);
+                }
             }
             if !spotting.seen(e, a) {
                 // SMACv2 zeroes the whole enemy block here, not enemy e's row.
@@ -274,7 +369,7 @@ pub fn featurise(
             .filter(|(t, _)| *t != a)
             .enumerate()
         {
-            if (dist(u, v) < sight || v2.fully_observable) && v.alive() {
+            if (reaches(v2, u, v, fov[a], sight, true) || v2.fully_observable) && v.alive() {
                 let start = base + slot * layout.ally_feats;
                 let f = &mut obs[start..start + layout.ally_feats];
                 let shown =
@@ -298,6 +393,11 @@ pub fn featurise(
             own[ind + 1] = u.y / geom.map_y;
             ind += 2;
         }
+        if v2.conic_fov {
+            own[ind] = fov[a][0] as f32;
+            own[ind + 1] = fov[a][1] as f32;
+            ind += 2;
+        }
         if utb > 0 {
             own[ind + type_id(layout.map_type, u.kind, true)] = 1.0;
             ind += utb;
@@ -313,11 +413,14 @@ pub fn featurise(
         enemies,
         last_actions,
         episode_step,
+        v2.conic_fov.then_some(fov.as_slice()),
         &mut out.state,
     );
 }
 
-/// SMACv2's `get_state`: SMAC's, with SMACv2's type ids.
+/// SMACv2's `get_state`: SMAC's, with SMACv2's type ids and, with `conic_fov`, each
+/// ally's field-of-view direction after its shield.
+#[allow(clippy::too_many_arguments)]
 fn state(
     layout: &FeatureLayout,
     geom: &Geometry,
@@ -325,6 +428,7 @@ fn state(
     enemies: &[UnitView],
     last_actions: &[usize],
     episode_step: u32,
+    fov: Option<&[[f64; 2]]>,
     state: &mut [f32],
 ) {
     state.fill(0.0);
@@ -344,6 +448,11 @@ fn state(
         row[3] = (u.y - cy) / geom.playable_h;
         if layout.shield_bits_ally == 1 {
             row[4] = u.shield / max_shield(u.kind);
+        }
+        if let Some(fov) = fov {
+            let at = 4 + layout.shield_bits_ally;
+            row[at] = fov[a][0] as f32;
+            row[at + 1] = fov[a][1] as f32;
         }
         if utb > 0 {
             row[fa - utb + type_id(layout.map_type, u.kind, true)] = 1.0;

@@ -324,6 +324,11 @@ impl Env {
     pub fn state(&self) -> &[f32] {
         &self.features.state
     }
+    /// Actions per agent (SMAC's, and SMACv2's field-of-view actions where on).
+    pub fn n_actions(&self) -> usize {
+        self.layout.n_actions
+    }
+
     /// All agents' available actions, flat (n_agents x n_actions), 0/1.
     pub fn avail_actions(&self) -> &[u8] {
         &self.features.avail
@@ -359,6 +364,12 @@ impl Env {
         }
         self.spotting = Spotting::new(self.map.n_enemies(), self.na);
         self.obs_rng = ChaCha8Rng::seed_from_u64(seed ^ OBS_SEED);
+        if let Some(shown) = self.layout.smacv2.and_then(|v2| v2.enemy_mask) {
+            // SMACv2's MaskDistribution: an entry is 0 (shown) with this probability.
+            for h in &mut self.spotting.hidden {
+                *h = self.obs_rng.random::<f32>() >= shown;
+            }
+        }
         if self.layout.smacv2.is_some() {
             // SMACv2's reset returns get_obs(), and pymarl's runner asks for it again: the
             // second look, with the first one's spotting, is what the learner sees.
@@ -599,6 +610,14 @@ impl Env {
             return;
         }
         let heals = u.kind == UnitKind::Medivac && self.map.map_type.medivac_heals();
+        let first_attack = self.layout.n_actions_no_attack;
+        if (N_ACTIONS_NO_ATTACK..first_attack).contains(&action) {
+            // SMACv2's FOV actions turn the cone and give the unit no order: it goes on
+            // with the one it has.
+            let n = first_attack - N_ACTIONS_NO_ATTACK;
+            self.spotting.fov[agent] = Spotting::canonical_fov(action - N_ACTIONS_NO_ATTACK, n);
+            return;
+        }
         u.order = match action {
             0 | 1 => Order::Idle,
             2 => Order::Move {
@@ -618,10 +637,10 @@ impl Env {
                 y: u.y,
             },
             a if heals => Order::Heal {
-                target: a - N_ACTIONS_NO_ATTACK,
+                target: a - first_attack,
             },
             a => Order::Attack {
-                target: self.na + a - N_ACTIONS_NO_ATTACK,
+                target: self.na + a - first_attack,
             },
         };
     }

@@ -19,6 +19,14 @@ pub struct Smacv2Obs {
     pub prob_obs_enemy: f32,
     /// False: every living enemy is attackable (the order walks into range).
     pub action_mask: bool,
+    /// Sight and shooting in a cone along the agent's field-of-view direction, turned by
+    /// `num_fov_actions` extra actions (SMACv2's `conic_fov`).
+    pub conic_fov: bool,
+    pub num_fov_actions: usize,
+    /// `capability_config.enemy_mask.mask_probability`: each agent is shown an enemy's
+    /// health and type with this probability per episode (SMACv2's `MaskDistribution`,
+    /// whose entry 0 means shown); None: always shown.
+    pub enemy_mask: Option<f32>,
 }
 
 impl Default for Smacv2Obs {
@@ -31,11 +39,23 @@ impl Default for Smacv2Obs {
             fully_observable: false,
             prob_obs_enemy: 1.0,
             action_mask: true,
+            conic_fov: false,
+            num_fov_actions: 12,
+            enemy_mask: None,
         }
     }
 }
 
 impl Smacv2Obs {
+    /// SMACv2's field-of-view actions (0 without `conic_fov`).
+    pub fn fov_actions(&self) -> usize {
+        if self.conic_fov {
+            self.num_fov_actions
+        } else {
+            0
+        }
+    }
+
     /// SMACv2's `unit_sight_range`.
     pub fn sight_range(&self, kind: UnitKind) -> f32 {
         if !self.use_unit_ranges {
@@ -77,6 +97,17 @@ impl Smacv2Obs {
                 self.min_attack_range
             ));
         }
+        if self.conic_fov && !(1..=64).contains(&self.num_fov_actions) {
+            return Err(format!(
+                "num_fov_actions = {} is out of range: give 1..=64",
+                self.num_fov_actions
+            ));
+        }
+        if let Some(p) = self.enemy_mask.filter(|p| !(0.0..=1.0).contains(p)) {
+            return Err(format!(
+                "enemy_mask = {p} is out of range: give the probability an enemy is shown, in [0, 1]"
+            ));
+        }
         if !(0.0..=1.0).contains(&self.prob_obs_enemy) {
             return Err(format!(
                 "prob_obs_enemy = {} is out of range: give a probability in [0, 1]",
@@ -91,11 +122,8 @@ impl Smacv2Obs {
 /// (a config, `--set`, Python) is refused with this reason rather than ignored.
 pub fn refused_option(name: &str) -> Option<&'static str> {
     Some(match name {
-        "conic_fov" | "num_fov_actions" => {
-            "the arena has no field-of-view cones yet (SMACv2's conic_fov and its turning actions); SMACv2's scenario configs leave it off"
-        }
-        "attack" | "health" | "enemy_mask" => {
-            "the arena has no stochastic attack, health levels or enemy masks (SMACv2's capability_config attack/health/enemy_mask); SMACv2's scenario configs leave them off"
+        "attack" | "health" => {
+            "the arena has no stochastic attack or health levels (SMACv2's capability_config attack/health, which its scenario configs leave off)"
         }
         _ => return None,
     })
@@ -139,7 +167,7 @@ impl<'de> Deserialize<'de> for Smacv2Setting {
         }
         Ok(match Either::deserialize(d).map_err(|_| {
             serde::de::Error::custom(
-                "smacv2 takes true, false or a table of SMACv2's options (obs_own_pos, use_unit_ranges, min_attack_range, observe_types, fully_observable, prob_obs_enemy, action_mask)",
+                "smacv2 takes true, false or a table of SMACv2's options (obs_own_pos, use_unit_ranges, min_attack_range, observe_types, fully_observable, prob_obs_enemy, action_mask, conic_fov, num_fov_actions, enemy_mask)",
             )
         })? {
             Either::Switch(false) => Smacv2Setting::Off,
