@@ -31,7 +31,13 @@ pub fn maps(json: bool) -> anyhow::Result<ExitCode> {
     let rows: Vec<MapRow> = all_maps()
         .into_iter()
         .map(|m| {
-            let l = FeatureLayout::new(&m, FeatureFlags::default());
+            // A generated scenario plays SMACv2's observation unless told otherwise.
+            let l = if m.generated {
+                let v2 = crate::arena::features_v2::Smacv2Obs::default();
+                FeatureLayout::smacv2(&m, FeatureFlags::default(), v2)
+            } else {
+                FeatureLayout::new(&m, FeatureFlags::default())
+            };
             MapRow {
                 description: m.description.clone(),
                 n_agents: l.n_agents,

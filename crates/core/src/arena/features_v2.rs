@@ -634,7 +634,7 @@ mod tests {
             (o.prob_obs_enemy, o.action_mask, o.obs_own_pos),
             (0.0, false, true)
         );
-        let err = serde_json::from_str::<C>(r#"{"smacv2": {"conic_fov": true}}"#).unwrap_err();
+        let err = serde_json::from_str::<C>(r#"{"smacv2": {"attack": true}}"#).unwrap_err();
         assert!(err.to_string().contains("SMACv2's options"), "{err}");
     }
 }
