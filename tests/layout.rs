@@ -1,6 +1,7 @@
 //! The import graph that docs/architecture.md draws, kept true: every layer imports only
-//! downward (app -> viz -> train -> arena), and inside arena, train and viz no two files
-//! import each other, directly or around a circle.
+//! downward (app -> viz -> train -> arena), and inside every layer no two files import
+//! each other, directly or around a circle (in `app`: each command owns its arguments,
+//! and the pieces several commands share live in modules they all import).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -208,11 +209,11 @@ fn circles(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
 }
 
 #[test]
-fn no_files_of_the_arena_the_learner_or_the_viz_import_each_other_in_a_circle() {
+fn no_two_files_import_each_other_in_a_circle() {
     let graph = import_graph();
     let inner: Vec<Vec<String>> = circles(&graph)
         .into_iter()
-        .filter(|c| c.iter().all(|m| layer(m).is_some_and(|l| l < 3)))
+        .filter(|c| c.iter().all(|m| layer(m).is_some()))
         .collect();
     assert!(inner.is_empty(), "import circles: {inner:#?}");
     // The check sees a circle where there is one.
@@ -225,6 +226,18 @@ fn no_files_of_the_arena_the_learner_or_the_viz_import_each_other_in_a_circle() 
         circles(&with_circle)
             .iter()
             .any(|c| c.contains(&"arena::sim".to_string()))
+    );
+    // And in the app: the sweep starts `clmarl train` runs, so a train command that
+    // imported the sweep would close a circle.
+    assert!(graph["app::sweep"].contains("app::train_cmd"));
+    with_circle
+        .get_mut("app::train_cmd")
+        .unwrap()
+        .insert("app::sweep".into());
+    assert!(
+        circles(&with_circle)
+            .iter()
+            .any(|c| c.contains(&"app::train_cmd".to_string()))
     );
 }
 

@@ -1,15 +1,34 @@
 //! `clmarl maps`, `clmarl calibrate`, `clmarl conformance`: printing arena facts.
 
-use super::cli::CalibrateArgs;
 use crate::arena::calibrate::{LevelResult, ScriptedPolicy, run_level};
 use crate::arena::conformance;
 use crate::arena::features::{FeatureFlags, FeatureLayout};
 use crate::arena::maps::all_maps;
 use crate::arena::{Difficulty, EnvConfig, map_by_name};
 use anyhow::Context;
+use clap::Args;
 use serde::Serialize;
 use std::path::Path;
 use std::process::ExitCode;
+
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    #[arg(long)]
+    pub map: String,
+    /// The ladder of levels: v6 (the default: level 7 with the agents' or the enemy's
+    /// shots landing twice on a share of shots, and no stalemates below 7;
+    /// docs/arena.md), v5 (v6 with bigger steps above 7), v4 (v5 with stalemates), v3
+    /// (v4 with a bigger last step), v2 (a draft) or v1.
+    #[arg(long, default_value_t = crate::arena::Ladder::default())]
+    pub ladder: crate::arena::Ladder,
+    /// Episodes per level and policy.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
 
 #[derive(Serialize)]
 struct MapRow {

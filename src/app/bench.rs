@@ -1,14 +1,110 @@
 //! `clmarl bench ...`: benchmarks that print figures (never pass/fail on speed).
 
-use super::cli::BenchArenaArgs;
 use crate::arena::policy::random_actions;
 use crate::arena::{Env, EnvConfig, map_by_name};
 use crate::train::learn::synthetic::synthetic_buffer;
+use clap::{Args, Subcommand};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::process::ExitCode;
 use std::time::Instant;
+
+#[derive(Debug, Subcommand)]
+pub enum BenchWhat {
+    /// Env steps per second with obs, state and available actions every step.
+    Arena(BenchArenaArgs),
+    /// Milliseconds per QMIX (and CGRPA) training step and acting latency.
+    Learner(BenchLearnerArgs),
+    /// Wall-time cost of recording one evaluation battle per cycle, and file sizes.
+    Telemetry(BenchTelemetryArgs),
+    /// The agent kernel's matrix products: the project's GEMM (its register-blocked
+    /// AVX-512 / AVX2 path where it takes the shape) against matrixmultiply's packed sgemm
+    /// and libtorch's addmm (MKL), one thread, microseconds and GFLOP/s per shape.
+    Gemm(BenchGemmArgs),
+    /// What watching costs a run: env steps per second plain, and with --serve while an
+    /// attached dashboard and a stream reader follow it.
+    Serve(super::bench_serve::BenchServeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchGemmArgs {
+    /// Seconds of repetitions per shape and path.
+    #[arg(long, default_value_t = 0.5)]
+    pub seconds: f64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTelemetryArgs {
+    /// Env steps of each 3m run (MMM2 runs a fifth as many); 10 evaluation cycles each.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLearnerArgs {
+    /// Map shapes (default: 3m, 5m_vs_6m, MMM2).
+    #[arg(long, value_delimiter = ',')]
+    pub maps: Vec<String>,
+    /// Methods to time on the same batches.
+    #[arg(long, value_delimiter = ',', default_value = "qmix,qmix+cgrpa")]
+    pub methods: Vec<String>,
+    /// Timed training steps per map and method (the figure is their median).
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+    /// Rounds over all maps and methods in turn; each figure keeps its fastest round.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    #[arg(long)]
+    pub json: bool,
+    /// Run every figure in this process (by default each runs in a child process, so
+    /// that its peak memory is its own).
+    #[arg(long)]
+    pub in_process: bool,
+    /// Threads of a training step (the config's `learner_threads`: 2 splits the batch).
+    #[arg(long, default_value_t = 2)]
+    pub learner_threads: usize,
+    /// Env steps of the whole-run figure (a real training run of QMIX at level 7, with
+    /// its evaluations); 0 skips it.
+    #[arg(long, default_value_t = 20_000)]
+    pub run_steps: u64,
+    /// Time libtorch's composed ops and autograd (the reference) instead of the fused CPU
+    /// kernels for the agent network and CGRPA (the config's `fused_kernels = false`).
+    #[arg(long)]
+    pub unfused: bool,
+    /// Time libtorch's ops and the fused kernels side by side in this run (each map and
+    /// method both ways), with the ratios; figures from different machines are read as
+    /// such ratios.
+    #[arg(long, conflicts_with = "unfused")]
+    pub compare: bool,
+    /// Run the fused agent kernel on the batch padded to its longest episode instead of
+    /// each episode's own steps (the config's `packed_sequences = false`); with
+    /// full-length episodes only the whole-run and `--played` figures change.
+    #[arg(long)]
+    pub padded: bool,
+    /// Time the training steps on batches of episodes played in the arena (an untrained
+    /// network, epsilon 1, level 7: ragged lengths, dead agents, the actions really
+    /// available) instead of full-length synthetic episodes with every agent alive and
+    /// every action available (the worst case for the counterfactual baseline).
+    #[arg(long)]
+    pub played: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArenaArgs {
+    /// Maps to run (default: 3m, 2s3z, MMM2, 27m_vs_30m, 2c_vs_64zg).
+    #[arg(long, value_delimiter = ',')]
+    pub maps: Vec<String>,
+    /// Seconds per map.
+    #[arg(long, default_value_t = 3.0)]
+    pub seconds: f64,
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Print each figure as a line, or all of them as JSON.
 fn emit<T: Serialize>(
@@ -231,7 +327,7 @@ fn whole_run_rate(
 fn bench_learner_map(
     map: &str,
     variant: &str,
-    args: &super::cli::BenchLearnerArgs,
+    args: &BenchLearnerArgs,
     unfused: bool,
 ) -> anyhow::Result<LearnerFigure> {
     use crate::train::config::TrainConfig;
@@ -397,7 +493,7 @@ fn gru_gemm_rate(rows_per_step: usize, rows_all_steps: usize, hidden: usize) -> 
     best
 }
 
-pub fn learner(args: &super::cli::BenchLearnerArgs) -> anyhow::Result<ExitCode> {
+pub fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
     let maps: Vec<String> = if args.maps.is_empty() {
         ["3m", "5m_vs_6m", "MMM2"].map(String::from).to_vec()
     } else {
@@ -542,7 +638,7 @@ fn print_ratios(figs: &[LearnerFigure], maps: &[String]) {
 fn learner_in_child(
     map: &str,
     method: &str,
-    args: &super::cli::BenchLearnerArgs,
+    args: &BenchLearnerArgs,
     unfused: bool,
 ) -> anyhow::Result<LearnerFigure> {
     use anyhow::Context;
@@ -648,7 +744,7 @@ fn bench_telemetry_map(map: &str, steps: u64) -> anyhow::Result<TelemetryFigure>
     })
 }
 
-pub fn telemetry(args: &super::cli::BenchTelemetryArgs) -> anyhow::Result<ExitCode> {
+pub fn telemetry(args: &BenchTelemetryArgs) -> anyhow::Result<ExitCode> {
     let figs = [("3m", args.steps), ("MMM2", args.steps / 5)]
         .into_iter()
         .map(|(m, steps)| bench_telemetry_map(m, steps))
@@ -697,7 +793,7 @@ fn time_us(seconds: f64, mut f: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
-pub fn gemm(args: &super::cli::BenchGemmArgs) -> anyhow::Result<ExitCode> {
+pub fn gemm(args: &BenchGemmArgs) -> anyhow::Result<ExitCode> {
     use crate::train::kernels::gemm::{gemm, gemm_reference};
     // The agent kernel's products for a 3m half-batch (16 episodes x 3 agents = 48 rows
     // per step), a full 3m batch (96) and an 8m batch (256), hidden 64; "all steps" is

@@ -1,15 +1,31 @@
 //! `clmarl grade-ladder`: evaluate a list of checkpoints at every level of a ladder and
 //! say, check by check, whether the ladder grades them (`arena::ladder_grade`).
 
-use super::cli::GradeLadderArgs;
-use super::train_cmd::evaluate_checkpoint;
+use super::eval_cmd::evaluate_checkpoint;
 use crate::arena::Difficulty;
 use crate::arena::ladder_grade::{GradedPolicy, drifts, grade};
 use crate::train::run::checkpoint;
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+#[derive(Debug, Args)]
+pub struct GradeLadderArgs {
+    /// A policies file: `[[policy]]` tables with `checkpoint` (relative to the file),
+    /// `early` (true for a run's first checkpoint with a level-7 test win rate of
+    /// 0.2-0.5) and an optional `note` (results/ladder-policies.toml).
+    pub file: PathBuf,
+    #[arg(long, default_value_t = crate::arena::Ladder::default())]
+    pub ladder: crate::arena::Ladder,
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub episodes: u32,
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// The policies file: one `[[policy]]` per checkpoint.
 #[derive(Debug, Deserialize)]

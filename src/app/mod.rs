@@ -1,23 +1,25 @@
 //! The CLI front and the dashboard. egui stays in this module.
 
 mod archive_cmd;
-mod arena_cmds;
-mod bench;
+pub mod arena_cmds;
+pub mod bench;
 pub mod bench_serve;
 pub mod cli;
 pub mod control;
 pub mod dashboard;
+pub mod eval_cmd;
 mod flexdiff_cmds;
 mod info;
-mod ladder_cmd;
+pub mod ladder_cmd;
 pub mod priority;
-mod replay_cmd;
+pub mod replay_cmd;
 pub mod report;
 pub mod sweep;
 pub mod train_cmd;
 
+use bench::BenchWhat;
 use clap::Parser;
-use cli::{BenchWhat, Cli, Command};
+use cli::{Cli, Command};
 use std::process::ExitCode;
 
 /// Entry point of the `clmarl` binary.
@@ -65,7 +67,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             BenchWhat::Serve(args) => bench_serve::serve(&args),
         },
         Command::Train(args) => train_cmd::train(&args, threads),
-        Command::Eval(args) => train_cmd::eval(&args, threads),
+        Command::Eval(args) => eval_cmd::eval(&args, threads),
         Command::GradeLadder(args) => ladder_cmd::grade_ladder(&args),
         Command::Replay(args) => replay_cmd::replay(&args),
         Command::RecordSamples { out } => replay_cmd::record_samples(&out),

@@ -1,11 +1,27 @@
 //! `clmarl replay` and `clmarl record-samples`.
 
-use super::cli::ReplayArgs;
 use crate::viz::read::Recording;
 use crate::viz::replay::battles;
 use anyhow::{Result, bail};
+use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// A recording (.rrd), or a run directory (all parts of its recording, in order).
+    pub file: PathBuf,
+    /// Only list the battles; never open a window.
+    #[arg(long)]
+    pub list: bool,
+    /// Write a closed copy (FILE.repaired.rrd, with Rerun's end-of-stream footer) of
+    /// each recording that a killed writer left open or that is damaged, holding every
+    /// message that decodes; the original is kept.
+    #[arg(long)]
+    pub repair: bool,
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// The recording files behind `clmarl replay PATH`: the file itself, or every part of a
 /// run directory's recording (a resumed run adds a part).

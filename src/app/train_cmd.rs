@@ -1,13 +1,144 @@
-//! `clmarl train` and `clmarl eval`.
+//! `clmarl train`: its arguments, the config they resolve to, and the run they start.
 
-use super::cli::{EvalArgs, TrainArgs};
 use crate::train::config::TrainConfig;
 use crate::train::learn::torch_env::{self, Threads};
 use crate::train::run::checkpoint;
 use crate::train::run::trainer::{RunOptions, Trainer};
 use anyhow::{Context, Result};
+use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Map name (`clmarl maps` lists them) [default: 3m, or the config file's].
+    #[arg(long)]
+    pub map: Option<String>,
+    /// The method [default: cl-marl]. qmix, vdn, iql: level 7 throughout, no CGRPA.
+    /// qmix+flexdiff: the curriculum alone; qmix+cgrpa: CGRPA alone. cl-marl: the
+    /// project's calibrated FlexDiff rule and CGRPA without the policy-gradient term.
+    /// cl-marl-paper: the paper as written (its FlexDiff rule with the zeta gate, CGRPA as
+    /// Algorithm 2: the policy-gradient term and the target network's argmax).
+    /// cl-marl-ref: the authors' public FlexDiff and CGRPA on this pymarl backbone.
+    #[arg(long)]
+    pub method: Option<String>,
+    /// Total env steps (t_max) [default: 2050000, pymarl's; 300000 with --demo].
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Seed of the run's networks, exploration and episodes, 0..=2^63-1 (the largest a
+    /// TOML config holds) [default: 0].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
+    pub seed: Option<u64>,
+    /// Hyperparameter preset: pymarl (default) or pymarl2.
+    #[arg(long, default_value = "pymarl")]
+    pub preset: String,
+    /// A TOML config file (pymarl's names); fields not in it keep the preset's values.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override any config field, e.g. --set lr=0.001 --set flexdiff.window=15.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Run directory (default runs/MAP/METHOD/seedS-TIMESTAMP).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in this directory from its newest complete checkpoint. With
+    /// --set, the run's config changes from here on (e.g. --set lr=0.0001 after a NaN;
+    /// written to its config.toml and said in its events); map and method stay.
+    #[arg(long, conflicts_with_all = ["map", "method", "steps", "seed", "config", "run_dir", "init_from"])]
+    pub resume: Option<PathBuf>,
+    /// Start a run that stopped before its first checkpoint again from step 0 (with
+    /// --resume RUN_DIR, or --run-dir RUN_DIR and a new config); its files are kept in
+    /// RUN_DIR/aborted-TIMESTAMP/.
+    #[arg(long)]
+    pub restart: bool,
+    /// Start from the model of this checkpoint (RUN/checkpoints/cycle_N, or a run
+    /// directory's latest), e.g. to train a level-7 policy further at level 8 with
+    /// `--set schedule=fixed:8`; recorded in the run's config as `init_from`.
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
+    /// Pin the training difficulty (1..10) from the start.
+    #[arg(long)]
+    pub pin_difficulty: Option<crate::arena::Difficulty>,
+    /// Never open the dashboard.
+    #[arg(long)]
+    pub headless: bool,
+    /// Record telemetry and battles to this .rrd file (default RUN_DIR/recording.rrd; a
+    /// resumed run records to the next part, RUN_DIR/recording-001.rrd, ...). An existing
+    /// file is never overwritten without --replace-rrd.
+    #[arg(long)]
+    pub rrd: Option<PathBuf>,
+    /// Let --rrd overwrite an existing file.
+    #[arg(long, requires = "rrd")]
+    pub replace_rrd: bool,
+    /// Do not write a recording file.
+    #[arg(long, conflicts_with = "rrd")]
+    pub no_rrd: bool,
+    /// Start a new recording file every N evaluation cycles (N >= 1).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub rrd_rollover: Option<u64>,
+    /// Which evaluation battles to record: none, every, every:K (the first test battle of
+    /// every K-th cycle), current (the first battle at the current training level).
+    #[arg(long, default_value = "every:5")]
+    pub record_battles: crate::viz::sink::BattleSelection,
+    /// Stream live to a Rerun viewer that this run starts (needs a display).
+    #[arg(long)]
+    pub spawn_viewer: bool,
+    /// One window: the Rerun viewer in process with the dashboard beside it (needs a
+    /// build with `--features embedded-viewer`).
+    #[arg(long)]
+    pub embedded_viewer: bool,
+    /// Open the dashboard without starting a Rerun viewer beside it.
+    #[arg(long)]
+    pub no_viewer: bool,
+    /// How many times a second the dashboard redraws on its own (input redraws at once).
+    /// Default: 10 with a GPU, 2 where OpenGL is software-rendered (llvmpipe), whose
+    /// drawing takes the CPU from training.
+    #[arg(long)]
+    pub ui_fps: Option<f64>,
+    /// Nice value of the dashboard and the viewer it starts (0..=19; 0 = the trainer's
+    /// priority): where drawing runs on the CPU it then takes mostly idle time.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub ui_nice: i32,
+    /// Measure the panel's cost: after 15 s, alternate S seconds of drawing and of not
+    /// drawing, and print the trainer's speed in each at the end (scripts/dashboard-ab.sh).
+    #[arg(long, hide = true)]
+    pub ui_ab_secs: Option<f64>,
+    /// Stream live to a running Rerun viewer at HOST:PORT (or a rerun+http:// URL).
+    #[arg(long)]
+    pub connect: Option<String>,
+    /// Serve the run's Rerun stream with Rerun's gRPC server at HOST:PORT (default
+    /// 127.0.0.1:9876): a viewer started later, `rerun rerun+http://HOST:PORT/proxy`, gets
+    /// the whole history (within --serve-memory). The URL is printed and written to
+    /// RUN_DIR/serve.json. Loopback by default: the stream has no password, so reach it
+    /// from elsewhere through an SSH tunnel, or bind 0.0.0.0 on a trusted network.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:9876")]
+    pub serve: Option<std::net::SocketAddr>,
+    /// Also serve Rerun's web viewer on PORT (default 9090, on --serve's interface), its
+    /// page already pointed at the stream; implies --serve.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "9090")]
+    pub serve_web: Option<u16>,
+    /// How much history the served stream keeps, e.g. 1GiB, 200MB or 10% (of RAM); past
+    /// it the earliest data goes first, the map and the layout stay.
+    #[arg(long, value_name = "LIMIT", default_value = crate::viz::serve::DEFAULT_MEMORY, value_parser = memory_limit)]
+    pub serve_memory: rerun::MemoryLimit,
+    /// No per-cycle lines or progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Where the learner runs: cpu (the default; the fused kernels) or cuda[:N]
+    /// (libtorch's ops on GPU N; README, "On a GPU"). With --resume, where this part of
+    /// the run trains (its config keeps where it started).
+    #[arg(long)]
+    pub device: Option<crate::train::config::device::DeviceSpec>,
+    /// Settings where the curriculum acts within minutes, for a first look (`make run`):
+    /// a test every 2000 env steps with 8 episodes, a FlexDiff window of 4 cycles,
+    /// 300000 env steps unless --steps; --set still overrides each.
+    #[arg(long)]
+    pub demo: bool,
+}
+
+fn memory_limit(s: &str) -> Result<rerun::MemoryLimit, String> {
+    rerun::MemoryLimit::parse(s)
+}
 
 /// The resolved config of `clmarl train` (preset, method, file, --set, flags).
 ///
@@ -486,93 +617,4 @@ fn attach_rerun(
     }
     trainer.add_sink(Box::new(sink));
     Ok(viewer)
-}
-
-/// A checkpoint's greedy evaluation at `levels` (`ladder`: the run's own unless given),
-/// with the run's own config. Every level sees the same episode seeds.
-pub fn evaluate_checkpoint(
-    path: &Path,
-    levels: &[crate::arena::Difficulty],
-    episodes: usize,
-    seed: u64,
-    ladder: Option<crate::arena::Ladder>,
-) -> Result<(
-    TrainConfig,
-    PathBuf,
-    Vec<crate::train::run::trainer::EvalSummary>,
-)> {
-    let (run, ckpt) = checkpoint::resolve(path)?;
-    let run_cfg = TrainConfig::of_run(&run)?;
-    let mut cfg = run_cfg.clone();
-    cfg.seed = seed;
-    // The model is the checkpoint's own; the run it started from is not needed.
-    cfg.init_from = None;
-    // Greedy episodes act on the CPU's kernel whatever device the run trained on.
-    cfg.device = crate::train::config::device::DeviceSpec::Cpu;
-    if let Some(l) = ladder {
-        cfg.env.ladder = l;
-    }
-    let scratch = tempfile_dir()?;
-    let mut results = Vec::new();
-    for level in levels {
-        // A fresh trainer per level: every level sees the same episode seeds.
-        let mut t = Trainer::new(
-            cfg.clone(),
-            RunOptions {
-                run_dir: scratch.join(level.level().to_string()),
-                ..RunOptions::default()
-            },
-        )?;
-        checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-        results.push(t.evaluate(*level, episodes, false)?);
-    }
-    let _ = std::fs::remove_dir_all(&scratch);
-    Ok((run_cfg, ckpt, results))
-}
-
-pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
-    torch_env::configure(threads);
-    let (run_cfg, ckpt, results) = evaluate_checkpoint(
-        &args.checkpoint,
-        &args.difficulty.0,
-        args.episodes as usize,
-        args.seed,
-        args.ladder,
-    )?;
-    let ladder = args.ladder.unwrap_or(run_cfg.env.ladder);
-    if args.json {
-        let json = match results.as_slice() {
-            [one] => serde_json::to_string_pretty(one)?,
-            many => serde_json::to_string_pretty(many)?,
-        };
-        println!("{json}");
-    } else {
-        println!(
-            "{}: {} greedy episodes per level, ladder {}, seed {}",
-            ckpt.display(),
-            args.episodes,
-            ladder,
-            args.seed
-        );
-        println!(
-            "{:>5}  {:<12} {:>8}  {:<15} {:>11} {:>9} {:>10}",
-            "level", "name", "win rate", "95% interval", "mean return", "timeouts", "mean steps"
-        );
-        for s in &results {
-            let wins = (s.win_rate * s.episodes as f64).round() as usize;
-            let (lo, hi) = crate::arena::calibrate::wilson(wins, s.episodes);
-            let name = s.difficulty.profile_on(ladder).name;
-            println!(
-                "{:>5}  {:<12} {:>8.3}  [{lo:.2}, {hi:.2}]    {:>11.2} {:>9.3} {:>10.1}",
-                s.difficulty, name, s.win_rate, s.mean_return, s.timeout_rate, s.mean_steps
-            );
-        }
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn tempfile_dir() -> Result<PathBuf> {
-    let p = std::env::temp_dir().join(format!("clmarl-eval-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    Ok(p)
 }

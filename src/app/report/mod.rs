@@ -39,8 +39,8 @@ pub struct ReportArgs {
     /// Also evaluate each run's last checkpoint at these levels (7-10, 1,7,10 or all;
     /// greedy, on the run's own ladder), for methods that all master the test level:
     /// a table per map and levels.csv. Runs kept without checkpoints are skipped.
-    #[arg(long, value_parser = crate::app::cli::level_list)]
-    pub levels: Option<crate::app::cli::LevelList>,
+    #[arg(long, value_parser = crate::app::eval_cmd::level_list)]
+    pub levels: Option<crate::app::eval_cmd::LevelList>,
     /// Episodes per level of `--levels` (the same seeds for every run and level).
     #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub level_episodes: u32,

@@ -1,0 +1,130 @@
+//! `clmarl eval`: a checkpoint's greedy episodes at one or more levels, and the
+//! evaluation `report --levels` and `grade-ladder` share.
+
+use crate::train::config::TrainConfig;
+use crate::train::learn::torch_env::{self, Threads};
+use crate::train::run::checkpoint;
+use crate::train::run::trainer::{RunOptions, Trainer};
+use anyhow::Result;
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A checkpoint directory (RUN/checkpoints/cycle_N) or a run directory (its latest).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The level or levels to evaluate at: 7, 6-8, 1,7,10 or all. Each level gets the
+    /// same episode seeds, so a level's numbers do not depend on which others are listed.
+    #[arg(long, default_value = "7", value_parser = level_list)]
+    pub difficulty: LevelList,
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub episodes: u32,
+    /// The ladder to play the levels on (default: the run's own; level 7 is the same on
+    /// every ladder, so a policy trained at 7 can be graded on any).
+    #[arg(long)]
+    pub ladder: Option<crate::arena::Ladder>,
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
+    /// One JSON object (one level) or an array of them (several).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `clmarl eval --difficulty`'s levels, parsed and checked by the arena.
+#[derive(Debug, Clone)]
+pub struct LevelList(pub Vec<crate::arena::Difficulty>);
+
+pub fn level_list(s: &str) -> Result<LevelList, String> {
+    crate::arena::parse_levels(s).map(LevelList)
+}
+
+/// A checkpoint's greedy evaluation at `levels` (`ladder`: the run's own unless given),
+/// with the run's own config. Every level sees the same episode seeds.
+pub fn evaluate_checkpoint(
+    path: &Path,
+    levels: &[crate::arena::Difficulty],
+    episodes: usize,
+    seed: u64,
+    ladder: Option<crate::arena::Ladder>,
+) -> Result<(
+    TrainConfig,
+    PathBuf,
+    Vec<crate::train::run::trainer::EvalSummary>,
+)> {
+    let (run, ckpt) = checkpoint::resolve(path)?;
+    let run_cfg = TrainConfig::of_run(&run)?;
+    let mut cfg = run_cfg.clone();
+    cfg.seed = seed;
+    // The model is the checkpoint's own; the run it started from is not needed.
+    cfg.init_from = None;
+    // Greedy episodes act on the CPU's kernel whatever device the run trained on.
+    cfg.device = crate::train::config::device::DeviceSpec::Cpu;
+    if let Some(l) = ladder {
+        cfg.env.ladder = l;
+    }
+    let scratch = tempfile_dir()?;
+    let mut results = Vec::new();
+    for level in levels {
+        // A fresh trainer per level: every level sees the same episode seeds.
+        let mut t = Trainer::new(
+            cfg.clone(),
+            RunOptions {
+                run_dir: scratch.join(level.level().to_string()),
+                ..RunOptions::default()
+            },
+        )?;
+        checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
+        results.push(t.evaluate(*level, episodes, false)?);
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok((run_cfg, ckpt, results))
+}
+
+pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
+    torch_env::configure(threads);
+    let (run_cfg, ckpt, results) = evaluate_checkpoint(
+        &args.checkpoint,
+        &args.difficulty.0,
+        args.episodes as usize,
+        args.seed,
+        args.ladder,
+    )?;
+    let ladder = args.ladder.unwrap_or(run_cfg.env.ladder);
+    if args.json {
+        let json = match results.as_slice() {
+            [one] => serde_json::to_string_pretty(one)?,
+            many => serde_json::to_string_pretty(many)?,
+        };
+        println!("{json}");
+    } else {
+        println!(
+            "{}: {} greedy episodes per level, ladder {}, seed {}",
+            ckpt.display(),
+            args.episodes,
+            ladder,
+            args.seed
+        );
+        println!(
+            "{:>5}  {:<12} {:>8}  {:<15} {:>11} {:>9} {:>10}",
+            "level", "name", "win rate", "95% interval", "mean return", "timeouts", "mean steps"
+        );
+        for s in &results {
+            let wins = (s.win_rate * s.episodes as f64).round() as usize;
+            let (lo, hi) = crate::arena::calibrate::wilson(wins, s.episodes);
+            let name = s.difficulty.profile_on(ladder).name;
+            println!(
+                "{:>5}  {:<12} {:>8.3}  [{lo:.2}, {hi:.2}]    {:>11.2} {:>9.3} {:>10.1}",
+                s.difficulty, name, s.win_rate, s.mean_return, s.timeout_rate, s.mean_steps
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let p = std::env::temp_dir().join(format!("clmarl-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    Ok(p)
+}
