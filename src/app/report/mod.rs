@@ -728,7 +728,7 @@ mod tests {
         .unwrap();
         assert_eq!(
             v2,
-            "SMACv2 (prob_obs_enemy 0), surrounded_and_reflect starts"
+            "SMACv2 (prob_obs_enemy 0.0), surrounded_and_reflect starts"
         );
         let group = |label: &str, games: &[&str]| GroupSummary {
             map: "8m".into(),

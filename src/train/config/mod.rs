@@ -159,48 +159,18 @@ pub fn game_of_run(file: &toml::Table) -> Result<String> {
     Ok(match setting {
         Smacv2Setting::Off => format!("SMAC, {starts}"),
         Smacv2Setting::On(o) => {
-            let base = Smacv2Obs::default();
-            let mut differs = vec![];
-            let mut note = |name: &str, same: bool, v: String| {
-                if !same {
-                    differs.push(format!("{name} {v}"));
-                }
-            };
-            note(
-                "obs_own_pos",
-                o.obs_own_pos == base.obs_own_pos,
-                o.obs_own_pos.to_string(),
+            // The options that are not SMACv2's scenario configs', by name.
+            let (ours, base) = (
+                serde_json::to_value(o)?,
+                serde_json::to_value(Smacv2Obs::default())?,
             );
-            note(
-                "use_unit_ranges",
-                o.use_unit_ranges == base.use_unit_ranges,
-                o.use_unit_ranges.to_string(),
-            );
-            note(
-                "min_attack_range",
-                o.min_attack_range == base.min_attack_range,
-                o.min_attack_range.to_string(),
-            );
-            note(
-                "observe_types",
-                o.observe_types == base.observe_types,
-                o.observe_types.to_string(),
-            );
-            note(
-                "fully_observable",
-                o.fully_observable == base.fully_observable,
-                o.fully_observable.to_string(),
-            );
-            note(
-                "prob_obs_enemy",
-                o.prob_obs_enemy == base.prob_obs_enemy,
-                o.prob_obs_enemy.to_string(),
-            );
-            note(
-                "action_mask",
-                o.action_mask == base.action_mask,
-                o.action_mask.to_string(),
-            );
+            let differs: Vec<String> = ours
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(k, v)| base.get(k.as_str()) != Some(v))
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect();
             if differs.is_empty() {
                 format!("SMACv2, {starts}")
             } else {

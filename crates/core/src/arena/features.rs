@@ -627,15 +627,31 @@ fn state(
             row[ind + layout.map_type.enemy_type_id(v.kind)] = 1.0;
         }
     }
-    let mut off = base + layout.n_enemies * fe;
+    state_tail(
+        layout,
+        last_actions,
+        episode_step,
+        &mut state[base + layout.n_enemies * fe..],
+    );
+}
+
+/// The state's last blocks after the units': every agent's last action one-hot, then the
+/// episode's progress (SMAC's and SMACv2's alike).
+pub(crate) fn state_tail(
+    layout: &FeatureLayout,
+    last_actions: &[usize],
+    episode_step: u32,
+    tail: &mut [f32],
+) {
+    let mut off = 0;
     if layout.flags.state_last_action {
         for (a, &act) in last_actions.iter().enumerate() {
-            state[off + a * layout.n_actions + act] = 1.0;
+            tail[off + a * layout.n_actions + act] = 1.0;
         }
         off += layout.n_agents * layout.n_actions;
     }
     if layout.flags.state_timestep_number {
-        state[off] = episode_step as f32 / layout.episode_limit as f32;
+        tail[off] = episode_step as f32 / layout.episode_limit as f32;
     }
 }
 

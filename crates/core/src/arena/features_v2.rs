@@ -472,16 +472,12 @@ fn state(
             row[fe - utb + type_id(layout.map_type, v.kind, false)] = 1.0;
         }
     }
-    let mut off = base + layout.n_enemies * fe;
-    if layout.flags.state_last_action {
-        for (a, &act) in last_actions.iter().enumerate() {
-            state[off + a * layout.n_actions + act] = 1.0;
-        }
-        off += layout.n_agents * layout.n_actions;
-    }
-    if layout.flags.state_timestep_number {
-        state[off] = episode_step as f32 / layout.episode_limit as f32;
-    }
+    super::features::state_tail(
+        layout,
+        last_actions,
+        episode_step,
+        &mut state[base + layout.n_enemies * fe..],
+    );
 }
 
 #[cfg(test)]
