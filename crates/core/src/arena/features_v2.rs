@@ -5,9 +5,10 @@
 //! shoot range at least `min_attack_range`), the agent's own position (`obs_own_pos`),
 //! teammates' unit types shown or zero-padded (`team_gen.observe`), `fully_observable`,
 //! `action_mask`, sight and shooting in a turnable cone (`conic_fov`), enemies' health and
-//! type denied per agent (`enemy_mask`), and a *spotting* state: an enemy is observed by an agent only once
-//! some agent has spotted it (`enemy_tags`), after which every other agent observes it
-//! with probability `prob_obs_enemy`, until the spotter or the enemy dies. SMACv2's code
+//! type denied per agent (`enemy_mask`), and a *spotting* state: an enemy is observed by
+//! an agent only once some agent has spotted it (`enemy_tags`), after which every other
+//! agent observes it with probability `prob_obs_enemy`, until the spotter or the enemy
+//! dies. SMACv2's code
 //! is followed where it surprises, and `docs/arena.md` says where: an agent for which an
 //! enemy is unspotted loses its features of *every* enemy before it
 //! (`enemy_feats = np.zeros(...)`, smacv2 issue #50), the agents are visited in a
@@ -382,29 +383,7 @@ pub fn featurise(
         }
         let base = base + (na - 1) * layout.ally_feats;
         let own = &mut obs[base..base + layout.own_feats];
-        own[0] = u.health / u.health_max;
-        let mut ind = 1;
-        if layout.shield_bits_ally == 1 {
-            own[ind] = u.shield / max_shield(u.kind);
-            ind += 1;
-        }
-        if v2.obs_own_pos {
-            own[ind] = u.x / geom.map_x;
-            own[ind + 1] = u.y / geom.map_y;
-            ind += 2;
-        }
-        if v2.conic_fov {
-            own[ind] = fov[a][0] as f32;
-            own[ind + 1] = fov[a][1] as f32;
-            ind += 2;
-        }
-        if utb > 0 {
-            own[ind + type_id(layout.map_type, u.kind, true)] = 1.0;
-            ind += utb;
-        }
-        if layout.flags.obs_timestep_number {
-            own[ind] = episode_step as f32 / layout.episode_limit as f32;
-        }
+        own_features(layout, v2, geom, u, fov[a], episode_step, own);
     }
     state(
         layout,
@@ -416,6 +395,42 @@ pub fn featurise(
         v2.conic_fov.then_some(fov.as_slice()),
         &mut out.state,
     );
+}
+
+/// An agent's own features, SMACv2's order: health, shield, own position, field-of-view
+/// direction, one-hot type (always its own, whatever `observe_types`), episode progress.
+fn own_features(
+    layout: &FeatureLayout,
+    v2: &Smacv2Obs,
+    geom: &Geometry,
+    u: &UnitView,
+    fov: [f64; 2],
+    episode_step: u32,
+    own: &mut [f32],
+) {
+    own[0] = u.health / u.health_max;
+    let mut ind = 1;
+    if layout.shield_bits_ally == 1 {
+        own[ind] = u.shield / max_shield(u.kind);
+        ind += 1;
+    }
+    if v2.obs_own_pos {
+        own[ind] = u.x / geom.map_x;
+        own[ind + 1] = u.y / geom.map_y;
+        ind += 2;
+    }
+    if v2.conic_fov {
+        own[ind] = fov[0] as f32;
+        own[ind + 1] = fov[1] as f32;
+        ind += 2;
+    }
+    if layout.unit_type_bits > 0 {
+        own[ind + type_id(layout.map_type, u.kind, true)] = 1.0;
+        ind += layout.unit_type_bits;
+    }
+    if layout.flags.obs_timestep_number {
+        own[ind] = episode_step as f32 / layout.episode_limit as f32;
+    }
 }
 
 /// SMACv2's `get_state`: SMAC's, with SMACv2's type ids and, with `conic_fov`, each
