@@ -4,7 +4,7 @@ use clmarl::train::config::TrainConfig;
 use clmarl::train::config::cgrpa::{CgrpaConfig, CgrpaVariant};
 use clmarl::train::kernels::simd;
 use clmarl::train::learn::learner::{
-    BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns,
+    BatchTensors, Learner, cgrpa_paper, cgrpa_reference, lambda_returns, policies_and_kl,
 };
 use clmarl::train::learn::mixers::{Mixer, QMixer};
 use tch::nn::VarStore;
@@ -590,4 +590,57 @@ fn acting_equals_the_libtorch_cell() {
             break;
         }
     }
+}
+
+/// CGRPA's KL under SMAC's masks, on the smallest case that shows it: three living
+/// marines with equal utilities everywhere, and an attack (on enemy 0) that only agent 0
+/// is in range for. The group policy under-weights the attack against agent 0's own
+/// policy, so agent 0 pays a KL for merely being able to attack, and the term's gradient
+/// lowers its attack utility and raises its stop and moves: gradient descent on beta * KL
+/// teaches it not to attack. (Numbers in docs/training.md, "CGRPA's KL under SMAC's action
+/// masks".)
+#[test]
+fn the_kl_term_penalises_the_one_agent_that_can_attack() {
+    setup();
+    let (n, a) = (3i64, 8i64); // no-op, stop, 4 moves, attack enemy 0, attack enemy 1
+    let mut avail = vec![0f32; (n * a) as usize];
+    for i in 0..n as usize {
+        for k in 1..6 {
+            avail[i * a as usize + k] = 1.0;
+        }
+    }
+    avail[6] = 1.0; // agent 0 may attack enemy 0
+    let avail = Tensor::from_slice(&avail).view([1, n, a]);
+    let q = Tensor::zeros([1, n, a], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let (_, pi, kl) = policies_and_kl(&cfg(), &q, &avail);
+    let kl_of = |i: i64| kl.double_value(&[0, i]);
+    // pi_0 is 1/6 on six actions, the group's attack weight (1/6)/3: KL_0 = 5/6 ln(15/17)
+    // + 1/6 ln 3; the others' five actions carry pi_g renormalised to 1/5 each: KL = 0.
+    let want = 5.0 / 6.0 * (15.0f64 / 17.0).ln() + (3.0f64).ln() / 6.0;
+    assert!((kl_of(0) - want).abs() < 1e-4, "{} vs {want}", kl_of(0));
+    assert!(kl_of(1).abs() < 1e-5 && kl_of(2).abs() < 1e-5);
+    assert!((pi.double_value(&[0, 0, 6]) - 1.0 / 6.0).abs() < 1e-6);
+    let beta = cfg().beta;
+    (kl.sum(Kind::Float) * beta).backward();
+    let g = q.grad();
+    let attack = g.double_value(&[0, 0, 6]);
+    let stop = g.double_value(&[0, 0, 1]);
+    assert!(
+        attack > 0.0,
+        "descent lowers agent 0's attack utility: {attack}"
+    );
+    assert!(stop < 0.0, "and raises its stop: {stop}");
+    for k in 2..6 {
+        assert!(
+            (g.double_value(&[0, 0, k]) - stop).abs() < 1e-9,
+            "moves as stop"
+        );
+    }
+    // The gradient on agent 0's utilities sums to zero (a softmax's), so the attack's
+    // push down is five times each other action's push up.
+    assert!((attack + 5.0 * stop).abs() < 1e-6, "{attack} {stop}");
+    eprintln!(
+        "KL_0 = {:.5}; d(beta KL)/dQ_0(attack) = {attack:.5}, /dQ_0(stop) = {stop:.5}",
+        kl_of(0)
+    );
 }

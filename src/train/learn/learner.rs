@@ -83,6 +83,48 @@ impl BatchTensors {
 
 const NEG: f64 = -9_999_999.0;
 
+/// CGRPA's policies and its KL term, as the project reads the paper: pi_i the softmax of
+/// Q_i / T over agent i's available actions, the group policy pi_g their mean over the
+/// living agents, renormalised on agent i's available actions, and KL_i =
+/// KL(pi_i || pi_g) (zero for dead agents). Shapes: q_all, avail [N, n, A]; returns
+/// (log pi [N, n, A], pi [N, n, A], KL [N, n]).
+///
+/// Under SMAC's masks this KL is biased against attacking: an attack is available only to
+/// the agents in range of its target, so the group mean under-weights it against an
+/// in-range agent's own policy, and the term's gradient lowers that agent's attack
+/// utilities (docs/training.md, "CGRPA's KL under SMAC's action masks"; tests/learner.rs).
+pub fn policies_and_kl(
+    cfg: &CgrpaConfig,
+    q_all: &Tensor,
+    avail: &Tensor,
+) -> (Tensor, Tensor, Tensor) {
+    let alive = avail.select(2, 1);
+    let scaled = if cfg.temperature == 1.0 {
+        q_all.shallow_clone()
+    } else {
+        q_all / cfg.temperature
+    };
+    let logits = scaled.masked_fill(&avail.eq(0.0), NEG);
+    let log_pi = logits.log_softmax(-1, Kind::Float);
+    let pi = log_pi.exp();
+    let alive_w = alive.unsqueeze(-1);
+    let count = alive
+        .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
+        .clamp_min(1.0);
+    let pi_g = (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count;
+    let pi_g_i = pi_g.unsqueeze(1) * avail;
+    let norm = pi_g_i
+        .sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
+        .clamp_min(cfg.kl_epsilon);
+    let log_pi_g = (pi_g_i / norm + cfg.kl_epsilon).log();
+    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist(
+        [-1i64].as_slice(),
+        false,
+        Kind::Float,
+    ) * &alive;
+    (log_pi, pi, kl)
+}
+
 /// The paper's counterfactual group-relative advantage. All agents and actions at once:
 /// the mixer's hypernetwork weights (`mixing`, computed once per state) score the plain
 /// joint utility and the n x |A| counterfactual ones (`Mixing::counterfactual_baseline`,
@@ -99,33 +141,10 @@ pub fn cgrpa_paper(
     let s = q_all.size();
     let (nb, n) = (s[0], s[1]);
     let alive = avail.select(2, 1); // stop is available to every living unit
-    let scaled = if cfg.temperature == 1.0 {
-        q_all.shallow_clone()
-    } else {
-        q_all / cfg.temperature
-    };
-    let logits = scaled.masked_fill(&avail.eq(0.0), NEG);
-    let log_pi = logits.log_softmax(-1, Kind::Float);
-    let pi = log_pi.exp();
+    let (log_pi, pi, kl) = policies_and_kl(cfg, q_all, avail);
     // Counterfactual utilities: variant (i, a) replaces q_i by Q_i(a).
     let q_tot = mixing.apply(&chosen.view([nb, 1, n])).view([nb]);
     let baseline = mixing.counterfactual_baseline(chosen, q_all, &pi);
-    // Group policy over alive agents, renormalised on each agent's available actions.
-    let alive_w = alive.unsqueeze(-1);
-    let count = alive
-        .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
-        .clamp_min(1.0);
-    let pi_g = (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count;
-    let pi_g_i = pi_g.unsqueeze(1) * avail;
-    let norm = pi_g_i
-        .sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
-        .clamp_min(cfg.kl_epsilon);
-    let log_pi_g = (pi_g_i / norm + cfg.kl_epsilon).log();
-    let kl = ((&pi * (&log_pi - log_pi_g)) * avail).sum_dim_intlist(
-        [-1i64].as_slice(),
-        false,
-        Kind::Float,
-    ) * &alive;
     let advantage = (q_tot.unsqueeze(-1) - baseline - &kl * cfg.alpha) * &alive;
     (
         CgrpaTerms {
