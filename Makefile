@@ -8,7 +8,7 @@ BIN := $(CARGO_TARGET_DIR)/release/clmarl
 # Arguments for `make run`, e.g. make run ARGS="--map 8m --steps 200000"
 ARGS ?=
 # Where `make run` trains: cpu, or cuda on a GPU machine (setup installs the CUDA
-# libraries there; README, "On a GPU").
+# libraries there; docs/training.md, "On a GPU").
 DEVICE ?= cpu
 
 # The Python package (python/): built into its own venv with its own target dir, so

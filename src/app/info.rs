@@ -49,7 +49,7 @@ pub fn run(threads: Threads, json: bool) -> anyhow::Result<ExitCode> {
             t.cuda_devices,
             info.cuda_unavailable
                 .as_ref()
-                .map(|why| format!(": {why} (README, \"On a GPU\")"))
+                .map(|why| format!(": {why} (docs/training.md, \"On a GPU\")"))
                 .unwrap_or_default()
         );
         println!("mkldnn          {}", t.mkldnn);

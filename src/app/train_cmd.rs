@@ -125,7 +125,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub quiet: bool,
     /// Where the learner runs: cpu (the default; the fused kernels) or cuda[:N]
-    /// (libtorch's ops on GPU N; README, "On a GPU"). With --resume, where this part of
+    /// (libtorch's ops on GPU N; docs/training.md, "On a GPU"). With --resume, where this part of
     /// the run trains (its config keeps where it started).
     #[arg(long)]
     pub device: Option<crate::train::config::device::DeviceSpec>,

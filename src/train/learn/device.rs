@@ -16,7 +16,7 @@ pub fn open(spec: DeviceSpec) -> Result<Device> {
     let count = match gpus() {
         Ok(n) => n,
         Err(NoCuda::Library(why)) => bail!(
-            "--device {spec}: libtorch's CUDA library could not be loaded ({why}). A CPU machine's set-up installs only what libtorch's CPU library needs; on a GPU machine run `CLMARL_CUDA=1 scripts/setup.sh` (README, \"On a GPU\"), or train with --device cpu"
+            "--device {spec}: libtorch's CUDA library could not be loaded ({why}). A CPU machine's set-up installs only what libtorch's CPU library needs; on a GPU machine run `CLMARL_CUDA=1 scripts/setup.sh` (docs/training.md, \"On a GPU\"), or train with --device cpu"
         ),
         Err(NoCuda::NoGpu) => bail!(
             "--device {spec}: {}: train with --device cpu",
