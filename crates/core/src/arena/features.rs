@@ -410,6 +410,24 @@ pub fn featurise(
     );
 }
 
+/// An agent's first actions, SMAC's and SMACv2's alike: a dead agent has only the no-op
+/// (false: nothing more to add); a living one stop, and each move whose cell one unit
+/// away is pathable. Every other action is cleared.
+pub(crate) fn no_op_or_moves(geom: &Geometry, u: &UnitView, av: &mut [u8]) -> bool {
+    av.fill(0);
+    if !u.alive() {
+        av[0] = 1;
+        return false;
+    }
+    let half = MOVE_AMOUNT / 2.0;
+    av[1] = 1;
+    av[2] = u8::from(geom.pathable(u.x, u.y + half));
+    av[3] = u8::from(geom.pathable(u.x, u.y - half));
+    av[4] = u8::from(geom.pathable(u.x + half, u.y));
+    av[5] = u8::from(geom.pathable(u.x - half, u.y));
+    true
+}
+
 fn avail_actions(
     layout: &FeatureLayout,
     geom: &Geometry,
@@ -419,19 +437,11 @@ fn avail_actions(
 ) {
     let (na, nact) = (layout.n_agents, layout.n_actions);
     let stride = na + layout.n_enemies;
-    let half = MOVE_AMOUNT / 2.0;
     for (a, u) in allies.iter().enumerate() {
         let av = &mut out.avail[a * nact..(a + 1) * nact];
-        av.fill(0);
-        if !u.alive() {
-            av[0] = 1;
+        if !no_op_or_moves(geom, u, av) {
             continue;
         }
-        av[1] = 1;
-        av[2] = u8::from(geom.pathable(u.x, u.y + half));
-        av[3] = u8::from(geom.pathable(u.x, u.y - half));
-        av[4] = u8::from(geom.pathable(u.x + half, u.y));
-        av[5] = u8::from(geom.pathable(u.x - half, u.y));
         let dist = &out.dist[a * stride..(a + 1) * stride];
         if is_healer(layout, u.kind) {
             // Medivacs heal allies (not themselves or other Medivacs) with the same ids.

@@ -16,7 +16,7 @@
 //! `tests/data/smacv2_featurisation.json` holds SMACv2's own outputs for these.
 
 use super::features::{
-    FeatureLayout, Features, Geometry, MOVE_AMOUNT, N_ACTIONS_NO_ATTACK, UnitView, max_shield,
+    FeatureLayout, Features, Geometry, N_ACTIONS_NO_ATTACK, UnitView, max_shield,
 };
 use super::maps::{MapType, Race};
 pub use super::smacv2_options::{Smacv2Obs, Smacv2Setting, refused_option};
@@ -210,19 +210,11 @@ fn avail_actions(
     avail: &mut [u8],
 ) {
     let nact = layout.n_actions;
-    let half = MOVE_AMOUNT / 2.0;
     for (a, u) in allies.iter().enumerate() {
         let av = &mut avail[a * nact..(a + 1) * nact];
-        av.fill(0);
-        if !u.alive() {
-            av[0] = 1;
+        if !super::features::no_op_or_moves(geom, u, av) {
             continue;
         }
-        av[1] = 1;
-        av[2] = u8::from(geom.pathable(u.x, u.y + half));
-        av[3] = u8::from(geom.pathable(u.x, u.y - half));
-        av[4] = u8::from(geom.pathable(u.x + half, u.y));
-        av[5] = u8::from(geom.pathable(u.x - half, u.y));
         av[N_ACTIONS_NO_ATTACK..layout.n_actions_no_attack].fill(1);
         let shoot = v2.shoot_range(u.kind);
         let healer = is_healer(layout, u.kind);
