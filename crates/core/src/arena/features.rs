@@ -369,7 +369,8 @@ impl Features {
     }
 }
 
-fn is_healer(layout: &FeatureLayout, kind: UnitKind) -> bool {
+/// Whether a unit's "attack" actions heal allies (a Medivac on a map whose Medivacs heal).
+pub(crate) fn is_healer(layout: &FeatureLayout, kind: UnitKind) -> bool {
     kind == UnitKind::Medivac && layout.map_type.medivac_heals()
 }
 
@@ -399,13 +400,22 @@ pub fn featurise(
     avail_actions(layout, geom, allies, enemies, out);
     observations(layout, allies, enemies, episode_step, out);
     write_obs_last_actions(layout, allies, last_actions, out);
+    let mt = layout.map_type;
+    let smac_type = |kind, ally| {
+        if ally {
+            mt.ally_type_id(kind)
+        } else {
+            mt.enemy_type_id(kind)
+        }
+    };
     state(
         layout,
         geom,
-        allies,
-        enemies,
+        (allies, enemies),
         last_actions,
         episode_step,
+        smac_type,
+        None,
         &mut out.state,
     );
 }
@@ -460,22 +470,24 @@ fn avail_actions(
     }
 }
 
-/// One visible unit `v` in `u`'s observation, SMAC's order for enemies and allies alike:
-/// `first` (attackable / visible), distance, relative x and y, health, then the shield
-/// and a one-hot unit type where the map has them.
-fn seen_unit(
+/// One visible unit `v` in `u`'s observation, SMAC's (and SMACv2's) order for enemies and
+/// allies alike: `first` (attackable / visible), distance `d` and relative x and y over
+/// the sight range, health, then the shield and a one-hot unit type where the map has them.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn seen_unit(
     f: &mut [f32],
     first: f32,
     d: f32,
+    sight: f32,
     u: &UnitView,
     v: &UnitView,
     shield: bool,
     type_id: Option<usize>,
 ) {
     f[0] = first;
-    f[1] = d / SIGHT_RANGE;
-    f[2] = (v.x - u.x) / SIGHT_RANGE;
-    f[3] = (v.y - u.y) / SIGHT_RANGE;
+    f[1] = d / sight;
+    f[2] = (v.x - u.x) / sight;
+    f[3] = (v.y - u.y) / sight;
     f[4] = v.health / v.health_max;
     let mut ind = 5;
     if shield {
@@ -516,7 +528,8 @@ fn observations(
                 // For a Medivac this reads the heal availability of *ally* e (SMAC quirk).
                 let type_id = (utb > 0).then(|| layout.map_type.enemy_type_id(v.kind));
                 let first = f32::from(av[N_ACTIONS_NO_ATTACK + e]);
-                seen_unit(f, first, d, u, v, layout.shield_bits_enemy == 1, type_id);
+                let shield = layout.shield_bits_enemy == 1;
+                seen_unit(f, first, d, SIGHT_RANGE, u, v, shield, type_id);
             }
         }
         base += layout.n_enemies * layout.enemy_feats;
@@ -531,7 +544,8 @@ fn observations(
             let d = dist[t];
             if d < SIGHT_RANGE && v.alive() {
                 let type_id = (utb > 0).then(|| layout.map_type.ally_type_id(v.kind));
-                seen_unit(f, 1.0, d, u, v, layout.shield_bits_ally == 1, type_id);
+                let shield = layout.shield_bits_ally == 1;
+                seen_unit(f, 1.0, d, SIGHT_RANGE, u, v, shield, type_id);
             }
         }
         base += (na - 1) * layout.ally_feats;
@@ -581,13 +595,19 @@ fn write_obs_last_actions(
     }
 }
 
-fn state(
+/// The global state, SMAC's `get_state` and SMACv2's alike: per ally health, cooldown (a
+/// healer's energy), position, shield, the field-of-view direction where SMACv2's cones
+/// are on (`fov`), one-hot type (`type_of(kind, ally)`: the map's ids); per enemy health,
+/// position, shield, type; then the last actions and the episode's progress.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn state(
     layout: &FeatureLayout,
     geom: &Geometry,
-    allies: &[UnitView],
-    enemies: &[UnitView],
+    (allies, enemies): (&[UnitView], &[UnitView]),
     last_actions: &[usize],
     episode_step: u32,
+    type_of: impl Fn(UnitKind, bool) -> usize,
+    fov: Option<&[[f64; 2]]>,
     state: &mut [f32],
 ) {
     state.fill(0.0);
@@ -609,13 +629,17 @@ fn state(
         };
         row[2] = (u.x - cx) / geom.playable_w;
         row[3] = (u.y - cy) / geom.playable_h;
-        let mut ind = 4;
         if layout.shield_bits_ally == 1 {
-            row[ind] = u.shield / max_shield(u.kind);
-            ind += 1;
+            row[4] = u.shield / max_shield(u.kind);
         }
+        if let Some(fov) = fov {
+            let at = 4 + layout.shield_bits_ally;
+            row[at] = fov[a][0] as f32;
+            row[at + 1] = fov[a][1] as f32;
+        }
+        // The type bits end the row.
         if utb > 0 {
-            row[ind + layout.map_type.ally_type_id(u.kind)] = 1.0;
+            row[fa - utb + type_of(u.kind, true)] = 1.0;
         }
     }
     let base = layout.n_agents * fa;
@@ -628,13 +652,11 @@ fn state(
         row[0] = v.health / v.health_max;
         row[1] = (v.x - cx) / geom.playable_w;
         row[2] = (v.y - cy) / geom.playable_h;
-        let mut ind = 3;
         if layout.shield_bits_enemy == 1 {
-            row[ind] = v.shield / max_shield(v.kind);
-            ind += 1;
+            row[3] = v.shield / max_shield(v.kind);
         }
         if utb > 0 {
-            row[ind + layout.map_type.enemy_type_id(v.kind)] = 1.0;
+            row[fe - utb + type_of(v.kind, false)] = 1.0;
         }
     }
     state_tail(

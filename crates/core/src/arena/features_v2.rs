@@ -16,7 +16,8 @@
 //! `tests/data/smacv2_featurisation.json` holds SMACv2's own outputs for these.
 
 use super::features::{
-    FeatureLayout, Features, Geometry, N_ACTIONS_NO_ATTACK, UnitView, max_shield,
+    FeatureLayout, Features, Geometry, N_ACTIONS_NO_ATTACK, UnitView, is_healer, max_shield,
+    seen_unit, state,
 };
 use super::maps::{MapType, Race};
 pub use super::smacv2_options::{Smacv2Obs, Smacv2Setting, refused_option};
@@ -192,10 +193,6 @@ fn reaches(
     }
 }
 
-fn is_healer(layout: &FeatureLayout, kind: UnitKind) -> bool {
-    kind == UnitKind::Medivac && layout.map_type.medivac_heals()
-}
-
 /// Every agent's available actions into `avail`. `masked = false` drops the range check
 /// (SMACv2's `action_mask = False`); the enemy features always read the checked ones.
 #[allow(clippy::too_many_arguments)]
@@ -227,33 +224,6 @@ fn avail_actions(
                 av[layout.n_actions_no_attack + t] = 1;
             }
         }
-    }
-}
-
-/// One seen unit's features, SMACv2's order: `first` (attackable / visible), distance and
-/// offsets over the agent's sight range, health, shield, one-hot type.
-#[allow(clippy::too_many_arguments)]
-fn seen_unit(
-    f: &mut [f32],
-    first: f32,
-    sight: f32,
-    u: &UnitView,
-    v: &UnitView,
-    shield: bool,
-    type_bit: Option<usize>,
-) {
-    f[0] = first;
-    f[1] = dist(u, v) / sight;
-    f[2] = (v.x - u.x) / sight;
-    f[3] = (v.y - u.y) / sight;
-    f[4] = v.health / v.health_max;
-    let mut ind = 5;
-    if shield {
-        f[ind] = v.shield / max_shield(v.kind);
-        ind += 1;
-    }
-    if let Some(t) = type_bit {
-        f[ind + t] = 1.0;
     }
 }
 
@@ -347,7 +317,8 @@ pub fn featurise(
                     f[3] = (v.y - u.y) / sight;
                 } else {
                     let t = (utb > 0).then(|| type_id(layout.map_type, v.kind, false));
-                    seen_unit(f, first, sight, u, v, layout.shield_bits_enemy == 1, t);
+                    let shield = layout.shield_bits_enemy == 1;
+                    seen_unit(f, first, dist(u, v), sight, u, v, shield, t);
                 }
             }
             if !spotting.seen(e, a) {
@@ -367,7 +338,8 @@ pub fn featurise(
                 let f = &mut obs[start..start + layout.ally_feats];
                 let shown =
                     (utb > 0 && v2.observe_types).then(|| type_id(layout.map_type, v.kind, true));
-                seen_unit(f, 1.0, sight, u, v, layout.shield_bits_ally == 1, shown);
+                let shield = layout.shield_bits_ally == 1;
+                seen_unit(f, 1.0, dist(u, v), sight, u, v, shield, shown);
                 if layout.flags.obs_last_action {
                     f[5 + layout.shield_bits_ally + utb + last_actions[t]] = 1.0;
                 }
@@ -377,13 +349,14 @@ pub fn featurise(
         let own = &mut obs[base..base + layout.own_feats];
         own_features(layout, v2, geom, u, fov[a], episode_step, own);
     }
+    // SMAC's state with SMACv2's type ids and, with its cones, the agents' directions.
     state(
         layout,
         geom,
-        allies,
-        enemies,
+        (allies, enemies),
         last_actions,
         episode_step,
+        |kind, ally| type_id(layout.map_type, kind, ally),
         v2.conic_fov.then_some(fov.as_slice()),
         &mut out.state,
     );
@@ -423,68 +396,6 @@ fn own_features(
     if layout.flags.obs_timestep_number {
         own[ind] = episode_step as f32 / layout.episode_limit as f32;
     }
-}
-
-/// SMACv2's `get_state`: SMAC's, with SMACv2's type ids and, with `conic_fov`, each
-/// ally's field-of-view direction after its shield.
-#[allow(clippy::too_many_arguments)]
-fn state(
-    layout: &FeatureLayout,
-    geom: &Geometry,
-    allies: &[UnitView],
-    enemies: &[UnitView],
-    last_actions: &[usize],
-    episode_step: u32,
-    fov: Option<&[[f64; 2]]>,
-    state: &mut [f32],
-) {
-    state.fill(0.0);
-    let (cx, cy) = (geom.map_x / 2.0, geom.map_y / 2.0);
-    let utb = layout.unit_type_bits;
-    let fa = layout.state_ally_feats;
-    for (a, u) in allies.iter().enumerate().filter(|(_, u)| u.alive()) {
-        let row = &mut state[a * fa..(a + 1) * fa];
-        row[0] = u.health / u.health_max;
-        let max_cd = u.kind.stats().smac_max_cooldown;
-        row[1] = if is_healer(layout, u.kind) {
-            u.energy / max_cd
-        } else {
-            u.cooldown / max_cd
-        };
-        row[2] = (u.x - cx) / geom.playable_w;
-        row[3] = (u.y - cy) / geom.playable_h;
-        if layout.shield_bits_ally == 1 {
-            row[4] = u.shield / max_shield(u.kind);
-        }
-        if let Some(fov) = fov {
-            let at = 4 + layout.shield_bits_ally;
-            row[at] = fov[a][0] as f32;
-            row[at + 1] = fov[a][1] as f32;
-        }
-        if utb > 0 {
-            row[fa - utb + type_id(layout.map_type, u.kind, true)] = 1.0;
-        }
-    }
-    let base = layout.n_agents * fa;
-    let fe = layout.state_enemy_feats;
-    for (e, v) in enemies.iter().enumerate().filter(|(_, v)| v.alive()) {
-        let row = &mut state[base + e * fe..base + (e + 1) * fe];
-        row[0] = v.health / v.health_max;
-        row[1] = (v.x - cx) / geom.playable_w;
-        row[2] = (v.y - cy) / geom.playable_h;
-        if layout.shield_bits_enemy == 1 {
-            row[3] = v.shield / max_shield(v.kind);
-        }
-        if utb > 0 {
-            row[fe - utb + type_id(layout.map_type, v.kind, false)] = 1.0;
-        }
-    }
-    super::features::state_tail(
-        layout,
-        last_actions,
-        episode_step,
-        &mut state[base + layout.n_enemies * fe..],
-    );
 }
 
 #[cfg(test)]
