@@ -198,13 +198,8 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
     // SMACv2's defaults for its scenarios (and its starts for a map switched to it),
     // where neither the file nor a --set names them.
     let file_keys = file_keys.unwrap_or_default();
-    let named = |key: &str| {
-        file_keys.iter().any(|k| k == key)
-            || args
-                .set
-                .iter()
-                .any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == key))
-    };
+    let named =
+        |key: &str| file_keys.iter().any(|k| k == key) || args.set.iter().any(|s| sets_key(s, key));
     cfg.smacv2_defaults(&named)?;
     // A schedule first: `flexdiff:PRESET` sets every FlexDiff field, which the other
     // `--set flexdiff.*` then refine, in whatever order they were given.
@@ -266,7 +261,7 @@ fn flat_keys(prefix: &str, t: &toml::Table) -> Vec<String> {
 }
 
 /// Whether a `--set KEY=VALUE` assigns `key`.
-fn sets_key(assignment: &str, key: &str) -> bool {
+pub fn sets_key(assignment: &str, key: &str) -> bool {
     assignment
         .split_once('=')
         .is_some_and(|(k, _)| k.trim() == key)

@@ -203,7 +203,7 @@ impl PlannedRun {
         let named = |key: &str| {
             self.sets
                 .iter()
-                .any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+                .any(|s| crate::app::train_cmd::sets_key(s, key))
         };
         cfg.smacv2_defaults(&named)?;
         for s in &self.sets {
