@@ -160,14 +160,6 @@ pub struct MetricsWriter {
 }
 
 impl MetricsWriter {
-    /// Open a run's metrics, keeping existing records up to `keep_until_cycle` (resume),
-    /// and write them back at once.
-    pub fn open(run_dir: &Path, keep_until_cycle: Option<u64>) -> Result<MetricsWriter> {
-        let (w, _) = MetricsWriter::read(run_dir, keep_until_cycle)?;
-        w.commit()?;
-        Ok(w)
-    }
-
     /// A run's metrics up to `keep_until_cycle` (a resume keeps cycles 0..=it), read but
     /// not yet written back ([`MetricsWriter::commit`]), so a resume that fails later
     /// leaves the files as they were. What does not hold up is said, not hidden: a
@@ -329,7 +321,8 @@ mod tests {
     #[test]
     fn reading_for_a_resume_writes_nothing_until_committed() {
         let dir = tempfile::tempdir().unwrap();
-        let mut w = MetricsWriter::open(dir.path(), None).unwrap();
+        let (mut w, _) = MetricsWriter::read(dir.path(), None).unwrap();
+        w.commit().unwrap();
         for c in 0..4 {
             w.append(at(c)).unwrap();
         }
