@@ -314,13 +314,12 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
 }
 
 /// SMACv2 as SMACv2 runs it: its scenarios default to its observation and starts, a
-/// classic map takes both with one switch, every SMACv2 option refines them, and the env
-/// then has SMACv2's shapes and numbers its agents by unit type.
+/// classic map takes both with one switch, and every SMACv2 option refines them.
 #[test]
-fn smacv2_settings_from_the_command_line_and_its_shapes() {
+fn smacv2_settings_from_the_command_line() {
     use clap::Parser;
     use clmarl::app::cli::{Cli, Command as Cmd};
-    use clmarl::arena::features_v2::{Smacv2Obs, Smacv2Setting, unit_id_rank};
+    use clmarl::arena::features_v2::{Smacv2Obs, Smacv2Setting};
     let resolve = |args: &[&str]| {
         let mut all = vec!["clmarl", "train", "--method", "qmix"];
         all.extend_from_slice(args);
@@ -391,11 +390,17 @@ fn smacv2_settings_from_the_command_line_and_its_shapes() {
         err.contains("attack is not offered: the arena has no stochastic attack"),
         "{err}"
     );
+}
 
+/// SMACv2's shapes, its agents numbered by unit type, its field of view and its
+/// spotting draws, each as SMACv2 gives them.
+#[test]
+fn smacv2_shapes_field_of_view_and_spotting() {
+    use clmarl::arena::features_v2::{Smacv2Obs, Smacv2Setting, unit_id_rank};
     // SMACv2's get_env_info: protoss_5_vs_5 92/130/11, terran_10_vs_11 170/306/17.
     let cfg = EnvConfig {
-        smacv2: on,
-        start_positions: sr,
+        smacv2: Smacv2Setting::On(Smacv2Obs::default()),
+        start_positions: StartPositions::SurroundedAndReflect,
         ..EnvConfig::default()
     };
     for (name, obs, state, nact) in [

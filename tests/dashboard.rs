@@ -138,8 +138,17 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
     wait(&mut h, "the run to stop", |d| d.finished.is_some());
     assert_eq!(h.state().finished, Some(Ok("done".to_string())));
     handle.join().unwrap();
-    // Every intervention is in events.jsonl, in words, with who asked and the env step.
-    let events: Vec<TrainEvent> = std::fs::read_to_string(dir.path().join("events.jsonl"))
+    every_intervention_is_logged(dir.path(), frozen.t_env);
+    assert!(
+        clmarl::train::run::checkpoint::latest(dir.path()).is_ok(),
+        "stop checkpoints"
+    );
+}
+
+/// Every intervention of the test above is in events.jsonl, in words, with who asked
+/// and the env step.
+fn every_intervention_is_logged(dir: &std::path::Path, paused_at: u64) {
+    let events: Vec<TrainEvent> = std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
@@ -151,7 +160,7 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
             .find(|e| e.message.starts_with(words))
             .unwrap_or_else(|| panic!("no control event '{words}' in {control:#?}"))
     };
-    assert_eq!(said("paused at env step").env_steps, frozen.t_env);
+    assert_eq!(said("paused at env step").env_steps, paused_at);
     said("one training episode from env step");
     said("pinned at 3 from the next episode");
     said("resumed at env step");
@@ -163,10 +172,6 @@ fn controls_reach_a_real_training_loop_and_are_confirmed() {
             .iter()
             .all(|e| e.from == Some(Origin::Panel) && e.message.ends_with("(asked by the panel)")),
         "{control:#?}"
-    );
-    assert!(
-        clmarl::train::run::checkpoint::latest(dir.path()).is_ok(),
-        "stop checkpoints"
     );
 }
 

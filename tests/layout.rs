@@ -302,3 +302,76 @@ fn uses_tch(code: &str) -> bool {
             .is_some_and(|c| c.is_alphanumeric() || c == '_')
     })
 }
+
+/// Every function's name, file and length in lines (from its `fn` line to the closing
+/// brace at the same indentation, as rustfmt lays them out).
+fn function_lengths(dir: &Path) -> Vec<(usize, String)> {
+    let mut files = vec![];
+    rust_files(dir, &mut files);
+    let mut out = vec![];
+    for file in files {
+        let text = std::fs::read_to_string(&file).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let body = line.trim_start();
+            let indent = &line[..line.len() - body.len()];
+            let mut words = body.split_whitespace().peekable();
+            while words.peek().is_some_and(|w| {
+                w.starts_with("pub") || ["const", "async", "unsafe", "extern", "\"C\""].contains(w)
+            }) {
+                words.next();
+            }
+            if words.next() != Some("fn") || line.trim_end().ends_with(';') {
+                continue;
+            }
+            let close = format!("{indent}}}");
+            if let Some(end) = lines[i + 1..].iter().position(|l| *l == close) {
+                let name = words
+                    .next()
+                    .unwrap_or("?")
+                    .split(['(', '<'])
+                    .next()
+                    .unwrap();
+                out.push((end + 2, format!("{}: {name}", file.display())));
+            }
+        }
+    }
+    out
+}
+
+/// A reader holds a function whole: none is over 150 lines, and the passes of the
+/// CGRPA kernel read as named steps of at most ~80.
+#[test]
+fn no_function_is_too_long_to_read_whole() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut long = vec![];
+    for dir in ["src", "crates/core/src", "tests", "benches", "python/src"] {
+        if root.join(dir).is_dir() {
+            long.extend(
+                function_lengths(&root.join(dir))
+                    .into_iter()
+                    .filter(|(n, _)| *n > 150),
+            );
+        }
+    }
+    assert!(long.is_empty(), "functions over 150 lines: {long:?}");
+    let kernel = function_lengths(&root.join("src/train/kernels/cgrpa"));
+    assert!(
+        kernel.len() >= 15,
+        "the kernel's functions are read: {kernel:?}"
+    );
+    let stages: Vec<_> = kernel
+        .iter()
+        .filter(|(n, name)| *n > 85 && !name.contains("mod.rs"))
+        .collect();
+    assert!(
+        stages.is_empty(),
+        "kernel stages over ~80 lines: {stages:?}"
+    );
+    // The reader itself sees a long function: this file's own longest is counted.
+    let here = function_lengths(&root.join("tests"));
+    assert!(
+        here.iter()
+            .any(|(n, name)| name.ends_with("layout.rs: function_lengths") && *n > 20)
+    );
+}

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{clmarl, text};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 // Two methods x two learning rates, one seed; lr = 1e30 passes validation and blows the
@@ -27,302 +27,376 @@ lr = [0.0005, 1e30]
 
 #[test]
 fn a_local_job_array_then_a_resuming_sweep_then_a_report() {
-    let tmp = tempfile::tempdir().unwrap();
-    let exp = tmp.path().join("tiny.toml");
-    std::fs::write(&exp, EXPERIMENT).unwrap();
-    let out = tmp.path().join("out");
-    let (exp_s, out_s) = (exp.to_str().unwrap(), out.to_str().unwrap());
+    let sweep = Sweep::new();
+    sweep.run_as_a_job_array();
+    sweep.resume();
+    let row = sweep.report();
+    sweep.archive_skips_a_stopped_run();
+    sweep.archive_drops_finished_runs_buffers();
+    sweep.archive_skips_a_damaged_run();
+    sweep.archive_refuses_a_different_run(&row);
+}
 
-    let list = clmarl(&["sweep", exp_s, "--out", out_s, "--list"]);
-    assert!(list.status.success(), "{}", text(&list));
-    let lines: Vec<String> = String::from_utf8_lossy(&list.stdout)
-        .lines()
-        .map(String::from)
-        .collect();
-    assert_eq!(lines.len(), 4, "{lines:?}");
-    assert!(
-        lines[1].starts_with("1\t3m/qmix/lr=1e30/seed1\t"),
-        "{}",
-        lines[1]
-    );
+/// The tiny experiment's sweep, phase by phase: each phase starts from what the one
+/// before it left.
+struct Sweep {
+    tmp: tempfile::TempDir,
+    exp: PathBuf,
+    out: PathBuf,
+    /// The run the phases interrupt, resume, evaluate and archive.
+    run0: PathBuf,
+}
 
-    // The array, as Slurm would launch it: the shipped script once per task index, each
-    // in its own process, two at a time.
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm-array.sh");
-    let mut codes = vec![];
-    for pair in [[0usize, 1], [2, 3]] {
-        let children: Vec<_> = pair
-            .iter()
-            .map(|i| {
-                Command::new("bash")
-                    .arg(&script)
-                    .args([exp_s, out_s])
-                    .env("SLURM_ARRAY_TASK_ID", i.to_string())
-                    .env("CLMARL", env!("CARGO_BIN_EXE_clmarl"))
-                    .stdout(std::process::Stdio::piped())
-                    .stderr(std::process::Stdio::piped())
-                    .spawn()
-                    .expect("start")
-            })
-            .collect();
-        for c in children {
-            codes.push(c.wait_with_output().expect("wait").status.success());
+impl Sweep {
+    fn new() -> Sweep {
+        let tmp = tempfile::tempdir().unwrap();
+        let exp = tmp.path().join("tiny.toml");
+        std::fs::write(&exp, EXPERIMENT).unwrap();
+        let out = tmp.path().join("out");
+        let run0 = out.join("3m/qmix/lr=0.0005/seed1");
+        Sweep {
+            tmp,
+            exp,
+            out,
+            run0,
         }
     }
-    assert_eq!(codes, vec![true, false, true, false]);
-    let status: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("status-1.json")).unwrap()).unwrap();
-    assert_eq!(status[0]["status"], "failed");
-    let log = std::fs::read_to_string(status[0]["log"].as_str().unwrap()).unwrap();
-    assert!(
-        log.contains("not finite"),
-        "the failed run's log says why: {log}"
-    );
 
-    // An interrupted run (its end short of t_max) resumes; finished runs are skipped;
-    // the failures are retried, fail again, and are reported without stopping others.
-    let run0 = out.join("3m/qmix/lr=0.0005/seed1");
-    let events = std::fs::read_to_string(run0.join("events.jsonl")).unwrap();
-    let kept: Vec<&str> = events.lines().filter(|l| !l.contains("\"end\"")).collect();
-    std::fs::write(run0.join("events.jsonl"), kept.join("\n") + "\n").unwrap();
-    let again = clmarl(&["sweep", exp_s, "--out", out_s, "--jobs", "2"]);
-    let t = text(&again);
-    assert!(!again.status.success(), "{t}");
-    assert!(
-        t.contains("1 finished now, 1 finished before, 0 interrupted, 2 failed"),
-        "{t}"
-    );
-    assert!(t.contains("FAILED 3m/vdn/lr=1e30/seed1"), "{t}");
-    let events = std::fs::read_to_string(run0.join("events.jsonl")).unwrap();
-    assert!(
-        events.contains("\"resume\""),
-        "the run was resumed, not restarted"
-    );
+    fn exp_s(&self) -> &str {
+        self.exp.to_str().unwrap()
+    }
 
-    let rep = tmp.path().join("report");
-    let r = clmarl(&[
-        "report",
-        out_s,
-        "--out",
-        rep.to_str().unwrap(),
-        "--compare",
-        "qmix [lr=0.0005],vdn [lr=0.0005]",
-    ]);
-    let t = text(&r);
-    assert!(r.status.success(), "{t}");
-    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
-    assert!(md.contains("| qmix [lr=0.0005] | 1 | 2k |"), "{md}");
-    assert!(md.contains("| vdn [lr=0.0005] | 1 |"), "{md}");
-    assert!(md.contains("3m: qmix [lr=0.0005] "), "{md}");
-    // One seed against one: the two splits are both as extreme as the data.
-    assert!(
-        md.contains("1 seeds against 1: TOP-20 mean") && md.contains("permutation p = 1.000"),
-        "{md}"
-    );
-    for f in [
-        "winrate_3m.png",
-        "winrate_3m.svg",
-        "aggregates.csv",
-        "curves.csv",
-    ] {
-        let len = std::fs::metadata(rep.join(f)).map(|m| m.len()).unwrap_or(0);
-        assert!(len > 100, "{f} was written ({len} bytes)");
+    fn out_s(&self) -> &str {
+        self.out.to_str().unwrap()
     }
-    // Above the test level: each run's last checkpoint at levels 1 and 7, the numbers
-    // `clmarl eval` gives for it.
-    let report_levels = |runs: &Path, out: &Path| {
-        let r = clmarl(&[
-            "report",
-            runs.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--levels",
-            "1,7",
-            "--level-episodes",
-            "4",
-        ]);
-        assert!(r.status.success(), "{}", text(&r));
-        std::fs::read_to_string(out.join("report.md")).unwrap()
-    };
-    let md = report_levels(&out, &rep);
-    assert!(md.contains("## Last policies above the test level"), "{md}");
-    assert!(md.contains("| method | seeds | 1 | 7 |"), "{md}");
-    let ev = clmarl(&[
-        "eval",
-        "--checkpoint",
-        run0.to_str().unwrap(),
-        "--difficulty",
-        "1,7",
-        "--episodes",
-        "4",
-        "--json",
-    ]);
-    let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
-    let w = |i: usize| ev[i]["win_rate"].as_f64().unwrap();
-    let row = format!(
-        "| qmix [lr=0.0005] | 1 | {0:.2} [{0:.2}-{0:.2}] | {1:.2} [{1:.2}-{1:.2}] |",
-        w(0),
-        w(1)
-    );
-    assert!(md.contains(&row), "{row} in {md}");
-    let csv = std::fs::read_to_string(rep.join("levels.csv")).unwrap();
-    assert!(
-        csv.starts_with("map,method,seed,env_steps,level,win_rate\n3m,"),
-        "{csv}"
-    );
-    // Archived with its last policy, a run gives the same row from the archive. A run
-    // that ended short of its budget (stopped by a signal or the panel: it ends with an
-    // `end` event too) is not archived as finished.
-    let stopped = tmp.path().join("stopped/3m/qmix/lr=0.0005/seed1");
-    std::fs::create_dir_all(&stopped).unwrap();
-    for f in ["metrics.jsonl", "events.jsonl"] {
-        std::fs::copy(run0.join(f), stopped.join(f)).unwrap();
+
+    fn archive(&self) -> PathBuf {
+        self.tmp.path().join("archive")
     }
-    let cfg = std::fs::read_to_string(run0.join("config.toml")).unwrap();
-    let budget = cfg.lines().find(|l| l.starts_with("t_max = ")).unwrap();
-    std::fs::write(
-        stopped.join("config.toml"),
-        cfg.replace(budget, "t_max = 1000000"),
-    )
-    .unwrap();
-    // It also holds a checkpoint with its replay buffer (run0's latest, copied), which
-    // `--drop-buffers` must leave alone: the run is not finished.
-    let latest = std::fs::read_to_string(run0.join("checkpoints/latest")).unwrap();
-    let from = run0.join("checkpoints").join(latest.trim());
-    let to = stopped.join("checkpoints").join(latest.trim());
-    std::fs::create_dir_all(&to).unwrap();
-    for e in std::fs::read_dir(&from).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+
+    /// run0's latest checkpoint's name.
+    fn latest(&self) -> String {
+        std::fs::read_to_string(self.run0.join("checkpoints/latest"))
+            .unwrap()
+            .trim()
+            .to_string()
     }
-    std::fs::write(stopped.join("checkpoints/latest"), latest.trim()).unwrap();
-    assert!(to.join("buffer.bin").exists());
-    let archive = tmp.path().join("archive");
-    let archive_with = |src: &Path, extra: &[&str]| {
+
+    fn archive_with(&self, src: &Path, extra: &[&str]) -> std::process::Output {
+        let archive = self.archive();
         let mut args = vec!["archive", "--with-policy"];
         args.extend_from_slice(extra);
         args.extend([src.to_str().unwrap(), archive.to_str().unwrap()]);
         clmarl(&args)
-    };
-    let archive_runs = |src: &Path| {
-        let a = archive_with(src, &["--drop-buffers"]);
+    }
+
+    fn archive_runs(&self, src: &Path) -> String {
+        let a = self.archive_with(src, &["--drop-buffers"]);
         assert!(a.status.success(), "{}", text(&a));
         text(&a)
-    };
-    let t = archive_runs(&tmp.path().join("stopped"));
-    assert!(
-        to.join("buffer.bin").exists(),
-        "an unfinished run keeps its buffer"
-    );
-    assert!(
-        t.contains("not finished, skipped") && t.contains("archived 0 run(s)"),
-        "{t}"
-    );
-    // A report that reads it says it stands short of its budget.
+    }
+
+    fn run_as_a_job_array(&self) {
+        let list = clmarl(&["sweep", self.exp_s(), "--out", self.out_s(), "--list"]);
+        assert!(list.status.success(), "{}", text(&list));
+        let lines: Vec<String> = String::from_utf8_lossy(&list.stdout)
+            .lines()
+            .map(String::from)
+            .collect();
+        assert_eq!(lines.len(), 4, "{lines:?}");
+        assert!(
+            lines[1].starts_with("1\t3m/qmix/lr=1e30/seed1\t"),
+            "{}",
+            lines[1]
+        );
+
+        // The array, as Slurm would launch it: the shipped script once per task index, each
+        // in its own process, two at a time.
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm-array.sh");
+        let mut codes = vec![];
+        for pair in [[0usize, 1], [2, 3]] {
+            let children: Vec<_> = pair
+                .iter()
+                .map(|i| {
+                    Command::new("bash")
+                        .arg(&script)
+                        .args([self.exp_s(), self.out_s()])
+                        .env("SLURM_ARRAY_TASK_ID", i.to_string())
+                        .env("CLMARL", env!("CARGO_BIN_EXE_clmarl"))
+                        .stdout(std::process::Stdio::piped())
+                        .stderr(std::process::Stdio::piped())
+                        .spawn()
+                        .expect("start")
+                })
+                .collect();
+            for c in children {
+                codes.push(c.wait_with_output().expect("wait").status.success());
+            }
+        }
+        assert_eq!(codes, vec![true, false, true, false]);
+        let status: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(self.out.join("status-1.json")).unwrap())
+                .unwrap();
+        assert_eq!(status[0]["status"], "failed");
+        let log = std::fs::read_to_string(status[0]["log"].as_str().unwrap()).unwrap();
+        assert!(
+            log.contains("not finite"),
+            "the failed run's log says why: {log}"
+        );
+    }
+
+    fn resume(&self) {
+        // An interrupted run (its end short of t_max) resumes; finished runs are skipped;
+        // the failures are retried, fail again, and are reported without stopping others.
+        let events = std::fs::read_to_string(self.run0.join("events.jsonl")).unwrap();
+        let kept: Vec<&str> = events.lines().filter(|l| !l.contains("\"end\"")).collect();
+        std::fs::write(self.run0.join("events.jsonl"), kept.join("\n") + "\n").unwrap();
+        let again = clmarl(&["sweep", self.exp_s(), "--out", self.out_s(), "--jobs", "2"]);
+        let t = text(&again);
+        assert!(!again.status.success(), "{t}");
+        assert!(
+            t.contains("1 finished now, 1 finished before, 0 interrupted, 2 failed"),
+            "{t}"
+        );
+        assert!(t.contains("FAILED 3m/vdn/lr=1e30/seed1"), "{t}");
+        let events = std::fs::read_to_string(self.run0.join("events.jsonl")).unwrap();
+        assert!(
+            events.contains("\"resume\""),
+            "the run was resumed, not restarted"
+        );
+    }
+
+    /// The report, and the row of run0's levels 1 and 7 that `clmarl eval` gives.
+    fn report(&self) -> String {
+        let rep = self.tmp.path().join("report");
+        let r = clmarl(&[
+            "report",
+            self.out_s(),
+            "--out",
+            rep.to_str().unwrap(),
+            "--compare",
+            "qmix [lr=0.0005],vdn [lr=0.0005]",
+        ]);
+        let t = text(&r);
+        assert!(r.status.success(), "{t}");
+        let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+        assert!(md.contains("| qmix [lr=0.0005] | 1 | 2k |"), "{md}");
+        assert!(md.contains("| vdn [lr=0.0005] | 1 |"), "{md}");
+        assert!(md.contains("3m: qmix [lr=0.0005] "), "{md}");
+        // One seed against one: the two splits are both as extreme as the data.
+        assert!(
+            md.contains("1 seeds against 1: TOP-20 mean") && md.contains("permutation p = 1.000"),
+            "{md}"
+        );
+        for f in [
+            "winrate_3m.png",
+            "winrate_3m.svg",
+            "aggregates.csv",
+            "curves.csv",
+        ] {
+            let len = std::fs::metadata(rep.join(f)).map(|m| m.len()).unwrap_or(0);
+            assert!(len > 100, "{f} was written ({len} bytes)");
+        }
+        // Above the test level: each run's last checkpoint at levels 1 and 7, the numbers
+        // `clmarl eval` gives for it.
+        let md = report_levels(&self.out, &rep);
+        assert!(md.contains("## Last policies above the test level"), "{md}");
+        assert!(md.contains("| method | seeds | 1 | 7 |"), "{md}");
+        let ev = clmarl(&[
+            "eval",
+            "--checkpoint",
+            self.run0.to_str().unwrap(),
+            "--difficulty",
+            "1,7",
+            "--episodes",
+            "4",
+            "--json",
+        ]);
+        let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+        let w = |i: usize| ev[i]["win_rate"].as_f64().unwrap();
+        let row = format!(
+            "| qmix [lr=0.0005] | 1 | {0:.2} [{0:.2}-{0:.2}] | {1:.2} [{1:.2}-{1:.2}] |",
+            w(0),
+            w(1)
+        );
+        assert!(md.contains(&row), "{row} in {md}");
+        let csv = std::fs::read_to_string(rep.join("levels.csv")).unwrap();
+        assert!(
+            csv.starts_with("map,method,seed,env_steps,level,win_rate\n3m,"),
+            "{csv}"
+        );
+        let curves = std::fs::read_to_string(rep.join("curves.csv")).unwrap();
+        // Evaluations at 0, 500, 1000, 1500 env steps (about) for each of the groups.
+        assert!(
+            curves
+                .lines()
+                .filter(|l| l.starts_with("3m,vdn [lr=0.0005],"))
+                .count()
+                >= 3
+        );
+        row
+    }
+
+    fn archive_skips_a_stopped_run(&self) {
+        // Archived with its last policy, a run gives the same row from the archive. A run
+        // that ended short of its budget (stopped by a signal or the panel: it ends with an
+        // `end` event too) is not archived as finished.
+        let stopped = self.tmp.path().join("stopped/3m/qmix/lr=0.0005/seed1");
+        std::fs::create_dir_all(&stopped).unwrap();
+        for f in ["metrics.jsonl", "events.jsonl"] {
+            std::fs::copy(self.run0.join(f), stopped.join(f)).unwrap();
+        }
+        let cfg = std::fs::read_to_string(self.run0.join("config.toml")).unwrap();
+        let budget = cfg.lines().find(|l| l.starts_with("t_max = ")).unwrap();
+        std::fs::write(
+            stopped.join("config.toml"),
+            cfg.replace(budget, "t_max = 1000000"),
+        )
+        .unwrap();
+        // It also holds a checkpoint with its replay buffer (run0's latest, copied), which
+        // `--drop-buffers` must leave alone: the run is not finished.
+        let latest = self.latest();
+        let from = self.run0.join("checkpoints").join(latest.trim());
+        let to = stopped.join("checkpoints").join(latest.trim());
+        std::fs::create_dir_all(&to).unwrap();
+        for e in std::fs::read_dir(&from).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+        std::fs::write(stopped.join("checkpoints/latest"), latest.trim()).unwrap();
+        assert!(to.join("buffer.bin").exists());
+        let t = self.archive_runs(&self.tmp.path().join("stopped"));
+        assert!(
+            to.join("buffer.bin").exists(),
+            "an unfinished run keeps its buffer"
+        );
+        assert!(
+            t.contains("not finished, skipped") && t.contains("archived 0 run(s)"),
+            "{t}"
+        );
+        // A report that reads it says it stands short of its budget.
+        let r = clmarl(&[
+            "report",
+            self.tmp.path().join("stopped").to_str().unwrap(),
+            "--out",
+            self.tmp.path().join("report-stopped").to_str().unwrap(),
+        ]);
+        let md = std::fs::read_to_string(self.tmp.path().join("report-stopped/report.md")).unwrap();
+        assert!(
+            md.contains("## Runs short of their budget") && md.contains("of 1000000 env steps"),
+            "{md}"
+        );
+        assert!(
+            text(&r).contains("warning: 3m qmix [lr=0.0005] seed 1: "),
+            "{}",
+            text(&r)
+        );
+    }
+
+    fn archive_drops_finished_runs_buffers(&self) {
+        let latest = self.latest();
+        let t = self.archive_runs(&self.out);
+        assert!(t.contains("archived 2 run(s)"), "{t}");
+        // The finished runs' buffers are gone from the sweep's output, and their last
+        // checkpoints still verify and evaluate.
+        let source_ckpt = self.run0.join("checkpoints").join(latest.trim());
+        assert!(!source_ckpt.join("buffer.bin").exists(), "{t}");
+        let ev = clmarl(&[
+            "eval",
+            "--checkpoint",
+            self.run0.to_str().unwrap(),
+            "--difficulty",
+            "1",
+            "--episodes",
+            "2",
+        ]);
+        assert!(ev.status.success(), "{}", text(&ev));
+        // Archiving again adds nothing; a different run at an archived path is left as it is
+        // and makes the command fail, saying so.
+        let t = self.archive_runs(&self.out);
+        assert!(t.contains("archived 0 run(s)"), "{t}");
+    }
+
+    fn archive_skips_a_damaged_run(&self) {
+        let latest = self.latest();
+        // A damaged run is skipped whole (nothing of it is copied) and the runs after it
+        // are archived; the command fails, naming it.
+        let mixed = self.tmp.path().join("mixed");
+        copy_dir(&self.run0, &mixed.join("a"));
+        copy_dir(&self.run0, &mixed.join("b"));
+        let model = mixed
+            .join("a/checkpoints")
+            .join(latest.trim())
+            .join("model.safetensors");
+        let mut bytes = std::fs::read(&model).unwrap();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0x55;
+        std::fs::write(&model, bytes).unwrap();
+        let mixed_archive = self.tmp.path().join("mixed-archive");
+        let a = clmarl(&[
+            "archive",
+            "--with-policy",
+            mixed.to_str().unwrap(),
+            mixed_archive.to_str().unwrap(),
+        ]);
+        assert!(!a.status.success(), "{}", text(&a));
+        assert!(
+            text(&a).contains("damaged, skipped") && text(&a).contains("model.safetensors"),
+            "{}",
+            text(&a)
+        );
+        assert!(!mixed_archive.join("a").exists(), "{}", text(&a));
+        assert!(
+            mixed_archive.join("b/metrics.jsonl").exists(),
+            "{}",
+            text(&a)
+        );
+    }
+
+    fn archive_refuses_a_different_run(&self, row: &str) {
+        let archived_metrics = self.archive().join("3m/vdn/lr=0.0005/seed1/metrics.jsonl");
+        let other = std::fs::read_to_string(&archived_metrics).unwrap() + "{}\n";
+        std::fs::write(&archived_metrics, &other).unwrap();
+        let a = self.archive_with(&self.out, &[]);
+        assert!(!a.status.success());
+        assert!(text(&a).contains("holds a different run"), "{}", text(&a));
+        assert_eq!(std::fs::read_to_string(&archived_metrics).unwrap(), other);
+        std::fs::copy(
+            self.out.join("3m/vdn/lr=0.0005/seed1/metrics.jsonl"),
+            &archived_metrics,
+        )
+        .unwrap();
+        let md2 = report_levels(&self.archive(), &self.tmp.path().join("report2"));
+        assert!(md2.contains(row), "{row} in {md2}");
+        let kept = self.archive().join("3m/qmix/lr=0.0005/seed1/checkpoints");
+        let names: Vec<_> = std::fs::read_dir(&kept)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 2, "one checkpoint and latest: {names:?}");
+        assert!(
+            !kept
+                .join(std::fs::read_to_string(kept.join("latest")).unwrap())
+                .join("buffer.bin")
+                .exists()
+        );
+    }
+}
+
+/// A report of `runs` into `out` with each run's last checkpoint at levels 1 and 7.
+fn report_levels(runs: &Path, out: &Path) -> String {
     let r = clmarl(&[
         "report",
-        tmp.path().join("stopped").to_str().unwrap(),
+        runs.to_str().unwrap(),
         "--out",
-        tmp.path().join("report-stopped").to_str().unwrap(),
+        out.to_str().unwrap(),
+        "--levels",
+        "1,7",
+        "--level-episodes",
+        "4",
     ]);
-    let md = std::fs::read_to_string(tmp.path().join("report-stopped/report.md")).unwrap();
-    assert!(
-        md.contains("## Runs short of their budget") && md.contains("of 1000000 env steps"),
-        "{md}"
-    );
-    assert!(
-        text(&r).contains("warning: 3m qmix [lr=0.0005] seed 1: "),
-        "{}",
-        text(&r)
-    );
-    let t = archive_runs(&out);
-    assert!(t.contains("archived 2 run(s)"), "{t}");
-    // The finished runs' buffers are gone from the sweep's output, and their last
-    // checkpoints still verify and evaluate.
-    let source_ckpt = run0.join("checkpoints").join(latest.trim());
-    assert!(!source_ckpt.join("buffer.bin").exists(), "{t}");
-    let ev = clmarl(&[
-        "eval",
-        "--checkpoint",
-        run0.to_str().unwrap(),
-        "--difficulty",
-        "1",
-        "--episodes",
-        "2",
-    ]);
-    assert!(ev.status.success(), "{}", text(&ev));
-    // Archiving again adds nothing; a different run at an archived path is left as it is
-    // and makes the command fail, saying so.
-    let t = archive_runs(&out);
-    assert!(t.contains("archived 0 run(s)"), "{t}");
-    // A damaged run is skipped whole (nothing of it is copied) and the runs after it
-    // are archived; the command fails, naming it.
-    let mixed = tmp.path().join("mixed");
-    copy_dir(&run0, &mixed.join("a"));
-    copy_dir(&run0, &mixed.join("b"));
-    let model = mixed
-        .join("a/checkpoints")
-        .join(latest.trim())
-        .join("model.safetensors");
-    let mut bytes = std::fs::read(&model).unwrap();
-    let mid = bytes.len() / 2;
-    bytes[mid] ^= 0x55;
-    std::fs::write(&model, bytes).unwrap();
-    let mixed_archive = tmp.path().join("mixed-archive");
-    let a = clmarl(&[
-        "archive",
-        "--with-policy",
-        mixed.to_str().unwrap(),
-        mixed_archive.to_str().unwrap(),
-    ]);
-    assert!(!a.status.success(), "{}", text(&a));
-    assert!(
-        text(&a).contains("damaged, skipped") && text(&a).contains("model.safetensors"),
-        "{}",
-        text(&a)
-    );
-    assert!(!mixed_archive.join("a").exists(), "{}", text(&a));
-    assert!(
-        mixed_archive.join("b/metrics.jsonl").exists(),
-        "{}",
-        text(&a)
-    );
-    let archived_metrics = archive.join("3m/vdn/lr=0.0005/seed1/metrics.jsonl");
-    let other = std::fs::read_to_string(&archived_metrics).unwrap() + "{}\n";
-    std::fs::write(&archived_metrics, &other).unwrap();
-    let a = archive_with(&out, &[]);
-    assert!(!a.status.success());
-    assert!(text(&a).contains("holds a different run"), "{}", text(&a));
-    assert_eq!(std::fs::read_to_string(&archived_metrics).unwrap(), other);
-    std::fs::copy(
-        out.join("3m/vdn/lr=0.0005/seed1/metrics.jsonl"),
-        &archived_metrics,
-    )
-    .unwrap();
-    let md2 = report_levels(&archive, &tmp.path().join("report2"));
-    assert!(md2.contains(&row), "{row} in {md2}");
-    let kept = archive.join("3m/qmix/lr=0.0005/seed1/checkpoints");
-    let names: Vec<_> = std::fs::read_dir(&kept)
-        .unwrap()
-        .map(|e| e.unwrap().file_name())
-        .collect();
-    assert_eq!(names.len(), 2, "one checkpoint and latest: {names:?}");
-    assert!(
-        !kept
-            .join(std::fs::read_to_string(kept.join("latest")).unwrap())
-            .join("buffer.bin")
-            .exists()
-    );
-
-    let curves = std::fs::read_to_string(rep.join("curves.csv")).unwrap();
-    // Evaluations at 0, 500, 1000, 1500 env steps (about) for each of the groups.
-    assert!(
-        curves
-            .lines()
-            .filter(|l| l.starts_with("3m,vdn [lr=0.0005],"))
-            .count()
-            >= 3
-    );
+    assert!(r.status.success(), "{}", text(&r));
+    std::fs::read_to_string(out.join("report.md")).unwrap()
 }
 
 #[test]
