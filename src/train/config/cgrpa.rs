@@ -3,7 +3,7 @@
 //!
 //! Defaults: lambda = 0.5 is the paper's table; T = 1, alpha = 0.1, beta = 0.1 and
 //! pg_coef = 0 are the project's (the paper gives no numbers for them). beta was 0.01
-//! until the sensitivity study (docs/results.md, "Can CGRPA change learning at all?"):
+//! until the sensitivity study (docs/history/results.md, "Can CGRPA change learning at all?"):
 //! on 5m_vs_6m at 1M env steps beta 0.1 beats QMIX over five seeds each where 0.01 could
 //! not be told from it; runs record the beta they used.
 

@@ -375,7 +375,7 @@ pub static LEVELS_V3: [LevelProfile; 10] = [
 /// The fourth ladder: v3 with a smaller last step. Level 10's 80% put the strongest 8m
 /// masters from about 0.55 at 9 to under 0.1 at 10 (a drop over the 0.4 a step may
 /// take); at 70% they keep about 0.15, while 2s3z's and 5m_vs_6m's masters stay under
-/// 0.1 (docs/arena.md, "v4").
+/// 0.1 (docs/history/arena.md, "v4").
 pub static LEVELS_V4: [LevelProfile; 10] = {
     let mut t = LEVELS_V3;
     t[9] = level7_landing(
@@ -394,7 +394,7 @@ pub const HUNT_AFTER_UNSEEN: u32 = 20;
 /// The fifth ladder: v4, but levels 1-6 break the stalemate SMAC's attack-move can
 /// leave (the enemy standing at the agents' start, the agents out of sight) by marching
 /// on the agents after `HUNT_AFTER_UNSEEN` steps. Levels 7-10 are v4's, row for row; a
-/// fight the agents stay in plays exactly as on v4 (docs/arena.md, "v5").
+/// fight the agents stay in plays exactly as on v4 (docs/history/arena.md, "v5").
 pub static LEVELS_V5: [LevelProfile; 10] = {
     let mut t = LEVELS_V4;
     let mut i = 0;
