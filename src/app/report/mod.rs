@@ -730,6 +730,14 @@ mod tests {
             v2,
             "SMACv2 (prob_obs_enemy 0.0), surrounded_and_reflect starts"
         );
+        let sc2 = crate::train::config::game_of_run(&table(
+            "[env]\nmechanics = { threats_first = true, scan_range_lotv = true }",
+        ))
+        .unwrap();
+        assert_eq!(
+            sc2,
+            "SMAC, fixed spawns, SC2 mechanics threats_first + scan_range_lotv"
+        );
         let group = |label: &str, games: &[&str]| GroupSummary {
             map: "8m".into(),
             label: label.into(),

@@ -156,6 +156,27 @@ pub fn game_of_run(file: &toml::Table) -> Result<String> {
     } else {
         format!("{starts} starts")
     };
+    // The SC2 fight mechanics it played, by name (none for a run without the field).
+    let mechanics: crate::arena::mechanics::Mechanics = match env.get("mechanics") {
+        None => Default::default(),
+        Some(v) => v
+            .clone()
+            .try_into()
+            .context("env.mechanics is not a set of fight mechanics")?,
+    };
+    let played: Vec<&str> = [
+        (mechanics.shields_in_game_seconds, "shields_in_game_seconds"),
+        (mechanics.threats_first, "threats_first"),
+        (mechanics.scan_range_lotv, "scan_range_lotv"),
+    ]
+    .into_iter()
+    .filter_map(|(on, name)| on.then_some(name))
+    .collect();
+    let starts = if played.is_empty() {
+        starts
+    } else {
+        format!("{starts}, SC2 mechanics {}", played.join(" + "))
+    };
     Ok(match setting {
         Smacv2Setting::Off => format!("SMAC, {starts}"),
         Smacv2Setting::On(o) => {

@@ -13,21 +13,17 @@ use super::features::{
 };
 use super::features_v2::{self, Smacv2Setting, Spotting};
 use super::maps::MapSpec;
+use super::mechanics::Mechanics;
 use super::opponent::Opponent;
 use super::units::{Splash, UnitKind, apply_hits, hit_damage};
 use super::world::new_unit;
-pub use super::world::{
-    LOOPS_PER_STEP, LOOPS_PER_TICK, Order, TICKS_PER_STEP, Team, Unit, acquire_range, dist2,
-};
+pub use super::world::{LOOPS_PER_STEP, LOOPS_PER_TICK, Order, TICKS_PER_STEP, Team, Unit, dist2};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-/// Shields regenerate 2 per second after 10 s without damage (SMAClite's values).
-const SHIELD_REGEN_DELAY: f32 = 10.0 * 22.4;
-const SHIELD_REGEN: f32 = 2.0 / 22.4;
 /// Weapon jitter in loops added to every reload, so identical starts diverge (SMAX does
 /// the same with U(-1/16, 2/16) s).
 const RELOAD_JITTER: f32 = 2.0;
@@ -90,6 +86,9 @@ pub struct EnvConfig {
     pub ladder: crate::arena::Ladder,
     /// SMACv2's featurisation (`features_v2`): off (SMAC's), or SMACv2's options.
     pub smacv2: Smacv2Setting,
+    /// Which of SC2's fight mechanics play (`mechanics`): none for a run directory
+    /// without the field, as before they existed.
+    pub mechanics: Mechanics,
 }
 
 impl Default for EnvConfig {
@@ -108,6 +107,7 @@ impl Default for EnvConfig {
             episode_limit: None,
             ladder: crate::arena::Ladder::default(),
             smacv2: Smacv2Setting::Off,
+            mechanics: Mechanics::default(),
         }
     }
 }
@@ -649,6 +649,7 @@ impl Env {
         let n = self.units.len();
         self.shots.clear();
         // 1. Regeneration and reloads.
+        let (shield_delay, shield_regen) = self.cfg.mechanics.shield_regen();
         for u in self.units.iter_mut().filter(|u| u.alive()) {
             let s = u.stats();
             u.cooldown = (u.cooldown - LOOPS_PER_TICK).max(0.0);
@@ -657,8 +658,8 @@ impl Env {
             }
             if u.shield_max > 0.0 {
                 u.shield_idle += LOOPS_PER_TICK;
-                if u.shield_idle >= SHIELD_REGEN_DELAY {
-                    u.shield = (u.shield + SHIELD_REGEN * LOOPS_PER_TICK).min(u.shield_max);
+                if u.shield_idle >= shield_delay {
+                    u.shield = (u.shield + shield_regen * LOOPS_PER_TICK).min(u.shield_max);
                 }
             }
             if s.max_energy > 0.0 {
@@ -719,19 +720,23 @@ impl Env {
             }
             Order::AttackMove { x, y } => {
                 let keep = u.target.filter(|&t| self.keeps_target(i, t));
-                if keep.is_none() && u.target.is_some() {
+                if keep.is_none()
+                    && let Some(lost) = u.target
+                {
                     self.units[i].target = None;
-                    self.units[i].wait = self.units[i].wait.max(profile.reaction_delay);
+                    // A target that died is a new reaction; under SC2's scan rule one
+                    // that left the weapon's range is re-evaluated at once.
+                    if !(self.cfg.mechanics.scan_range_lotv && self.units[lost].alive()) {
+                        self.units[i].wait = self.units[i].wait.max(profile.reaction_delay);
+                    }
                 }
+                let keep = keep.map(|t| self.threat_in_reach_over(i, t).unwrap_or(t));
                 let target = match keep {
                     Some(t) => Some(t),
-                    None if self.units[i].wait == 0 => {
-                        let t = self.acquire(i, profile);
-                        self.units[i].target = t;
-                        t
-                    }
+                    None if self.units[i].wait == 0 => self.acquire(i, profile),
                     None => None,
                 };
+                self.units[i].target = target;
                 match target {
                     Some(t) => self.engage(i, t),
                     None => {
@@ -748,8 +753,8 @@ impl Env {
         }
     }
 
-    /// An attack-moving unit keeps its target while it lives and stays within the leash,
-    /// or while it keeps shooting at the unit.
+    /// An attack-moving unit keeps its target while it lives and stays within the keep
+    /// range (`Mechanics::keep_range`), or while it keeps shooting at the unit.
     fn keeps_target(&self, i: usize, t: usize) -> bool {
         let (u, v) = (&self.units[i], &self.units[t]);
         if !v.alive() {
@@ -758,39 +763,72 @@ impl Env {
         if u.last_attacker == Some(t) {
             return true;
         }
-        let leash = acquire_range(u.stats(), v.stats()) + 2.0;
-        dist2(u, v) <= leash * leash
+        let keep = self.cfg.mechanics.keep_range(u.stats(), v.stats());
+        dist2(u, v) <= keep * keep
     }
 
+    /// Whether `v` can attack `u`: SC2's first targeting criterion (a Medivac, or a
+    /// ground-only weapon against an air unit, is no threat).
+    fn is_threat(u: &Unit, v: &Unit) -> bool {
+        v.stats().damage > 0.0 && (!u.stats().air || v.kind.hits_air())
+    }
+
+    /// With `threats_first`, the nearest threat within weapon reach of unit `i` when its
+    /// target `t` is none: SC2 switches to a higher-priority target that enters the
+    /// weapon's range.
+    fn threat_in_reach_over(&self, i: usize, t: usize) -> Option<usize> {
+        let u = &self.units[i];
+        if !self.cfg.mechanics.threats_first || Self::is_threat(u, &self.units[t]) {
+            return None;
+        }
+        let s = u.stats();
+        self.team_range(u.team.other())
+            .filter(|&k| {
+                let v = &self.units[k];
+                let reach = s.range + s.radius + v.stats().radius;
+                v.alive() && Self::is_threat(u, v) && dist2(u, v) <= reach * reach
+            })
+            .min_by(|&a, &b| dist2(u, &self.units[a]).total_cmp(&dist2(u, &self.units[b])))
+    }
+
+    /// A new target for an attack-moving unit among those in scan range (and its last
+    /// attacker at any range): the nearest, or a random one at levels that draw them;
+    /// with `threats_first`, among the threats if there are any.
     fn acquire(&mut self, i: usize, profile: &LevelProfile) -> Option<usize> {
         let u = self.units[i];
-        let range = self.team_range(match u.team {
-            Team::Ally => Team::Enemy,
-            Team::Enemy => Team::Ally,
-        });
-        let mut best: Option<(usize, f32)> = None;
+        let threats_first = self.cfg.mechanics.threats_first;
+        // Candidates rank by (not a threat, distance); without `threats_first` every
+        // candidate ranks as a threat.
+        let mut best: Option<(usize, (bool, f32))> = None;
         let mut count = 0u32;
-        for t in range {
+        for t in self.team_range(u.team.other()) {
             let v = &self.units[t];
             if !v.alive() || (v.stats().air && !u.kind.hits_air()) {
                 continue;
             }
             let d2 = dist2(&u, v);
-            let r = acquire_range(u.stats(), v.stats());
+            let r = self.cfg.mechanics.scan_range(u.stats(), v.stats());
             if d2 > r * r && u.last_attacker != Some(t) {
                 continue;
             }
-            count += 1;
+            let rank = (threats_first && !Self::is_threat(&u, v), d2);
             match profile.target_rule {
                 super::difficulty::TargetRule::Random => {
-                    // Reservoir sampling: uniform over candidates in one pass.
+                    // Reservoir sampling: uniform over the best class of candidates in
+                    // one pass (a better class restarts the count).
+                    match best {
+                        Some((_, (no_threat, _))) if no_threat && !rank.0 => count = 0,
+                        Some((_, (no_threat, _))) if !no_threat && rank.0 => continue,
+                        _ => {}
+                    }
+                    count += 1;
                     if self.rng.random_range(0..count) == 0 {
-                        best = Some((t, d2));
+                        best = Some((t, rank));
                     }
                 }
                 _ => {
-                    if best.is_none_or(|(_, bd)| d2 < bd) {
-                        best = Some((t, d2));
+                    if best.is_none_or(|(_, b)| rank < b) {
+                        best = Some((t, rank));
                     }
                 }
             }
@@ -1231,5 +1269,122 @@ mod tests {
         let mut before = e.rng.clone();
         assert_eq!(e.landings(1.0), 1);
         assert_eq!(before.random::<u64>(), e.rng.random::<u64>());
+    }
+
+    /// `map` reset with `mechanics`, every unit standing idle far from the fight the
+    /// test sets up (allies along the bottom edge, enemies along the top).
+    fn still_scene(map: &str, mechanics: Mechanics) -> Env {
+        let cfg = EnvConfig {
+            mechanics,
+            ..EnvConfig::default()
+        };
+        let mut e = Env::new(crate::arena::map_by_name(map).unwrap(), cfg);
+        e.reset(1);
+        let na = e.na;
+        for (k, u) in e.units.iter_mut().enumerate() {
+            u.order = Order::Idle;
+            u.target = None;
+            (u.x, u.y) = if k < na {
+                (2.0 + k as f32 * 1.5, 1.0)
+            } else {
+                (2.0 + (k - na) as f32 * 1.5, 31.0)
+            };
+        }
+        e
+    }
+
+    fn first(e: &Env, team: Team, kind: UnitKind) -> usize {
+        (0..e.units.len())
+            .find(|&k| e.units[k].team == team && e.units[k].kind == kind)
+            .unwrap()
+    }
+
+    fn level7() -> LevelProfile {
+        *Difficulty::TEST.profile_on(crate::arena::Ladder::default())
+    }
+
+    #[test]
+    fn shields_recharge_after_ten_game_seconds_with_sc2s_mechanics() {
+        // Ticks (2 loops each) until a drained shield starts to recharge: 160 loops on
+        // SC2's clock, 224 on the first rule's.
+        let first_rise = |m: Mechanics| {
+            let mut e = still_scene("2s3z", m);
+            let k = first(&e, Team::Enemy, UnitKind::Stalker);
+            (e.units[k].shield, e.units[k].shield_idle) = (0.0, 0.0);
+            (1..=200)
+                .find(|_| {
+                    e.tick(&level7());
+                    e.units[k].shield > 0.0
+                })
+                .unwrap()
+        };
+        assert_eq!(first_rise(Mechanics::SC2), 80);
+        assert_eq!(first_rise(Mechanics::default()), 112);
+    }
+
+    /// An enemy marine attack-moving west at (16, 16), a Medivac 3 in front of it and
+    /// a marine `marine_at` away, both agents.
+    fn marine_meets_medivac(m: Mechanics, marine_at: f32) -> (Env, usize, usize, usize) {
+        let mut e = still_scene("MMM", m);
+        let (me, medivac, marine) = (
+            first(&e, Team::Enemy, UnitKind::Marine),
+            first(&e, Team::Ally, UnitKind::Medivac),
+            first(&e, Team::Ally, UnitKind::Marine),
+        );
+        (e.units[me].x, e.units[me].y) = (16.0, 16.0);
+        e.units[me].order = Order::AttackMove { x: 2.0, y: 16.0 };
+        (e.units[medivac].x, e.units[medivac].y) = (13.0, 16.0);
+        (e.units[marine].x, e.units[marine].y) = (16.0 - marine_at, 16.5);
+        (e, me, medivac, marine)
+    }
+
+    #[test]
+    fn threats_come_first_with_sc2s_targeting() {
+        // Both in scan range: the nearest is the Medivac, the threat the marine.
+        for (m, want_marine) in [(Mechanics::default(), false), (Mechanics::SC2, true)] {
+            let (mut e, me, medivac, marine) = marine_meets_medivac(m, 5.0);
+            e.tick(&level7());
+            let want = if want_marine { marine } else { medivac };
+            assert_eq!(e.units[me].target, Some(want), "{m:?}");
+        }
+        // Shooting the Medivac, a marine that steps into weapon range takes over (SC2:
+        // a higher-priority target entered the weapon's range); the first rule stays.
+        for (m, switched) in [(Mechanics::default(), false), (Mechanics::SC2, true)] {
+            let (mut e, me, medivac, marine) = marine_meets_medivac(m, 12.0);
+            e.tick(&level7());
+            assert_eq!(e.units[me].target, Some(medivac), "{m:?}");
+            (e.units[marine].x, e.units[marine].y) = (12.0, 16.0);
+            e.tick(&level7());
+            let want = if switched { marine } else { medivac };
+            assert_eq!(e.units[me].target, Some(want), "{m:?}");
+        }
+    }
+
+    #[test]
+    fn a_target_out_of_weapon_range_is_dropped_with_sc2s_scan_rule() {
+        // An enemy marine engaged with an agent marine 6.5 away (out of its reach of
+        // 5.75, inside the first rule's leash of 7.75): SC2 drops it (and, the target
+        // alive, re-evaluates at once even at a level with a reaction delay; 6.5 is
+        // beyond the scan range of 6.25 too, so it walks on), the first rule chases.
+        let slow = *Difficulty::new(1)
+            .unwrap()
+            .profile_on(crate::arena::Ladder::V1);
+        assert!(slow.reaction_delay > 0);
+        for (m, kept) in [(Mechanics::default(), true), (Mechanics::SC2, false)] {
+            let mut e = still_scene("3m", m);
+            let (me, foe) = (e.na, 0);
+            (e.units[me].x, e.units[me].y) = (16.0, 16.0);
+            (e.units[foe].x, e.units[foe].y) = (9.5, 16.0);
+            e.units[me].order = Order::AttackMove { x: 2.0, y: 16.0 };
+            e.units[me].target = Some(foe);
+            e.tick(&slow);
+            let want = if kept { Some(foe) } else { None };
+            assert_eq!(e.units[me].target, want, "{m:?}");
+            if !kept {
+                assert_eq!(e.units[me].wait, 0, "no new reaction delay");
+            }
+            // Either way it moves west: chasing, or walking on toward the agents' start.
+            assert!(e.units[me].x < 16.0);
+        }
     }
 }

@@ -16,6 +16,16 @@ pub enum Team {
     Enemy,
 }
 
+impl Team {
+    /// The team this one fights.
+    pub fn other(self) -> Team {
+        match self {
+            Team::Ally => Team::Enemy,
+            Team::Enemy => Team::Ally,
+        }
+    }
+}
+
 /// A unit's standing order. Indices are global unit indices (allies first).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub enum Order {
@@ -125,12 +135,6 @@ pub(super) fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -
         last_attacker: None,
         shield_idle: 0.0,
     }
-}
-
-/// SMAClite's acquisition radius: 5 plus the target's radius (centre distance), or the
-/// weapon's reach if longer.
-pub fn acquire_range(s: &UnitStats, target: &UnitStats) -> f32 {
-    5.0f32.max(s.range + s.radius) + target.radius
 }
 
 pub fn dist2(a: &Unit, b: &Unit) -> f32 {
