@@ -73,6 +73,25 @@ fn two_runs_with_one_seed_are_identical() {
     assert!(csv.lines().next().unwrap().contains("test_win_rate"));
     let cfg = std::fs::read_to_string(a.path().join("config.toml")).unwrap();
     assert!(cfg.contains("schedule = \"flexdiff\""));
+    // The run says where its wall time went, just before its end: at least its updates,
+    // every phase's share named.
+    let events: Vec<String> = std::fs::read_to_string(a.path().join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect();
+    let timing = &events[events.len() - 2];
+    assert!(timing.contains("\"kind\":\"timing\""), "{timing}");
+    let ratio: f64 = timing
+        .split(" s of wall time, ")
+        .nth(1)
+        .and_then(|t| t.split("x its updates").next())
+        .and_then(|r| r.parse().ok())
+        .unwrap_or_else(|| panic!("no ratio in {timing}"));
+    assert!(ratio >= 1.0, "{timing}");
+    for phase in ["updates", "acting", "evaluation", "checkpoints", "the rest"] {
+        assert!(timing.contains(&format!("{phase} ")), "{phase} in {timing}");
+    }
 }
 
 #[test]

@@ -8,4 +8,5 @@ pub mod progress;
 pub mod runner;
 pub mod stamp;
 pub mod telemetry;
+pub mod timing;
 pub mod trainer;

@@ -15,6 +15,7 @@ use crate::train::run::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
 use crate::train::run::telemetry::{
     AckState, BattleKind, Command, Origin, Request, Sink, StepFrame, TrainEvent, confirmation,
 };
+use crate::train::run::timing::{Phase, RunClock};
 use anyhow::{Context, Result, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -252,6 +253,8 @@ pub struct Trainer {
     /// Held while this trainer owns its run directory.
     _lock: durable::RunLock,
     started: Instant,
+    /// Where this process's wall time went, phase by phase (a `timing` event at the end).
+    clock: RunClock,
     /// When the last checkpoint was written (or the run started), for `save_every_secs`.
     last_save: Instant,
     wall_offset: f64,
@@ -538,6 +541,7 @@ impl Trainer {
             stop_requested: false,
             _lock: lock,
             started: Instant::now(),
+            clock: RunClock::start(),
             last_save: Instant::now(),
         })
     }
@@ -753,7 +757,9 @@ impl Trainer {
         if self.opts.progress {
             self.progress = Some(Progress::start(self.state.t_env, self.cfg.t_max));
         }
+        self.clock = RunClock::start();
         while self.state.t_env < self.cfg.t_max {
+            let turn = Instant::now();
             self.poll_commands()?;
             if interrupt_requested() && !self.stop_requested {
                 self.apply(Command::Stop.by(Origin::Signal))?;
@@ -762,7 +768,7 @@ impl Trainer {
                 break;
             }
             if self.eval_due() {
-                self.evaluate_cycle()?;
+                self.timed_evaluate_cycle()?;
                 if let Some(p) = &mut self.progress {
                     p.set(self.state.t_env);
                 }
@@ -773,6 +779,7 @@ impl Trainer {
                 continue;
             }
             if self.paused && self.step_episodes == 0 && !self.step_cycle {
+                self.clock.add(Phase::Paused, turn.elapsed());
                 continue;
             }
             self.train_episode()?;
@@ -798,9 +805,11 @@ impl Trainer {
             }
         }
         if !self.stop_requested && self.state.last_test_t != Some(self.state.t_env) {
-            self.evaluate_cycle()?;
+            self.timed_evaluate_cycle()?;
         }
         let p = self.checkpoint()?;
+        let timing = self.clock.shares().line();
+        self.event("timing", format!("this process: {timing}"))?;
         self.event(
             "end",
             format!(
@@ -815,6 +824,17 @@ impl Trainer {
         if let Some(p) = self.progress.take() {
             p.finish(self.state.t_env);
         }
+        Ok(())
+    }
+
+    /// An evaluation cycle, its time counted as evaluation (less the checkpoint it may
+    /// write, which counts as a checkpoint).
+    fn timed_evaluate_cycle(&mut self) -> Result<()> {
+        let (t0, saved) = (Instant::now(), self.clock.spent(Phase::Checkpoints));
+        self.evaluate_cycle()?;
+        let saving = self.clock.spent(Phase::Checkpoints) - saved;
+        self.clock
+            .add(Phase::Evaluation, t0.elapsed().saturating_sub(saving));
         Ok(())
     }
 
@@ -840,6 +860,7 @@ impl Trainer {
         let sinks = &mut self.sinks;
         let (episode, t_env) = (self.state.episodes, self.state.t_env);
         let live = sinks.iter().any(|s| s.live_frames());
+        let acting = Instant::now();
         let out = run_episode(
             &mut self.env,
             &self.learner.agent,
@@ -864,11 +885,13 @@ impl Trainer {
             },
         )?;
         self.buffer.insert(ep);
+        self.clock.add(Phase::Acting, acting.elapsed());
         self.state.t_env += out.steps as u64;
         self.state.episodes += 1;
         self.state.cycle_episodes += 1;
         self.state.cycle_wins += u64::from(out.won);
         self.state.cycle_return += out.episode_return;
+        let updating = Instant::now();
         if self.buffer.len() >= self.cfg.batch_size {
             for _ in 0..self.cfg.train_steps_per_episode {
                 let idx = self
@@ -898,6 +921,7 @@ impl Trainer {
             self.learner.update_targets();
             self.state.last_target_update_episode = self.state.episodes;
         }
+        self.clock.add(Phase::Updates, updating.elapsed());
         for s in &mut self.sinks {
             s.on_episode(&out, self.state.t_env, self.state.episodes, d, eps);
         }
@@ -1092,6 +1116,7 @@ impl Trainer {
 
     /// Save a checkpoint of everything needed to continue exactly.
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
+        let saving = Instant::now();
         self.state.wall_time_s = self.wall();
         self.state.optimizer_steps = self.learner.optimizer.steps;
         self.state.config = Some(self.cfg.to_toml()?);
@@ -1108,6 +1133,7 @@ impl Trainer {
         for s in &mut self.sinks {
             s.flush();
         }
+        self.clock.add(Phase::Checkpoints, saving.elapsed());
         Ok(p)
     }
 }
