@@ -236,9 +236,15 @@ fn resume_err(dir: &Path) -> String {
     }
 }
 
-/// Rewrite a checkpoint's manifest to match its files as they are now.
+/// Rewrite a checkpoint's manifest to match its files as they are now (the buffer
+/// segments it names outside its directory kept as they were).
 fn reseal(ckpt: &Path) {
     let mut m = checkpoint::Manifest::default();
+    if let Ok(text) = std::fs::read_to_string(ckpt.join(checkpoint::MANIFEST_FILE)) {
+        let old: checkpoint::Manifest = serde_json::from_str(&text).unwrap();
+        m.files
+            .extend(old.files.into_iter().filter(|(k, _)| k.starts_with("../")));
+    }
     for e in std::fs::read_dir(ckpt).unwrap() {
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().to_string();
@@ -290,8 +296,17 @@ fn a_damaged_checkpoint_is_an_error_naming_the_file_and_resume_falls_back() {
     std::fs::write(&model, &good).unwrap();
     std::fs::write(dir.join("checkpoints/latest"), name(&latest).as_bytes()).unwrap();
 
-    // Truncated state and buffer files.
-    for file in [checkpoint::STATE_FILE, checkpoint::BUFFER_FILE] {
+    // Truncated state and buffer files (the buffer's index, and a segment of it).
+    let index: clmarl::train::run::buffer_log::BufferIndex = serde_json::from_str(
+        &std::fs::read_to_string(latest.join(checkpoint::BUFFER_INDEX)).unwrap(),
+    )
+    .unwrap();
+    let segment = index.segments.last().unwrap().manifest_name();
+    for file in [
+        checkpoint::STATE_FILE,
+        checkpoint::BUFFER_INDEX,
+        segment.as_str(),
+    ] {
         let p = latest.join(file);
         let full = std::fs::read(&p).unwrap();
         std::fs::write(&p, &full[..full.len() / 2]).unwrap();

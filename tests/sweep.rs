@@ -264,10 +264,17 @@ impl Sweep {
             std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
         }
         std::fs::write(stopped.join("checkpoints/latest"), latest.trim()).unwrap();
-        assert!(to.join("buffer.bin").exists());
+        // Its buffer's segments live beside the checkpoints (`buffer_log`).
+        copy_dir(
+            &self.run0.join("checkpoints/buffer"),
+            &stopped.join("checkpoints/buffer"),
+        );
+        let segments =
+            |run: &Path| std::fs::read_dir(run.join("checkpoints/buffer")).map_or(0, |d| d.count());
+        assert!(to.join("buffer.json").exists() && segments(&stopped) > 0);
         let t = self.archive_runs(&self.tmp.path().join("stopped"));
         assert!(
-            to.join("buffer.bin").exists(),
+            to.join("buffer.json").exists() && segments(&stopped) > 0,
             "an unfinished run keeps its buffer"
         );
         assert!(
@@ -300,7 +307,10 @@ impl Sweep {
         // The finished runs' buffers are gone from the sweep's output, and their last
         // checkpoints still verify and evaluate.
         let source_ckpt = self.run0.join("checkpoints").join(latest.trim());
-        assert!(!source_ckpt.join("buffer.bin").exists(), "{t}");
+        assert!(!source_ckpt.join("buffer.json").exists(), "{t}");
+        let segments =
+            std::fs::read_dir(self.run0.join("checkpoints/buffer")).map_or(0, |d| d.count());
+        assert_eq!(segments, 0, "no checkpoint names a segment any more: {t}");
         let ev = clmarl(&[
             "eval",
             "--checkpoint",
@@ -377,7 +387,7 @@ impl Sweep {
         assert!(
             !kept
                 .join(std::fs::read_to_string(kept.join("latest")).unwrap())
-                .join("buffer.bin")
+                .join("buffer.json")
                 .exists()
         );
     }

@@ -202,7 +202,7 @@ fn drop_buffers(run: &Path) -> Result<u64> {
     };
     let mut freed = 0;
     for e in entries.filter_map(|e| e.ok()) {
-        if e.path().join(checkpoint::BUFFER_FILE).exists() {
+        if checkpoint::has_buffer(&e.path()) {
             freed += checkpoint::drop_buffer(&e.path())?;
         }
     }

@@ -172,6 +172,10 @@ pub struct ReplayBuffer {
     pub dims: Dims,
     pub capacity: usize,
     episodes: VecDeque<Episode>,
+    /// Episodes ever inserted: the stored ones are the last `len` of them (the buffer
+    /// log on disk numbers them by it).
+    #[serde(default)]
+    inserted: u64,
 }
 
 impl ReplayBuffer {
@@ -180,7 +184,24 @@ impl ReplayBuffer {
             dims,
             capacity,
             episodes: VecDeque::with_capacity(capacity.min(1 << 16)),
+            inserted: 0,
         }
+    }
+
+    /// Episodes ever inserted (the stored ones are the last `len()` of them).
+    pub fn inserted(&self) -> u64 {
+        self.inserted
+    }
+
+    /// Number the stored episodes as the last of `inserted` (a buffer read back from
+    /// disk); `inserted` is at least `len()`.
+    pub fn set_inserted(&mut self, inserted: u64) {
+        self.inserted = inserted.max(self.episodes.len() as u64);
+    }
+
+    /// The stored episodes, oldest first.
+    pub fn into_episodes(self) -> impl Iterator<Item = Episode> {
+        self.episodes.into_iter()
     }
 
     pub fn len(&self) -> usize {
@@ -204,6 +225,7 @@ impl ReplayBuffer {
             self.episodes.pop_front();
         }
         self.episodes.push_back(ep);
+        self.inserted += 1;
     }
 
     pub fn bytes(&self) -> usize {

@@ -5,6 +5,7 @@
 
 use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
 use crate::train::learn::learner::Learner;
+use crate::train::run::buffer_log::{self, BufferIndex, BufferLog};
 use crate::train::run::durable;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -17,6 +18,7 @@ pub const MODEL_FILE: &str = "model.safetensors";
 pub const STATE_FILE: &str = "state.json";
 pub const BUFFER_FILE: &str = "buffer.bin";
 pub const MANIFEST_FILE: &str = "manifest.json";
+pub use crate::train::run::buffer_log::BUFFER_INDEX;
 const LATEST: &str = "latest";
 const TMP_PREFIX: &str = ".tmp-";
 const BUFFER_MAGIC: &[u8; 6] = b"CLMB01";
@@ -141,24 +143,85 @@ fn read_slice<T, const N: usize>(r: &mut impl Read, from: impl Fn([u8; N]) -> T)
 
 pub fn save_buffer(buf: &ReplayBuffer, episodes: &[&Episode], path: &Path) -> Result<()> {
     let run = || -> Result<()> {
-        let mut w = BufWriter::new(durable::CountedFile::create(path)?);
-        w.write_all(BUFFER_MAGIC)?;
-        let header = serde_json::to_vec(&(buf.dims, buf.capacity))?;
-        write_slice(&mut w, &header, |b| [b])?;
-        w.write_all(&(episodes.len() as u64).to_le_bytes())?;
-        for e in episodes {
-            w.write_all(&(e.len as u64).to_le_bytes())?;
-            write_slice(&mut w, &e.obs, f32::to_le_bytes)?;
-            write_slice(&mut w, &e.state, f32::to_le_bytes)?;
-            write_slice(&mut w, &e.avail, |b| [b])?;
-            write_slice(&mut w, &e.actions, u16::to_le_bytes)?;
-            write_slice(&mut w, &e.reward, f32::to_le_bytes)?;
-            write_slice(&mut w, &e.terminated, |b| [b])?;
-        }
-        w.into_inner().map_err(|e| e.into_error())?.sync()?;
+        let mut f = durable::CountedFile::create(path)?;
+        write_episodes(&mut f, buf, episodes)?;
+        f.sync()?;
         Ok(())
     };
     run().with_context(|| format!("writing {}", path.display()))
+}
+
+/// `episodes` of `buf` in the buffer file format (a checkpoint's legacy `buffer.bin`,
+/// or a segment of the buffer log).
+pub fn write_episodes(
+    out: &mut durable::CountedFile,
+    buf: &ReplayBuffer,
+    episodes: &[&Episode],
+) -> Result<()> {
+    let mut w = BufWriter::new(out);
+    w.write_all(BUFFER_MAGIC)?;
+    let header = serde_json::to_vec(&(buf.dims, buf.capacity))?;
+    write_slice(&mut w, &header, |b| [b])?;
+    w.write_all(&(episodes.len() as u64).to_le_bytes())?;
+    for e in episodes {
+        w.write_all(&(e.len as u64).to_le_bytes())?;
+        write_slice(&mut w, &e.obs, f32::to_le_bytes)?;
+        write_slice(&mut w, &e.state, f32::to_le_bytes)?;
+        write_slice(&mut w, &e.avail, |b| [b])?;
+        write_slice(&mut w, &e.actions, u16::to_le_bytes)?;
+        write_slice(&mut w, &e.reward, f32::to_le_bytes)?;
+        write_slice(&mut w, &e.terminated, |b| [b])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Whether a checkpoint keeps a replay buffer (an index into the buffer log, or a
+/// whole `buffer.bin` as checkpoints before the log wrote).
+pub fn has_buffer(ckpt: &Path) -> bool {
+    ckpt.join(BUFFER_INDEX).exists() || ckpt.join(BUFFER_FILE).exists()
+}
+
+/// A checkpoint's replay buffer and the log a run continuing from it extends (empty for
+/// a whole `buffer.bin`, whose episodes go into the log's first segment); None without
+/// a buffer.
+pub fn load_checkpoint_buffer(ckpt: &Path) -> Result<Option<(ReplayBuffer, BufferLog)>> {
+    let index_path = ckpt.join(BUFFER_INDEX);
+    if index_path.exists() {
+        let index: BufferIndex = serde_json::from_str(
+            &std::fs::read_to_string(&index_path)
+                .with_context(|| format!("cannot read {}", index_path.display()))?,
+        )
+        .with_context(|| format!("{} is damaged", index_path.display()))?;
+        let buf = buffer_log::load(ckpt, &index)?;
+        return Ok(Some((buf, BufferLog::from_index(&index))));
+    }
+    let whole = ckpt.join(BUFFER_FILE);
+    if whole.exists() {
+        let mut buf = load_buffer(&whole)?;
+        buf.set_inserted(buf.len() as u64);
+        return Ok(Some((buf, BufferLog::default())));
+    }
+    Ok(None)
+}
+
+/// Whether a manifest entry belongs to a checkpoint's replay buffer.
+fn is_buffer_entry(name: &str) -> bool {
+    name == BUFFER_FILE || name == BUFFER_INDEX || name.starts_with(buffer_log::SEGMENT_PREFIX)
+}
+
+/// The buffer segments every checkpoint's manifest (named or `.tmp-*`) lists.
+fn named_segments(checkpoints: &Path) -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(checkpoints) else {
+        return vec![];
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join(MANIFEST_FILE).exists())
+        .filter_map(|e| read_manifest(&e.path()).ok())
+        .flat_map(|m| m.files.into_keys())
+        .filter(|k| k.starts_with(buffer_log::SEGMENT_PREFIX))
+        .collect()
 }
 
 pub fn load_buffer(path: &Path) -> Result<ReplayBuffer> {
@@ -298,7 +361,7 @@ pub fn copy_policy(from: &Path, to: &Path) -> Result<()> {
             .with_context(|| format!("cannot copy {} to {}", src.display(), dst.display()))?;
     }
     let mut m = read_manifest(from)?;
-    m.files.remove(BUFFER_FILE);
+    m.files.retain(|name, _| !is_buffer_entry(name));
     durable::write_atomic(
         &to.join(MANIFEST_FILE),
         serde_json::to_string_pretty(&m)?.as_bytes(),
@@ -307,7 +370,8 @@ pub fn copy_policy(from: &Path, to: &Path) -> Result<()> {
 }
 
 /// Write a checkpoint named `name` atomically and point `latest` at it. Older
-/// checkpoints keep their model and state; only the newest keeps the buffer.
+/// checkpoints keep their model and state; only the newest keeps the buffer, which it
+/// writes as the episodes `log` lacks (`buffer_log`), moving `log` on once it is saved.
 ///
 /// Every file is fsynced and summed into the manifest, then the directory takes its
 /// name by an atomic exchange (a checkpoint of the same name is replaced without a
@@ -318,7 +382,7 @@ pub fn save(
     name: &str,
     learner: &Learner,
     state_json: &str,
-    buffer: Option<&ReplayBuffer>,
+    buffer: Option<(&ReplayBuffer, &mut BufferLog)>,
 ) -> Result<PathBuf> {
     let dir = checkpoints_dir(run_dir);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -326,7 +390,7 @@ pub fn save(
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp)?;
     }
-    let write = || -> Result<()> {
+    let write = || -> Result<Option<BufferIndex>> {
         std::fs::create_dir_all(&tmp)?;
         let model = tmp.join(MODEL_FILE);
         save_model(learner, &model)?;
@@ -337,18 +401,27 @@ pub fn save(
         f.write_all(state_json.as_bytes())
             .and_then(|()| f.sync())
             .with_context(|| format!("writing {}", state.display()))?;
-        let mut files = vec![MODEL_FILE, STATE_FILE];
-        if let Some(b) = buffer {
-            save_buffer(b, &b.episodes_ref(), &tmp.join(BUFFER_FILE))?;
-            files.push(BUFFER_FILE);
+        let mut files = vec![MODEL_FILE.to_string(), STATE_FILE.to_string()];
+        let mut index = None;
+        if let Some((b, log)) = &buffer {
+            let ix = buffer_log::append(&dir, log, b)?;
+            durable::write_atomic(&tmp.join(BUFFER_INDEX), &serde_json::to_vec_pretty(&ix)?)?;
+            files.push(BUFFER_INDEX.to_string());
+            files.extend(ix.segments.iter().map(|s| s.manifest_name()));
+            index = Some(ix);
         }
-        write_manifest(&tmp, &files)?;
-        durable::sync_dir(&tmp)
+        let names: Vec<&str> = files.iter().map(String::as_str).collect();
+        write_manifest(&tmp, &names)?;
+        durable::sync_dir(&tmp)?;
+        Ok(index)
     };
-    if let Err(e) = write() {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e.context(format!("saving checkpoint {name}")));
-    }
+    let index = match write() {
+        Ok(index) => index,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e.context(format!("saving checkpoint {name}")));
+        }
+    };
     durable::fault_point("checkpoint-written");
     let fin = dir.join(name);
     if fin.exists() {
@@ -362,9 +435,12 @@ pub fn save(
     let previous = latest(run_dir).ok();
     durable::write_atomic(&dir.join(LATEST), name.as_bytes())?;
     durable::fault_point("checkpoint-latest");
+    if let (Some((_, log)), Some(index)) = (buffer, &index) {
+        *log = BufferLog::from_index(index);
+    }
     if let Some(prev) = previous
         && prev != fin
-        && prev.join(BUFFER_FILE).exists()
+        && has_buffer(&prev)
         && let Err(e) = drop_buffer(&prev)
     {
         // The new checkpoint is complete; an old buffer left behind only costs disk.
@@ -373,27 +449,39 @@ pub fn save(
             prev.display()
         );
     }
+    // Segments that a killed save wrote, or that no checkpoint names any more.
+    buffer_log::collect_garbage(&dir, &named_segments(&dir));
     Ok(fin)
 }
 
 /// Remove a checkpoint's replay buffer (an older checkpoint's, or a finished run's: it
 /// is never read again), its manifest first so that the checkpoint stays complete at
-/// every moment; the bytes freed.
+/// every moment, then the buffer segments no checkpoint names any more; the bytes freed.
 pub fn drop_buffer(ckpt: &Path) -> Result<u64> {
-    let path = ckpt.join(BUFFER_FILE);
-    let Ok(meta) = std::fs::metadata(&path) else {
+    if !has_buffer(ckpt) {
         return Ok(0);
-    };
+    }
     if ckpt.join(MANIFEST_FILE).exists() {
         let mut m = read_manifest(ckpt)?;
-        m.files.remove(BUFFER_FILE);
+        m.files.retain(|name, _| !is_buffer_entry(name));
         durable::write_atomic(
             &ckpt.join(MANIFEST_FILE),
             serde_json::to_string_pretty(&m)?.as_bytes(),
         )?;
     }
-    std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
-    Ok(meta.len())
+    let mut freed = 0;
+    for name in [BUFFER_FILE, BUFFER_INDEX] {
+        let path = ckpt.join(name);
+        if let Ok(meta) = std::fs::metadata(&path) {
+            std::fs::remove_file(&path)
+                .with_context(|| format!("cannot remove {}", path.display()))?;
+            freed += meta.len();
+        }
+    }
+    if let Some(checkpoints) = ckpt.parent() {
+        freed += buffer_log::collect_garbage(checkpoints, &named_segments(checkpoints));
+    }
+    Ok(freed)
 }
 
 /// A checkpoint directory, or a run directory's latest checkpoint, verified against its
@@ -493,7 +581,7 @@ pub fn resume_point(run_dir: &Path) -> Result<ResumePoint> {
             continue;
         }
         match usable(&path).and_then(|()| read_state_steps(&path)) {
-            Ok(t_env) => found.push((path.join(BUFFER_FILE).exists(), t_env, is_tmp, path)),
+            Ok(t_env) => found.push((has_buffer(&path), t_env, is_tmp, path)),
             Err(e) => rejected.push(format!("{e:#}")),
         }
     }

@@ -7,6 +7,7 @@ use crate::train::config::{CurriculumSeeds, TrainConfig};
 use crate::train::curriculum::schedule::Schedule;
 use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
 use crate::train::learn::learner::Learner;
+use crate::train::run::buffer_log::BufferLog;
 use crate::train::run::checkpoint;
 use crate::train::run::durable;
 use crate::train::run::metrics::{CycleRecord, MetricsWriter, StatsMean};
@@ -255,6 +256,8 @@ pub struct Trainer {
     started: Instant,
     /// Where this process's wall time went, phase by phase (a `timing` event at the end).
     clock: RunClock,
+    /// The buffer segments the last checkpoint names: the next one writes the rest.
+    buffer_log: BufferLog,
     /// When the last checkpoint was written (or the run started), for `save_every_secs`.
     last_save: Instant,
     wall_offset: f64,
@@ -431,9 +434,8 @@ impl Trainer {
             &ckpt.join(checkpoint::MODEL_FILE),
             t.state.optimizer_steps,
         )?;
-        let buf_path = ckpt.join(checkpoint::BUFFER_FILE);
-        if buf_path.exists() {
-            t.buffer = checkpoint::load_buffer(&buf_path)?;
+        if let Some((buffer, log)) = checkpoint::load_checkpoint_buffer(ckpt)? {
+            (t.buffer, t.buffer_log) = (buffer, log);
         }
         // Everything has loaded: from here on the run's files change.
         if !sets.is_empty() {
@@ -542,6 +544,7 @@ impl Trainer {
             _lock: lock,
             started: Instant::now(),
             clock: RunClock::start(),
+            buffer_log: BufferLog::default(),
             last_save: Instant::now(),
         })
     }
@@ -1127,7 +1130,7 @@ impl Trainer {
             &name,
             &self.learner,
             &json,
-            Some(&self.buffer),
+            Some((&self.buffer, &mut self.buffer_log)),
         )?;
         self.last_save = Instant::now();
         for s in &mut self.sinks {
