@@ -92,6 +92,10 @@ pub struct BenchLearnerArgs {
     /// every action available (the worst case for the counterfactual baseline).
     #[arg(long)]
     pub played: bool,
+    /// Where the learner runs: cpu (the fused kernels), or cuda[:N] (libtorch's ops on
+    /// GPU N; the figure then times the step with the GPU synchronised).
+    #[arg(long, default_value = "cpu")]
+    pub device: crate::train::config::device::DeviceSpec,
 }
 
 #[derive(Debug, Args)]
@@ -203,6 +207,9 @@ struct LearnerFigure {
     /// "fused" (the CPU kernels for the agent and CGRPA, on packed sequences),
     /// "fused-padded" (the same on the padded batch) or "unfused" (libtorch's ops).
     kernels: String,
+    /// Where the learner ran (`cpu`, `cuda:N`).
+    #[serde(default = "cpu_name")]
+    device: String,
     /// The fused kernels' SIMD path (`train::kernels::simd`) and the CPU it ran on.
     #[serde(default)]
     simd: String,
@@ -345,7 +352,15 @@ fn bench_learner_map(
     } else {
         synthetic_buffer(map, 64)?
     };
-    let mut learner = Learner::new(&cfg.learner(), buf.dims, tch::Device::Cpu);
+    cfg.device = args.device;
+    let device = crate::train::learn::device::open(args.device)?;
+    let mut learner = Learner::new(&cfg.learner(), buf.dims, device);
+    // A GPU step is timed to its end, not to the launch of its last kernel.
+    let sync = || {
+        if let tch::Device::Cuda(i) = device {
+            tch::Cuda::synchronize(i as i64);
+        }
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut batches = vec![];
     for _ in 0..steps + 2 {
@@ -363,8 +378,10 @@ fn bench_learner_map(
     // The median step: on a shared machine a mean is pulled by whatever else ran.
     let mut step_ms = Vec::with_capacity(steps);
     for b in &batches[2..] {
+        sync();
         let start = Instant::now();
         learner.train(b)?;
+        sync();
         step_ms.push(start.elapsed().as_secs_f64() * 1000.0);
     }
     let ms = clmarl_core::stats::median(&step_ms);
@@ -407,7 +424,11 @@ fn bench_learner_map(
         peak_rss_mb: hwm as f64 / 1024.0,
         step_peak_mb: hwm.saturating_sub(rss_before) as f64 / 1024.0,
         learner_threads,
-        kernels: match (cfg.fused_kernels, cfg.packed_sequences) {
+        device: args.device.to_string(),
+        kernels: match (
+            cfg.fused_kernels && device == tch::Device::Cpu,
+            cfg.packed_sequences,
+        ) {
             (false, _) => "unfused",
             (true, true) => "fused",
             (true, false) => "fused-padded",
@@ -556,7 +577,9 @@ pub fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
             f.batch_len,
             f.batches,
             f.learner_threads,
-            if f.kernels == "unfused" {
+            if f.device != "cpu" {
+                format!("{} on {}", f.kernels, f.device)
+            } else if f.kernels == "unfused" {
                 f.kernels.clone()
             } else {
                 format!("{} {}", f.kernels, f.simd)
@@ -633,6 +656,10 @@ fn print_ratios(figs: &[LearnerFigure], maps: &[String]) {
     }
 }
 
+fn cpu_name() -> String {
+    "cpu".into()
+}
+
 /// One (map, method) figure from a fresh process of our own binary, so that its
 /// memory high-water mark is its own.
 fn learner_in_child(
@@ -652,6 +679,7 @@ fn learner_in_child(
         .args(["--learner-threads", &args.learner_threads.to_string()])
         .args(["--run-steps", &args.run_steps.to_string()])
         .args(["--rounds", "1"])
+        .args(["--device", &args.device.to_string()])
         .args(unfused.then_some("--unfused"))
         .args(args.padded.then_some("--padded"))
         .args(args.played.then_some("--played"))
