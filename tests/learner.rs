@@ -161,6 +161,14 @@ fn batched_counterfactuals_equal_a_slow_loop() {
 /// every mixer parameter, with unavailable actions and a dead agent.
 #[test]
 fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
+    use clmarl::train::config::cgrpa::GroupPolicy;
+    // Agent 1 may not take action 4, which the others may: the two group policies differ.
+    for group in [GroupPolicy::LivingMean, GroupPolicy::Available] {
+        fused_cgrpa_equals_the_tensor_version(group);
+    }
+}
+
+fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::GroupPolicy) {
     use clmarl::train::learn::fused_cgrpa;
     use clmarl::train::learn::mixers::Mixing;
     setup();
@@ -181,6 +189,7 @@ fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
         temperature: 0.8,
         alpha: 0.3,
         pg_coef: 0.5,
+        group_policy: group,
         ..cfg()
     };
     let (up_a, up_k) = (
@@ -642,5 +651,65 @@ fn the_kl_term_penalises_the_one_agent_that_can_attack() {
     eprintln!(
         "KL_0 = {:.5}; d(beta KL)/dQ_0(attack) = {attack:.5}, /dQ_0(stop) = {stop:.5}",
         kl_of(0)
+    );
+}
+
+/// The availability-aware group policy (`cgrpa.group_policy = "available"`) on the case
+/// above: the attack only agent 0 may take is weighted by agent 0's own policy, and the
+/// KL term's push against agent 0's attack utility shrinks to under a tenth.
+#[test]
+fn the_available_group_policy_all_but_stops_penalising_the_one_agent_that_can_attack() {
+    use clmarl::train::config::cgrpa::GroupPolicy;
+    setup();
+    let (n, a) = (3i64, 8i64);
+    let mut avail = vec![0f32; (n * a) as usize];
+    for i in 0..n as usize {
+        for k in 1..6 {
+            avail[i * a as usize + k] = 1.0;
+        }
+    }
+    avail[6] = 1.0;
+    let avail = Tensor::from_slice(&avail).view([1, n, a]);
+    let gradients = |group: GroupPolicy| {
+        let q = Tensor::zeros([1, n, a], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let c = CgrpaConfig {
+            group_policy: group,
+            ..cfg()
+        };
+        let (_, _, kl) = policies_and_kl(&c, &q, &avail);
+        let kl0 = kl.double_value(&[0, 0]);
+        (kl.sum(Kind::Float) * c.beta).backward();
+        let g = q.grad();
+        (kl0, g.double_value(&[0, 0, 6]), g.double_value(&[0, 0, 1]))
+    };
+    let (kl_mean, attack_mean, _) = gradients(GroupPolicy::LivingMean);
+    let (kl_avail, attack_avail, stop_avail) = gradients(GroupPolicy::Available);
+    // pi_g: stop and moves (1/6 + 2/5) / 3 each, the attack 1/6 (agent 0's own);
+    // renormalised on agent 0's six actions (total 10/9): 0.17 and 0.15, so KL_0 =
+    // 5/6 ln(0.98039) + 1/6 ln(10/9).
+    let (shared, own): (f64, f64) = ((1.0 / 6.0 + 0.4) / 3.0, 1.0 / 6.0);
+    let total = 5.0 * shared + own;
+    let want = 5.0 / 6.0 * ((1.0 / 6.0) / (shared / total)).ln()
+        + 1.0 / 6.0 * ((1.0 / 6.0) / (own / total)).ln();
+    assert!((kl_avail - want).abs() < 1e-5, "{kl_avail} vs {want}");
+    assert!(kl_avail < kl_mean / 10.0, "{kl_avail} vs {kl_mean}");
+    assert!(
+        attack_mean > 0.0,
+        "the living mean lowers the attack: {attack_mean}"
+    );
+    // What is left comes from renormalising pi_g on agent 0's actions (they sum to 10/9
+    // before it): the attack's share falls from 1/6 to 0.15, so the push is smaller but
+    // keeps its sign.
+    assert!(
+        attack_avail > 0.0 && attack_avail < attack_mean / 10.0,
+        "the available mean pushes the attack down far less: {attack_avail} vs {attack_mean}"
+    );
+    assert!(
+        (attack_avail + 5.0 * stop_avail).abs() < 1e-7,
+        "a softmax's gradient sums to zero: {attack_avail} {stop_avail}"
+    );
+    eprintln!(
+        "living mean: KL_0 {kl_mean:.5}, d/dQ_0(attack) {attack_mean:.5}; available: KL_0 \
+         {kl_avail:.5}, d/dQ_0(attack) {attack_avail:.5}, d/dQ_0(stop) {stop_avail:.5}"
     );
 }

@@ -21,6 +21,21 @@ pub enum CgrpaVariant {
     Off,
 }
 
+/// How the group policy pi_g of the KL term averages the agents' policies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GroupPolicy {
+    /// The mean over the living agents (the project's first reading of the paper). Under
+    /// SMAC's masks an attack is available only to the agents in range of its target, so
+    /// this mean under-weights it and the KL pushes those agents away from attacking
+    /// (docs/training.md, "CGRPA's KL under SMAC's action masks").
+    #[default]
+    LivingMean,
+    /// For each action, the mean over the living agents for which it is available: an
+    /// action no other agent can take is weighted by its own agent's policy alone.
+    Available,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TargetArgmax {
@@ -40,6 +55,8 @@ pub struct CgrpaConfig {
     pub detach_advantage: bool,
     pub target_argmax: TargetArgmax,
     pub kl_epsilon: f64,
+    /// The KL term's group policy (a run without the field used the living mean).
+    pub group_policy: GroupPolicy,
 }
 
 impl Default for CgrpaConfig {
@@ -54,6 +71,7 @@ impl Default for CgrpaConfig {
             detach_advantage: false,
             target_argmax: TargetArgmax::Online,
             kl_epsilon: 1e-8,
+            group_policy: GroupPolicy::LivingMean,
         }
     }
 }

@@ -99,6 +99,7 @@ fn settings(cfg: &CgrpaConfig) -> CgSettings {
         temperature: cfg.temperature as f32,
         alpha: cfg.alpha as f32,
         kl_epsilon: cfg.kl_epsilon as f32,
+        available_group: cfg.group_policy == crate::train::config::cgrpa::GroupPolicy::Available,
     }
 }
 

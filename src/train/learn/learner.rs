@@ -1,7 +1,7 @@
 //! The Q-learner: QMIX / VDN / IQL with pymarl's loss, and CGRPA infused into the
 //! utilities (paper and reference-code variants).
 
-use crate::train::config::cgrpa::{CgrpaConfig, CgrpaVariant, TargetArgmax};
+use crate::train::config::cgrpa::{CgrpaConfig, CgrpaVariant, GroupPolicy, TargetArgmax};
 use crate::train::config::{LearnerConfig, MixerKind};
 use crate::train::kernels::agent::AgentParams;
 use crate::train::learn::buffer::{Batch, Dims};
@@ -93,6 +93,8 @@ const NEG: f64 = -9_999_999.0;
 /// the agents in range of its target, so the group mean under-weights it against an
 /// in-range agent's own policy, and the term's gradient lowers that agent's attack
 /// utilities (docs/training.md, "CGRPA's KL under SMAC's action masks"; tests/learner.rs).
+/// `cgrpa.group_policy = "available"` averages each action over the agents that may take
+/// it instead.
 pub fn policies_and_kl(
     cfg: &CgrpaConfig,
     q_all: &Tensor,
@@ -108,10 +110,22 @@ pub fn policies_and_kl(
     let log_pi = logits.log_softmax(-1, Kind::Float);
     let pi = log_pi.exp();
     let alive_w = alive.unsqueeze(-1);
-    let count = alive
-        .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
-        .clamp_min(1.0);
-    let pi_g = (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count;
+    let pi_g = match cfg.group_policy {
+        GroupPolicy::LivingMean => {
+            let count = alive
+                .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
+                .clamp_min(1.0);
+            (&pi * &alive_w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / &count
+        }
+        GroupPolicy::Available => {
+            // Each action's mean over the living agents that may take it.
+            let w = avail * &alive_w;
+            let count = w
+                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+                .clamp_min(1.0);
+            (&pi * &w).sum_dim_intlist([1i64].as_slice(), false, Kind::Float) / count
+        }
+    };
     let pi_g_i = pi_g.unsqueeze(1) * avail;
     let norm = pi_g_i
         .sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)

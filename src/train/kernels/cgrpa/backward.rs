@@ -55,6 +55,8 @@ struct Scratch {
     chosen: Vec<f32>,
     g_chosen: Vec<f32>,
     pi_g: Vec<f32>,
+    /// Each action's divisor in pi_g (`group_policy`).
+    group_counts: Vec<f32>,
     g_pi_g: Vec<f32>,
     /// [agents, actions].
     g_pi: Vec<f32>,
@@ -69,6 +71,7 @@ impl Scratch {
             chosen: vec![0.0; n],
             g_chosen: vec![0.0; n],
             pi_g: vec![0.0; na],
+            group_counts: vec![0.0; na],
             g_pi_g: vec![0.0; na],
             g_pi: vec![0.0; n * na],
             g_lp: vec![0.0; n * na],
@@ -194,8 +197,14 @@ fn backward_row(
 fn kl_backward(set: CgSettings, row: Row, w: &mut Scratch) {
     let Row { n, na, av, pi, .. } = row;
     let (lp, lg) = (row.log_pi, row.log_pi_g);
-    let count = group_policy(&mut w.pi_g, pi, av, n, na);
-    let (pi_g, g_pi_g) = (&w.pi_g, &mut w.g_pi_g);
+    group_policy(
+        (&mut w.pi_g, &mut w.group_counts),
+        pi,
+        av,
+        (n, na),
+        set.available_group,
+    );
+    let (pi_g, g_pi_g, counts) = (&w.pi_g, &mut w.g_pi_g, &w.group_counts);
     g_pi_g.fill(0.0);
     for i in 0..n {
         let g_kl_i = row.alive(i) * (row.g_kl[i] - set.alpha * row.g_adv[i]);
@@ -227,11 +236,13 @@ fn kl_backward(set: CgSettings, row: Row, w: &mut Scratch) {
             }
         }
     }
-    // pi_g = sum over the living of pi_j / count.
+    // pi_g(a) = sum over the living of pi_j(a) / counts(a) (an unavailable action's
+    // share never reaches Q: the softmax's backward skips it).
     for j in 0..n {
         if row.alive(j) != 0.0 {
-            for (gp, &gg) in w.g_pi[j * na..(j + 1) * na].iter_mut().zip(g_pi_g.iter()) {
-                *gp += gg / count;
+            let g_pi_j = &mut w.g_pi[j * na..(j + 1) * na];
+            for ((gp, &gg), &c) in g_pi_j.iter_mut().zip(g_pi_g.iter()).zip(counts) {
+                *gp += gg / c;
             }
         }
     }

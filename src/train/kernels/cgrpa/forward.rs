@@ -194,6 +194,8 @@ struct Scratch {
     /// Q_i(u_i) [agents].
     chosen: Vec<f32>,
     pi_g: Vec<f32>,
+    /// Each action's divisor in pi_g (`group_policy`).
+    group_counts: Vec<f32>,
     /// Per-agent values spread over the agent's actions [agents, actions].
     spread: Vec<f32>,
     baseline: Vec<f32>,
@@ -222,6 +224,7 @@ impl Scratch {
         Scratch {
             chosen: vec![0.0; n],
             pi_g: vec![0.0; na],
+            group_counts: vec![0.0; na],
             spread: vec![0.0; n * na],
             baseline: vec![0.0; n],
             base_el: vec![0.0; e],
@@ -410,7 +413,13 @@ unsafe fn forward_row<const SUMS: bool, X: ExpLanes>(
             }
         };
     }
-    group_policy(&mut w.pi_g, o.pi, av, n, na);
+    group_policy(
+        (&mut w.pi_g, &mut w.group_counts),
+        o.pi,
+        av,
+        (n, na),
+        set.available_group,
+    );
     kl_and_advantage(set, av, (n, na), w, &mut o);
 }
 

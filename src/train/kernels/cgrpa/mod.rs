@@ -62,6 +62,9 @@ pub struct CgSettings {
     pub temperature: f32,
     pub alpha: f32,
     pub kl_epsilon: f32,
+    /// The group policy averages each action over the living agents that may take it
+    /// (`cgrpa.group_policy = "available"`), not over all the living.
+    pub available_group: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -225,13 +228,33 @@ fn idle_row(av: &[f32], n: usize, na: usize) -> bool {
 /// The slot of an idle row (`CgForward::slot`).
 const IDLE: u32 = u32::MAX;
 
-/// The mean policy of the living agents (stop, action 1, is available to the living)
-/// into `pi_g` [actions]; returns their number (at least 1). Both passes compute it
-/// this way, so that the backward pass sees the forward pass's numbers.
+/// The group policy into `pi_g` [actions] and each action's divisor into `counts`: the
+/// mean policy of the living agents (stop, action 1, is available to the living; every
+/// divisor their number, at least 1), or with `available`, each action's mean over the
+/// living agents that may take it (its divisor their number, at least 1). Both passes
+/// compute it this way, so that the backward pass sees the forward pass's numbers.
 #[inline(always)]
-fn group_policy(pi_g: &mut [f32], pi: &[f32], av: &[f32], n: usize, na: usize) -> f32 {
+fn group_policy(
+    (pi_g, counts): (&mut [f32], &mut [f32]),
+    pi: &[f32],
+    av: &[f32],
+    (n, na): (usize, usize),
+    available: bool,
+) {
     let alive = |i: usize| av[i * na + 1];
-    let count = (0..n).map(alive).sum::<f32>().max(1.0);
+    if available {
+        counts.fill(0.0);
+        for i in (0..n).filter(|&i| alive(i) != 0.0) {
+            for (c, &a) in counts.iter_mut().zip(&av[i * na..(i + 1) * na]) {
+                *c += a;
+            }
+        }
+        for c in counts.iter_mut() {
+            *c = c.max(1.0);
+        }
+    } else {
+        counts.fill((0..n).map(alive).sum::<f32>().max(1.0));
+    }
     pi_g.fill(0.0);
     for i in 0..n {
         if alive(i) != 0.0 {
@@ -240,10 +263,9 @@ fn group_policy(pi_g: &mut [f32], pi: &[f32], av: &[f32], n: usize, na: usize) -
             }
         }
     }
-    for g in pi_g.iter_mut() {
-        *g /= count;
+    for (g, &c) in pi_g.iter_mut().zip(counts.iter()) {
+        *g /= c;
     }
-    count
 }
 
 /// Each row's slot in the per-row state (idle rows get none), and the number of slots.
@@ -339,6 +361,7 @@ mod tests {
         temperature: 0.7,
         alpha: 0.3,
         kl_epsilon: 1e-8,
+        available_group: false,
     };
 
     type Case = CgData;
@@ -393,7 +416,7 @@ mod tests {
     }
 
     /// The definition in f64, one row at a time: (A, KL, log pi).
-    fn slow(c: &Case) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    fn slow(c: &Case, set: CgSettings) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let CgShape {
             rows,
             agents: n,
@@ -425,7 +448,7 @@ mod tests {
                 let z: Vec<f64> = (0..na)
                     .map(|a| {
                         if av(i, a) != 0.0 {
-                            q(i, a) / SET.temperature as f64
+                            q(i, a) / set.temperature as f64
                         } else {
                             NEG as f64
                         }
@@ -439,9 +462,15 @@ mod tests {
                 }
             }
             let alive: Vec<f64> = (0..n).map(|i| av(i, 1)).collect();
-            let count = alive.iter().sum::<f64>().max(1.0);
+            let count = |a: usize| -> f64 {
+                if set.available_group {
+                    (0..n).map(|i| alive[i] * av(i, a)).sum::<f64>().max(1.0)
+                } else {
+                    alive.iter().sum::<f64>().max(1.0)
+                }
+            };
             let pg: Vec<f64> = (0..na)
-                .map(|a| (0..n).map(|i| alive[i] * pi[i][a]).sum::<f64>() / count)
+                .map(|a| (0..n).map(|i| alive[i] * pi[i][a]).sum::<f64>() / count(a))
                 .collect();
             for i in 0..n {
                 let mut b = 0.0;
@@ -453,16 +482,16 @@ mod tests {
                 let norm = (0..na)
                     .map(|a| pg[a] * av(i, a))
                     .sum::<f64>()
-                    .max(SET.kl_epsilon as f64);
+                    .max(set.kl_epsilon as f64);
                 let kl: f64 = (0..na)
                     .map(|a| {
-                        let lg = (pg[a] * av(i, a) / norm + SET.kl_epsilon as f64).ln();
+                        let lg = (pg[a] * av(i, a) / norm + set.kl_epsilon as f64).ln();
                         pi[i][a] * (lp[i][a] - lg) * av(i, a)
                     })
                     .sum::<f64>()
                     * alive[i];
                 kls.push(kl);
-                adv.push((q_tot - b - SET.alpha as f64 * kl) * alive[i]);
+                adv.push((q_tot - b - set.alpha as f64 * kl) * alive[i]);
                 lps.extend(lp[i].iter());
             }
         }
@@ -471,9 +500,22 @@ mod tests {
 
     #[test]
     fn forward_equals_the_definition() {
+        for set in [SET, AVAILABLE] {
+            forward_equals_the_definition_with(set);
+        }
+    }
+
+    /// `SET` with the group policy that averages each action over the agents that may
+    /// take it.
+    const AVAILABLE: CgSettings = CgSettings {
+        available_group: true,
+        ..SET
+    };
+
+    fn forward_equals_the_definition_with(set: CgSettings) {
         let case = case(1);
-        let out = forward(SHAPE, SET, &case.inputs());
-        let (adv, kl, lp) = slow(&case);
+        let out = forward(SHAPE, set, &case.inputs());
+        let (adv, kl, lp) = slow(&case, set);
         for (k, (g, w)) in out.advantage.iter().zip(&adv).enumerate() {
             assert!((*g as f64 - w).abs() < 1e-5, "A[{k}] = {g}, want {w}");
         }
@@ -486,7 +528,7 @@ mod tests {
             }
         }
         // Without the backward pass's sums the terms are the same.
-        let values = forward_values(SHAPE, SET, &case.inputs());
+        let values = forward_values(SHAPE, set, &case.inputs());
         assert!(values.sums.is_none() && values.log_pi.is_empty());
         assert_eq!((&values.advantage, &values.kl), (&out.advantage, &out.kl));
         // Dead agents have no advantage and no KL; living ones have a positive KL.
@@ -520,6 +562,12 @@ mod tests {
     /// against central differences of the f64 definition.
     #[test]
     fn gradients_equal_finite_differences() {
+        for set in [SET, AVAILABLE] {
+            gradients_equal_finite_differences_with(set);
+        }
+    }
+
+    fn gradients_equal_finite_differences_with(set: CgSettings) {
         let case = case(2);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         let cells = SHAPE.rows * SHAPE.agents;
@@ -531,10 +579,10 @@ mod tests {
         for (k, &c) in case.chosen.iter().enumerate() {
             gl[k * SHAPE.actions + c as usize] = rand(1)[0];
         }
-        let fwd = forward(SHAPE, SET, &case.inputs());
+        let fwd = forward(SHAPE, set, &case.inputs());
         let grads = backward(
             SHAPE,
-            SET,
+            set,
             &case.inputs(),
             &fwd,
             &CgOutputGrads {
@@ -544,7 +592,7 @@ mod tests {
             },
         );
         let loss = |c: &Case| -> f64 {
-            let (a, k, l) = slow(c);
+            let (a, k, l) = slow(c, set);
             let dot =
                 |x: &[f64], g: &[f32]| x.iter().zip(g).map(|(x, &g)| x * g as f64).sum::<f64>();
             let l: Vec<f64> = l.iter().map(|&v| if v < -1e6 { 0.0 } else { v }).collect();
