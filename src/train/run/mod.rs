@@ -2,6 +2,7 @@
 //! written so that a kill loses nothing, metrics, telemetry and progress.
 
 pub mod buffer_log;
+pub mod build_id;
 pub mod checkpoint;
 pub mod durable;
 pub mod metrics;

@@ -104,7 +104,7 @@ pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
 }
 
 /// Event kinds that say something went wrong or changed: on the terminal with --quiet too.
-const WARNINGS: [&str; 3] = ["recover", "nan", "config"];
+const WARNINGS: [&str; 4] = ["recover", "nan", "config", "rebuild"];
 
 /// Config keys a resume cannot change: they define the run (its map, its method's
 /// bundle of fields, the model it started from).
@@ -300,6 +300,7 @@ impl Trainer {
             durable::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
             let mut t = Self::build(cfg, opts, None, lock)?;
             t.metrics.commit()?;
+            t.event("build", crate::train::run::build_id::current().0)?;
             if let Some(src) = t.cfg.init_from.clone() {
                 t.load_initial_model(&src)?;
             }
@@ -464,6 +465,18 @@ impl Trainer {
             )?;
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
+        let (build, key) = crate::train::run::build_id::current();
+        match crate::train::run::build_id::last_of_run(run_dir) {
+            Some(before) if before != key => t.event(
+                "rebuild",
+                format!(
+                    "this part runs another executable than the part before it ({before}; now {key}): if the program changed, from env step {} the run is not the experiment it started as",
+                    t.state.t_env
+                ),
+            )?,
+            _ => {}
+        }
+        t.event("build", build)?;
         if let Some(d) = t.opts.device.filter(|d| *d != t.cfg.device) {
             let started = t.cfg.device;
             t.event(
