@@ -297,12 +297,13 @@ impl ReplayBuffer {
     }
 }
 
+/// Small episodes for the tests of this module and of the buffer's files.
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    fn dims() -> Dims {
+    pub(crate) fn dims() -> Dims {
         Dims {
             n_agents: 2,
             n_actions: 3,
@@ -311,7 +312,8 @@ mod tests {
         }
     }
 
-    fn episode(len: usize, tag: f32) -> Episode {
+    /// An episode of `len` steps whose observations carry `tag`.
+    pub(crate) fn episode(len: usize, tag: f32) -> Episode {
         let d = dims();
         let mut e = Episode::new(&d, len);
         for s in 0..=len {

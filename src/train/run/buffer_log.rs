@@ -180,29 +180,7 @@ pub fn collect_garbage(checkpoints: &Path, named: &[String]) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn dims() -> Dims {
-        Dims {
-            n_agents: 2,
-            n_actions: 3,
-            obs: 2,
-            state: 1,
-        }
-    }
-
-    /// An episode of `len` steps whose values say which one it is (`tag`).
-    fn episode(tag: u64, len: usize) -> Episode {
-        let d = dims();
-        let mut e = Episode::new(&d, len);
-        for s in 0..=len {
-            let v = tag as f32 + s as f32 / 10.0;
-            e.push_obs(&[v, 1.5, -v, 0.25], &[v], &[1, 0, 1, 0, 1, 1]);
-            if s < len {
-                e.push_transition(&[2, 1], v, s + 1 == len);
-            }
-        }
-        e
-    }
+    use crate::train::learn::buffer::tests::{dims, episode};
 
     fn segment_files(checkpoints: &Path) -> Vec<String> {
         let mut names: Vec<String> = std::fs::read_dir(segments_dir(checkpoints))
@@ -226,7 +204,7 @@ mod tests {
         let mut tag = 0;
         let mut add = |buf: &mut ReplayBuffer, n: u64| {
             for _ in 0..n {
-                buf.insert(episode(tag, 1 + (tag % 3) as usize));
+                buf.insert(episode(1 + (tag % 3) as usize, tag as f32));
                 tag += 1;
             }
         };
