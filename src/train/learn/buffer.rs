@@ -199,6 +199,11 @@ impl ReplayBuffer {
         self.inserted = inserted.max(self.episodes.len() as u64);
     }
 
+    /// The stored episodes, oldest first, borrowed.
+    pub fn episodes_ref(&self) -> Vec<&Episode> {
+        self.episodes.iter().collect()
+    }
+
     /// The stored episodes, oldest first.
     pub fn into_episodes(self) -> impl Iterator<Item = Episode> {
         self.episodes.into_iter()

@@ -108,7 +108,7 @@ pub fn append(checkpoints: &Path, log: &BufferLog, buf: &ReplayBuffer) -> Result
         let episodes: Vec<&Episode> = (skip..buf.len()).map(|i| buf.get(i)).collect();
         let path = dir.join(seg.file_name());
         durable::write_with(&path, |f| {
-            crate::train::run::checkpoint::write_episodes(f, buf, &episodes)
+            crate::train::run::buffer_file::write_episodes(f, buf, &episodes)
         })?;
         segments.push(seg);
     }
@@ -128,7 +128,7 @@ pub fn load(ckpt: &Path, index: &BufferIndex) -> Result<ReplayBuffer> {
     let mut next = index.window_start;
     for seg in &index.segments {
         let path = ckpt.join(seg.manifest_name());
-        let part = crate::train::run::checkpoint::load_buffer(&path)?;
+        let part = crate::train::run::buffer_file::load_buffer(&path)?;
         if part.len() as u64 != seg.end - seg.first || part.dims != index.dims {
             bail!(
                 "{} holds {} episodes of another shape or count than its name says",

@@ -1,6 +1,7 @@
 //! A training run and its I/O: the trainer's loop, acting in the arena, checkpoints
 //! written so that a kill loses nothing, metrics, telemetry and progress.
 
+pub mod buffer_file;
 pub mod buffer_log;
 pub mod build_id;
 pub mod checkpoint;
