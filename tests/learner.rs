@@ -713,3 +713,85 @@ fn the_available_group_policy_all_but_stops_penalising_the_one_agent_that_can_at
          {kl_avail:.5}, d/dQ_0(attack) {attack_avail:.5}, d/dQ_0(stop) {stop_avail:.5}"
     );
 }
+
+/// Algorithm 2's split of the losses (`cgrpa.losses = "split"`): the TD loss reaches the
+/// mixer alone (with no policy terms the agents get no gradient at all, and the mixer
+/// the joint loss's), the policy loss the agents alone (it moves them, and no mixer
+/// parameter, away from the joint loss's gradient).
+#[test]
+fn the_split_losses_train_the_mixer_by_td_and_the_agents_by_the_policy_loss() {
+    use clmarl::train::config::cgrpa::CgrpaLosses;
+    setup();
+    let mut base = TrainConfig::pymarl();
+    base.apply_method("qmix+cgrpa").unwrap();
+    let grads = |cgrpa: CgrpaConfig| {
+        let mut cfg = base.clone();
+        cfg.cgrpa = cgrpa;
+        let (l, batch) = batch_for(&cfg);
+        let bt = BatchTensors::new(&batch, &l.dims, Device::Cpu);
+        let (loss, _) = l.loss(&bt);
+        loss.backward();
+        // Every parameter's gradient by name (zeros where none reached it).
+        let of = |vs: &VarStore| -> Vec<f64> {
+            let mut v: Vec<_> = vs.variables().into_iter().collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            v.iter()
+                .flat_map(|(_, t)| {
+                    let g = t.grad();
+                    if g.defined() {
+                        Vec::<f64>::try_from(g.flatten(0, -1).to_kind(Kind::Double)).unwrap()
+                    } else {
+                        vec![0.0; t.numel()]
+                    }
+                })
+                .collect()
+        };
+        (of(&l.agent_vs), of(&l.mixer_vs))
+    };
+    let td_only = CgrpaConfig {
+        beta: 0.0,
+        pg_coef: 0.0,
+        ..base.cgrpa.clone()
+    };
+    let (agents_joint, mixer_joint) = grads(td_only.clone());
+    let (agents_split, mixer_split) = grads(CgrpaConfig {
+        losses: CgrpaLosses::Split,
+        ..td_only.clone()
+    });
+    assert!(
+        agents_joint.iter().any(|g| g.abs() > 1e-6),
+        "the joint TD loss trains the agents"
+    );
+    assert!(
+        agents_split.iter().all(|&g| g == 0.0),
+        "the split TD loss does not"
+    );
+    assert!(
+        max_diff(&mixer_split, &mixer_joint) < 1e-6,
+        "and trains the mixer as the joint one"
+    );
+    assert!(mixer_joint.iter().any(|g| g.abs() > 1e-6));
+    // With the policy terms, the split agents move by them alone; the mixer still by TD.
+    let with_policy = CgrpaConfig {
+        beta: 0.1,
+        pg_coef: 1.0,
+        ..td_only
+    };
+    let (agents_pol, mixer_pol) = grads(CgrpaConfig {
+        losses: CgrpaLosses::Split,
+        ..with_policy.clone()
+    });
+    assert!(
+        agents_pol.iter().any(|g| g.abs() > 1e-6),
+        "the policy loss trains the agents"
+    );
+    assert!(
+        max_diff(&mixer_pol, &mixer_joint) < 1e-6,
+        "and not the mixer"
+    );
+    let (agents_joint_pol, _) = grads(with_policy);
+    assert!(
+        max_diff(&agents_pol, &agents_joint_pol) > 1e-6,
+        "the split is not the joint loss"
+    );
+}

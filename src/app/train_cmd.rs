@@ -229,6 +229,14 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
             "note: this CPU runs the fused kernels only on their {path} path, slower than libtorch's ops: training with libtorch's (fused_kernels = false)"
         );
     }
+    // Algorithm 2's split of the losses runs on libtorch's ops only (the fused kernels'
+    // backward passes are joint); the config records it.
+    if cfg.fused_kernels && cfg.cgrpa.losses == crate::train::config::cgrpa::CgrpaLosses::Split {
+        cfg.fused_kernels = false;
+        eprintln!(
+            "note: cgrpa.losses = \"split\" trains on libtorch's ops (fused_kernels = false): the fused kernels train the networks jointly"
+        );
+    }
     // The config records where the model came from wherever the run is later read.
     if let Some(p) = &cfg.init_from {
         let abs = p.canonicalize().with_context(|| {

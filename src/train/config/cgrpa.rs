@@ -36,6 +36,21 @@ pub enum GroupPolicy {
     Available,
 }
 
+/// Which parameters each loss term trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CgrpaLosses {
+    /// One loss, TD plus beta KL plus the policy-gradient term, trains every network
+    /// (the project's reading).
+    #[default]
+    Joint,
+    /// Algorithm 2 as written: the TD loss trains the mixer alone (the agents' utilities
+    /// enter Q_tot detached), the policy loss (beta KL plus pg_coef times the policy
+    /// gradient) trains the agents alone. Needs pg_coef > 0, else the agents would learn
+    /// from the KL term only; runs on libtorch's ops.
+    Split,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TargetArgmax {
@@ -57,6 +72,8 @@ pub struct CgrpaConfig {
     pub kl_epsilon: f64,
     /// The KL term's group policy (a run without the field used the living mean).
     pub group_policy: GroupPolicy,
+    /// Which networks each loss term trains (a run without the field: one joint loss).
+    pub losses: CgrpaLosses,
 }
 
 impl Default for CgrpaConfig {
@@ -72,6 +89,7 @@ impl Default for CgrpaConfig {
             target_argmax: TargetArgmax::Online,
             kl_epsilon: 1e-8,
             group_policy: GroupPolicy::LivingMean,
+            losses: CgrpaLosses::Joint,
         }
     }
 }
@@ -86,6 +104,17 @@ impl CgrpaConfig {
         }
         if self.kl_epsilon <= 0.0 {
             return Err("cgrpa.kl_epsilon must be positive".into());
+        }
+        if self.losses == CgrpaLosses::Split
+            && self.variant == CgrpaVariant::Paper
+            && self.pg_coef <= 0.0
+        {
+            return Err(
+                "cgrpa.losses = \"split\" trains the agents by the policy loss alone: set \
+                 cgrpa.pg_coef > 0 (cl-marl-paper uses 1), or the agents learn from the KL \
+                 term only"
+                    .into(),
+            );
         }
         Ok(())
     }

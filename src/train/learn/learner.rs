@@ -1,7 +1,9 @@
 //! The Q-learner: QMIX / VDN / IQL with pymarl's loss, and CGRPA infused into the
 //! utilities (paper and reference-code variants).
 
-use crate::train::config::cgrpa::{CgrpaConfig, CgrpaVariant, GroupPolicy, TargetArgmax};
+use crate::train::config::cgrpa::{
+    CgrpaConfig, CgrpaLosses, CgrpaVariant, GroupPolicy, TargetArgmax,
+};
 use crate::train::config::{LearnerConfig, MixerKind};
 use crate::train::kernels::agent::AgentParams;
 use crate::train::learn::buffer::{Batch, Dims};
@@ -655,7 +657,10 @@ enum Compute {
 impl Compute {
     /// The fused kernels where the config asks for them and the tensors are on the CPU.
     fn choose(cfg: &LearnerConfig, device: Device) -> Compute {
-        if cfg.fused_kernels && device == Device::Cpu {
+        // Algorithm 2's split routes each term's gradient to one network, which the
+        // fused kernels' joint backward pass does not.
+        let split = cfg.cgrpa.losses == CgrpaLosses::Split;
+        if cfg.fused_kernels && device == Device::Cpu && !split {
             Compute::Fused {
                 packed: cfg.packed_sequences,
             }
@@ -779,6 +784,22 @@ fn online_q_tot(
     }
     let (q_all, avail) = (s.flat(&s.q_now, na), s.flat(&s.avail_now, na));
     let actions = bt.actions.reshape([nb, n]);
+    if spec.cgrpa.losses == CgrpaLosses::Split && spec.cgrpa.variant == CgrpaVariant::Paper {
+        // Algorithm 2: Q_tot (and so the TD loss) from the utilities detached, which
+        // trains the mixer alone; the policy terms from the attached ones, which train
+        // the agents alone (they do not read the mixer but through A, which the policy
+        // gradient detaches).
+        let (q_td, chosen_td) = (q_all.detach(), chosen().detach());
+        let td_terms = cgrpa_paper(&spec.cgrpa, &mixing, &q_td, &avail, &chosen_td).0;
+        let policy_terms = cgrpa_paper(&spec.cgrpa, &mixing, &q_all, &avail, &chosen()).0;
+        let adv = if spec.cgrpa.detach_advantage {
+            td_terms.advantage.detach()
+        } else {
+            td_terms.advantage.shallow_clone()
+        };
+        let tilde = chosen_td + adv * spec.cgrpa.lambda;
+        return (q_tot(&mixing, &tilde), Some(policy_terms));
+    }
     let (mixing, chosen_leaves, terms) = match spec.cgrpa.variant {
         CgrpaVariant::Paper => {
             let at = CgrpaInputs {
