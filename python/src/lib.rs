@@ -7,6 +7,7 @@ use clmarl_core::arena::conformance;
 use clmarl_core::arena::features::FeatureFlags;
 use clmarl_core::arena::features_v2::Smacv2Setting;
 use clmarl_core::arena::maps::all_maps;
+use clmarl_core::arena::mechanics::Mechanics;
 use clmarl_core::arena::sim::StartPositions;
 use clmarl_core::arena::{self, ActionError, Difficulty, Env, EnvConfig, Ladder, StepResult};
 use clmarl_core::flexdiff::{self, FlexDiffConfig, FlexDiffState};
@@ -48,6 +49,15 @@ fn ladder(name: Option<&str>) -> PyResult<Ladder> {
 
 /// SMACv2's observation options as JSON (the Python side maps SMACv2's keyword
 /// arguments to them), or None for SMAC's.
+/// The fight's mechanics from JSON: a preset's name (`"sc2"`, `"arena"`) or an object
+/// of switches; none: the arena's first rules.
+fn mechanics(json: Option<&str>) -> PyResult<Mechanics> {
+    let Some(json) = json else {
+        return Ok(Mechanics::default());
+    };
+    serde_json::from_str(json).map_err(|e| PyValueError::new_err(format!("mechanics: {e}")))
+}
+
 fn smacv2_setting(json: Option<&str>) -> PyResult<Smacv2Setting> {
     let Some(json) = json else {
         return Ok(Smacv2Setting::Off);
@@ -146,6 +156,7 @@ impl Arena {
         reward_sparse=false, reward_only_positive=true, reward_death_value=10.0,
         reward_win=200.0, reward_defeat=0.0, reward_negative_scale=0.5,
         reward_scale=true, reward_scale_rate=20.0, smacv2=None, start_positions=None,
+        mechanics=None,
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -167,6 +178,7 @@ impl Arena {
         reward_scale_rate: f32,
         smacv2: Option<&str>,
         start_positions: Option<&str>,
+        mechanics: Option<&str>,
     ) -> PyResult<Arena> {
         let map = map_spec(map_name)?;
         let level = self::difficulty(difficulty)?;
@@ -211,6 +223,7 @@ impl Arena {
             ladder: self::ladder(ladder)?,
             smacv2: smacv2_setting(smacv2)?,
             start_positions: self::start_positions(start_positions)?,
+            mechanics: self::mechanics(mechanics)?,
         };
         let ladder = cfg.ladder;
         guarded("arena", || {

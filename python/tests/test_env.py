@@ -402,3 +402,26 @@ def test_smacv2_options_work_and_what_the_arena_lacks_is_refused_with_why():
         StarCraft2Env(map_name="10gen_protoss")
     with pytest.raises(ValueError, match="prob_obs_enemy"):
         StarCraft2Env(map_name="terran_5_vs_5", prob_obs_enemy=1.5)
+
+
+def test_sc2s_fight_mechanics_are_a_keyword_and_bad_ones_are_refused():
+    # The same seed and actions play another battle under SC2's mechanics on 2s3z, whose
+    # shields and scan rule they change; a stranger is refused with the choices.
+    def returns(mechanics):
+        env = StarCraft2Env("2s3z", seed=3, mechanics=mechanics)
+        rng = np.random.default_rng(0)
+        total, done = 0.0, False
+        env.reset()
+        while not done:
+            avail = np.array(env.get_avail_actions())
+            actions = [int(rng.choice(np.flatnonzero(a))) for a in avail]
+            reward, done, _ = env.step(actions)
+            total += reward
+        return total, env.get_obs()
+
+    first, sc2 = returns(None), returns("sc2")
+    assert returns("arena")[0] == first[0]
+    assert returns({"shields_in_game_seconds": True, "threats_first": True, "scan_range_lotv": True})[0] == sc2[0]
+    assert first[0] != sc2[0] or not np.array_equal(first[1], sc2[1])
+    with pytest.raises(ValueError, match="unknown mechanics 'sc3'"):
+        StarCraft2Env("2s3z", mechanics="sc3")

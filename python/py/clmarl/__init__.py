@@ -123,6 +123,11 @@ def _switches(kwargs: Dict[str, Any]) -> Dict[str, Any]:
     for key, value in kwargs.items():
         if key in _CLIENT_ONLY:
             continue
+        if key == "mechanics":
+            # Beyond SMAC: SC2's fight mechanics ("sc2", "arena", or a dict of switches).
+            if value is not None:
+                passed["mechanics"] = json.dumps(value)
+            continue
         if key in _FIXED:
             if bool(value) != _FIXED[key]:
                 raise ValueError(
@@ -141,7 +146,8 @@ class StarCraft2Env:
     ``seed`` seeds the episodes: episode k (from 0) plays the battle of seed
     ``seed * 1_000_003 + k``, so the same seed and actions give the same trajectory.
     ``ladder`` picks the table of levels (default: the newest); ``episode_limit``
-    overrides the map's.
+    overrides the map's; ``mechanics`` turns on SC2's fight mechanics (``"sc2"``, or a
+    dict of ``shields_in_game_seconds``, ``threats_first``, ``scan_range_lotv``).
     """
 
     def __init__(self, map_name: str = "8m", difficulty: Union[str, int] = "7",
