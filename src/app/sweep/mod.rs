@@ -174,6 +174,32 @@ fn command_for(
     a
 }
 
+/// Runs that share the machine train with one learner thread each, unless the
+/// experiment or `--set` names `learner_threads`: on two cores two runs of one thread
+/// finish as many env steps an hour as one run of two (docs/training.md), and two runs
+/// of two threads would contend for the cores.
+fn one_learner_thread_each(mut runs: Vec<PlannedRun>, jobs: usize) -> Vec<PlannedRun> {
+    let named = |r: &PlannedRun| {
+        r.sets
+            .iter()
+            .any(|s| crate::app::train_cmd::sets_key(s, "learner_threads"))
+    };
+    if jobs < 2 || runs.len() < 2 {
+        return runs;
+    }
+    let mut set = 0;
+    for r in runs.iter_mut().filter(|r| !named(r)) {
+        r.sets.push("learner_threads=1".into());
+        set += 1;
+    }
+    if set > 0 {
+        eprintln!(
+            "note: {jobs} runs at a time, so {set} run(s) train with one learner thread each (learner_threads = 1; an experiment's [set] or --set chooses otherwise)"
+        );
+    }
+    runs
+}
+
 fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let all: Vec<&str> = text.lines().collect();
@@ -233,6 +259,12 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
+    let jobs = args
+        .jobs
+        .map(|j| j as usize)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let selected = one_learner_thread_each(selected, jobs);
     if !args.set.is_empty() {
         let resuming = selected
             .iter()
@@ -254,11 +286,6 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(out.join("logs"))
         .with_context(|| format!("cannot create {}", out.display()))?;
     std::fs::write(out.join("experiment.toml"), &text)?;
-    let jobs = args
-        .jobs
-        .map(|j| j as usize)
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
     eprintln!(
         "sweep '{}': {} runs ({} selected), {} at a time, in {}",
         exp.name,
@@ -500,6 +527,47 @@ mod tests {
         let high: std::net::SocketAddr = "127.0.0.1:65530".parse().unwrap();
         let err = served_at(high, 9).unwrap_err().to_string();
         assert!(err.contains("above 65535"), "{err}");
+    }
+
+    #[test]
+    fn runs_sharing_the_machine_get_one_learner_thread_unless_named() {
+        let exp = Experiment::parse(
+            "name = \"t\"\nmaps = [\"3m\"]\nmethods = [\"qmix\", \"vdn\"]\nseeds = [1]\nsteps = 1000\n",
+        )
+        .unwrap();
+        let threads = |runs: &[PlannedRun]| -> Vec<Vec<String>> {
+            runs.iter()
+                .map(|r| {
+                    r.sets
+                        .iter()
+                        .filter(|s| s.starts_with("learner_threads"))
+                        .cloned()
+                        .collect()
+                })
+                .collect()
+        };
+        let runs = plan::plan(&exp, false).unwrap();
+        let one = vec!["learner_threads=1".to_string()];
+        let none: Vec<String> = vec![];
+        assert_eq!(
+            threads(&one_learner_thread_each(runs.clone(), 2)),
+            [one.clone(), one]
+        );
+        // One at a time, or one run: the machine is its own.
+        assert_eq!(
+            threads(&one_learner_thread_each(runs.clone(), 1)),
+            [none.clone(), none.clone()]
+        );
+        assert_eq!(
+            threads(&one_learner_thread_each(runs[..1].to_vec(), 2)),
+            [none]
+        );
+        // Named (in the experiment's [set] or by --set): kept as it is.
+        let mut named = runs;
+        named[0].sets.push("learner_threads=2".into());
+        let got = threads(&one_learner_thread_each(named, 2));
+        assert_eq!(got[0], ["learner_threads=2"]);
+        assert_eq!(got[1], ["learner_threads=1"]);
     }
 
     #[test]
