@@ -82,7 +82,7 @@ impl Mechanics {
     /// that is not shooting at it.
     pub fn keep_range(&self, s: &UnitStats, t: &UnitStats) -> f32 {
         if self.scan_range_lotv {
-            s.range + s.radius + t.radius
+            super::world::weapon_reach(s, t)
         } else {
             self.scan_range(s, t) + 2.0
         }

@@ -14,7 +14,7 @@
 
 use super::difficulty::{LevelProfile, TargetRule};
 use super::units::UnitKind;
-use super::world::{LOOPS_PER_STEP, Order, Team, Unit, dist2};
+use super::world::{LOOPS_PER_STEP, Order, Team, Unit, dist2, weapon_reach};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -167,7 +167,7 @@ impl Opponent {
         let s = u.stats();
         self.priority.iter().map(|&(a, _)| a).find(|&a| {
             let v = &units[a];
-            let reach = s.range + s.radius + v.stats().radius + FOCUS_SLACK;
+            let reach = weapon_reach(s, v.stats()) + FOCUS_SLACK;
             can_target(u, v) && dist2(u, v) <= reach * reach
         })
     }

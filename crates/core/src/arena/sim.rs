@@ -16,8 +16,8 @@ use super::maps::MapSpec;
 use super::mechanics::Mechanics;
 use super::opponent::Opponent;
 use super::units::{Splash, UnitKind, apply_hits, hit_damage};
-use super::world::new_unit;
 pub use super::world::{LOOPS_PER_STEP, LOOPS_PER_TICK, Order, TICKS_PER_STEP, Team, Unit, dist2};
+use super::world::{new_unit, weapon_reach};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -785,7 +785,7 @@ impl Env {
         self.team_range(u.team.other())
             .filter(|&k| {
                 let v = &self.units[k];
-                let reach = s.range + s.radius + v.stats().radius;
+                let reach = weapon_reach(s, v.stats());
                 v.alive() && Self::is_threat(u, v) && dist2(u, v) <= reach * reach
             })
             .min_by(|&a, &b| dist2(u, &self.units[a]).total_cmp(&dist2(u, &self.units[b])))
@@ -847,7 +847,7 @@ impl Env {
             // Ground-only weapons cannot hit air units: stand.
             return;
         }
-        let reach = s.range + s.radius + v.stats().radius;
+        let reach = weapon_reach(s, v.stats());
         let (dx, dy) = (v.x - u.x, v.y - u.y);
         let d = (dx * dx + dy * dy).sqrt();
         if d <= reach {
@@ -867,7 +867,7 @@ impl Env {
             return;
         }
         let s = u.stats();
-        let reach = s.range + s.radius + v.stats().radius;
+        let reach = weapon_reach(s, v.stats());
         let (dx, dy) = (v.x - u.x, v.y - u.y);
         let d = (dx * dx + dy * dy).sqrt();
         if d <= reach {

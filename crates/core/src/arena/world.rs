@@ -137,6 +137,12 @@ pub(super) fn new_unit(kind: UnitKind, team: Team, x: f32, y: f32, bonus: f32) -
     }
 }
 
+/// The centre-to-centre distance within which a unit with stats `s` reaches one with
+/// stats `t`: SC2's ranges are edge to edge.
+pub fn weapon_reach(s: &UnitStats, t: &UnitStats) -> f32 {
+    s.range + s.radius + t.radius
+}
+
 pub fn dist2(a: &Unit, b: &Unit) -> f32 {
     let (dx, dy) = (a.x - b.x, a.y - b.y);
     dx * dx + dy * dy
