@@ -3,7 +3,6 @@
 use crate::train::config::TrainConfig;
 use crate::train::learn::torch_env::{self, Threads};
 use crate::train::run::checkpoint;
-use crate::train::run::telemetry::TrainEvent;
 use crate::train::run::trainer::{RunOptions, Trainer};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -490,12 +489,7 @@ fn report_end(dir: &Path, t_max: u64) -> Result<ExitCode> {
         )
     });
     // Where this process's wall time went (the run's last `timing` event).
-    let timing = std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .rev()
-        .filter_map(|l| serde_json::from_str::<TrainEvent>(l).ok())
-        .find(|e| e.kind == "timing")
+    let timing = crate::train::run::telemetry::last_event(dir, "timing")
         .map_or(String::new(), |e| format!("; {}", e.message));
     if reached >= t_max {
         println!(

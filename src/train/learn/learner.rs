@@ -784,42 +784,44 @@ fn online_q_tot(
     }
     let (q_all, avail) = (s.flat(&s.q_now, na), s.flat(&s.avail_now, na));
     let actions = bt.actions.reshape([nb, n]);
-    if spec.cgrpa.losses == CgrpaLosses::Split && spec.cgrpa.variant == CgrpaVariant::Paper {
-        // Algorithm 2: Q_tot (and so the TD loss) from the utilities detached, which
-        // trains the mixer alone; the policy terms from the attached ones, which train
-        // the agents alone (they do not read the mixer but through A, which the policy
-        // gradient detaches).
-        let (q_td, chosen_td) = (q_all.detach(), chosen().detach());
-        let td_terms = cgrpa_paper(&spec.cgrpa, &mixing, &q_td, &avail, &chosen_td).0;
-        let policy_terms = cgrpa_paper(&spec.cgrpa, &mixing, &q_all, &avail, &chosen()).0;
-        let adv = if spec.cgrpa.detach_advantage {
-            td_terms.advantage.detach()
+    let (mixing, chosen, advantage, terms) =
+        if spec.cgrpa.losses == CgrpaLosses::Split && spec.cgrpa.variant == CgrpaVariant::Paper {
+            // Algorithm 2: Q_tot (and so the TD loss) from the utilities detached, which
+            // trains the mixer alone; the policy terms from the attached ones, which train
+            // the agents alone (they do not read the mixer but through A, which the policy
+            // gradient detaches).
+            let chosen_td = chosen().detach();
+            let td = cgrpa_paper(&spec.cgrpa, &mixing, &q_all.detach(), &avail, &chosen_td).0;
+            let policy = cgrpa_paper(&spec.cgrpa, &mixing, &q_all, &avail, &chosen()).0;
+            (mixing, chosen_td, td.advantage, policy)
         } else {
-            td_terms.advantage.shallow_clone()
-        };
-        let tilde = chosen_td + adv * spec.cgrpa.lambda;
-        return (q_tot(&mixing, &tilde), Some(policy_terms));
-    }
-    let (mixing, chosen_leaves, terms) = match spec.cgrpa.variant {
-        CgrpaVariant::Paper => {
-            let at = CgrpaInputs {
-                q_all: &q_all,
-                avail: &avail,
-                actions: &actions,
+            let (mixing, chosen_leaves, terms) = match spec.cgrpa.variant {
+                CgrpaVariant::Paper => {
+                    let at = CgrpaInputs {
+                        q_all: &q_all,
+                        avail: &avail,
+                        actions: &actions,
+                    };
+                    spec.compute
+                        .cgrpa_online(&spec.cgrpa, mixing, at, &chosen(), cgrpa_trace)
+                }
+                _ => {
+                    let terms = cgrpa_reference(&q_all, &avail, &actions, &chosen());
+                    (mixing, None, terms)
+                }
             };
-            spec.compute
-                .cgrpa_online(&spec.cgrpa, mixing, at, &chosen(), cgrpa_trace)
-        }
-        _ => {
-            let terms = cgrpa_reference(&q_all, &avail, &actions, &chosen());
-            (mixing, None, terms)
-        }
-    };
-    let chosen = chosen_leaves.unwrap_or_else(chosen);
+            let advantage = terms.advantage.shallow_clone();
+            (
+                mixing,
+                chosen_leaves.unwrap_or_else(chosen),
+                advantage,
+                terms,
+            )
+        };
     let adv = if spec.cgrpa.detach_advantage {
-        terms.advantage.detach()
+        advantage.detach()
     } else {
-        terms.advantage.shallow_clone()
+        advantage
     };
     let tilde = chosen + adv * spec.cgrpa.lambda;
     (q_tot(&mixing, &tilde), Some(terms))

@@ -3,7 +3,6 @@
 //! resume by another build says so (a `rebuild` warning): a run continued by a changed
 //! program is a different experiment from its start, and nothing else would show it.
 
-use crate::train::run::telemetry::TrainEvent;
 use std::path::Path;
 
 /// This process's build, in words, and the part of it that tells two builds apart.
@@ -30,15 +29,9 @@ pub fn current() -> (String, String) {
 /// The key of the build that ran the last part of the run in `run_dir` (None when its
 /// events name none: a run from before builds were logged).
 pub fn last_of_run(run_dir: &Path) -> Option<String> {
-    let text = std::fs::read_to_string(run_dir.join("events.jsonl")).ok()?;
-    text.lines()
-        .rev()
-        .filter_map(|l| serde_json::from_str::<TrainEvent>(l).ok())
-        .find(|e| e.kind == "build")
-        .and_then(|e| {
-            let (_, key) = e.message.rsplit_once(" (")?;
-            Some(key.trim_end_matches(')').to_string())
-        })
+    let event = crate::train::run::telemetry::last_event(run_dir, "build")?;
+    let (_, key) = event.message.rsplit_once(" (")?;
+    Some(key.trim_end_matches(')').to_string())
 }
 
 #[cfg(test)]

@@ -127,6 +127,16 @@ pub struct TrainEvent {
     pub from: Option<Origin>,
 }
 
+/// The last event of `kind` in a run directory's events.jsonl (None without one, or
+/// without the file; torn lines are skipped as every reader skips them).
+pub fn last_event(run_dir: &std::path::Path, kind: &str) -> Option<TrainEvent> {
+    let text = std::fs::read_to_string(run_dir.join("events.jsonl")).ok()?;
+    text.lines()
+        .rev()
+        .filter_map(|l| serde_json::from_str::<TrainEvent>(l).ok())
+        .find(|e| e.kind == kind)
+}
+
 /// One env step of a recorded battle.
 pub struct StepFrame<'a> {
     pub env: &'a Env,

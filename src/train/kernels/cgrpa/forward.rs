@@ -149,30 +149,22 @@ struct RowOut<'a> {
     pi: &'a mut [f32],
     variant: &'a mut [f32],
     log_pi_g: &'a mut [f32],
-    sums: Option<RowSums<'a>>,
+    sums: Option<SumsPart<'a>>,
 }
 
-/// One row's part of `VariantSums`.
-struct RowSums<'a> {
-    /// [agents, embed], as `slope` and `slope_d`.
-    elu: &'a mut [f32],
-    slope: &'a mut [f32],
-    slope_d: &'a mut [f32],
-    /// [agents, actions].
-    d_value: &'a mut [f32],
-}
-
-/// One agent's part of `RowSums`.
-struct AgentSums<'a> {
+/// A part of `VariantSums`: one row's ([agents, embed] for `elu`, `slope` and
+/// `slope_d`, [agents, actions] for `d_value`), or one agent's of it (`agent`).
+struct SumsPart<'a> {
     elu: &'a mut [f32],
     slope: &'a mut [f32],
     slope_d: &'a mut [f32],
     d_value: &'a mut [f32],
 }
 
-impl RowSums<'_> {
-    fn agent(&mut self, i: usize, e: usize, na: usize) -> AgentSums<'_> {
-        AgentSums {
+impl SumsPart<'_> {
+    /// Agent i's part of a row's.
+    fn agent(&mut self, i: usize, e: usize, na: usize) -> SumsPart<'_> {
+        SumsPart {
             elu: &mut self.elu[i * e..(i + 1) * e],
             slope: &mut self.slope[i * e..(i + 1) * e],
             slope_d: &mut self.slope_d[i * e..(i + 1) * e],
@@ -345,7 +337,7 @@ fn row_out<'a, const SUMS: bool>(
         pi,
         variant,
         log_pi_g,
-        sums: sums.as_mut().map(|sm| RowSums {
+        sums: sums.as_mut().map(|sm| SumsPart {
             elu: &mut sm.elu[agents.clone()],
             slope: &mut sm.slope[agents.clone()],
             slope_d: &mut sm.slope_d[agents],
@@ -495,7 +487,7 @@ unsafe fn agent_baseline<const SUMS: bool, X: ExpLanes>(
     (q, pi, chosen): (&[f32], &[f32], f32),
     m: Mixer,
     variant: &mut [f32],
-    mut sums: Option<AgentSums>,
+    mut sums: Option<SumsPart>,
     w: &mut VariantScratch,
 ) -> f32 {
     let VariantScratch {
@@ -565,7 +557,7 @@ fn chosen_variants(
     zero_p: f32,
     m: Mixer,
     variant: &mut [f32],
-    mut sums: Option<AgentSums>,
+    mut sums: Option<SumsPart>,
 ) {
     let d_value = match sums.as_mut() {
         Some(sm) => {
