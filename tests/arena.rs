@@ -182,6 +182,7 @@ fn stat_bonuses_apply_at_nine_and_ten_of_v1() {
         (Ladder::V6, [1.0; 3]),
         (Ladder::V7, [1.0; 3]),
         (Ladder::V8, [1.0; 3]),
+        (Ladder::V10, [1.0; 3]),
     ] {
         let cfg = EnvConfig {
             ladder,
@@ -290,6 +291,7 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
         ("2s3z", Ladder::V7),
         ("3m", Ladder::V8),
         ("2s3z", Ladder::V8),
+        ("2s3z", Ladder::V10),
     ] {
         let map = map_by_name(name).unwrap();
         // Each ladder on the mechanics it was graded on.

@@ -57,10 +57,16 @@ pub enum Ladder {
     /// a step over 0.4 on 2s3z or 5m_vs_6m.
     #[default]
     V8,
+    /// v8 with levels 8-10 set per map for the maps it was graded on (2s3z, 5m_vs_6m,
+    /// 8m; every other map plays v8's), by the rule written before its drafts
+    /// (docs/arena.md, "v10"): one share for every map could not take both 8m's and
+    /// 2s3z's masters through 8-10 in steps of at most 0.4 to 0.2 at 10. A level then
+    /// means the same lever on every map, set where that map's masters are graded.
+    V10,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 8] = [
+    pub const ALL: [Ladder; 9] = [
         Ladder::V1,
         Ladder::V2,
         Ladder::V3,
@@ -69,8 +75,11 @@ impl Ladder {
         Ladder::V6,
         Ladder::V7,
         Ladder::V8,
+        Ladder::V10,
     ];
 
+    /// The ladder's levels on a map it sets no levels of its own for (every map but
+    /// v10's three): [`Ladder::levels_on`] is what a game on a named map plays.
     pub fn levels(self) -> &'static [LevelProfile; 10] {
         match self {
             Ladder::V1 => &LEVELS,
@@ -80,7 +89,26 @@ impl Ladder {
             Ladder::V5 => &LEVELS_V5,
             Ladder::V6 => &LEVELS_V6,
             Ladder::V7 => &LEVELS_V7,
-            Ladder::V8 => &LEVELS_V8,
+            Ladder::V8 | Ladder::V10 => &LEVELS_V8,
+        }
+    }
+
+    /// The levels a game on `map` plays on this ladder.
+    pub fn levels_on(self, map: &str) -> &'static [LevelProfile; 10] {
+        match self {
+            Ladder::V10 => LEVELS_V10_PER_MAP
+                .iter()
+                .find(|(m, _)| *m == map)
+                .map_or(self.levels(), |(_, t)| t),
+            _ => self.levels(),
+        }
+    }
+
+    /// The maps this ladder sets levels of its own for (empty: one table for every map).
+    pub fn maps_with_own_levels(self) -> Vec<&'static str> {
+        match self {
+            Ladder::V10 => LEVELS_V10_PER_MAP.iter().map(|(m, _)| *m).collect(),
+            _ => Vec::new(),
         }
     }
 
@@ -88,7 +116,7 @@ impl Ladder {
     /// means what its grading says only on these (v1-v6 on the arena's first rules).
     pub fn graded_on(self) -> Mechanics {
         match self {
-            Ladder::V7 | Ladder::V8 => Mechanics::SC2,
+            Ladder::V7 | Ladder::V8 | Ladder::V10 => Mechanics::SC2,
             _ => Mechanics::default(),
         }
     }
@@ -105,6 +133,7 @@ impl fmt::Display for Ladder {
             Ladder::V6 => "v6",
             Ladder::V7 => "v7",
             Ladder::V8 => "v8",
+            Ladder::V10 => "v10",
         })
     }
 }
@@ -121,8 +150,13 @@ impl std::str::FromStr for Ladder {
             "v6" => Ok(Ladder::V6),
             "v7" => Ok(Ladder::V7),
             "v8" => Ok(Ladder::V8),
+            "v10" => Ok(Ladder::V10),
+            "v9" => Err(
+                "ladder 'v9' was drafted and not frozen (docs/arena.md, \"v9\"): use v1 to v8 or v10"
+                    .to_string(),
+            ),
             other => Err(format!(
-                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7 or v8"
+                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7, v8 or v10"
             )),
         }
     }
@@ -220,8 +254,14 @@ impl Difficulty {
         self.profile_on(Ladder::V1)
     }
 
+    /// The level on a ladder's table for maps it sets no levels of its own for.
     pub fn profile_on(self, ladder: Ladder) -> &'static LevelProfile {
         &ladder.levels()[self.0 as usize - 1]
+    }
+
+    /// The level a game on `map` plays on `ladder`.
+    pub fn profile_on_map(self, ladder: Ladder, map: &str) -> &'static LevelProfile {
+        &ladder.levels_on(map)[self.0 as usize - 1]
     }
 
     /// SC2's names for the API difficulty levels.
@@ -534,6 +574,40 @@ pub static LEVELS_V8: [LevelProfile; 10] = {
     t
 };
 
+/// v8 with the enemy's shares at 8, 9 and 10 of one map's v10 levels.
+const fn v8_above_7(hits: [f32; 3], summaries: [&'static str; 3]) -> [LevelProfile; 10] {
+    let mut t = LEVELS_V8;
+    let mut i = 0;
+    while i < 3 {
+        t[7 + i].hits_per_shot = hits[i];
+        t[7 + i].summary = summaries[i];
+        i += 1;
+    }
+    t
+}
+
+/// The tenth ladder's own levels, per map: each map's drafts of levels 8-10 graded on
+/// its masters among the 46 policies v8 was graded on, the smallest largest step among
+/// those failing no check (docs/arena.md, "v10"; `scripts/ladder-map-drafts.py`).
+#[rustfmt::skip]
+pub static LEVELS_V10_PER_MAP: [(&str, [LevelProfile; 10]); 3] = [
+    ("2s3z", v8_above_7([1.08, 1.14, 1.25], [
+        "level 7, but 8% of the enemy's shots land twice",
+        "level 7, 14% of the enemy's shots land twice",
+        "level 7, 25% of the enemy's shots land twice",
+    ])),
+    ("5m_vs_6m", v8_above_7([1.08, 1.18, 1.40], [
+        "level 7, but 8% of the enemy's shots land twice",
+        "level 7, 18% of the enemy's shots land twice",
+        "level 7, 40% of the enemy's shots land twice",
+    ])),
+    ("8m", v8_above_7([1.08, 1.18, 1.30], [
+        "level 7, but 8% of the enemy's shots land twice",
+        "level 7, 18% of the enemy's shots land twice",
+        "level 7, 30% of the enemy's shots land twice",
+    ])),
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -599,7 +673,7 @@ mod tests {
         assert!(
             "v0".parse::<Ladder>()
                 .unwrap_err()
-                .contains("v1, v2, v3, v4, v5, v6, v7 or v8")
+                .contains("v1, v2, v3, v4, v5, v6, v7, v8 or v10")
         );
         for l in Ladder::ALL {
             assert_eq!(l.to_string().parse::<Ladder>(), Ok(l));
@@ -738,7 +812,8 @@ mod tests {
             assert_eq!(l.graded_on(), Mechanics::default(), "{l}");
         }
         assert_eq!("v7".parse::<Ladder>(), Ok(Ladder::V7));
-        assert!("v9".parse::<Ladder>().unwrap_err().contains("v7 or v8"));
+        assert!("v9".parse::<Ladder>().unwrap_err().contains("not frozen"));
+        assert!("v11".parse::<Ladder>().unwrap_err().contains("v8 or v10"));
     }
 
     #[test]
@@ -758,6 +833,57 @@ mod tests {
         assert_eq!("v8".parse::<Ladder>(), Ok(Ladder::V8));
         assert_eq!(Ladder::V8.to_string(), "v8");
         assert_eq!(Ladder::default(), Ladder::V8);
+    }
+
+    #[test]
+    fn v10_sets_levels_above_seven_per_map_and_plays_v8_elsewhere() {
+        let v8 = Ladder::V8.levels();
+        let shares = |map: &str| -> Vec<f32> {
+            Ladder::V10.levels_on(map)[7..]
+                .iter()
+                .map(|p| p.hits_per_shot)
+                .collect()
+        };
+        assert_eq!(shares("2s3z"), [1.08, 1.14, 1.25]);
+        assert_eq!(shares("5m_vs_6m"), [1.08, 1.18, 1.40]);
+        assert_eq!(shares("8m"), [1.08, 1.18, 1.30]);
+        for map in ["2s3z", "5m_vs_6m", "8m"] {
+            let t = Ladder::V10.levels_on(map);
+            assert_eq!(t[..7], v8[..7], "{map}: levels 1-7 are v8's");
+            for (a, b) in t[7..].iter().zip(&v8[7..]) {
+                assert_eq!(
+                    LevelProfile {
+                        hits_per_shot: b.hits_per_shot,
+                        summary: b.summary,
+                        ..*a
+                    },
+                    *b,
+                    "{map}: only the share of double shots differs above 7"
+                );
+            }
+            assert!(
+                t.windows(2)
+                    .skip(6)
+                    .all(|w| w[0].hits_per_shot < w[1].hits_per_shot)
+            );
+        }
+        for map in ["3m", "MMM2", "protoss_5_vs_5"] {
+            assert_eq!(Ladder::V10.levels_on(map), v8, "{map} plays v8's levels");
+        }
+        assert_eq!(Ladder::V8.levels_on("8m"), v8);
+        assert_eq!(
+            Ladder::V10.maps_with_own_levels(),
+            ["2s3z", "5m_vs_6m", "8m"]
+        );
+        assert_eq!(Ladder::V10.graded_on(), Mechanics::SC2);
+        assert_eq!("v10".parse::<Ladder>(), Ok(Ladder::V10));
+        assert_eq!(Ladder::V10.to_string(), "v10");
+        let ten = Difficulty::new(10).unwrap();
+        assert_eq!(
+            ten.profile_on_map(Ladder::V10, "5m_vs_6m").hits_per_shot,
+            1.40
+        );
+        assert_eq!(ten.profile_on_map(Ladder::V10, "3m").hits_per_shot, 1.25);
     }
 
     #[test]

@@ -350,9 +350,11 @@ impl Env {
 
     /// The level the opponent plays: its ladder's row, or a draft's.
     fn level_profile(&self) -> crate::arena::difficulty::LevelProfile {
-        self.cfg
-            .draft
-            .apply(*self.difficulty.profile_on(self.cfg.ladder))
+        self.cfg.draft.apply(
+            *self
+                .difficulty
+                .profile_on_map(self.cfg.ladder, &self.map.name),
+        )
     }
 
     /// Start a new episode. The same seed gives the same episode.
@@ -1319,6 +1321,24 @@ mod tests {
 
     fn level7() -> LevelProfile {
         *Difficulty::TEST.profile_on(crate::arena::Ladder::default())
+    }
+
+    #[test]
+    fn a_game_plays_its_maps_own_levels_on_ladder_v10() {
+        let ten = Difficulty::new(10).unwrap();
+        let on = |map: &str| {
+            let cfg = EnvConfig {
+                ladder: crate::arena::Ladder::V10,
+                ..EnvConfig::default()
+            };
+            let mut e = Env::new(crate::arena::map_by_name(map).unwrap(), cfg);
+            e.set_difficulty(ten);
+            e.level_profile().hits_per_shot
+        };
+        assert_eq!(on("5m_vs_6m"), 1.40);
+        assert_eq!(on("8m"), 1.30);
+        assert_eq!(on("2s3z"), 1.25);
+        assert_eq!(on("3m"), 1.25, "a map without levels of its own plays v8's");
     }
 
     #[test]
