@@ -453,7 +453,8 @@ fn td_lambda_by_hand() {
 /// The fused kernels (agent network, CGRPA) take the same training step as libtorch's
 /// composed ops and autograd (the reference), for every mixer and CGRPA with its default
 /// and with other coefficients (a policy-gradient term, a detached advantage, T != 1,
-/// the target's own argmax), QMIX with one hypernetwork layer, on one and two threads.
+/// the target's own argmax, a policy network), QMIX with one hypernetwork layer, on one
+/// and two threads.
 #[test]
 fn the_fused_kernels_take_the_same_step_as_libtorch() {
     use clmarl::train::config::cgrpa::TargetArgmax;
@@ -463,6 +464,7 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
         "qmix+cgrpa",
         "cgrpa-options",
         "cgrpa-detached",
+        "cgrpa-network",
         "cl-marl-ref",
         "qmix-one-hyper-layer",
         "vdn",
@@ -481,6 +483,10 @@ fn the_fused_kernels_take_the_same_step_as_libtorch() {
             cfg.cgrpa.beta = 0.1;
             cfg.cgrpa.target_argmax = TargetArgmax::Target;
             cfg.cgrpa.detach_advantage = method == "cgrpa-detached";
+            if method == "cgrpa-network" {
+                // pi_i as a network of its own: the fused agent kernel runs it too.
+                cfg.cgrpa.policy = clmarl::train::config::cgrpa::PolicySource::Network;
+            }
         } else {
             cfg.apply_method(method).unwrap();
         }

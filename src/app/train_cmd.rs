@@ -241,12 +241,6 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig> {
             "note: cgrpa.losses = \"split\" trains on libtorch's ops (fused_kernels = false): the fused kernels train the networks jointly"
         );
     }
-    if cfg.fused_kernels && cfg.cgrpa.policy == crate::train::config::cgrpa::PolicySource::Network {
-        cfg.fused_kernels = false;
-        eprintln!(
-            "note: cgrpa.policy = \"network\" trains on libtorch's ops (fused_kernels = false): the fused kernels hold no policy network"
-        );
-    }
     // A ladder's levels other than 7 were graded on one set of mechanics; say so when
     // the run plays another (an ablation may mean to).
     if cfg.env.mechanics != cfg.env.ladder.graded_on() {

@@ -409,7 +409,7 @@ impl Learner {
         let spec = self.spec();
         self.optimizer.zero_grad();
         let b = bt.reward.size()[0];
-        let (parts, agent_grads) = if self.threads >= 2 && b >= 2 {
+        let (parts, fused_grads) = if self.threads >= 2 && b >= 2 {
             let (first, second) = bt.split(b / 2);
             let shared = self.shared_nets();
             let worker_spec = spec.clone();
@@ -425,18 +425,16 @@ impl Learner {
                 let (stats, grads) = backward_on(&spec, &nets, &first, &norms);
                 let (other, other_grads) =
                     worker.join().expect("the learner's second thread panicked");
-                // First half + second half, in that order: deterministic.
-                let grads = match (grads, other_grads) {
-                    (Some(a), Some(b)) => Some(a.plus(&b)),
-                    (a, b) => a.or(b),
-                };
-                (stats + other, grads)
+                (stats + other, grads.plus(other_grads))
             })
         } else {
             backward_on(&spec, &self.nets(), &bt, &norms)
         };
-        if let Some(grads) = agent_grads {
+        if let Some(grads) = fused_grads.agent {
             self.agent.accumulate_grads(&grads);
+        }
+        if let (Some(policy), Some(grads)) = (&self.policy, fused_grads.policy) {
+            policy.accumulate_grads(&grads);
         }
         let mut stats = parts.finish();
         if !stats.loss.is_finite() {
@@ -610,31 +608,59 @@ impl PartStats {
     }
 }
 
+/// The gradients the fused agent kernel computes as data, for the caller to add to the
+/// parameters: the agent network's, and CGRPA's policy network's where it has one.
+#[derive(Default)]
+struct FusedGrads {
+    agent: Option<AgentParams>,
+    policy: Option<AgentParams>,
+}
+
+impl FusedGrads {
+    /// This part's gradients + the other part's, in that order: deterministic.
+    fn plus(self, other: FusedGrads) -> FusedGrads {
+        let sum = |a: Option<AgentParams>, b: Option<AgentParams>| match (a, b) {
+            (Some(a), Some(b)) => Some(a.plus(&b)),
+            (a, b) => a.or(b),
+        };
+        FusedGrads {
+            agent: sum(self.agent, other.agent),
+            policy: sum(self.policy, other.policy),
+        }
+    }
+}
+
 /// `loss_on`, then its gradients into the parameters unless the loss is not finite (the
-/// caller refuses the step then). With the fused agent its gradients come back as data
-/// (the caller adds the parts' sum to the parameters).
+/// caller refuses the step then). With the fused agent kernel the networks' gradients
+/// come back as data (the caller adds the parts' sum to the parameters).
 fn backward_on(
     spec: &LossSpec,
     nets: &Nets,
     bt: &BatchTensors,
     norms: &Norms,
-) -> (PartStats, Option<AgentParams>) {
+) -> (PartStats, FusedGrads) {
     let (loss, stats, traces) = loss_on(spec, nets, bt, norms);
     if !stats.loss.is_finite() {
-        return (stats, None);
+        return (stats, FusedGrads::default());
     }
     loss.backward();
     // CGRPA's kernel first: its gradient of the utilities reaches the agent's Q.
     if let Some(cgrpa) = &traces.cgrpa {
         cgrpa.backward();
     }
-    (stats, traces.agent.map(|t| t.backward()))
+    let grads = FusedGrads {
+        agent: traces.agent.map(|t| t.backward()),
+        policy: traces.policy.map(|t| t.backward()),
+    };
+    (stats, grads)
 }
 
 /// The fused kernels' records of a loss, for the backward passes that follow libtorch's.
 #[derive(Default)]
 struct Traces {
     agent: Option<AgentTrace>,
+    /// CGRPA's policy network, where it has one (the same kernel as the agent's).
+    policy: Option<AgentTrace>,
     cgrpa: Option<CgrpaTrace>,
 }
 
@@ -718,11 +744,11 @@ enum Compute {
 impl Compute {
     /// The fused kernels where the config asks for them and the tensors are on the CPU.
     fn choose(cfg: &LearnerConfig, device: Device) -> Compute {
-        // Algorithm 2's split routes each term's gradient to one network, and a policy
-        // network is one the fused kernels do not hold: both run on libtorch's ops.
+        // Algorithm 2's split routes each term's gradient to one network, which the
+        // fused CGRPA kernel does not: it runs on libtorch's ops. A policy network runs on
+        // the fused agent kernel, and CGRPA's terms over its logits on libtorch's ops.
         let split = cfg.cgrpa.losses == CgrpaLosses::Split;
-        let policy_net = cfg.cgrpa.policy == PolicySource::Network;
-        if cfg.fused_kernels && device == Device::Cpu && !split && !policy_net {
+        if cfg.fused_kernels && device == Device::Cpu && !split {
             Compute::Fused {
                 packed: cfg.packed_sequences,
             }
@@ -742,7 +768,8 @@ impl Compute {
 
     /// CGRPA's paper terms on the online side (utilities `chosen` [N, n]) and the
     /// mixing to build Q_tot with; the fused path also gives the chosen utilities to
-    /// build it on (its cut leaves). The kernel runs on QMIX's weights only.
+    /// build it on (its cut leaves). The kernel runs on QMIX's weights with pi_i as
+    /// softmax(Q_i) only (a policy network's logits take libtorch's ops).
     fn cgrpa_online(
         self,
         cfg: &CgrpaConfig,
@@ -752,7 +779,7 @@ impl Compute {
         trace: &mut Option<CgrpaTrace>,
     ) -> (Mixing, Option<Tensor>, CgrpaTerms) {
         match (self, mixing) {
-            (Compute::Fused { .. }, Mixing::Qmix(weights)) => {
+            (Compute::Fused { .. }, Mixing::Qmix(weights)) if at.logits.is_none() => {
                 let on = fused_cgrpa::online(cfg, &weights, at.q_all, at.avail, at.actions);
                 *trace = Some(on.trace);
                 (Mixing::Qmix(on.weights), Some(on.chosen), on.terms)
@@ -774,7 +801,7 @@ impl Compute {
         chosen: &Tensor,
     ) -> Tensor {
         match (self, mixing) {
-            (Compute::Fused { .. }, Mixing::Qmix(weights)) => {
+            (Compute::Fused { .. }, Mixing::Qmix(weights)) if at.logits.is_none() => {
                 fused_cgrpa::target_advantage(cfg, weights, at.q_all, at.avail, at.actions)
             }
             _ => {
@@ -974,7 +1001,9 @@ fn loss_on(
     let mut traces = Traces::default();
     let packed = spec.compute.agent_inputs(bt);
     let mac_out = agent_utilities(nets.agent, bt, packed.as_ref(), Some(&mut traces.agent));
-    let policy_out = nets.policy.map(|p| p.forward_seq(&bt.inputs));
+    let policy_out = nets
+        .policy
+        .map(|p| agent_utilities(p, bt, packed.as_ref(), Some(&mut traces.policy)));
     let s = Steps::new(bt, n, na, mac_out, policy_out);
     let (q_tot, cg) = online_q_tot(spec, nets, bt, &s, &mut traces.cgrpa);
     let target = tch::no_grad(|| target_values(spec, nets, bt, &s, packed.as_ref()));
