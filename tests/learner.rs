@@ -163,13 +163,20 @@ fn batched_counterfactuals_equal_a_slow_loop() {
 fn fused_cgrpa_terms_equal_the_tensor_version_and_its_gradients() {
     use clmarl::train::config::cgrpa::GroupPolicy;
     // Agent 1 may not take action 4, which the others may: the two group policies differ.
+    // With pi_i a policy network's (`cgrpa.policy = "network"`), the kernel reads its
+    // logits, and its gradients go to them (the KL's and log pi's) and to Q (A's).
     for group in [GroupPolicy::LivingMean, GroupPolicy::Available] {
-        fused_cgrpa_equals_the_tensor_version(group);
+        for network in [false, true] {
+            fused_cgrpa_equals_the_tensor_version(group, network);
+        }
     }
 }
 
-fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::GroupPolicy) {
-    use clmarl::train::learn::fused_cgrpa;
+fn fused_cgrpa_equals_the_tensor_version(
+    group: clmarl::train::config::cgrpa::GroupPolicy,
+    network: bool,
+) {
+    use clmarl::train::learn::fused_cgrpa::{self, Scores};
     use clmarl::train::learn::mixers::Mixing;
     setup();
     let (vs, m) = mixer(4, 6, 3);
@@ -192,12 +199,26 @@ fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::Gr
         group_policy: group,
         ..cfg()
     };
-    let (up_a, up_k) = (
+    let (up_a, up_k, up_lp) = (
         Tensor::randn([nb, n], (Kind::Float, Device::Cpu)),
         Tensor::randn([nb, n], (Kind::Float, Device::Cpu)),
+        Tensor::randn([nb, n, na], (Kind::Float, Device::Cpu)) * &avail,
     );
+    let logits = network
+        .then(|| Tensor::randn([nb, n, na], (Kind::Float, Device::Cpu)).set_requires_grad(true));
+    let scores = Scores {
+        q_all: &q_all,
+        logits: logits.as_ref(),
+    };
     let mut params: Vec<Tensor> = vs.trainable_variables();
+    params.extend(logits.iter().map(Tensor::shallow_clone));
     params.push(q_all.shallow_clone());
+    // The loss: A, KL and log pi each weighted by a random upstream gradient.
+    let upstream = |adv: &Tensor, kl: &Tensor, log_pi: &Tensor| {
+        (adv * &up_a).sum(Kind::Float)
+            + (kl * &up_k).sum(Kind::Float)
+            + (log_pi * &up_lp).sum(Kind::Float)
+    };
     let zero_grads = |ps: &[Tensor]| {
         for p in ps {
             let mut g = p.grad();
@@ -214,17 +235,28 @@ fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::Gr
         unreachable!()
     };
     let chosen = q_all.gather(2, &actions.unsqueeze(2), false).squeeze_dim(2);
-    let (t, _) = cgrpa_paper(&c, &Mixing::Qmix(w), &q_all, None, &avail, &chosen);
-    ((&t.advantage * &up_a).sum(Kind::Float) + (&t.kl * &up_k).sum(Kind::Float)).backward();
+    let (t, _) = cgrpa_paper(
+        &c,
+        &Mixing::Qmix(w),
+        &q_all,
+        logits.as_ref(),
+        &avail,
+        &chosen,
+    );
+    upstream(&t.advantage, &t.kl, t.log_pi.as_ref().unwrap()).backward();
     let g_ref = take_grads(&params);
     // Fused.
     zero_grads(&params);
     let Mixing::Qmix(w) = m.mixing(&states) else {
         unreachable!()
     };
-    let on = fused_cgrpa::online(&c, &w, &q_all, &avail, &actions);
-    ((&on.terms.advantage * &up_a).sum(Kind::Float) + (&on.terms.kl * &up_k).sum(Kind::Float))
-        .backward();
+    let on = fused_cgrpa::online(&c, &w, scores, &avail, &actions);
+    upstream(
+        &on.terms.advantage,
+        &on.terms.kl,
+        on.terms.log_pi.as_ref().unwrap(),
+    )
+    .backward();
     on.trace.backward();
     let g_fused = take_grads(&params);
     assert!(
@@ -232,7 +264,7 @@ fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::Gr
         "advantage"
     );
     assert!(max_abs(&(&on.terms.kl - t.kl.detach())) < 1e-5, "KL");
-    let lp_gap = (on.terms.log_pi.unwrap() - t.log_pi.unwrap().detach()) * &avail;
+    let lp_gap = (on.terms.log_pi.as_ref().unwrap() - t.log_pi.unwrap().detach()) * &avail;
     assert!(max_abs(&lp_gap) < 1e-5, "log pi");
     // Without that term no loss reads log pi, and the fused side keeps none.
     let no_pg = CgrpaConfig { pg_coef: 0.0, ..c };
@@ -240,7 +272,7 @@ fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::Gr
         unreachable!()
     };
     assert!(
-        fused_cgrpa::online(&no_pg, &w, &q_all, &avail, &actions)
+        fused_cgrpa::online(&no_pg, &w, scores, &avail, &actions)
             .terms
             .log_pi
             .is_none()
@@ -264,6 +296,18 @@ fn fused_cgrpa_equals_the_tensor_version(group: clmarl::train::config::cgrpa::Gr
         max_abs(g_ref.last().unwrap()) > 1e-3,
         "q_all has a gradient"
     );
+    if let Some(l) = &logits {
+        assert!(max_abs(&l.grad()) > 1e-3, "the logits have a gradient");
+        // The target side reads the same advantage.
+        let Mixing::Qmix(w) = m.mixing(&states) else {
+            unreachable!()
+        };
+        let target = fused_cgrpa::target_advantage(&c, &w, scores, &avail, &actions);
+        assert!(
+            max_abs(&(target - t.advantage.detach())) < 1e-5,
+            "target side"
+        );
+    }
     // VDN: B_i = sum_j q_j + E_pi[Q_i] - q_i.
     let pi = q_all.softmax(-1, Kind::Float);
     let vdn = Mixing::Vdn;

@@ -49,6 +49,7 @@ impl Cut {
 /// no copy of the utilities or the mixer's weights is made.
 struct CgHost {
     q: HostValues,
+    logits: Option<HostValues>,
     avail: HostValues,
     chosen: Vec<i64>,
     w1: HostValues,
@@ -58,10 +59,11 @@ struct CgHost {
 }
 
 impl CgHost {
-    fn of(weights: &MixWeights, q_all: &Tensor, avail: &Tensor, chosen: &Tensor) -> CgHost {
+    fn of(weights: &MixWeights, at: Scores, avail: &Tensor, chosen: &Tensor) -> CgHost {
         let [w1, b1, wf, v] = weights.parts().map(|p| HostValues::of(&p.detach()));
         CgHost {
-            q: HostValues::of(&q_all.detach()),
+            q: HostValues::of(&at.q_all.detach()),
+            logits: at.logits.map(|l| HostValues::of(&l.detach())),
             avail: HostValues::of(avail),
             chosen: Vec::try_from(chosen.contiguous().view([-1])).expect("i64 actions"),
             w1,
@@ -74,6 +76,7 @@ impl CgHost {
     fn inputs(&self) -> CgInputs<'_> {
         CgInputs {
             q: self.q.as_slice(),
+            logits: self.logits.as_ref().map(HostValues::as_slice),
             avail: self.avail.as_slice(),
             chosen: &self.chosen,
             w1: self.w1.as_slice(),
@@ -112,19 +115,29 @@ pub struct OnlineTerms {
     pub trace: CgrpaTrace,
 }
 
-/// Shapes: weights for N states, q_all and avail [N, n, A], actions [N, n].
+/// The utilities [N, n, A], and a policy network's logits [N, n, A] where pi_i is one
+/// (`cgrpa.policy = "network"`; else pi_i is the softmax of the utilities).
+#[derive(Clone, Copy)]
+pub struct Scores<'a> {
+    pub q_all: &'a Tensor,
+    pub logits: Option<&'a Tensor>,
+}
+
+/// Shapes: weights for N states, avail [N, n, A], actions [N, n].
 pub fn online(
     cfg: &CgrpaConfig,
     weights: &MixWeights,
-    q_all: &Tensor,
+    at: Scores,
     avail: &Tensor,
     actions: &Tensor,
 ) -> OnlineTerms {
+    let q_all = at.q_all;
     let shape = shape_of(weights, q_all);
     let set = settings(cfg);
     let q = Cut::new(q_all);
+    let logits = at.logits.map(Cut::new);
     let w = weights.parts().map(Cut::new);
-    let data = CgHost::of(weights, q_all, avail, actions);
+    let data = CgHost::of(weights, at, avail, actions);
     let fwd = kernels::cgrpa::forward(shape, set, &data.inputs());
     let (nb, n, na) = (shape.rows as i64, shape.agents as i64, shape.actions as i64);
     let leaf = |v: &[f32], dims: &[i64]| Tensor::from_slice(v).view(dims).set_requires_grad(true);
@@ -150,6 +163,7 @@ pub fn online(
         weights: leaves,
         trace: CgrpaTrace {
             q,
+            logits,
             w,
             outputs: (advantage, kl, log_pi),
             data,
@@ -164,12 +178,12 @@ pub fn online(
 pub fn target_advantage(
     cfg: &CgrpaConfig,
     weights: &MixWeights,
-    q_all: &Tensor,
+    at: Scores,
     avail: &Tensor,
     chosen: &Tensor,
 ) -> Tensor {
-    let shape = shape_of(weights, q_all);
-    let data = CgHost::of(weights, q_all, avail, chosen);
+    let shape = shape_of(weights, at.q_all);
+    let data = CgHost::of(weights, at, avail, chosen);
     let fwd = kernels::cgrpa::forward_values(shape, settings(cfg), &data.inputs());
     Tensor::from_slice(&fwd.advantage).view([shape.rows as i64, shape.agents as i64])
 }
@@ -177,6 +191,8 @@ pub fn target_advantage(
 /// What the online side's backward needs.
 pub struct CgrpaTrace {
     q: Cut,
+    /// The policy network's logits, where pi_i is one.
+    logits: Option<Cut>,
     w: [Cut; 4],
     /// Leaves: A, KL, log pi (when the loss has a policy-gradient term).
     outputs: (Tensor, Tensor, Option<Tensor>),
@@ -213,6 +229,9 @@ impl CgrpaTrace {
         let as_tensor =
             |v: &[f32], like: &Tensor| Tensor::from_slice(v).view(like.size().as_slice());
         let mut carried = vec![self.q.carry(as_tensor(&g.q, &self.q.leaf))];
+        if let Some(cut) = &self.logits {
+            carried.push(cut.carry(as_tensor(&g.logits, &cut.leaf)));
+        }
         for (cut, gv) in self.w.iter().zip([&g.w1, &g.b1, &g.wf, &g.v]) {
             carried.push(cut.carry(as_tensor(gv, &cut.leaf)));
         }

@@ -746,7 +746,7 @@ impl Compute {
     fn choose(cfg: &LearnerConfig, device: Device) -> Compute {
         // Algorithm 2's split routes each term's gradient to one network, which the
         // fused CGRPA kernel does not: it runs on libtorch's ops. A policy network runs on
-        // the fused agent kernel, and CGRPA's terms over its logits on libtorch's ops.
+        // the fused agent kernel as Q does, and CGRPA's kernel reads its logits.
         let split = cfg.cgrpa.losses == CgrpaLosses::Split;
         if cfg.fused_kernels && device == Device::Cpu && !split {
             Compute::Fused {
@@ -768,8 +768,7 @@ impl Compute {
 
     /// CGRPA's paper terms on the online side (utilities `chosen` [N, n]) and the
     /// mixing to build Q_tot with; the fused path also gives the chosen utilities to
-    /// build it on (its cut leaves). The kernel runs on QMIX's weights with pi_i as
-    /// softmax(Q_i) only (a policy network's logits take libtorch's ops).
+    /// build it on (its cut leaves). The kernel runs on QMIX's weights.
     fn cgrpa_online(
         self,
         cfg: &CgrpaConfig,
@@ -779,8 +778,8 @@ impl Compute {
         trace: &mut Option<CgrpaTrace>,
     ) -> (Mixing, Option<Tensor>, CgrpaTerms) {
         match (self, mixing) {
-            (Compute::Fused { .. }, Mixing::Qmix(weights)) if at.logits.is_none() => {
-                let on = fused_cgrpa::online(cfg, &weights, at.q_all, at.avail, at.actions);
+            (Compute::Fused { .. }, Mixing::Qmix(weights)) => {
+                let on = fused_cgrpa::online(cfg, &weights, at.scores(), at.avail, at.actions);
                 *trace = Some(on.trace);
                 (Mixing::Qmix(on.weights), Some(on.chosen), on.terms)
             }
@@ -801,8 +800,8 @@ impl Compute {
         chosen: &Tensor,
     ) -> Tensor {
         match (self, mixing) {
-            (Compute::Fused { .. }, Mixing::Qmix(weights)) if at.logits.is_none() => {
-                fused_cgrpa::target_advantage(cfg, weights, at.q_all, at.avail, at.actions)
+            (Compute::Fused { .. }, Mixing::Qmix(weights)) => {
+                fused_cgrpa::target_advantage(cfg, weights, at.scores(), at.avail, at.actions)
             }
             _ => {
                 cgrpa_paper(cfg, mixing, at.q_all, at.logits, at.avail, chosen)
@@ -822,6 +821,15 @@ struct CgrpaInputs<'a> {
     logits: Option<&'a Tensor>,
     avail: &'a Tensor,
     actions: &'a Tensor,
+}
+
+impl CgrpaInputs<'_> {
+    fn scores(&self) -> fused_cgrpa::Scores<'_> {
+        fused_cgrpa::Scores {
+            q_all: self.q_all,
+            logits: self.logits,
+        }
+    }
 }
 
 /// The agents' utilities for every step [B, T+1, n, A]: the fused kernel on its packed

@@ -43,6 +43,8 @@ impl Row<'_> {
 /// One row's gradients: slices of `CgGrads`.
 struct RowGrads<'a> {
     q: &'a mut [f32],
+    /// The policy network's logits' (None where pi_i is softmax(Q_i)).
+    logits: Option<&'a mut [f32]>,
     w1: &'a mut [f32],
     b1: &'a mut [f32],
     wf: &'a mut [f32],
@@ -95,8 +97,10 @@ pub(super) fn backward_rows(
         actions: na,
         embed: e,
     } = s;
+    let network = x.logits.is_some();
     let mut out = CgGrads {
         q: vec![0.0; rows * n * na],
+        logits: vec![0.0; if network { rows * n * na } else { 0 }],
         w1: vec![0.0; rows * n * e],
         b1: vec![0.0; rows * e],
         wf: vec![0.0; rows * e],
@@ -141,6 +145,7 @@ pub(super) fn backward_rows(
             None => w.g_lp.fill(0.0),
         }
         let grads = RowGrads {
+            logits: network.then(|| &mut out.logits[cell.clone()]),
             q: &mut out.q[cell],
             w1: &mut out.w1[r * n * e..(r + 1) * n * e],
             b1: &mut out.b1[r * e..(r + 1) * e],
@@ -169,16 +174,19 @@ fn backward_row(
     w: &mut Scratch,
 ) {
     let n = row.n;
+    // A policy network's pi enters A detached: A's gradient reaches neither pi (through
+    // B_i) nor KL (through alpha), only Q and the mixer.
+    let network = grads.logits.is_some();
     // A_i = alive (Q_tot - B_i - alpha KL_i).
     let g_qtot: f32 = (0..n).map(|i| row.alive(i) * row.g_adv[i]).sum();
-    kl_backward(set, row, w);
+    kl_backward(set, row, network, w);
     let e = c.len();
     for i in 0..n {
         let g_b = -row.alive(i) * row.g_adv[i];
         if g_b != 0.0 {
             baseline_backward(
                 i,
-                g_b,
+                (g_b, network),
                 row,
                 sums,
                 (&w1[i * e..(i + 1) * e], wf),
@@ -188,13 +196,14 @@ fn backward_row(
         }
     }
     mixer_backward(g_qtot, (c, w1, wf), &mut grads, w);
-    softmax_backward(set.temperature, row, grads.q, w);
+    softmax_backward(set.temperature, row, (grads.q, grads.logits), w);
 }
 
 /// KL_i = alive sum_a avail pi (log pi - log pi_g), with pi_g the living agents' mean
-/// policy renormalised on agent i's available actions: into `w.g_pi` and `w.g_lp`.
+/// policy renormalised on agent i's available actions: into `w.g_pi` and `w.g_lp`
+/// (with a policy network, the KL's own gradient only: A's alpha KL_i is detached).
 #[inline(always)]
-fn kl_backward(set: CgSettings, row: Row, w: &mut Scratch) {
+fn kl_backward(set: CgSettings, row: Row, network: bool, w: &mut Scratch) {
     let Row { n, na, av, pi, .. } = row;
     let (lp, lg) = (row.log_pi, row.log_pi_g);
     group_policy(
@@ -207,7 +216,12 @@ fn kl_backward(set: CgSettings, row: Row, w: &mut Scratch) {
     let (pi_g, g_pi_g, counts) = (&w.pi_g, &mut w.g_pi_g, &w.group_counts);
     g_pi_g.fill(0.0);
     for i in 0..n {
-        let g_kl_i = row.alive(i) * (row.g_kl[i] - set.alpha * row.g_adv[i]);
+        let through_a = if network {
+            0.0
+        } else {
+            set.alpha * row.g_adv[i]
+        };
+        let g_kl_i = row.alive(i) * (row.g_kl[i] - through_a);
         if g_kl_i == 0.0 {
             continue;
         }
@@ -249,11 +263,11 @@ fn kl_backward(set: CgSettings, row: Row, w: &mut Scratch) {
 }
 
 /// B_i = sum_a pi F(i, a) for one agent whose baseline has gradient `g_b`, through the
-/// forward pass's sums.
+/// forward pass's sums (pi detached where it is a policy network's).
 #[inline(always)]
 fn baseline_backward(
     i: usize,
-    g_b: f32,
+    (g_b, pi_detached): (f32, bool),
     row: Row,
     sums: &VariantSums,
     (u, wf): (&[f32], &[f32]),
@@ -277,7 +291,9 @@ fn baseline_backward(
         if row.pi[k] == 0.0 {
             continue;
         }
-        w.g_pi[k] += g_b * row.variant[k];
+        if !pi_detached {
+            w.g_pi[k] += g_b * row.variant[k];
+        }
         let g_d = g_b * row.pi[k] * sums.d_value[row.slot * n * na + k];
         grads.q[k] += g_d;
         w.g_chosen[i] -= g_d;
@@ -318,10 +334,16 @@ fn mixer_backward(
     }
 }
 
-/// log pi = z - logsumexp(z) over available actions, z = Q / T; the chosen utilities'
-/// gradient joins at the chosen actions.
+/// log pi = z - logsumexp(z) over available actions, z = scores / T (into the logits'
+/// gradient where a policy network gives the scores, else Q's); the chosen utilities'
+/// gradient joins Q's at the chosen actions.
 #[inline(always)]
-fn softmax_backward(temperature: f32, row: Row, g_q: &mut [f32], w: &mut Scratch) {
+fn softmax_backward(
+    temperature: f32,
+    row: Row,
+    (g_q, g_logits): (&mut [f32], Option<&mut [f32]>),
+    w: &mut Scratch,
+) {
     let Row {
         n,
         na,
@@ -330,6 +352,10 @@ fn softmax_backward(temperature: f32, row: Row, g_q: &mut [f32], w: &mut Scratch
         chosen,
         ..
     } = row;
+    let g_scores = match g_logits {
+        Some(g) => g,
+        None => &mut *g_q,
+    };
     for i in 0..n {
         let span = i * na..(i + 1) * na;
         let mut sum = 0f32;
@@ -341,9 +367,11 @@ fn softmax_backward(temperature: f32, row: Row, g_q: &mut [f32], w: &mut Scratch
         }
         for k in span {
             if av[k] != 0.0 {
-                g_q[k] += (w.g_lp[k] - pi[k] * sum) / temperature;
+                g_scores[k] += (w.g_lp[k] - pi[k] * sum) / temperature;
             }
         }
+    }
+    for i in 0..n {
         g_q[i * na + chosen[i] as usize] += w.g_chosen[i];
     }
 }

@@ -361,7 +361,8 @@ unsafe fn forward_row<const SUMS: bool, X: ExpLanes>(
 ) {
     let (n, na, e) = (s.agents, s.actions, s.embed);
     let cell = r * n * na..(r + 1) * n * na;
-    let (q, av) = (&x.q[cell.clone()], &x.avail[cell]);
+    let (q, av) = (&x.q[cell.clone()], &x.avail[cell.clone()]);
+    let scores = x.logits.map_or(q, |l| &l[cell]);
     let w1 = &x.w1[r * n * e..(r + 1) * n * e];
     let (b1, wf, v) = (&x.b1[r * e..(r + 1) * e], &x.wf[r * e..(r + 1) * e], x.v[r]);
     for i in 0..n {
@@ -376,7 +377,13 @@ unsafe fn forward_row<const SUMS: bool, X: ExpLanes>(
             (*el, *sl) = elu_and_slope(ck);
         }
     }
-    softmax_policies(o.log_pi, o.pi, &mut w.spread, (q, av, na), set.temperature);
+    softmax_policies(
+        o.log_pi,
+        o.pi,
+        &mut w.spread,
+        (scores, av, na),
+        set.temperature,
+    );
     let alive = |i: usize| av[i * na + 1];
     for i in 0..n {
         let agent = i * na..(i + 1) * na;
@@ -427,7 +434,8 @@ fn mixer_input(c: &mut [f32], b1: &[f32], w1: &[f32], chosen: &[f32]) {
     }
 }
 
-/// pi_i = softmax(Q_i / T) over agent i's available actions, and log pi_i. The
+/// pi_i = softmax(scores_i / T) over agent i's available actions (the scores Q_i, or a
+/// policy network's logits), and log pi_i. The
 /// transcendental parts run over the whole row at once (branch-free, so they
 /// vectorise), with each agent's maximum and normaliser spread over its actions.
 #[inline(always)]

@@ -25,6 +25,11 @@
 //! `learner::cgrpa_paper` is the same computation in tensor ops (the reference the tests
 //! compare against).
 //!
+//! Where pi_i is a policy network of its own (`cgrpa.policy = "network"`), pi_i is the
+//! softmax of its logits instead of Q_i's and enters B_i and A_i detached, as in the
+//! tensor version: the KL's and log pi's gradients go to the logits alone, and A's to Q
+//! and the mixer's weights alone.
+//!
 //! `forward.rs` and `backward.rs` hold the passes, one named function per stage of the
 //! equations above; this file the types, the SIMD entry points and what both passes share.
 //!
@@ -70,6 +75,9 @@ pub struct CgSettings {
 #[derive(Debug, Clone, Copy)]
 pub struct CgInputs<'a> {
     pub q: &'a [f32],
+    /// A policy network's logits [rows, agents, actions], whose softmax is pi_i in
+    /// place of Q_i's (None: pi_i = softmax(Q_i / T)).
+    pub logits: Option<&'a [f32]>,
     pub avail: &'a [f32],
     pub chosen: &'a [i64],
     pub w1: &'a [f32],
@@ -82,6 +90,7 @@ pub struct CgInputs<'a> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CgData {
     pub q: Vec<f32>,
+    pub logits: Option<Vec<f32>>,
     pub avail: Vec<f32>,
     pub chosen: Vec<i64>,
     pub w1: Vec<f32>,
@@ -94,6 +103,7 @@ impl CgData {
     pub fn inputs(&self) -> CgInputs<'_> {
         CgInputs {
             q: &self.q,
+            logits: self.logits.as_deref(),
             avail: &self.avail,
             chosen: &self.chosen,
             w1: &self.w1,
@@ -110,6 +120,9 @@ impl CgShape {
         assert!(a >= 2, "CGRPA needs the no-op and stop actions");
         assert_eq!(x.q.len(), r * n * a, "q is [rows, agents, actions]");
         assert_eq!(x.avail.len(), r * n * a, "avail is [rows, agents, actions]");
+        if let Some(l) = x.logits {
+            assert_eq!(l.len(), r * n * a, "logits are [rows, agents, actions]");
+        }
         assert_eq!(x.chosen.len(), r * n, "chosen is [rows, agents]");
         assert_eq!(x.w1.len(), r * n * e, "w1 is [rows, agents, embed]");
         assert_eq!(x.b1.len(), r * e, "b1 is [rows, embed]");
@@ -162,6 +175,8 @@ struct VariantSums {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CgGrads {
     pub q: Vec<f32>,
+    /// The policy network's logits' (empty where pi_i is softmax(Q_i)).
+    pub logits: Vec<f32>,
     pub w1: Vec<f32>,
     pub b1: Vec<f32>,
     pub wf: Vec<f32>,
@@ -406,6 +421,7 @@ mod tests {
         q[4] = q[3];
         Case {
             q,
+            logits: None,
             avail,
             chosen,
             w1,
