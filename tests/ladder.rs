@@ -150,3 +150,55 @@ fn ladder_v8_grades_its_held_out_policies_as_v7_does_and_no_worse() {
     let (v7, _) = failed_on("v7");
     assert_eq!(v7, v8, "v8 fails a check v7 passes, or the reverse");
 }
+
+/// The one check ladder v10 fails on its policies (docs/arena.md, "v10"): the 46 of v8's
+/// list it was set on and 11 held-out policies trained after its rule. Its levels 1-7 are
+/// v8's, so the 5m_vs_6m policy that loses to timeouts at level 1 fails as on v8; every
+/// map's checks pass. On the same 57 v8 fails that check and three more, so v10 fails
+/// none that v8 passes and fewer, the rule by which it became the default.
+const KNOWN_V10_FAILURES: [&str; 1] =
+    ["5m_vs_6m s6 992k [tuned on for v10]: no level harder than the one above it beyond noise"];
+
+const KNOWN_V8_FAILURES_ON_V10S_POLICIES: [&str; 4] = [
+    "5m_vs_6m: the masters' median at level 10 is at most 0.2",
+    "8m: no step of the masters' median drops more than 0.4",
+    "8m: the masters' median at level 10 is at most 0.2",
+    "5m_vs_6m s6 992k [tuned on for v10]: no level harder than the one above it beyond noise",
+];
+
+#[test]
+fn ladder_v10_grades_its_held_out_policies_and_fails_fewer_checks_than_v8() {
+    let file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/results/ladder-v10-policies.toml"
+    );
+    let graded = |ladder: &str| -> serde_json::Value {
+        let out = clmarl(&["grade-ladder", file, "--ladder", ladder, "--json"]);
+        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let failed = |v: &serde_json::Value| -> Vec<String> {
+        v["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| !c["passed"].as_bool().unwrap())
+            .map(|c| c["what"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let v10 = graded("v10");
+    let policies = v10["policies"].as_array().unwrap();
+    let held_out = policies
+        .iter()
+        .filter(|p| p["name"].as_str().unwrap().contains("held out for v10"))
+        .count();
+    assert_eq!((policies.len(), held_out), (57, 11));
+    assert_eq!(
+        failed(&v10),
+        KNOWN_V10_FAILURES,
+        "the failures docs/arena.md reports changed"
+    );
+    let v8 = failed(&graded("v8"));
+    assert_eq!(v8, KNOWN_V8_FAILURES_ON_V10S_POLICIES);
+    assert!(failed(&v10).iter().all(|f| v8.contains(f)));
+}

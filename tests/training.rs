@@ -569,7 +569,7 @@ fn one_update_follows_every_episodes_per_update_episodes() {
     );
 }
 
-/// New runs play ladder v8 on the mechanics it was graded on (SC2's), and say nothing
+/// New runs play ladder v10 on the mechanics it was graded on (SC2's), and say nothing
 /// about it; a run that plays another game than its ladder was graded on is told so,
 /// and its config records what it played.
 #[test]
@@ -580,12 +580,12 @@ fn a_run_is_told_when_its_ladder_was_graded_on_other_mechanics() {
     let (cfg, said) = run("new", &[]);
     assert_eq!(
         (cfg.env.ladder, cfg.env.mechanics),
-        (Ladder::V8, Mechanics::SC2)
+        (Ladder::V10, Mechanics::SC2)
     );
     assert!(!said.contains("was graded on"), "{said}");
     let (cfg, said) = run("first-rules", &["--set", "env.mechanics=arena"]);
     assert_eq!(cfg.env.mechanics, Mechanics::default());
-    assert!(said.contains("ladder v8 was graded on SC2's mechanics (sc2), and this run plays the arena's first rules (arena)"), "{said}");
+    assert!(said.contains("ladder v10 was graded on SC2's mechanics (sc2), and this run plays the arena's first rules (arena)"), "{said}");
     let (cfg, said) = run(
         "v6",
         &["--set", "env.mechanics=arena", "--set", "env.ladder=v6"],

@@ -50,18 +50,20 @@ pub enum Ladder {
     /// twice at 1-6, 5%, 14% and 22% of the enemy's at 8-10), graded on policies trained
     /// on those mechanics (docs/arena.md, "v7").
     V7,
-    /// The default for new runs: v7 with a harder level 10 (25% of the enemy's shots land
-    /// twice, v7's 22%), set by the rule written before its drafts on every policy v7 was
-    /// graded on and checked on new ones (docs/arena.md, "v8"); it fails no check v7
-    /// passes. No share of one lever for all maps gets 8m's masters to 0.2 at 10 without
-    /// a step over 0.4 on 2s3z or 5m_vs_6m.
-    #[default]
+    /// v7 with a harder level 10 (25% of the enemy's shots land twice, v7's 22%), set by
+    /// the rule written before its drafts on every policy v7 was graded on and checked on
+    /// new ones (docs/arena.md, "v8"); it fails no check v7 passes. No share of one lever
+    /// for all maps gets 8m's masters to 0.2 at 10 without a step over 0.4 on 2s3z or
+    /// 5m_vs_6m.
     V8,
     /// v8 with levels 8-10 set per map for the maps it was graded on (2s3z, 5m_vs_6m,
     /// 8m; every other map plays v8's), by the rule written before its drafts
     /// (docs/arena.md, "v10"): one share for every map could not take both 8m's and
     /// 2s3z's masters through 8-10 in steps of at most 0.4 to 0.2 at 10. A level then
-    /// means the same lever on every map, set where that map's masters are graded.
+    /// means the same lever on every map, set where that map's masters are graded. The
+    /// default for new runs: on its 46 tuning and 11 held-out policies it fails one check
+    /// (one policy's level 1, as every ladder with v8's levels 1-7), v8 four.
+    #[default]
     V10,
 }
 
@@ -817,7 +819,7 @@ mod tests {
     }
 
     #[test]
-    fn v8_is_v7_with_a_harder_level_ten_and_the_default() {
+    fn v8_is_v7_with_a_harder_level_ten() {
         let (v7, v8) = (Ladder::V7.levels(), Ladder::V8.levels());
         assert_eq!(v7[..9], v8[..9]);
         assert_eq!(v8[9].hits_per_shot, 1.25);
@@ -832,7 +834,7 @@ mod tests {
         assert_eq!(Ladder::V8.graded_on(), Mechanics::SC2);
         assert_eq!("v8".parse::<Ladder>(), Ok(Ladder::V8));
         assert_eq!(Ladder::V8.to_string(), "v8");
-        assert_eq!(Ladder::default(), Ladder::V8);
+        assert_eq!(Ladder::default(), Ladder::V10);
     }
 
     #[test]
