@@ -106,14 +106,6 @@ impl Ladder {
         }
     }
 
-    /// The maps this ladder sets levels of its own for (empty: one table for every map).
-    pub fn maps_with_own_levels(self) -> Vec<&'static str> {
-        match self {
-            Ladder::V10 => LEVELS_V10_PER_MAP.iter().map(|(m, _)| *m).collect(),
-            _ => Vec::new(),
-        }
-    }
-
     /// The fight mechanics the ladder's levels were graded on: a level other than 7
     /// means what its grading says only on these (v1-v6 on the arena's first rules).
     pub fn graded_on(self) -> Mechanics {
@@ -154,7 +146,7 @@ impl std::str::FromStr for Ladder {
             "v8" => Ok(Ladder::V8),
             "v10" => Ok(Ladder::V10),
             "v9" => Err(
-                "ladder 'v9' was drafted and not frozen (docs/arena.md, \"v9\"): use v1 to v8 or v10"
+                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8 or v10"
                     .to_string(),
             ),
             other => Err(format!(
@@ -874,7 +866,7 @@ mod tests {
         }
         assert_eq!(Ladder::V8.levels_on("8m"), v8);
         assert_eq!(
-            Ladder::V10.maps_with_own_levels(),
+            LEVELS_V10_PER_MAP.map(|(m, _)| m),
             ["2s3z", "5m_vs_6m", "8m"]
         );
         assert_eq!(Ladder::V10.graded_on(), Mechanics::SC2);
