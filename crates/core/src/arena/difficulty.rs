@@ -10,8 +10,9 @@
 //! trained policy never met play as a different game, not a harder one; from v5 on, below
 //! 7 a game never sits in the stalemate SMAC's attack-move leaves when the agents keep
 //! out of sight. v6 sets the steps above 7 on policies trained on the arena's first
-//! rules; v7, the default, sets them again on SC2's documented fight mechanics, graded on
-//! policies trained on those. v1 (slower reactions, random targets and lapses at 1-6,
+//! rules; v7 sets them again on SC2's documented fight mechanics, graded on policies
+//! trained on those, v8 re-sets level 10, and v10, the default, sets levels 8-10 per map
+//! for the maps it is graded on (v8's elsewhere). v1 (slower reactions, random targets and lapses at 1-6,
 //! focus fire, global vision, kiting and stat bonuses at 8-10) and the v2 draft stay
 //! selectable (docs/arena.md).
 
