@@ -260,6 +260,63 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         many[0]["mean_return"] != v["mean_return"],
         "levels 1 and 7 gave the same episodes"
     );
+    // Every episode's end, one line each: they add up to the summaries.
+    let ends_file = dir.path().join("episodes.jsonl");
+    let with_ends = eval(&[
+        "--difficulty",
+        "7,1-2",
+        "--episodes-out",
+        ends_file.to_str().unwrap(),
+    ]);
+    assert_eq!(with_ends, many);
+    let ends: Vec<serde_json::Value> = std::fs::read_to_string(&ends_file)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(ends.len(), 24);
+    for (summary, level_ends) in many.as_array().unwrap().iter().zip(ends.chunks(8)) {
+        let level = summary["difficulty"].as_u64().unwrap();
+        assert!(
+            level_ends
+                .iter()
+                .all(|e| e["level"].as_u64() == Some(level))
+        );
+        let share = |key: &str| level_ends.iter().filter(|e| e[key] == true).count() as f64 / 8.0;
+        assert_eq!(share("won"), summary["win_rate"].as_f64().unwrap());
+        assert_eq!(
+            share("timed_out"),
+            summary["timeout_rate"].as_f64().unwrap()
+        );
+        let mean_return = level_ends
+            .iter()
+            .map(|e| e["episode_return"].as_f64().unwrap())
+            .sum::<f64>()
+            / 8.0;
+        assert!((mean_return - summary["mean_return"].as_f64().unwrap()).abs() < 1e-9);
+        for e in level_ends {
+            let units = e["units"].as_array().unwrap();
+            assert_eq!(units.len(), 6, "3m has 3 units a side");
+            let alive = |team: &str| {
+                units
+                    .iter()
+                    .filter(|u| u["team"] == team && u["health"].as_f64().unwrap() > 0.0)
+                    .count() as u64
+            };
+            assert_eq!(e["allies_alive"].as_u64(), Some(alive("Ally")));
+            assert_eq!(e["enemies_alive"].as_u64(), Some(alive("Enemy")));
+            assert_eq!(
+                e["nearest_enemy_distance"].is_null(),
+                alive("Ally") == 0 || alive("Enemy") == 0
+            );
+        }
+    }
+    // Each episode of a level has a seed of its own.
+    let seeds: std::collections::BTreeSet<u64> = ends[..8]
+        .iter()
+        .map(|e| e["env_seed"].as_u64().unwrap())
+        .collect();
+    assert_eq!(seeds.len(), 8);
     // The run played ladder v6 (the default); graded on v2, level 7 is the same level,
     // level 1 is not.
     let v2 = eval(&["--difficulty", "1,7", "--ladder", "v2"]);

@@ -4,8 +4,10 @@
 use crate::train::config::TrainConfig;
 use crate::train::learn::torch_env::{self, Threads};
 use crate::train::run::checkpoint;
+use crate::train::run::eval_episode::EvalEpisode;
+use crate::train::run::trainer::EvalSummary;
 use crate::train::run::trainer::{RunOptions, Trainer};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -30,6 +32,11 @@ pub struct EvalArgs {
     /// One JSON object (one level) or an array of them (several).
     #[arg(long)]
     pub json: bool,
+    /// Also write how every episode ended to FILE, one JSON object per line (level,
+    /// episode, env seed, outcome, steps, return, the units at the end and the nearest
+    /// distance between the sides): what a win rate or a timeout share is made of.
+    #[arg(long, value_name = "FILE")]
+    pub episodes_out: Option<PathBuf>,
 }
 
 /// `clmarl eval --difficulty`'s levels, parsed and checked by the arena.
@@ -50,11 +57,21 @@ pub fn evaluate_checkpoint(
     seed: u64,
     ladder: Option<crate::arena::Ladder>,
     draft: crate::arena::difficulty::LevelDraft,
-) -> Result<(
-    TrainConfig,
-    PathBuf,
-    Vec<crate::train::run::trainer::EvalSummary>,
-)> {
+) -> Result<(TrainConfig, PathBuf, Vec<EvalSummary>)> {
+    let (cfg, ckpt, levels) =
+        evaluate_checkpoint_episodes(path, levels, episodes, seed, ladder, draft)?;
+    Ok((cfg, ckpt, levels.into_iter().map(|(s, _)| s).collect()))
+}
+
+/// `evaluate_checkpoint`, with every episode's end beside each level's summary.
+pub fn evaluate_checkpoint_episodes(
+    path: &Path,
+    levels: &[crate::arena::Difficulty],
+    episodes: usize,
+    seed: u64,
+    ladder: Option<crate::arena::Ladder>,
+    draft: crate::arena::difficulty::LevelDraft,
+) -> Result<(TrainConfig, PathBuf, Vec<(EvalSummary, Vec<EvalEpisode>)>)> {
     let (run, ckpt) = checkpoint::resolve(path)?;
     let run_cfg = TrainConfig::of_run(&run)?;
     let mut cfg = run_cfg.clone();
@@ -79,7 +96,7 @@ pub fn evaluate_checkpoint(
             },
         )?;
         checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-        results.push(t.evaluate(*level, episodes, false)?);
+        results.push(t.evaluate_episodes(*level, episodes)?);
     }
     let _ = std::fs::remove_dir_all(&scratch);
     Ok((run_cfg, ckpt, results))
@@ -87,7 +104,7 @@ pub fn evaluate_checkpoint(
 
 pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
     torch_env::configure(threads);
-    let (run_cfg, ckpt, results) = evaluate_checkpoint(
+    let (run_cfg, ckpt, levels) = evaluate_checkpoint_episodes(
         &args.checkpoint,
         &args.difficulty.0,
         args.episodes as usize,
@@ -95,6 +112,10 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         args.ladder,
         Default::default(),
     )?;
+    if let Some(path) = &args.episodes_out {
+        write_episodes(path, levels.iter().flat_map(|(_, e)| e))?;
+    }
+    let results: Vec<EvalSummary> = levels.into_iter().map(|(s, _)| s).collect();
     let ladder = args.ladder.unwrap_or(run_cfg.env.ladder);
     if args.json {
         let json = match results.as_slice() {
@@ -125,6 +146,20 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `episodes` as JSON lines in `path` (replacing it).
+fn write_episodes<'a>(path: &Path, episodes: impl Iterator<Item = &'a EvalEpisode>) -> Result<()> {
+    use std::io::Write;
+    let file = std::fs::File::create(path)
+        .with_context(|| format!("cannot write the episodes to {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    for e in episodes {
+        serde_json::to_writer(&mut w, e)?;
+        w.write_all(b"\n")?;
+    }
+    w.flush()
+        .with_context(|| format!("cannot write the episodes to {}", path.display()))
 }
 
 fn tempfile_dir() -> Result<PathBuf> {

@@ -6,6 +6,7 @@ pub mod buffer_log;
 pub mod build_id;
 pub mod checkpoint;
 pub mod durable;
+pub mod eval_episode;
 pub mod metrics;
 pub mod progress;
 pub mod runner;

@@ -10,6 +10,7 @@ use crate::train::learn::learner::Learner;
 use crate::train::run::buffer_log::BufferLog;
 use crate::train::run::checkpoint;
 use crate::train::run::durable;
+use crate::train::run::eval_episode::EvalEpisode;
 use crate::train::run::metrics::{CycleRecord, MetricsWriter, StatsMean};
 use crate::train::run::progress::Progress;
 use crate::train::run::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
@@ -967,6 +968,30 @@ impl Trainer {
         n: usize,
         record_first: bool,
     ) -> Result<EvalSummary> {
+        self.evaluate_logged(stream, difficulty, n, record_first, None)
+    }
+
+    /// `evaluate` on the test's seeds, with every episode's end kept (`clmarl eval
+    /// --episodes-out`).
+    pub fn evaluate_episodes(
+        &mut self,
+        difficulty: Difficulty,
+        n: usize,
+    ) -> Result<(EvalSummary, Vec<EvalEpisode>)> {
+        let mut ends = Vec::with_capacity(n);
+        let summary =
+            self.evaluate_logged(EvalStream::Test, difficulty, n, false, Some(&mut ends))?;
+        Ok((summary, ends))
+    }
+
+    fn evaluate_logged(
+        &mut self,
+        stream: EvalStream,
+        difficulty: Difficulty,
+        n: usize,
+        record_first: bool,
+        mut ends: Option<&mut Vec<EvalEpisode>>,
+    ) -> Result<EvalSummary> {
         self.eval_env.set_difficulty(difficulty);
         let level = difficulty.level();
         let (mut wins, mut ret) = (0usize, 0.0f64);
@@ -978,11 +1003,8 @@ impl Trainer {
             _ => 1 + level as u64,
         };
         for k in 0..n {
-            self.eval_env.reset(mix_seed(
-                self.cfg.seed,
-                stream_id,
-                self.state.cycle * 1000 + k as u64,
-            ));
+            let env_seed = mix_seed(self.cfg.seed, stream_id, self.state.cycle * 1000 + k as u64);
+            self.eval_env.reset(env_seed);
             let record = record_first && k == 0;
             let sinks = &mut self.sinks;
             let (episode, t_env) = (self.state.episodes, self.state.t_env);
@@ -1008,6 +1030,17 @@ impl Trainer {
                     }
                 },
             )?;
+            if let Some(ends) = ends.as_deref_mut() {
+                ends.push(EvalEpisode::at_end(
+                    &self.eval_env,
+                    level,
+                    k,
+                    env_seed,
+                    out.won,
+                    out.steps,
+                    out.episode_return,
+                ));
+            }
             wins += usize::from(out.won);
             timeouts += usize::from(!out.won && out.dead_allies < n_allies);
             steps += u64::from(out.steps);
