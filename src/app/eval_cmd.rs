@@ -63,6 +63,9 @@ pub fn evaluate_checkpoint(
     Ok((cfg, ckpt, levels.into_iter().map(|(s, _)| s).collect()))
 }
 
+/// One level's summary and how each of its episodes ended.
+pub type LevelEpisodes = (EvalSummary, Vec<EvalEpisode>);
+
 /// `evaluate_checkpoint`, with every episode's end beside each level's summary.
 pub fn evaluate_checkpoint_episodes(
     path: &Path,
@@ -71,7 +74,7 @@ pub fn evaluate_checkpoint_episodes(
     seed: u64,
     ladder: Option<crate::arena::Ladder>,
     draft: crate::arena::difficulty::LevelDraft,
-) -> Result<(TrainConfig, PathBuf, Vec<(EvalSummary, Vec<EvalEpisode>)>)> {
+) -> Result<(TrainConfig, PathBuf, Vec<LevelEpisodes>)> {
     let (run, ckpt) = checkpoint::resolve(path)?;
     let run_cfg = TrainConfig::of_run(&run)?;
     let mut cfg = run_cfg.clone();
