@@ -66,10 +66,15 @@ pub enum Ladder {
     /// (one policy's level 1, as every ladder with v8's levels 1-7), v8 four.
     #[default]
     V10,
+    /// v10 with the march of levels 1-6 counted by SC2's scan range instead of sight
+    /// (`HuntCount::NoAgentInScanRange`): on SC2's mechanics the one policy v10's checks
+    /// failed lost level 1 only to stalemates with the agents in the last enemy's sight
+    /// and out of its reach (docs/arena.md, "v11"). Levels 7-10 are v10's, per map.
+    V11,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 9] = [
+    pub const ALL: [Ladder; 10] = [
         Ladder::V1,
         Ladder::V2,
         Ladder::V3,
@@ -79,6 +84,7 @@ impl Ladder {
         Ladder::V7,
         Ladder::V8,
         Ladder::V10,
+        Ladder::V11,
     ];
 
     /// The ladder's levels on a map it sets no levels of its own for (every map but
@@ -93,16 +99,15 @@ impl Ladder {
             Ladder::V6 => &LEVELS_V6,
             Ladder::V7 => &LEVELS_V7,
             Ladder::V8 | Ladder::V10 => &LEVELS_V8,
+            Ladder::V11 => &LEVELS_V11,
         }
     }
 
     /// The levels a game on `map` plays on this ladder.
     pub fn levels_on(self, map: &str) -> &'static [LevelProfile; 10] {
         match self {
-            Ladder::V10 => LEVELS_V10_PER_MAP
-                .iter()
-                .find(|(m, _)| *m == map)
-                .map_or(self.levels(), |(_, t)| t),
+            Ladder::V10 => per_map(&LEVELS_V10_PER_MAP, map).unwrap_or(self.levels()),
+            Ladder::V11 => per_map(&LEVELS_V11_PER_MAP, map).unwrap_or(self.levels()),
             _ => self.levels(),
         }
     }
@@ -111,7 +116,7 @@ impl Ladder {
     /// means what its grading says only on these (v1-v6 on the arena's first rules).
     pub fn graded_on(self) -> Mechanics {
         match self {
-            Ladder::V7 | Ladder::V8 | Ladder::V10 => Mechanics::SC2,
+            Ladder::V7 | Ladder::V8 | Ladder::V10 | Ladder::V11 => Mechanics::SC2,
             _ => Mechanics::default(),
         }
     }
@@ -129,6 +134,7 @@ impl fmt::Display for Ladder {
             Ladder::V7 => "v7",
             Ladder::V8 => "v8",
             Ladder::V10 => "v10",
+            Ladder::V11 => "v11",
         })
     }
 }
@@ -146,12 +152,13 @@ impl std::str::FromStr for Ladder {
             "v7" => Ok(Ladder::V7),
             "v8" => Ok(Ladder::V8),
             "v10" => Ok(Ladder::V10),
+            "v11" => Ok(Ladder::V11),
             "v9" => Err(
-                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8 or v10"
+                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8, v10 or v11"
                     .to_string(),
             ),
             other => Err(format!(
-                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7, v8 or v10"
+                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7, v8, v10 or v11"
             )),
         }
     }
@@ -332,7 +339,23 @@ pub struct LevelProfile {
     /// below 7 that stalemate would make an easier level lose games level 7 also times
     /// out on. `None`: never (level 7 and every level of v1-v4).
     pub hunt_after_unseen: Option<u32>,
+    /// What keeps the march's count at zero: an agent in an enemy's sight (v5-v10) or,
+    /// from v11, within the range at which an enemy would acquire it.
+    pub hunt_counts: HuntCount,
     pub summary: &'static str,
+}
+
+/// The steps that count toward the march of levels 1-6 (`hunt_after_unseen`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum HuntCount {
+    /// Steps with no living agent in any living enemy's sight (v5's rule, set on the
+    /// first rules).
+    NoAgentInSight,
+    /// Steps with no living agent within any armed enemy's scan range
+    /// (`Mechanics::scan_range`): on SC2's mechanics an enemy acquires only within
+    /// 6.25 (marines), inside its sight of 9, so agents standing off in sight and out of
+    /// reach leave a stalemate the sight rule never counts (v11; docs/arena.md).
+    NoAgentInScanRange,
 }
 
 // One row of the ladder table below; positional so the table reads as a table.
@@ -361,6 +384,7 @@ const fn level(
         hits_per_shot: 1.0,
         ally_hits_per_shot: 1.0,
         hunt_after_unseen: None,
+        hunt_counts: HuntCount::NoAgentInSight,
         summary,
     }
 }
@@ -603,6 +627,39 @@ pub static LEVELS_V10_PER_MAP: [(&str, [LevelProfile; 10]); 3] = [
     ])),
 ];
 
+/// A ladder's own table for `map`, if it sets one.
+fn per_map(
+    tables: &'static [(&str, [LevelProfile; 10])],
+    map: &str,
+) -> Option<&'static [LevelProfile; 10]> {
+    tables.iter().find(|(m, _)| *m == map).map(|(_, t)| t)
+}
+
+/// `t` with the march of levels 1-6 counted out of scan range (v11).
+const fn march_out_of_scan_range(mut t: [LevelProfile; 10]) -> [LevelProfile; 10] {
+    let mut i = 0;
+    while i < 6 {
+        t[i].hunt_counts = HuntCount::NoAgentInScanRange;
+        i += 1;
+    }
+    t
+}
+
+/// The eleventh ladder on the maps v10 sets no levels for: v8 with the march counted out
+/// of scan range (docs/arena.md, "v11").
+pub static LEVELS_V11: [LevelProfile; 10] = march_out_of_scan_range(LEVELS_V8);
+
+/// The eleventh ladder's own levels, per map: v10's, with the march counted out of scan
+/// range.
+pub static LEVELS_V11_PER_MAP: [(&str, [LevelProfile; 10]); 3] = {
+    let v10 = LEVELS_V10_PER_MAP;
+    [
+        (v10[0].0, march_out_of_scan_range(v10[0].1)),
+        (v10[1].0, march_out_of_scan_range(v10[1].1)),
+        (v10[2].0, march_out_of_scan_range(v10[2].1)),
+    ]
+};
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -668,7 +725,7 @@ mod tests {
         assert!(
             "v0".parse::<Ladder>()
                 .unwrap_err()
-                .contains("v1, v2, v3, v4, v5, v6, v7, v8 or v10")
+                .contains("v1, v2, v3, v4, v5, v6, v7, v8, v10 or v11")
         );
         for l in Ladder::ALL {
             assert_eq!(l.to_string().parse::<Ladder>(), Ok(l));
@@ -808,7 +865,7 @@ mod tests {
         }
         assert_eq!("v7".parse::<Ladder>(), Ok(Ladder::V7));
         assert!("v9".parse::<Ladder>().unwrap_err().contains("not frozen"));
-        assert!("v11".parse::<Ladder>().unwrap_err().contains("v8 or v10"));
+        assert!("v12".parse::<Ladder>().unwrap_err().contains("v10 or v11"));
     }
 
     #[test]
@@ -879,6 +936,33 @@ mod tests {
             1.40
         );
         assert_eq!(ten.profile_on_map(Ladder::V10, "3m").hits_per_shot, 1.25);
+    }
+
+    #[test]
+    fn v11_is_v10_with_the_march_counted_out_of_scan_range() {
+        for map in ["2s3z", "5m_vs_6m", "8m", "3m", "MMM2", "protoss_5_vs_5"] {
+            let (v10, v11) = (Ladder::V10.levels_on(map), Ladder::V11.levels_on(map));
+            for (a, b) in v10.iter().zip(v11) {
+                let counts = if b.level < 7 {
+                    HuntCount::NoAgentInScanRange
+                } else {
+                    HuntCount::NoAgentInSight
+                };
+                assert_eq!(b.hunt_counts, counts, "{map} level {}", b.level);
+                assert_eq!(
+                    *a,
+                    LevelProfile {
+                        hunt_counts: a.hunt_counts,
+                        ..*b
+                    },
+                    "{map}"
+                );
+                assert_eq!(a.hunt_counts, HuntCount::NoAgentInSight);
+            }
+        }
+        assert_eq!(Ladder::V11.graded_on(), Mechanics::SC2);
+        assert_eq!("v11".parse::<Ladder>(), Ok(Ladder::V11));
+        assert_eq!(Ladder::V11.to_string(), "v11");
     }
 
     #[test]

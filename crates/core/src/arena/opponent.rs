@@ -9,10 +9,12 @@
 //! back. v2's upper levels mix the two: on each step a unit plays v1's focus fire with
 //! probability `chase_focus`, else fires at the focus target if it is in reach with
 //! probability `reach_focus`, else attack-moves as at 7. v5's easier levels break a
-//! stalemate: once no agent has been in sight for `hunt_after_unseen` steps, the enemy
-//! attack-moves on the nearest agent instead of the agents' start.
+//! stalemate: once no agent has been in sight (from v11: within scan range) for
+//! `hunt_after_unseen` steps, the enemy attack-moves on the nearest agent instead of the
+//! agents' start.
 
-use super::difficulty::{LevelProfile, TargetRule};
+use super::difficulty::{HuntCount, LevelProfile, TargetRule};
+use super::mechanics::Mechanics;
 use super::units::UnitKind;
 use super::world::{LOOPS_PER_STEP, Order, Team, Unit, dist2, weapon_reach};
 use rand::Rng;
@@ -49,9 +51,11 @@ impl Opponent {
         self.hunting = false;
     }
 
+    #[allow(clippy::too_many_arguments)]
     pub fn decide(
         &mut self,
         p: &LevelProfile,
+        mechanics: &Mechanics,
         units: &mut [Unit],
         na: usize,
         ally_home: (f32, f32),
@@ -108,20 +112,34 @@ impl Opponent {
             }
         }
         if let Some(after) = p.hunt_after_unseen {
-            self.hunt_if_stalemate(after, units, na);
+            self.hunt_if_stalemate(after, p.hunt_counts, mechanics, units, na);
         }
     }
 
-    /// After `after` steps with no agent in sight, every enemy attack-moves on its
-    /// nearest living agent (engaging what it meets on the way), for the episode's rest.
-    fn hunt_if_stalemate(&mut self, after: u32, units: &mut [Unit], na: usize) {
+    /// After `after` counted steps (`counts`: no agent in sight, or none within scan
+    /// range), every enemy attack-moves on its nearest living agent (engaging what it
+    /// meets on the way), for the episode's rest.
+    fn hunt_if_stalemate(
+        &mut self,
+        after: u32,
+        counts: HuntCount,
+        mechanics: &Mechanics,
+        units: &mut [Unit],
+        na: usize,
+    ) {
         if !self.hunting {
             let (agents, enemies) = units.split_at(na);
             let seen = enemies.iter().filter(|e| e.alive()).any(|e| {
-                let sight = e.stats().sight;
-                agents
-                    .iter()
-                    .any(|a| a.alive() && dist2(a, e) <= sight * sight)
+                let (s, kind) = (e.stats(), e.kind);
+                agents.iter().any(|a| {
+                    let reach = match counts {
+                        HuntCount::NoAgentInSight => s.sight,
+                        HuntCount::NoAgentInScanRange if kind == UnitKind::Medivac => return false,
+                        HuntCount::NoAgentInScanRange if !can_target(e, a) => return false,
+                        HuntCount::NoAgentInScanRange => mechanics.scan_range(s, a.stats()),
+                    };
+                    a.alive() && dist2(a, e) <= reach * reach
+                })
             });
             self.unseen_steps = if seen { 0 } else { self.unseen_steps + 1 };
             self.hunting = self.unseen_steps >= after;
@@ -267,6 +285,19 @@ mod tests {
     /// One marine per side, far out of each other's sight; the orders the enemy gets on
     /// each of `steps` steps, with the agent moved into sight on `glimpse`.
     fn enemy_orders(ladder: Ladder, level: i64, steps: u32, glimpse: Option<u32>) -> Vec<Order> {
+        orders_with_agent_at(ladder, level, steps, |step| {
+            if glimpse == Some(step) { 26.0 } else { 2.0 }
+        })
+    }
+
+    /// The enemy marine's orders on each of `steps` steps (it stands at (30, 30)), the
+    /// agent's marine standing at (`at(step)`, `at(step)`) on each.
+    fn orders_with_agent_at(
+        ladder: Ladder,
+        level: i64,
+        steps: u32,
+        at: impl Fn(u32) -> f32,
+    ) -> Vec<Order> {
         let profile = *Difficulty::new(level).unwrap().profile_on(ladder);
         let mut units = vec![
             new_unit(UnitKind::Marine, Team::Ally, 2.0, 2.0, 1.0),
@@ -277,12 +308,24 @@ mod tests {
         let mut opponent = Opponent::new(1);
         (0..steps)
             .map(|step| {
-                let at = if glimpse == Some(step) { 26.0 } else { 2.0 };
-                (units[0].x, units[0].y) = (at, at);
-                opponent.decide(&profile, &mut units, 1, home, enemy_home, &mut rng);
+                (units[0].x, units[0].y) = (at(step), at(step));
+                opponent.decide(
+                    &profile,
+                    &Mechanics::SC2,
+                    &mut units,
+                    1,
+                    home,
+                    enemy_home,
+                    &mut rng,
+                );
                 units[1].order
             })
             .collect()
+    }
+
+    /// Where the agent stands on the diagonal to be `d` from the enemy.
+    fn off_by(d: f32) -> f32 {
+        30.0 - d / std::f32::consts::SQRT_2
     }
 
     #[test]
@@ -302,5 +345,38 @@ mod tests {
             let orders = enemy_orders(ladder, level, 3 * n, None);
             assert!(orders.iter().all(|o| *o == to_start), "{ladder} {level}");
         }
+    }
+
+    #[test]
+    fn v11_marches_on_agents_in_sight_and_out_of_scan_range() {
+        let scan = Mechanics::SC2.scan_range(UnitKind::Marine.stats(), UnitKind::Marine.stats());
+        let sight = UnitKind::Marine.stats().sight;
+        assert!((scan - 6.25).abs() < 1e-6 && sight == 9.0);
+        let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
+        let n = HUNT_AFTER_UNSEEN as usize;
+        // Standing off at 8: in sight, out of scan range (the 5m_vs_6m stalemate).
+        let stand_off = |ladder| orders_with_agent_at(ladder, 1, 3 * n as u32, |_| off_by(8.0));
+        let (v10, v11) = (stand_off(Ladder::V10), stand_off(Ladder::V11));
+        assert!(v10.iter().all(|o| *o == to_start), "v10 never marches");
+        assert!(v11[..n - 1].iter().all(|o| *o == to_start));
+        assert!(
+            v11[n - 1..]
+                .iter()
+                .all(|o| matches!(o, Order::AttackMove { x, .. } if (*x - 10.0).abs() > 1.0)),
+            "v11 marches on the agent after {n} steps: {:?}",
+            &v11[n - 1..]
+        );
+        // An agent within scan range on one step restarts the count, on v11 as on v10.
+        let glimpse = orders_with_agent_at(Ladder::V11, 1, 2 * n as u32, |s| {
+            if s == 10 { off_by(6.0) } else { off_by(8.0) }
+        });
+        assert!(glimpse[..10 + n].iter().all(|o| *o == to_start));
+        assert_ne!(glimpse[10 + n], to_start);
+        // Level 7 never marches, on v11 either.
+        assert!(
+            orders_with_agent_at(Ladder::V11, 7, 3 * n as u32, |_| off_by(8.0))
+                .iter()
+                .all(|o| *o == to_start)
+        );
     }
 }

@@ -609,6 +609,7 @@ impl Env {
         let profile = self.level_profile();
         self.opponent.decide(
             &profile,
+            &self.cfg.mechanics,
             &mut self.units,
             self.na,
             self.ally_home,
