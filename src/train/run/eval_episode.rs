@@ -3,6 +3,7 @@
 //! that make it (where the last enemies stood, whether the sides still saw each other).
 
 use crate::arena::Env;
+use crate::arena::sim::Event;
 use crate::arena::world::{Team, Unit, dist2};
 use serde::Serialize;
 
@@ -25,8 +26,38 @@ pub struct EvalEpisode {
     /// when one side is gone): a timeout with the sides far apart is a stalemate, one with
     /// them close a fight that did not finish.
     pub nearest_enemy_distance: Option<f32>,
+    /// The first step (1-based) in which a unit fired: how long the approach took.
+    pub first_shot_step: Option<u32>,
+    /// The step (1-based) after which the opponent marched on the agents (levels 1-6
+    /// break a stalemate so), if it did.
+    pub march_step: Option<u32>,
     /// Every unit at the end (dead ones with health 0), allies first.
     pub units: Vec<Unit>,
+}
+
+/// What an episode's steps showed on the way, gathered one step at a time.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EpisodeMilestones {
+    first_shot_step: Option<u32>,
+    march_step: Option<u32>,
+}
+
+impl EpisodeMilestones {
+    /// Note what `env`'s last step showed.
+    pub fn observe(&mut self, env: &Env) {
+        let step = env.episode_step();
+        let fired = || {
+            env.events()
+                .iter()
+                .any(|e| matches!(e, Event::Attack { .. }))
+        };
+        if self.first_shot_step.is_none() && fired() {
+            self.first_shot_step = Some(step);
+        }
+        if self.march_step.is_none() && env.opponent_marching() {
+            self.march_step = Some(step);
+        }
+    }
 }
 
 impl EvalEpisode {
@@ -39,6 +70,7 @@ impl EvalEpisode {
         won: bool,
         steps: u32,
         episode_return: f64,
+        seen: EpisodeMilestones,
     ) -> EvalEpisode {
         let units = env.units().to_vec();
         let living = |team| units.iter().filter(move |u| u.team == team && u.alive());
@@ -58,6 +90,8 @@ impl EvalEpisode {
             allies_alive,
             enemies_alive,
             nearest_enemy_distance,
+            first_shot_step: seen.first_shot_step,
+            march_step: seen.march_step,
             units,
         }
     }

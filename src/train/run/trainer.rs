@@ -10,7 +10,7 @@ use crate::train::learn::learner::Learner;
 use crate::train::run::buffer_log::BufferLog;
 use crate::train::run::checkpoint;
 use crate::train::run::durable;
-use crate::train::run::eval_episode::EvalEpisode;
+use crate::train::run::eval_episode::{EpisodeMilestones, EvalEpisode};
 use crate::train::run::metrics::{CycleRecord, MetricsWriter, StatsMean};
 use crate::train::run::progress::Progress;
 use crate::train::run::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
@@ -1008,6 +1008,7 @@ impl Trainer {
             let record = record_first && k == 0;
             let sinks = &mut self.sinks;
             let (episode, t_env) = (self.state.episodes, self.state.t_env);
+            let mut seen = EpisodeMilestones::default();
             let out = run_episode(
                 &mut self.eval_env,
                 &self.learner.agent,
@@ -1016,6 +1017,7 @@ impl Trainer {
                 &mut rng,
                 None,
                 |env, r| {
+                    seen.observe(env);
                     if record {
                         for s in sinks.iter_mut() {
                             s.on_battle_step(&StepFrame {
@@ -1039,6 +1041,7 @@ impl Trainer {
                     out.won,
                     out.steps,
                     out.episode_return,
+                    seen,
                 ));
             }
             wins += usize::from(out.won);

@@ -70,11 +70,16 @@ pub enum Ladder {
     /// (`HuntCount::NoAgentInScanRange`): on SC2's mechanics the one policy v10's checks
     /// failed lost level 1 only to stalemates with the agents in the last enemy's sight
     /// and out of its reach (docs/arena.md, "v11"). Levels 7-10 are v10's, per map.
+    /// Graded, it failed a check v10 passes (a policy's fights were marched on).
     V11,
+    /// v10 with the march of levels 1-6 counted in steps in which no shot landed
+    /// (`HuntCount::NothingLanded`): the game has stopped, whoever sees whom
+    /// (docs/arena.md, "v12"). Levels 7-10 are v10's, per map.
+    V12,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 10] = [
+    pub const ALL: [Ladder; 11] = [
         Ladder::V1,
         Ladder::V2,
         Ladder::V3,
@@ -85,6 +90,7 @@ impl Ladder {
         Ladder::V8,
         Ladder::V10,
         Ladder::V11,
+        Ladder::V12,
     ];
 
     /// The ladder's levels on a map it sets no levels of its own for (every map but
@@ -100,6 +106,7 @@ impl Ladder {
             Ladder::V7 => &LEVELS_V7,
             Ladder::V8 | Ladder::V10 => &LEVELS_V8,
             Ladder::V11 => &LEVELS_V11,
+            Ladder::V12 => &LEVELS_V12,
         }
     }
 
@@ -108,6 +115,7 @@ impl Ladder {
         match self {
             Ladder::V10 => per_map(&LEVELS_V10_PER_MAP, map).unwrap_or(self.levels()),
             Ladder::V11 => per_map(&LEVELS_V11_PER_MAP, map).unwrap_or(self.levels()),
+            Ladder::V12 => per_map(&LEVELS_V12_PER_MAP, map).unwrap_or(self.levels()),
             _ => self.levels(),
         }
     }
@@ -116,7 +124,7 @@ impl Ladder {
     /// means what its grading says only on these (v1-v6 on the arena's first rules).
     pub fn graded_on(self) -> Mechanics {
         match self {
-            Ladder::V7 | Ladder::V8 | Ladder::V10 | Ladder::V11 => Mechanics::SC2,
+            Ladder::V7 | Ladder::V8 | Ladder::V10 | Ladder::V11 | Ladder::V12 => Mechanics::SC2,
             _ => Mechanics::default(),
         }
     }
@@ -135,6 +143,7 @@ impl fmt::Display for Ladder {
             Ladder::V8 => "v8",
             Ladder::V10 => "v10",
             Ladder::V11 => "v11",
+            Ladder::V12 => "v12",
         })
     }
 }
@@ -153,12 +162,13 @@ impl std::str::FromStr for Ladder {
             "v8" => Ok(Ladder::V8),
             "v10" => Ok(Ladder::V10),
             "v11" => Ok(Ladder::V11),
+            "v12" => Ok(Ladder::V12),
             "v9" => Err(
-                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8, v10 or v11"
+                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8, v10, v11 or v12"
                     .to_string(),
             ),
             other => Err(format!(
-                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7, v8, v10 or v11"
+                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7, v8, v10, v11 or v12"
             )),
         }
     }
@@ -339,8 +349,9 @@ pub struct LevelProfile {
     /// below 7 that stalemate would make an easier level lose games level 7 also times
     /// out on. `None`: never (level 7 and every level of v1-v4).
     pub hunt_after_unseen: Option<u32>,
-    /// What keeps the march's count at zero: an agent in an enemy's sight (v5-v10) or,
-    /// from v11, within the range at which an enemy would acquire it.
+    /// What keeps the march's count at zero: an agent in an enemy's sight (v5-v10),
+    /// within the range at which an enemy would acquire it (v11), or a shot landing
+    /// (v12).
     pub hunt_counts: HuntCount,
     pub summary: &'static str,
 }
@@ -356,6 +367,9 @@ pub enum HuntCount {
     /// 6.25 (marines), inside its sight of 9, so agents standing off in sight and out of
     /// reach leave a stalemate the sight rule never counts (v11; docs/arena.md).
     NoAgentInScanRange,
+    /// Steps in which no unit of either side lost health or shields: no shot landed, so
+    /// the game has stopped whoever sees whom (v12; docs/arena.md).
+    NothingLanded,
 }
 
 // One row of the ladder table below; positional so the table reads as a table.
@@ -635,30 +649,43 @@ fn per_map(
     tables.iter().find(|(m, _)| *m == map).map(|(_, t)| t)
 }
 
-/// `t` with the march of levels 1-6 counted out of scan range (v11).
-const fn march_out_of_scan_range(mut t: [LevelProfile; 10]) -> [LevelProfile; 10] {
+/// `t` with the march of levels 1-6 counted as `counts` says.
+const fn march_counted(mut t: [LevelProfile; 10], counts: HuntCount) -> [LevelProfile; 10] {
     let mut i = 0;
     while i < 6 {
-        t[i].hunt_counts = HuntCount::NoAgentInScanRange;
+        t[i].hunt_counts = counts;
         i += 1;
     }
     t
 }
 
+/// v10's per-map tables with the march counted as `counts` says.
+const fn v10_per_map_march_counted(counts: HuntCount) -> [(&'static str, [LevelProfile; 10]); 3] {
+    let v10 = LEVELS_V10_PER_MAP;
+    [
+        (v10[0].0, march_counted(v10[0].1, counts)),
+        (v10[1].0, march_counted(v10[1].1, counts)),
+        (v10[2].0, march_counted(v10[2].1, counts)),
+    ]
+}
+
 /// The eleventh ladder on the maps v10 sets no levels for: v8 with the march counted out
 /// of scan range (docs/arena.md, "v11").
-pub static LEVELS_V11: [LevelProfile; 10] = march_out_of_scan_range(LEVELS_V8);
+pub static LEVELS_V11: [LevelProfile; 10] = march_counted(LEVELS_V8, HuntCount::NoAgentInScanRange);
 
 /// The eleventh ladder's own levels, per map: v10's, with the march counted out of scan
 /// range.
-pub static LEVELS_V11_PER_MAP: [(&str, [LevelProfile; 10]); 3] = {
-    let v10 = LEVELS_V10_PER_MAP;
-    [
-        (v10[0].0, march_out_of_scan_range(v10[0].1)),
-        (v10[1].0, march_out_of_scan_range(v10[1].1)),
-        (v10[2].0, march_out_of_scan_range(v10[2].1)),
-    ]
-};
+pub static LEVELS_V11_PER_MAP: [(&str, [LevelProfile; 10]); 3] =
+    v10_per_map_march_counted(HuntCount::NoAgentInScanRange);
+
+/// The twelfth ladder on the maps v10 sets no levels for: v8 with the march counted in
+/// steps in which nothing landed (docs/arena.md, "v12").
+pub static LEVELS_V12: [LevelProfile; 10] = march_counted(LEVELS_V8, HuntCount::NothingLanded);
+
+/// The twelfth ladder's own levels, per map: v10's, with the march counted in steps in
+/// which nothing landed.
+pub static LEVELS_V12_PER_MAP: [(&str, [LevelProfile; 10]); 3] =
+    v10_per_map_march_counted(HuntCount::NothingLanded);
 
 #[cfg(test)]
 mod tests {
@@ -725,7 +752,7 @@ mod tests {
         assert!(
             "v0".parse::<Ladder>()
                 .unwrap_err()
-                .contains("v1, v2, v3, v4, v5, v6, v7, v8, v10 or v11")
+                .contains("v1, v2, v3, v4, v5, v6, v7, v8, v10, v11 or v12")
         );
         for l in Ladder::ALL {
             assert_eq!(l.to_string().parse::<Ladder>(), Ok(l));
@@ -865,7 +892,7 @@ mod tests {
         }
         assert_eq!("v7".parse::<Ladder>(), Ok(Ladder::V7));
         assert!("v9".parse::<Ladder>().unwrap_err().contains("not frozen"));
-        assert!("v12".parse::<Ladder>().unwrap_err().contains("v10 or v11"));
+        assert!("v13".parse::<Ladder>().unwrap_err().contains("v11 or v12"));
     }
 
     #[test]
@@ -939,12 +966,18 @@ mod tests {
     }
 
     #[test]
-    fn v11_is_v10_with_the_march_counted_out_of_scan_range() {
-        for map in ["2s3z", "5m_vs_6m", "8m", "3m", "MMM2", "protoss_5_vs_5"] {
-            let (v10, v11) = (Ladder::V10.levels_on(map), Ladder::V11.levels_on(map));
+    fn v11_and_v12_are_v10_with_the_march_counted_otherwise() {
+        let cases = [
+            (Ladder::V11, HuntCount::NoAgentInScanRange),
+            (Ladder::V12, HuntCount::NothingLanded),
+        ];
+        for ((ladder, below_7), map) in cases.into_iter().flat_map(|c| {
+            ["2s3z", "5m_vs_6m", "8m", "3m", "MMM2", "protoss_5_vs_5"].map(|m| (c, m))
+        }) {
+            let (v10, v11) = (Ladder::V10.levels_on(map), ladder.levels_on(map));
             for (a, b) in v10.iter().zip(v11) {
                 let counts = if b.level < 7 {
-                    HuntCount::NoAgentInScanRange
+                    below_7
                 } else {
                     HuntCount::NoAgentInSight
                 };
@@ -963,6 +996,8 @@ mod tests {
         assert_eq!(Ladder::V11.graded_on(), Mechanics::SC2);
         assert_eq!("v11".parse::<Ladder>(), Ok(Ladder::V11));
         assert_eq!(Ladder::V11.to_string(), "v11");
+        assert_eq!("v12".parse::<Ladder>(), Ok(Ladder::V12));
+        assert_eq!(Ladder::V12.graded_on(), Mechanics::SC2);
     }
 
     #[test]

@@ -29,8 +29,11 @@ const KITE_DISTANCE: f32 = 2.0;
 #[derive(Clone)]
 pub struct Opponent {
     priority: Vec<(usize, f32)>,
-    /// Consecutive steps in which no living agent was in any living enemy's sight.
+    /// Consecutive steps the level's `HuntCount` counted (no agent in sight, none in
+    /// scan range, or nothing landed).
     unseen_steps: u32,
+    /// Every unit's health plus shields at the last decision (`HuntCount::NothingLanded`).
+    last_hit_points: Vec<f32>,
     /// Set once the level's `hunt_after_unseen` is reached; kept for the episode, so
     /// the march does not turn back at the first glimpse.
     hunting: bool,
@@ -41,13 +44,20 @@ impl Opponent {
         Opponent {
             priority: Vec::with_capacity(n_agents),
             unseen_steps: 0,
+            last_hit_points: Vec::new(),
             hunting: false,
         }
+    }
+
+    /// Whether the enemy has started the march of levels 1-6 (kept to the episode's end).
+    pub fn marching(&self) -> bool {
+        self.hunting
     }
 
     /// Forget the last episode's stalemate count.
     pub fn reset(&mut self) {
         self.unseen_steps = 0;
+        self.last_hit_points.clear();
         self.hunting = false;
     }
 
@@ -116,9 +126,9 @@ impl Opponent {
         }
     }
 
-    /// After `after` counted steps (`counts`: no agent in sight, or none within scan
-    /// range), every enemy attack-moves on its nearest living agent (engaging what it
-    /// meets on the way), for the episode's rest.
+    /// After `after` counted steps (`counts`: no agent in sight, none within scan range,
+    /// or nothing landed), every enemy attack-moves on its nearest living agent (engaging
+    /// what it meets on the way), for the episode's rest.
     fn hunt_if_stalemate(
         &mut self,
         after: u32,
@@ -128,20 +138,13 @@ impl Opponent {
         na: usize,
     ) {
         if !self.hunting {
-            let (agents, enemies) = units.split_at(na);
-            let seen = enemies.iter().filter(|e| e.alive()).any(|e| {
-                let (s, kind) = (e.stats(), e.kind);
-                agents.iter().any(|a| {
-                    let reach = match counts {
-                        HuntCount::NoAgentInSight => s.sight,
-                        HuntCount::NoAgentInScanRange if kind == UnitKind::Medivac => return false,
-                        HuntCount::NoAgentInScanRange if !can_target(e, a) => return false,
-                        HuntCount::NoAgentInScanRange => mechanics.scan_range(s, a.stats()),
-                    };
-                    a.alive() && dist2(a, e) <= reach * reach
-                })
-            });
-            self.unseen_steps = if seen { 0 } else { self.unseen_steps + 1 };
+            let in_play = match counts {
+                HuntCount::NothingLanded => self.something_landed(units),
+                HuntCount::NoAgentInSight | HuntCount::NoAgentInScanRange => {
+                    agent_in_reach(counts, mechanics, units, na)
+                }
+            };
+            self.unseen_steps = if in_play { 0 } else { self.unseen_steps + 1 };
             self.hunting = self.unseen_steps >= after;
         }
         if !self.hunting {
@@ -159,6 +162,20 @@ impl Opponent {
                 units[i].order = Order::AttackMove { x: a.x, y: a.y };
             }
         }
+    }
+
+    /// Whether any unit lost health or shields since the last decision (a step's shots
+    /// land in its ticks, between two decisions).
+    fn something_landed(&mut self, units: &[Unit]) -> bool {
+        let now = units.iter().map(|u| u.health.max(0.0) + u.shield);
+        let landed = self.last_hit_points.len() == units.len()
+            && now
+                .clone()
+                .zip(&self.last_hit_points)
+                .any(|(h, &before)| h < before);
+        self.last_hit_points.clear();
+        self.last_hit_points.extend(now);
+        landed
     }
 
     /// The team's priority over living agents: healers first, then least time-to-kill per
@@ -240,6 +257,24 @@ impl Opponent {
         let target = self.focus_in_reach(units, i).unwrap_or(nearest);
         Some(Order::Attack { target })
     }
+}
+
+/// Whether a living agent is in a living enemy's sight (`NoAgentInSight`) or within an
+/// armed enemy's scan range of it (`NoAgentInScanRange`).
+fn agent_in_reach(counts: HuntCount, mechanics: &Mechanics, units: &[Unit], na: usize) -> bool {
+    let (agents, enemies) = units.split_at(na);
+    enemies.iter().filter(|e| e.alive()).any(|e| {
+        let s = e.stats();
+        agents.iter().filter(|a| a.alive()).any(|a| {
+            let reach = match counts {
+                HuntCount::NoAgentInScanRange if e.kind == UnitKind::Medivac => return false,
+                HuntCount::NoAgentInScanRange if !can_target(e, a) => return false,
+                HuntCount::NoAgentInScanRange => mechanics.scan_range(s, a.stats()),
+                HuntCount::NoAgentInSight | HuntCount::NothingLanded => s.sight,
+            };
+            dist2(a, e) <= reach * reach
+        })
+    })
 }
 
 fn can_target(u: &Unit, v: &Unit) -> bool {
@@ -378,5 +413,58 @@ mod tests {
                 .iter()
                 .all(|o| *o == to_start)
         );
+    }
+
+    #[test]
+    fn v12_marches_once_nothing_has_landed_for_twenty_steps() {
+        let profile = *Difficulty::new(2).unwrap().profile_on(Ladder::V12);
+        let n = HUNT_AFTER_UNSEEN as usize;
+        let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
+        // The agent stands 5 from the enemy, in its sight and scan range, and a shot
+        // lands on it on step 10 only: the count restarts there.
+        let (at, shot) = (off_by(5.0), 10);
+        let mut units = vec![
+            new_unit(UnitKind::Marine, Team::Ally, at, at, 1.0),
+            new_unit(UnitKind::Marine, Team::Enemy, 30.0, 30.0, 1.0),
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut opponent = Opponent::new(1);
+        let mut orders = Vec::new();
+        for step in 0..shot + 2 * n {
+            if step == shot {
+                units[0].health -= 6.0;
+            }
+            opponent.decide(
+                &profile,
+                &Mechanics::SC2,
+                &mut units,
+                1,
+                (10.0, 10.0),
+                (30.0, 30.0),
+                &mut rng,
+            );
+            orders.push(units[1].order);
+        }
+        assert!(
+            orders[..shot + n].iter().all(|o| *o == to_start),
+            "{orders:?}"
+        );
+        assert_eq!(orders[shot + n], Order::AttackMove { x: at, y: at });
+        // v10 counts sight instead: an agent 5 away keeps it at zero, the march never comes.
+        let v10 = orders_with_agent_at(Ladder::V10, 2, 3 * n as u32, |_| off_by(5.0));
+        assert!(v10.iter().all(|o| *o == to_start));
+        // After a reset the last episode's hit points are forgotten: no phantom shot.
+        opponent.reset();
+        units[0].health = 45.0;
+        opponent.decide(
+            &profile,
+            &Mechanics::SC2,
+            &mut units,
+            1,
+            (10.0, 10.0),
+            (30.0, 30.0),
+            &mut rng,
+        );
+        assert_eq!(opponent.unseen_steps, 1);
     }
 }

@@ -295,6 +295,10 @@ impl Env {
     pub fn units(&self) -> &[Unit] {
         &self.units
     }
+    /// Whether the opponent has started the march of levels 1-6 that breaks a stalemate.
+    pub fn opponent_marching(&self) -> bool {
+        self.opponent.marching()
+    }
     pub fn n_agents(&self) -> usize {
         self.na
     }
