@@ -183,6 +183,7 @@ fn stat_bonuses_apply_at_nine_and_ten_of_v1() {
         (Ladder::V7, [1.0; 3]),
         (Ladder::V8, [1.0; 3]),
         (Ladder::V10, [1.0; 3]),
+        (Ladder::V13, [1.0; 3]),
     ] {
         let cfg = EnvConfig {
             ladder,
@@ -292,6 +293,8 @@ fn difficulty_ladder_is_monotone_on_two_maps() {
         ("3m", Ladder::V8),
         ("2s3z", Ladder::V8),
         ("2s3z", Ladder::V10),
+        ("2s3z", Ladder::V13),
+        ("3m", Ladder::V13),
     ] {
         let map = map_by_name(name).unwrap();
         // Each ladder on the mechanics it was graded on.

@@ -202,3 +202,81 @@ fn ladder_v10_grades_its_held_out_policies_and_fails_fewer_checks_than_v8() {
     assert_eq!(v8, KNOWN_V8_FAILURES_ON_V10S_POLICIES);
     assert!(failed(&v10).iter().all(|f| v8.contains(f)));
 }
+
+/// The march of levels 1-6 re-set on v10's 57 policies by three candidates, each rule
+/// written before its grading (docs/arena.md, "v11" to "v13"). Counted out of the enemy's
+/// scan range (v11) or in steps nothing landed (v12), the march starts as a fight begins
+/// and 5m_vs_6m seed 6's 390k policy loses levels 5-6; v13 marches where v10 does and on
+/// a fight that stopped, fails no check, and ends the stalemates the 992k policy lost
+/// level 1 to (0.89 on v10). Levels 7-10 are v10's on all three, to the episode.
+#[test]
+fn ladder_v13_passes_every_check_on_v10s_policies_where_v11_and_v12_march_on_fights() {
+    let file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/results/ladder-v10-policies.toml"
+    );
+    let graded = |ladder: &str| -> serde_json::Value {
+        let out = clmarl(&["grade-ladder", file, "--ladder", ladder, "--json"]);
+        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let failed = |v: &serde_json::Value| -> Vec<String> {
+        v["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| !c["passed"].as_bool().unwrap())
+            .map(|c| c["what"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let marched_on =
+        "5m_vs_6m s6 390k [tuned on for v10]: no level harder than the one above it beyond noise";
+    let (v10, v11, v12, v13) = (graded("v10"), graded("v11"), graded("v12"), graded("v13"));
+    assert_eq!(failed(&v11), [marched_on]);
+    assert_eq!(failed(&v12), [marched_on]);
+    assert_eq!(failed(&v13), Vec::<String>::new());
+    // Per policy: levels 7-10 the same as v10's on every candidate, and v13 wins at
+    // least as often as v10 at 1-6 (its march only ends games that stopped).
+    let win_rates = |v: &serde_json::Value| -> Vec<(String, Vec<f64>)> {
+        v["policies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| {
+                let rates = p["win_rates"].as_array().unwrap();
+                (
+                    p["name"].as_str().unwrap().to_string(),
+                    rates.iter().map(|r| r.as_f64().unwrap()).collect(),
+                )
+            })
+            .collect()
+    };
+    let base = win_rates(&v10);
+    for candidate in [&v11, &v12, &v13] {
+        for ((name, a), (_, b)) in base.iter().zip(win_rates(candidate)) {
+            assert_eq!(a[6..], b[6..], "{name}: levels 7-10 differ from v10's");
+        }
+    }
+    let mut gained = 0;
+    for ((name, a), (_, b)) in base.iter().zip(win_rates(&v13)) {
+        for level in 0..6 {
+            assert!(
+                b[level] >= a[level] - 0.02,
+                "{name} level {}: {} on v13, {} on v10",
+                level + 1,
+                b[level],
+                a[level]
+            );
+        }
+        gained += usize::from(b[..6].iter().zip(&a[..6]).any(|(x, y)| x > y));
+        if name.starts_with("5m_vs_6m s6 992k") {
+            assert!(
+                a[0] < 0.9 && b[0] > 0.95,
+                "{name}: {} on v10, {} on v13",
+                a[0],
+                b[0]
+            );
+        }
+    }
+    assert!(gained >= 10, "v13 changed {gained} policies' levels 1-6");
+}

@@ -637,12 +637,12 @@ fn a_run_is_told_when_its_ladder_was_graded_on_other_mechanics() {
     let (cfg, said) = run("new", &[]);
     assert_eq!(
         (cfg.env.ladder, cfg.env.mechanics),
-        (Ladder::V10, Mechanics::SC2)
+        (Ladder::V13, Mechanics::SC2)
     );
     assert!(!said.contains("was graded on"), "{said}");
     let (cfg, said) = run("first-rules", &["--set", "env.mechanics=arena"]);
     assert_eq!(cfg.env.mechanics, Mechanics::default());
-    assert!(said.contains("ladder v10 was graded on SC2's mechanics (sc2), and this run plays the arena's first rules (arena)"), "{said}");
+    assert!(said.contains("ladder v13 was graded on SC2's mechanics (sc2), and this run plays the arena's first rules (arena)"), "{said}");
     let (cfg, said) = run(
         "v6",
         &["--set", "env.mechanics=arena", "--set", "env.ladder=v6"],

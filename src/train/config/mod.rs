@@ -992,13 +992,13 @@ mod tests {
         then.merge_run_toml(&shared).unwrap();
         assert_eq!(then.curriculum_eval_seeds, CurriculumSeeds::Test);
         assert_eq!(now.curriculum_eval_seeds, CurriculumSeeds::Own);
-        // New runs play ladder v10 on the mechanics it was graded on (SC2's) and say so;
+        // New runs play ladder v13 on the mechanics it was graded on (SC2's) and say so;
         // a run from before ladders were named played v1 and reads as v1, one from
         // before the mechanics existed played none of them and reads so.
         use crate::arena::mechanics::Mechanics;
-        assert_eq!(now.env.ladder, crate::arena::Ladder::V10);
+        assert_eq!(now.env.ladder, crate::arena::Ladder::V13);
         assert_eq!(now.env.mechanics, Mechanics::SC2);
-        assert!(text.contains("ladder = \"v10\""), "{text}");
+        assert!(text.contains("ladder = \"v13\""), "{text}");
         assert!(
             text.contains("[env.mechanics]\nshields_in_game_seconds = true"),
             "{text}"
@@ -1020,7 +1020,7 @@ mod tests {
         let mut then = TrainConfig::pymarl();
         then.merge_run_toml(&unswitched).unwrap();
         assert_eq!(then.env.mechanics, Mechanics::default());
-        assert_eq!(then.env.ladder, crate::arena::Ladder::V10);
+        assert_eq!(then.env.ladder, crate::arena::Ladder::V13);
     }
 
     #[test]

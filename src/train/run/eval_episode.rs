@@ -5,6 +5,7 @@
 use crate::arena::Env;
 use crate::arena::sim::Event;
 use crate::arena::world::{Team, Unit, dist2};
+use crate::train::run::runner::EpisodeOutcome;
 use serde::Serialize;
 
 /// One evaluation episode's end.
@@ -61,17 +62,16 @@ impl EpisodeMilestones {
 }
 
 impl EvalEpisode {
-    /// The record of `env`'s episode, just ended.
+    /// The record of `env`'s episode, just ended as `out` says.
     pub fn at_end(
         env: &Env,
         level: u8,
         episode: usize,
         env_seed: u64,
-        won: bool,
-        steps: u32,
-        episode_return: f64,
+        out: &EpisodeOutcome,
         seen: EpisodeMilestones,
     ) -> EvalEpisode {
+        let (won, steps, episode_return) = (out.won, out.steps, out.episode_return);
         let units = env.units().to_vec();
         let living = |team| units.iter().filter(move |u| u.team == team && u.alive());
         let (allies_alive, enemies_alive) =

@@ -1038,9 +1038,7 @@ impl Trainer {
                     level,
                     k,
                     env_seed,
-                    out.won,
-                    out.steps,
-                    out.episode_return,
+                    &out,
                     seen,
                 ));
             }

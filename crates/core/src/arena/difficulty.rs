@@ -62,9 +62,8 @@ pub enum Ladder {
     /// (docs/arena.md, "v10"): one share for every map could not take both 8m's and
     /// 2s3z's masters through 8-10 in steps of at most 0.4 to 0.2 at 10. A level then
     /// means the same lever on every map, set where that map's masters are graded. The
-    /// default for new runs: on its 46 tuning and 11 held-out policies it fails one check
+    /// default until v13: on its 46 tuning and 11 held-out policies it fails one check
     /// (one policy's level 1, as every ladder with v8's levels 1-7), v8 four.
-    #[default]
     V10,
     /// v10 with the march of levels 1-6 counted by SC2's scan range instead of sight
     /// (`HuntCount::NoAgentInScanRange`): on SC2's mechanics the one policy v10's checks
@@ -74,12 +73,20 @@ pub enum Ladder {
     V11,
     /// v10 with the march of levels 1-6 counted in steps in which no shot landed
     /// (`HuntCount::NothingLanded`): the game has stopped, whoever sees whom
-    /// (docs/arena.md, "v12"). Levels 7-10 are v10's, per map.
+    /// (docs/arena.md, "v12"). Levels 7-10 are v10's, per map. Graded, it failed a
+    /// check v10 passes (the count reached 20 as a fight began).
     V12,
+    /// v10 with a second way for the march of levels 1-6 to start: 20 steps in which
+    /// nothing landed once something has, beside v10's 20 steps with no agent in sight
+    /// (`HuntCount::SightOrStoppedFight`, docs/arena.md, "v13"). Levels 7-10 are v10's.
+    /// The default for new runs: on v10's 57 policies it fails no check (v10 one, a
+    /// policy's level 1 lost to stalemates that v13's march ends).
+    #[default]
+    V13,
 }
 
 impl Ladder {
-    pub const ALL: [Ladder; 11] = [
+    pub const ALL: [Ladder; 12] = [
         Ladder::V1,
         Ladder::V2,
         Ladder::V3,
@@ -91,6 +98,7 @@ impl Ladder {
         Ladder::V10,
         Ladder::V11,
         Ladder::V12,
+        Ladder::V13,
     ];
 
     /// The ladder's levels on a map it sets no levels of its own for (every map but
@@ -107,6 +115,7 @@ impl Ladder {
             Ladder::V8 | Ladder::V10 => &LEVELS_V8,
             Ladder::V11 => &LEVELS_V11,
             Ladder::V12 => &LEVELS_V12,
+            Ladder::V13 => &LEVELS_V13,
         }
     }
 
@@ -116,6 +125,7 @@ impl Ladder {
             Ladder::V10 => per_map(&LEVELS_V10_PER_MAP, map).unwrap_or(self.levels()),
             Ladder::V11 => per_map(&LEVELS_V11_PER_MAP, map).unwrap_or(self.levels()),
             Ladder::V12 => per_map(&LEVELS_V12_PER_MAP, map).unwrap_or(self.levels()),
+            Ladder::V13 => per_map(&LEVELS_V13_PER_MAP, map).unwrap_or(self.levels()),
             _ => self.levels(),
         }
     }
@@ -124,8 +134,12 @@ impl Ladder {
     /// means what its grading says only on these (v1-v6 on the arena's first rules).
     pub fn graded_on(self) -> Mechanics {
         match self {
-            Ladder::V7 | Ladder::V8 | Ladder::V10 | Ladder::V11 | Ladder::V12 => Mechanics::SC2,
-            _ => Mechanics::default(),
+            Ladder::V1 | Ladder::V2 | Ladder::V3 | Ladder::V4 | Ladder::V5 | Ladder::V6 => {
+                Mechanics::default()
+            }
+            Ladder::V7 | Ladder::V8 | Ladder::V10 | Ladder::V11 | Ladder::V12 | Ladder::V13 => {
+                Mechanics::SC2
+            }
         }
     }
 }
@@ -144,6 +158,7 @@ impl fmt::Display for Ladder {
             Ladder::V10 => "v10",
             Ladder::V11 => "v11",
             Ladder::V12 => "v12",
+            Ladder::V13 => "v13",
         })
     }
 }
@@ -163,12 +178,13 @@ impl std::str::FromStr for Ladder {
             "v10" => Ok(Ladder::V10),
             "v11" => Ok(Ladder::V11),
             "v12" => Ok(Ladder::V12),
+            "v13" => Ok(Ladder::V13),
             "v9" => Err(
-                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8, v10, v11 or v12"
+                "unknown ladder 'v9': v9 was drafted and not frozen (docs/arena.md, \"v9\"); use v1 to v8 or v10 to v13"
                     .to_string(),
             ),
             other => Err(format!(
-                "unknown ladder '{other}': use v1, v2, v3, v4, v5, v6, v7, v8, v10, v11 or v12"
+                "unknown ladder '{other}': use v1 to v8 or v10 to v13"
             )),
         }
     }
@@ -350,8 +366,8 @@ pub struct LevelProfile {
     /// out on. `None`: never (level 7 and every level of v1-v4).
     pub hunt_after_unseen: Option<u32>,
     /// What keeps the march's count at zero: an agent in an enemy's sight (v5-v10),
-    /// within the range at which an enemy would acquire it (v11), or a shot landing
-    /// (v12).
+    /// within the range at which an enemy would acquire it (v11), a shot landing (v12),
+    /// or both an agent in sight and, once the fight began, a shot landing (v13).
     pub hunt_counts: HuntCount,
     pub summary: &'static str,
 }
@@ -370,6 +386,10 @@ pub enum HuntCount {
     /// Steps in which no unit of either side lost health or shields: no shot landed, so
     /// the game has stopped whoever sees whom (v12; docs/arena.md).
     NothingLanded,
+    /// Either count: steps with no living agent in any living enemy's sight, or steps in
+    /// which nothing landed once something has (a fight that began and stopped; the
+    /// approach before the first shot never counts). v13; docs/arena.md.
+    SightOrStoppedFight,
 }
 
 // One row of the ladder table below; positional so the table reads as a table.
@@ -687,6 +707,16 @@ pub static LEVELS_V12: [LevelProfile; 10] = march_counted(LEVELS_V8, HuntCount::
 pub static LEVELS_V12_PER_MAP: [(&str, [LevelProfile; 10]); 3] =
     v10_per_map_march_counted(HuntCount::NothingLanded);
 
+/// The thirteenth ladder on the maps v10 sets no levels for: v8 with the march also
+/// started by a fight that stopped (docs/arena.md, "v13").
+pub static LEVELS_V13: [LevelProfile; 10] =
+    march_counted(LEVELS_V8, HuntCount::SightOrStoppedFight);
+
+/// The thirteenth ladder's own levels, per map: v10's, with the march also started by a
+/// fight that stopped.
+pub static LEVELS_V13_PER_MAP: [(&str, [LevelProfile; 10]); 3] =
+    v10_per_map_march_counted(HuntCount::SightOrStoppedFight);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -752,7 +782,7 @@ mod tests {
         assert!(
             "v0".parse::<Ladder>()
                 .unwrap_err()
-                .contains("v1, v2, v3, v4, v5, v6, v7, v8, v10, v11 or v12")
+                .contains("v1 to v8 or v10 to v13")
         );
         for l in Ladder::ALL {
             assert_eq!(l.to_string().parse::<Ladder>(), Ok(l));
@@ -892,7 +922,7 @@ mod tests {
         }
         assert_eq!("v7".parse::<Ladder>(), Ok(Ladder::V7));
         assert!("v9".parse::<Ladder>().unwrap_err().contains("not frozen"));
-        assert!("v13".parse::<Ladder>().unwrap_err().contains("v11 or v12"));
+        assert!("v14".parse::<Ladder>().unwrap_err().contains("v10 to v13"));
     }
 
     #[test]
@@ -911,7 +941,6 @@ mod tests {
         assert_eq!(Ladder::V8.graded_on(), Mechanics::SC2);
         assert_eq!("v8".parse::<Ladder>(), Ok(Ladder::V8));
         assert_eq!(Ladder::V8.to_string(), "v8");
-        assert_eq!(Ladder::default(), Ladder::V10);
     }
 
     #[test]
@@ -966,10 +995,11 @@ mod tests {
     }
 
     #[test]
-    fn v11_and_v12_are_v10_with_the_march_counted_otherwise() {
+    fn v11_to_v13_are_v10_with_the_march_counted_otherwise() {
         let cases = [
             (Ladder::V11, HuntCount::NoAgentInScanRange),
             (Ladder::V12, HuntCount::NothingLanded),
+            (Ladder::V13, HuntCount::SightOrStoppedFight),
         ];
         for ((ladder, below_7), map) in cases.into_iter().flat_map(|c| {
             ["2s3z", "5m_vs_6m", "8m", "3m", "MMM2", "protoss_5_vs_5"].map(|m| (c, m))
@@ -998,6 +1028,9 @@ mod tests {
         assert_eq!(Ladder::V11.to_string(), "v11");
         assert_eq!("v12".parse::<Ladder>(), Ok(Ladder::V12));
         assert_eq!(Ladder::V12.graded_on(), Mechanics::SC2);
+        assert_eq!("v13".parse::<Ladder>(), Ok(Ladder::V13));
+        assert_eq!(Ladder::V13.graded_on(), Mechanics::SC2);
+        assert_eq!(Ladder::default(), Ladder::V13, "new runs play v13");
     }
 
     #[test]

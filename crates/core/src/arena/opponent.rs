@@ -32,8 +32,12 @@ pub struct Opponent {
     /// Consecutive steps the level's `HuntCount` counted (no agent in sight, none in
     /// scan range, or nothing landed).
     unseen_steps: u32,
-    /// Every unit's health plus shields at the last decision (`HuntCount::NothingLanded`).
+    /// Every unit's health plus shields at the last decision (the counts that watch
+    /// shots land).
     last_hit_points: Vec<f32>,
+    /// Consecutive steps in which nothing landed since something first did
+    /// (`HuntCount::SightOrStoppedFight`); `None` before the first landing.
+    quiet_steps: Option<u32>,
     /// Set once the level's `hunt_after_unseen` is reached; kept for the episode, so
     /// the march does not turn back at the first glimpse.
     hunting: bool,
@@ -45,6 +49,7 @@ impl Opponent {
             priority: Vec::with_capacity(n_agents),
             unseen_steps: 0,
             last_hit_points: Vec::new(),
+            quiet_steps: None,
             hunting: false,
         }
     }
@@ -58,6 +63,7 @@ impl Opponent {
     pub fn reset(&mut self) {
         self.unseen_steps = 0;
         self.last_hit_points.clear();
+        self.quiet_steps = None;
         self.hunting = false;
     }
 
@@ -127,7 +133,8 @@ impl Opponent {
     }
 
     /// After `after` counted steps (`counts`: no agent in sight, none within scan range,
-    /// or nothing landed), every enemy attack-moves on its nearest living agent (engaging
+    /// nothing landed, or either of no agent in sight and nothing landed since something
+    /// did), every enemy attack-moves on its nearest living agent (engaging
     /// what it meets on the way), for the episode's rest.
     fn hunt_if_stalemate(
         &mut self,
@@ -140,12 +147,18 @@ impl Opponent {
         if !self.hunting {
             let in_play = match counts {
                 HuntCount::NothingLanded => self.something_landed(units),
-                HuntCount::NoAgentInSight | HuntCount::NoAgentInScanRange => {
-                    agent_in_reach(counts, mechanics, units, na)
-                }
+                HuntCount::NoAgentInSight
+                | HuntCount::NoAgentInScanRange
+                | HuntCount::SightOrStoppedFight => agent_in_reach(counts, mechanics, units, na),
             };
             self.unseen_steps = if in_play { 0 } else { self.unseen_steps + 1 };
-            self.hunting = self.unseen_steps >= after;
+            if counts == HuntCount::SightOrStoppedFight {
+                self.quiet_steps = match (self.something_landed(units), self.quiet_steps) {
+                    (true, _) => Some(0),
+                    (false, quiet) => quiet.map(|q| q + 1),
+                };
+            }
+            self.hunting = self.unseen_steps >= after || self.quiet_steps >= Some(after);
         }
         if !self.hunting {
             return;
@@ -259,8 +272,8 @@ impl Opponent {
     }
 }
 
-/// Whether a living agent is in a living enemy's sight (`NoAgentInSight`) or within an
-/// armed enemy's scan range of it (`NoAgentInScanRange`).
+/// Whether a living agent is in a living enemy's sight (`NoAgentInSight` and v13's
+/// sight count) or within an armed enemy's scan range of it (`NoAgentInScanRange`).
 fn agent_in_reach(counts: HuntCount, mechanics: &Mechanics, units: &[Unit], na: usize) -> bool {
     let (agents, enemies) = units.split_at(na);
     enemies.iter().filter(|e| e.alive()).any(|e| {
@@ -270,7 +283,9 @@ fn agent_in_reach(counts: HuntCount, mechanics: &Mechanics, units: &[Unit], na: 
                 HuntCount::NoAgentInScanRange if e.kind == UnitKind::Medivac => return false,
                 HuntCount::NoAgentInScanRange if !can_target(e, a) => return false,
                 HuntCount::NoAgentInScanRange => mechanics.scan_range(s, a.stats()),
-                HuntCount::NoAgentInSight | HuntCount::NothingLanded => s.sight,
+                HuntCount::NoAgentInSight
+                | HuntCount::NothingLanded
+                | HuntCount::SightOrStoppedFight => s.sight,
             };
             dist2(a, e) <= reach * reach
         })
@@ -466,5 +481,55 @@ mod tests {
             &mut rng,
         );
         assert_eq!(opponent.unseen_steps, 1);
+    }
+
+    #[test]
+    fn v13_marches_on_a_fight_that_stopped_and_where_v10_does() {
+        let profile = *Difficulty::new(2).unwrap().profile_on(Ladder::V13);
+        let n = HUNT_AFTER_UNSEEN as usize;
+        let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
+        // The agent 5 from the enemy, in its sight; a shot lands on `shot` if any.
+        let orders = |shot: Option<usize>| {
+            let at = off_by(5.0);
+            let mut units = vec![
+                new_unit(UnitKind::Marine, Team::Ally, at, at, 1.0),
+                new_unit(UnitKind::Marine, Team::Enemy, 30.0, 30.0, 1.0),
+            ];
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut opponent = Opponent::new(1);
+            (0..3 * n)
+                .map(|step| {
+                    if shot == Some(step) {
+                        units[1].health -= 6.0;
+                    }
+                    opponent.decide(
+                        &profile,
+                        &Mechanics::SC2,
+                        &mut units,
+                        1,
+                        (10.0, 10.0),
+                        (30.0, 30.0),
+                        &mut rng,
+                    );
+                    units[1].order
+                })
+                .collect::<Vec<_>>()
+        };
+        // Nothing ever landed: an approach, never counted, as long as it lasts.
+        assert!(orders(None).iter().all(|o| *o == to_start));
+        // A shot landed on step 7 and nothing since: the march after 20 quiet steps.
+        let stopped = orders(Some(7));
+        assert!(
+            stopped[..7 + n].iter().all(|o| *o == to_start),
+            "{stopped:?}"
+        );
+        assert_ne!(stopped[7 + n], to_start);
+        // v10's count runs beside it: an agent kept out of sight is marched on as on v10.
+        let far = orders_with_agent_at(Ladder::V13, 2, 2 * n as u32, |_| 2.0);
+        assert_eq!(
+            far,
+            orders_with_agent_at(Ladder::V10, 2, 2 * n as u32, |_| 2.0)
+        );
+        assert_ne!(far[n - 1], to_start);
     }
 }
