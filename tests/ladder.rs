@@ -279,4 +279,18 @@ fn ladder_v13_passes_every_check_on_v10s_policies_where_v11_and_v12_march_on_fig
         }
     }
     assert!(gained >= 10, "v13 changed {gained} policies' levels 1-6");
+    // Held out: the CL-MARL screen's last policies, named before their grading. No
+    // master among them, so the map's mastery check fails on both; v13 fails nothing more.
+    let held_out = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/results/ladder-v13-held-out-policies.toml"
+    );
+    let graded_held_out = |ladder: &str| {
+        let out = clmarl(&["grade-ladder", held_out, "--ladder", ladder, "--json"]);
+        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
+        failed(&serde_json::from_slice(&out.stdout).unwrap())
+    };
+    let no_masters = ["5m_vs_6m: at least 3 policies master level 7"];
+    assert_eq!(graded_held_out("v10"), no_masters);
+    assert_eq!(graded_held_out("v13"), no_masters);
 }
