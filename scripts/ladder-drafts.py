@@ -13,35 +13,9 @@ Every draft is graded on the same evaluation seeds (`clmarl grade-ladder --draft
 step, the checks that fail (but the count of masters, which no draft changes), and
 marks the first draft with the smallest largest step among those where none fails.
 """
-import json
-import subprocess
 import sys
 
-
-def grade(clmarl, policies, ladder, draft):
-    below, _, above = draft.rpartition(":")
-    above, _, focus = above.partition("@")
-    args = [clmarl, "grade-ladder", policies, "--ladder", ladder, "--json", "--draft-above-7", above]
-    if below:
-        args += ["--draft-below-7", below]
-    if focus:
-        args += ["--draft-focus-above-7", focus]
-    out = subprocess.run(args, capture_output=True, text=True)
-    if out.returncode not in (0, 1):
-        sys.exit(out.stderr)
-    return json.loads(out.stdout)
-
-
-def medians(graded):
-    """Each map's masters' median at 7-10 (the grade's own check lines carry them)."""
-    by_map = {}
-    for c in graded["checks"]:
-        what = c["what"]
-        if "falls step by step" in what:
-            m = what.split(":")[0]
-            rates = [float(x) for x in c["detail"].split(":")[-1].split()]
-            by_map[m] = rates
-    return by_map
+from ladder_grading import failed, grade, medians
 
 
 def main():
@@ -50,25 +24,27 @@ def main():
     clmarl, policies, ladder, drafts = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
     rows = []
     for d in drafts:
-        graded = grade(clmarl, policies, ladder, d)
+        below, _, above = d.rpartition(":")
+        above, _, focus = above.partition("@")
+        graded = grade(clmarl, policies, ladder, above=above, below=below, focus=focus)
         by_map = medians(graded)
-        steps = {m: max(a - b for a, b in zip(r, r[1:])) for m, r in by_map.items()}
-        failed = [c["what"] for c in graded["checks"]
-                  if not c["passed"] and "policies master level 7" not in c["what"]]
-        rows.append((d, by_map, steps, not failed and bool(by_map), failed))
-    best = min((max(r[2].values()) for r in rows if r[3]), default=None)
+        fails = failed(graded)
+        rows.append((d, by_map, not fails and bool(by_map), fails))
+    largest = lambda by_map: max(step for _, step in by_map.values())
+    best = min((largest(r[1]) for r in rows if r[2]), default=None)
     maps = sorted({m for r in rows for m in r[1]})
     print("| draft (1-6 : 8 / 9 / 10 @ focus, %) | " + " | ".join(maps) + " | largest step | failing checks |")
     print("|---|" + "---|" * len(maps) + "---|---|")
     marked = False
-    for d, by_map, steps, passes, failed in rows:
-        cells = [" / ".join(f"{x:.2f}" for x in by_map[m]) + f" ({steps[m]:.2f})" if m in by_map else "-" for m in maps]
-        largest = max(steps.values()) if steps else float("nan")
+    for d, by_map, passes, fails in rows:
+        cells = [" / ".join(f"{x:.2f}" for x in by_map[m][0]) + f" ({by_map[m][1]:.2f})"
+                 if m in by_map else "-" for m in maps]
+        step = largest(by_map) if by_map else float("nan")
         mark = ""
-        if passes and not marked and largest == best:
+        if passes and not marked and step == best:
             mark, marked = " (chosen)", True
-        shown = "none" + mark if passes else "; ".join(failed)
-        print(f"| {d} | " + " | ".join(cells) + f" | {largest:.2f} | {shown} |")
+        shown = "none" + mark if passes else "; ".join(fails)
+        print(f"| {d} | " + " | ".join(cells) + f" | {step:.2f} | {shown} |")
 
 
 if __name__ == "__main__":

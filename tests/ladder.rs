@@ -294,3 +294,62 @@ fn ladder_v13_passes_every_check_on_v10s_policies_where_v11_and_v12_march_on_fig
     assert_eq!(graded_held_out("v10"), no_masters);
     assert_eq!(graded_held_out("v13"), no_masters);
 }
+
+/// `grade-ladder --rates` runs the checks on win rates measured before (or composed from
+/// per-level readings, as `scripts/ladder-map-drafts.py` composes drafts), without a game.
+#[test]
+fn grade_ladder_checks_win_rates_it_is_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = |name: &str, early: bool, rates: [f64; 10]| serde_json::json!({"name": name, "map": "8m", "early": early, "win_rates": rates, "episodes": 128});
+    let graded = |top: f64| -> (Option<i32>, serde_json::Value) {
+        let rates = serde_json::json!({ "policies": [
+            policy("a", false, [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.95, 0.7, 0.45, top]),
+            policy("b", false, [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.97, 0.75, 0.5, top]),
+            policy("c", false, [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.92, 0.6, 0.4, top]),
+            policy("d", true, [1.0, 0.95, 0.9, 0.8, 0.6, 0.4, 0.3, 0.1, 0.0, 0.0]),
+        ]});
+        let file = dir.path().join(format!("rates-{top}.json"));
+        std::fs::write(&file, rates.to_string()).unwrap();
+        let out = clmarl(&["grade-ladder", file.to_str().unwrap(), "--rates", "--json"]);
+        (
+            out.status.code(),
+            serde_json::from_slice(&out.stdout).unwrap(),
+        )
+    };
+    let failing = |v: &serde_json::Value| -> Vec<String> {
+        v["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| c["passed"] == false)
+            .map(|c| c["what"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let (code, v) = graded(0.1);
+    assert_eq!((code, failing(&v)), (Some(0), vec![]));
+    assert_eq!(v["policies"].as_array().unwrap().len(), 4);
+    assert_eq!(v["maps"][0]["masters"], 3);
+    assert_eq!(
+        v["maps"][0]["median_7_to_10"],
+        serde_json::json!([0.95, 0.7, 0.45, 0.1])
+    );
+    let (code, v) = graded(0.3);
+    assert_eq!(code, Some(1));
+    assert_eq!(
+        failing(&v),
+        ["8m: the masters' median at level 10 is at most 0.2"]
+    );
+    // Bad input says what it wants.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, r#"{"policies": [{"name": "x", "map": "8m", "early": false, "win_rates": [2,0,0,0,0,0,0,0,0,0], "episodes": 8}]}"#).unwrap();
+    let out = clmarl(&["grade-ladder", bad.to_str().unwrap(), "--rates"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("win rates from 0 to 1"),
+        "{}",
+        text(&out)
+    );
+    std::fs::write(&bad, "{}").unwrap();
+    let out = clmarl(&["grade-ladder", bad.to_str().unwrap(), "--rates"]);
+    assert!(text(&out).contains("holds no win rates"), "{}", text(&out));
+}

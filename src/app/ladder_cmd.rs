@@ -3,7 +3,7 @@
 
 use super::eval_cmd::evaluate_checkpoint;
 use crate::arena::Difficulty;
-use crate::arena::ladder_grade::{GradedPolicy, drifts, grade};
+use crate::arena::ladder_grade::{GradedPolicy, drifts, grade, map_summaries};
 use crate::train::run::checkpoint;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -15,8 +15,14 @@ use std::process::ExitCode;
 pub struct GradeLadderArgs {
     /// A policies file: `[[policy]]` tables with `checkpoint` (relative to the file),
     /// `early` (true for a run's first checkpoint with a level-7 test win rate of
-    /// 0.2-0.5) and an optional `note` (results/ladder-policies.toml).
+    /// 0.2-0.5) and an optional `note` (results/ladder-policies.toml). With `--rates`,
+    /// win rates already measured instead.
     pub file: PathBuf,
+    /// FILE holds win rates already measured (the `policies` of a `--json` grading, or
+    /// ones composed from several, as `scripts/ladder-map-drafts.py` composes drafts
+    /// from per-level readings): run the checks on them without playing a game.
+    #[arg(long, conflicts_with_all = ["draft_below_7", "draft_above_7", "draft_focus_above_7"])]
+    pub rates: bool,
     #[arg(long, default_value_t = crate::arena::Ladder::default())]
     pub ladder: crate::arena::Ladder,
     #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
@@ -110,7 +116,43 @@ struct PolicyEntry {
     note: String,
 }
 
+/// Win rates measured before (`--rates`): the `policies` of a `--json` grading.
+#[derive(Debug, Deserialize)]
+struct MeasuredRates {
+    policies: Vec<GradedPolicy>,
+}
+
+/// The checks on the win rates in `path`, without playing.
+fn grade_rates(args: &GradeLadderArgs) -> Result<ExitCode> {
+    let text = std::fs::read_to_string(&args.file)
+        .with_context(|| format!("cannot read {}", args.file.display()))?;
+    let measured: MeasuredRates = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{} holds no win rates (a JSON object whose `policies` are a `grade-ladder --json` output's)",
+            args.file.display()
+        )
+    })?;
+    if measured.policies.is_empty() {
+        bail!("{} lists no policy", args.file.display());
+    }
+    for p in &measured.policies {
+        if p.episodes == 0 || !p.win_rates.iter().all(|w| (0.0..=1.0).contains(w)) {
+            bail!(
+                "{}: policy '{}' needs win rates from 0 to 1 and at least one episode",
+                args.file.display(),
+                p.name
+            );
+        }
+    }
+    let heading = format!("win rates from {}", args.file.display());
+    let source = serde_json::json!({ "rates": args.file });
+    report(args, &measured.policies, &heading, source)
+}
+
 pub fn grade_ladder(args: &GradeLadderArgs) -> Result<ExitCode> {
+    if args.rates {
+        return grade_rates(args);
+    }
     let text = std::fs::read_to_string(&args.file)
         .with_context(|| format!("cannot read {}", args.file.display()))?;
     let list: PolicyList = toml::from_str(&text).with_context(|| {
@@ -183,41 +225,56 @@ pub fn grade_ladder(args: &GradeLadderArgs) -> Result<ExitCode> {
             episodes: args.episodes as usize,
         });
     }
-    let checks = grade(&graded);
+    let mut drafted = String::new();
+    if let Some(a) = draft.agents_below_7 {
+        drafted.push_str(&format!(
+            ", a draft below 7 ({} of the agents' shots landing twice at 1-6)",
+            percentages(&a)
+        ));
+    }
+    if let Some(e) = draft.enemy_above_7 {
+        drafted.push_str(&format!(
+            ", a draft above 7 ({} of the enemy's shots landing twice at 8-10)",
+            percentages(&e)
+        ));
+    }
+    if let Some(f) = draft.enemy_focus_above_7 {
+        let p: Vec<String> = f.iter().map(|x| format!("{:.0}%", x * 100.0)).collect();
+        drafted.push_str(&format!(
+            ", in-reach focus fire on {} of the enemy's steps at 8-10",
+            p.join(" / ")
+        ));
+    }
+    let heading = format!(
+        "ladder {}{drafted}, {} greedy episodes per level and policy, seed {}",
+        args.ladder, args.episodes, args.seed
+    );
+    let source = serde_json::json!({ "ladder": args.ladder.to_string(), "episodes": args.episodes,
+        "seed": args.seed, "draft_below_7": draft.agents_below_7,
+        "draft_above_7": draft.enemy_above_7, "draft_focus_above_7": draft.enemy_focus_above_7 });
+    report(args, &graded, &heading, source)
+}
+
+/// The checks on `graded`, printed as a table and check lines (or, with `--json`, as
+/// `source`'s fields with `policies`, each map's summary (`maps`) and `checks`); exit
+/// status 1 when one fails.
+fn report(
+    args: &GradeLadderArgs,
+    graded: &[GradedPolicy],
+    heading: &str,
+    mut source: serde_json::Value,
+) -> Result<ExitCode> {
+    let checks = grade(graded);
     if args.json {
-        let v = serde_json::json!({ "ladder": args.ladder.to_string(), "episodes": args.episodes,
-            "seed": args.seed, "draft_below_7": draft.agents_below_7,
-            "draft_above_7": draft.enemy_above_7, "draft_focus_above_7": draft.enemy_focus_above_7,
-            "policies": graded, "checks": checks });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        source["policies"] = serde_json::to_value(graded)?;
+        source["maps"] = serde_json::to_value(map_summaries(graded))?;
+        source["checks"] = serde_json::to_value(&checks)?;
+        println!("{}", serde_json::to_string_pretty(&source)?);
     } else {
-        let mut drafted = String::new();
-        if let Some(a) = draft.agents_below_7 {
-            drafted.push_str(&format!(
-                ", a draft below 7 ({} of the agents' shots landing twice at 1-6)",
-                percentages(&a)
-            ));
-        }
-        if let Some(e) = draft.enemy_above_7 {
-            drafted.push_str(&format!(
-                ", a draft above 7 ({} of the enemy's shots landing twice at 8-10)",
-                percentages(&e)
-            ));
-        }
-        if let Some(f) = draft.enemy_focus_above_7 {
-            let p: Vec<String> = f.iter().map(|x| format!("{:.0}%", x * 100.0)).collect();
-            drafted.push_str(&format!(
-                ", in-reach focus fire on {} of the enemy's steps at 8-10",
-                p.join(" / ")
-            ));
-        }
-        println!(
-            "ladder {}{drafted}, {} greedy episodes per level and policy, seed {}\n",
-            args.ladder, args.episodes, args.seed
-        );
+        println!("{heading}\n");
         println!("| policy | 1 | 2 | 3 | 4 | 5 | 6 | 7 | 8 | 9 | 10 |");
         println!("|---|---|---|---|---|---|---|---|---|---|---|");
-        for p in &graded {
+        for p in graded {
             let row: Vec<String> = p.win_rates.iter().map(|w| format!("{w:.2}")).collect();
             println!("| {} | {} |", p.name, row.join(" | "));
         }
@@ -226,7 +283,7 @@ pub fn grade_ladder(args: &GradeLadderArgs) -> Result<ExitCode> {
             let mark = if c.passed { "pass" } else { "FAIL" };
             println!("{mark}  {}: {}", c.what, c.detail);
         }
-        for p in &graded {
+        for p in graded {
             let d = drifts(p);
             if !d.is_empty() {
                 let pairs: Vec<String> = d.iter().map(|(a, b)| format!("{a}<{b}")).collect();

@@ -7,7 +7,7 @@
 //! win at 1-3 ([`EARLY_MARGIN`] above 7), and never make a level harder than the one
 //! above it beyond binomial noise, for any policy.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// A policy masters level 7 from this win rate on.
 pub const MASTER_WIN: f64 = 0.9;
@@ -24,7 +24,7 @@ pub const NOISE_Z: f64 = 2.5;
 pub const MIN_MASTERS: usize = 3;
 
 /// One policy's measured win rates at levels 1..=10.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct GradedPolicy {
     pub name: String,
     pub map: String,
@@ -70,39 +70,65 @@ fn rates(r: &[f64]) -> String {
         .join(" ")
 }
 
-/// The masters' median at levels 7-10 for each map, and every check.
-pub fn grade(policies: &[GradedPolicy]) -> Vec<Check> {
-    let mut out = Vec::new();
+/// What one map's policies say about levels 7-10: how many master 7 and, when some do,
+/// their median win rate at each of 7-10 and its largest drop between neighbours (the
+/// numbers the map's checks read; scripts compare drafts by them).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapSummary {
+    pub map: String,
+    pub masters: usize,
+    /// Policies of the map that are not early.
+    pub listed: usize,
+    pub median_7_to_10: Option<[f64; 4]>,
+    pub largest_drop: Option<f64>,
+}
+
+/// Each map's summary, maps in name order.
+pub fn map_summaries(policies: &[GradedPolicy]) -> Vec<MapSummary> {
     let mut maps: Vec<&str> = policies.iter().map(|p| p.map.as_str()).collect();
     maps.sort();
     maps.dedup();
-    for map in maps {
-        let masters: Vec<&GradedPolicy> = policies
-            .iter()
-            .filter(|p| p.map == map && p.masters_seven())
-            .collect();
+    maps.into_iter()
+        .map(|map| {
+            let masters: Vec<&GradedPolicy> = policies
+                .iter()
+                .filter(|p| p.map == map && p.masters_seven())
+                .collect();
+            let median_7_to_10 = (!masters.is_empty()).then(|| {
+                std::array::from_fn(|i| {
+                    let at: Vec<f64> = masters.iter().map(|p| p.win_rates[6 + i]).collect();
+                    crate::stats::median(&at)
+                })
+            });
+            MapSummary {
+                map: map.to_string(),
+                masters: masters.len(),
+                listed: policies.iter().filter(|p| p.map == map && !p.early).count(),
+                largest_drop: median_7_to_10.map(|m: [f64; 4]| {
+                    m.windows(2)
+                        .map(|w| w[0] - w[1])
+                        .fold(f64::NEG_INFINITY, f64::max)
+                }),
+                median_7_to_10,
+            }
+        })
+        .collect()
+}
+
+/// The masters' median at levels 7-10 for each map, and every check.
+pub fn grade(policies: &[GradedPolicy]) -> Vec<Check> {
+    let mut out = Vec::new();
+    for m in map_summaries(policies) {
+        let map = &m.map;
         out.push(check(
             format!("{map}: at least {MIN_MASTERS} policies master level 7"),
-            masters.len() >= MIN_MASTERS,
-            format!(
-                "{} of {} listed",
-                masters.len(),
-                policies.iter().filter(|p| p.map == map && !p.early).count()
-            ),
+            m.masters >= MIN_MASTERS,
+            format!("{} of {} listed", m.masters, m.listed),
         ));
-        if masters.is_empty() {
+        let (Some(med), Some(worst)) = (m.median_7_to_10, m.largest_drop) else {
             continue;
-        }
-        let med: Vec<f64> = (6..10)
-            .map(|l| {
-                crate::stats::median(&masters.iter().map(|p| p.win_rates[l]).collect::<Vec<_>>())
-            })
-            .collect();
+        };
         let falls = med.windows(2).all(|w| w[1] < w[0]);
-        let worst = med
-            .windows(2)
-            .map(|w| w[0] - w[1])
-            .fold(f64::NEG_INFINITY, f64::max);
         out.push(check(
             format!("{map}: the masters' median falls step by step from 7 to 10"),
             falls,
@@ -244,6 +270,38 @@ mod tests {
         w[1] = 0.84;
         let f = failed(&[policy("x", true, w)]);
         assert!(f.iter().any(|c| c.contains("no level harder")), "{f:?}");
+    }
+
+    #[test]
+    fn a_maps_summary_is_its_masters_median() {
+        let mut ps = vec![
+            policy("8m", false, GOOD),
+            policy(
+                "8m",
+                false,
+                [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.92, 0.6, 0.3, 0.2],
+            ),
+            policy(
+                "8m",
+                false,
+                [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.95, 0.7, 0.2, 0.0],
+            ),
+            policy("8m", false, [1.0; 10]),
+        ];
+        ps[3].win_rates[6] = 0.5;
+        ps.push(policy("2s3z", false, [0.5; 10]));
+        let s = map_summaries(&ps);
+        assert_eq!(
+            s.iter().map(|m| m.map.as_str()).collect::<Vec<_>>(),
+            ["2s3z", "8m"]
+        );
+        assert_eq!(
+            (s[0].masters, s[0].listed, s[0].median_7_to_10),
+            (0, 1, None)
+        );
+        assert_eq!((s[1].masters, s[1].listed), (3, 4));
+        assert_eq!(s[1].median_7_to_10, Some([0.95, 0.7, 0.3, 0.1]));
+        assert!((s[1].largest_drop.unwrap() - 0.4).abs() < 1e-12);
     }
 
     #[test]
