@@ -311,6 +311,20 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
             );
         }
     }
+    // With --rrd every episode is a battle of the recording, in the same order.
+    let rrd = dir.path().join("eval.rrd");
+    let recorded = eval(&["--difficulty", "7,1-2", "--rrd", rrd.to_str().unwrap()]);
+    assert_eq!(recorded, many, "recording changes no episode");
+    let out = clmarl(&["replay", rrd.to_str().unwrap(), "--list", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let battles = listed["battles"].as_array().unwrap();
+    assert_eq!(battles.len(), ends.len());
+    for (b, e) in battles.iter().zip(&ends) {
+        assert_eq!(b["difficulty"], e["level"]);
+        assert_eq!(b["steps"], e["steps"]);
+        assert_eq!(b["outcome"] == "won", e["won"] == true, "{b} against {e}");
+    }
     // Each episode of a level has a seed of its own.
     let seeds: std::collections::BTreeSet<u64> = ends[..8]
         .iter()

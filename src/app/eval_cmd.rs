@@ -5,12 +5,15 @@ use crate::train::config::TrainConfig;
 use crate::train::learn::torch_env::{self, Threads};
 use crate::train::run::checkpoint;
 use crate::train::run::eval_episode::EvalEpisode;
+use crate::train::run::telemetry::{Sink, StepFrame};
 use crate::train::run::trainer::EvalSummary;
 use crate::train::run::trainer::{RunOptions, Trainer};
+use crate::viz::sink::RerunSink;
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -37,6 +40,11 @@ pub struct EvalArgs {
     /// distance between the sides): what a win rate or a timeout share is made of.
     #[arg(long, value_name = "FILE")]
     pub episodes_out: Option<PathBuf>,
+    /// Record every episode played to FILE (.rrd), one battle each, numbered in the
+    /// order played (levels from easy to hard, as `--episodes-out` lists them), to scrub
+    /// in the viewer (`clmarl replay FILE`).
+    #[arg(long, value_name = "FILE")]
+    pub rrd: Option<PathBuf>,
 }
 
 /// `clmarl eval --difficulty`'s levels, parsed and checked by the arena.
@@ -59,14 +67,15 @@ pub fn evaluate_checkpoint(
     draft: crate::arena::difficulty::LevelDraft,
 ) -> Result<(TrainConfig, PathBuf, Vec<EvalSummary>)> {
     let (cfg, ckpt, levels) =
-        evaluate_checkpoint_episodes(path, levels, episodes, seed, ladder, draft)?;
+        evaluate_checkpoint_episodes(path, levels, episodes, seed, ladder, draft, None)?;
     Ok((cfg, ckpt, levels.into_iter().map(|(s, _)| s).collect()))
 }
 
 /// One level's summary and how each of its episodes ended.
 pub type LevelEpisodes = (EvalSummary, Vec<EvalEpisode>);
 
-/// `evaluate_checkpoint`, with every episode's end beside each level's summary.
+/// `evaluate_checkpoint`, with every episode's end beside each level's summary; with
+/// `rrd`, every episode recorded there as a battle of its own.
 pub fn evaluate_checkpoint_episodes(
     path: &Path,
     levels: &[crate::arena::Difficulty],
@@ -74,6 +83,7 @@ pub fn evaluate_checkpoint_episodes(
     seed: u64,
     ladder: Option<crate::arena::Ladder>,
     draft: crate::arena::difficulty::LevelDraft,
+    rrd: Option<&Path>,
 ) -> Result<(TrainConfig, PathBuf, Vec<LevelEpisodes>)> {
     let (run, ckpt) = checkpoint::resolve(path)?;
     let run_cfg = TrainConfig::of_run(&run)?;
@@ -89,7 +99,11 @@ pub fn evaluate_checkpoint_episodes(
     cfg.env.draft = draft;
     let scratch = tempfile_dir()?;
     let mut results = Vec::new();
-    for level in levels {
+    // One recording for every level's trainer, so that one file holds all the battles.
+    let recording = rrd
+        .map(|p| RerunSink::battles_only(p).map(|s| Arc::new(Mutex::new(s))))
+        .transpose()?;
+    for (i, level) in levels.iter().enumerate() {
         // A fresh trainer per level: every level sees the same episode seeds.
         let mut t = Trainer::new(
             cfg.clone(),
@@ -99,7 +113,11 @@ pub fn evaluate_checkpoint_episodes(
             },
         )?;
         checkpoint::load_model(&mut t.learner, &ckpt.join(checkpoint::MODEL_FILE), 0)?;
-        results.push(t.evaluate_episodes(*level, episodes)?);
+        if let Some(r) = &recording {
+            t.add_sink(Box::new(SharedRecording(Arc::clone(r))));
+        }
+        let first_battle = recording.as_ref().map(|_| (i * episodes) as u64);
+        results.push(t.evaluate_episodes(*level, episodes, first_battle)?);
     }
     let _ = std::fs::remove_dir_all(&scratch);
     Ok((run_cfg, ckpt, results))
@@ -114,6 +132,7 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         args.seed,
         args.ladder,
         Default::default(),
+        args.rrd.as_deref(),
     )?;
     if let Some(path) = &args.episodes_out {
         write_episodes(path, levels.iter().flat_map(|(_, e)| e))?;
@@ -149,6 +168,18 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The recording every level's trainer writes its battles to.
+struct SharedRecording(Arc<Mutex<RerunSink>>);
+
+impl Sink for SharedRecording {
+    fn on_battle_step(&mut self, frame: &StepFrame) {
+        self.0.lock().expect("recording lock").on_battle_step(frame);
+    }
+    fn flush(&mut self) {
+        self.0.lock().expect("recording lock").flush();
+    }
 }
 
 /// `episodes` as JSON lines in `path` (replacing it).

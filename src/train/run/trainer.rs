@@ -213,6 +213,26 @@ pub enum EvalStream {
     Curriculum,
 }
 
+/// Which of an evaluation's episodes go to the sinks as battles.
+#[derive(Debug, Clone, Copy)]
+enum Recorded {
+    None,
+    /// The first, numbered as the run's episode count (what runs record).
+    First,
+    /// Every one, numbered from this id on (`clmarl eval --rrd`).
+    Every(u64),
+}
+
+impl From<bool> for Recorded {
+    fn from(first: bool) -> Recorded {
+        if first {
+            Recorded::First
+        } else {
+            Recorded::None
+        }
+    }
+}
+
 /// The first seed-stream index of the curriculum evaluation (the test's are 1 + level).
 const CURRICULUM_STREAM: u64 = 101;
 
@@ -968,19 +988,22 @@ impl Trainer {
         n: usize,
         record_first: bool,
     ) -> Result<EvalSummary> {
-        self.evaluate_logged(stream, difficulty, n, record_first, None)
+        self.evaluate_logged(stream, difficulty, n, Recorded::from(record_first), None)
     }
 
     /// `evaluate` on the test's seeds, with every episode's end kept (`clmarl eval
-    /// --episodes-out`).
+    /// --episodes-out`); with `record_from`, every episode goes to the sinks as a battle
+    /// of its own, numbered from it (`clmarl eval --rrd`).
     pub fn evaluate_episodes(
         &mut self,
         difficulty: Difficulty,
         n: usize,
+        record_from: Option<u64>,
     ) -> Result<(EvalSummary, Vec<EvalEpisode>)> {
         let mut ends = Vec::with_capacity(n);
+        let record = record_from.map_or(Recorded::None, Recorded::Every);
         let summary =
-            self.evaluate_logged(EvalStream::Test, difficulty, n, false, Some(&mut ends))?;
+            self.evaluate_logged(EvalStream::Test, difficulty, n, record, Some(&mut ends))?;
         Ok((summary, ends))
     }
 
@@ -989,7 +1012,7 @@ impl Trainer {
         stream: EvalStream,
         difficulty: Difficulty,
         n: usize,
-        record_first: bool,
+        recorded: Recorded,
         mut ends: Option<&mut Vec<EvalEpisode>>,
     ) -> Result<EvalSummary> {
         self.eval_env.set_difficulty(difficulty);
@@ -1005,9 +1028,13 @@ impl Trainer {
         for k in 0..n {
             let env_seed = mix_seed(self.cfg.seed, stream_id, self.state.cycle * 1000 + k as u64);
             self.eval_env.reset(env_seed);
-            let record = record_first && k == 0;
+            let (record, episode) = match recorded {
+                Recorded::None => (false, self.state.episodes),
+                Recorded::First => (k == 0, self.state.episodes),
+                Recorded::Every(first) => (true, first + k as u64),
+            };
             let sinks = &mut self.sinks;
-            let (episode, t_env) = (self.state.episodes, self.state.t_env);
+            let t_env = self.state.t_env;
             let mut seen = EpisodeMilestones::default();
             let out = run_episode(
                 &mut self.eval_env,
