@@ -7,6 +7,26 @@ mod common;
 
 use common::{clmarl, text};
 
+/// `clmarl grade-ladder FILE --ladder LADDER --json` on a file of `results/`.
+fn grade(file: &str, ladder: &str) -> serde_json::Value {
+    let path = format!("{}/results/{file}", env!("CARGO_MANIFEST_DIR"));
+    let out = clmarl(&["grade-ladder", &path, "--ladder", ladder, "--json"]);
+    // Exit status 1 is a failed check; anything else is an error.
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The checks a grading failed, by name.
+fn failed(graded: &serde_json::Value) -> Vec<String> {
+    graded["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["passed"] == false)
+        .map(|c| c["what"].as_str().unwrap().to_string())
+        .collect()
+}
+
 /// The checks v6 fails on these policies, as docs/arena.md reports them (v5's one,
 /// 5m_vs_6m's 0.44 step from 7 to 8, is what v6 changed).
 const KNOWN_FAILURES: [&str; 0] = [];
@@ -118,28 +138,15 @@ const KNOWN_V8_FAILURES: [&str; 3] = [
 
 #[test]
 fn ladder_v8_grades_its_held_out_policies_as_v7_does_and_no_worse() {
-    let file = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/results/ladder-v8-policies.toml"
-    );
     let failed_on = |ladder: &str| -> (Vec<String>, usize) {
-        let out = clmarl(&["grade-ladder", file, "--ladder", ladder, "--json"]);
-        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = grade("ladder-v8-policies.toml", ladder);
         let held_out = v["policies"]
             .as_array()
             .unwrap()
             .iter()
             .filter(|p| p["name"].as_str().unwrap().contains("held out for v8"))
             .count();
-        let failed = v["checks"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|c| !c["passed"].as_bool().unwrap())
-            .map(|c| c["what"].as_str().unwrap().to_string())
-            .collect();
-        (failed, held_out)
+        (failed(&v), held_out)
     };
     let (v8, held_out) = failed_on("v8");
     assert!(held_out >= 15, "{held_out} held out");
@@ -168,24 +175,7 @@ const KNOWN_V8_FAILURES_ON_V10S_POLICIES: [&str; 4] = [
 
 #[test]
 fn ladder_v10_grades_its_held_out_policies_and_fails_fewer_checks_than_v8() {
-    let file = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/results/ladder-v10-policies.toml"
-    );
-    let graded = |ladder: &str| -> serde_json::Value {
-        let out = clmarl(&["grade-ladder", file, "--ladder", ladder, "--json"]);
-        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
-        serde_json::from_slice(&out.stdout).unwrap()
-    };
-    let failed = |v: &serde_json::Value| -> Vec<String> {
-        v["checks"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|c| !c["passed"].as_bool().unwrap())
-            .map(|c| c["what"].as_str().unwrap().to_string())
-            .collect()
-    };
+    let graded = |ladder: &str| grade("ladder-v10-policies.toml", ladder);
     let v10 = graded("v10");
     let policies = v10["policies"].as_array().unwrap();
     let held_out = policies
@@ -211,24 +201,7 @@ fn ladder_v10_grades_its_held_out_policies_and_fails_fewer_checks_than_v8() {
 /// level 1 to (0.89 on v10). Levels 7-10 are v10's on all three, to the episode.
 #[test]
 fn ladder_v13_passes_every_check_on_v10s_policies_where_v11_and_v12_march_on_fights() {
-    let file = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/results/ladder-v10-policies.toml"
-    );
-    let graded = |ladder: &str| -> serde_json::Value {
-        let out = clmarl(&["grade-ladder", file, "--ladder", ladder, "--json"]);
-        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
-        serde_json::from_slice(&out.stdout).unwrap()
-    };
-    let failed = |v: &serde_json::Value| -> Vec<String> {
-        v["checks"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|c| !c["passed"].as_bool().unwrap())
-            .map(|c| c["what"].as_str().unwrap().to_string())
-            .collect()
-    };
+    let graded = |ladder: &str| grade("ladder-v10-policies.toml", ladder);
     let marched_on =
         "5m_vs_6m s6 390k [tuned on for v10]: no level harder than the one above it beyond noise";
     let (v10, v11, v12, v13) = (graded("v10"), graded("v11"), graded("v12"), graded("v13"));
@@ -281,15 +254,8 @@ fn ladder_v13_passes_every_check_on_v10s_policies_where_v11_and_v12_march_on_fig
     assert!(gained >= 10, "v13 changed {gained} policies' levels 1-6");
     // Held out: the CL-MARL screen's last policies, named before their grading. No
     // master among them, so the map's mastery check fails on both; v13 fails nothing more.
-    let held_out = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/results/ladder-v13-held-out-policies.toml"
-    );
-    let graded_held_out = |ladder: &str| {
-        let out = clmarl(&["grade-ladder", held_out, "--ladder", ladder, "--json"]);
-        assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out));
-        failed(&serde_json::from_slice(&out.stdout).unwrap())
-    };
+    let graded_held_out =
+        |ladder: &str| failed(&grade("ladder-v13-held-out-policies.toml", ladder));
     let no_masters = ["5m_vs_6m: at least 3 policies master level 7"];
     assert_eq!(graded_held_out("v10"), no_masters);
     assert_eq!(graded_held_out("v13"), no_masters);
@@ -316,17 +282,8 @@ fn grade_ladder_checks_win_rates_it_is_given() {
             serde_json::from_slice(&out.stdout).unwrap(),
         )
     };
-    let failing = |v: &serde_json::Value| -> Vec<String> {
-        v["checks"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|c| c["passed"] == false)
-            .map(|c| c["what"].as_str().unwrap().to_string())
-            .collect()
-    };
     let (code, v) = graded(0.1);
-    assert_eq!((code, failing(&v)), (Some(0), vec![]));
+    assert_eq!((code, failed(&v)), (Some(0), vec![]));
     assert_eq!(v["policies"].as_array().unwrap().len(), 4);
     assert_eq!(v["maps"][0]["masters"], 3);
     assert_eq!(
@@ -336,7 +293,7 @@ fn grade_ladder_checks_win_rates_it_is_given() {
     let (code, v) = graded(0.3);
     assert_eq!(code, Some(1));
     assert_eq!(
-        failing(&v),
+        failed(&v),
         ["8m: the masters' median at level 10 is at most 0.2"]
     );
     // Bad input says what it wants.

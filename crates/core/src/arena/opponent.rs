@@ -430,47 +430,64 @@ mod tests {
         );
     }
 
-    #[test]
-    fn v12_marches_once_nothing_has_landed_for_twenty_steps() {
-        let profile = *Difficulty::new(2).unwrap().profile_on(Ladder::V12);
-        let n = HUNT_AFTER_UNSEEN as usize;
-        let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
-        // The agent stands 5 from the enemy, in its sight and scan range, and a shot
-        // lands on it on step 10 only: the count restarts there.
-        let (at, shot) = (off_by(5.0), 10);
+    /// The enemy marine's orders over `steps` steps on `ladder`'s level 2, the agent's
+    /// marine standing 5 from it (in its sight and scan range) and a shot landing on the
+    /// agent on step `shot` if any; and the opponent after them.
+    fn orders_with_a_shot(
+        ladder: Ladder,
+        steps: usize,
+        shot: Option<usize>,
+    ) -> (Vec<Order>, Opponent, Vec<Unit>) {
+        let profile = *Difficulty::new(2).unwrap().profile_on(ladder);
+        let at = off_by(5.0);
         let mut units = vec![
             new_unit(UnitKind::Marine, Team::Ally, at, at, 1.0),
             new_unit(UnitKind::Marine, Team::Enemy, 30.0, 30.0, 1.0),
         ];
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut opponent = Opponent::new(1);
-        let mut orders = Vec::new();
-        for step in 0..shot + 2 * n {
-            if step == shot {
-                units[0].health -= 6.0;
-            }
-            opponent.decide(
-                &profile,
-                &Mechanics::SC2,
-                &mut units,
-                1,
-                (10.0, 10.0),
-                (30.0, 30.0),
-                &mut rng,
-            );
-            orders.push(units[1].order);
-        }
+        let orders = (0..steps)
+            .map(|step| {
+                if shot == Some(step) {
+                    units[0].health -= 6.0;
+                }
+                opponent.decide(
+                    &profile,
+                    &Mechanics::SC2,
+                    &mut units,
+                    1,
+                    (10.0, 10.0),
+                    (30.0, 30.0),
+                    &mut rng,
+                );
+                units[1].order
+            })
+            .collect();
+        (orders, opponent, units)
+    }
+
+    #[test]
+    fn v12_marches_once_nothing_has_landed_for_twenty_steps() {
+        let n = HUNT_AFTER_UNSEEN as usize;
+        let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
+        // A shot lands on step 10 only: the count restarts there.
+        let shot = 10;
+        let (orders, mut opponent, mut units) =
+            orders_with_a_shot(Ladder::V12, shot + 2 * n, Some(shot));
         assert!(
             orders[..shot + n].iter().all(|o| *o == to_start),
             "{orders:?}"
         );
+        let at = off_by(5.0);
         assert_eq!(orders[shot + n], Order::AttackMove { x: at, y: at });
         // v10 counts sight instead: an agent 5 away keeps it at zero, the march never comes.
-        let v10 = orders_with_agent_at(Ladder::V10, 2, 3 * n as u32, |_| off_by(5.0));
+        let (v10, ..) = orders_with_a_shot(Ladder::V10, shot + 2 * n, Some(shot));
         assert!(v10.iter().all(|o| *o == to_start));
         // After a reset the last episode's hit points are forgotten: no phantom shot.
         opponent.reset();
         units[0].health = 45.0;
+        let profile = *Difficulty::new(2).unwrap().profile_on(Ladder::V12);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
         opponent.decide(
             &profile,
             &Mechanics::SC2,
@@ -485,40 +502,13 @@ mod tests {
 
     #[test]
     fn v13_marches_on_a_fight_that_stopped_and_where_v10_does() {
-        let profile = *Difficulty::new(2).unwrap().profile_on(Ladder::V13);
         let n = HUNT_AFTER_UNSEEN as usize;
         let to_start = Order::AttackMove { x: 10.0, y: 10.0 };
-        // The agent 5 from the enemy, in its sight; a shot lands on `shot` if any.
-        let orders = |shot: Option<usize>| {
-            let at = off_by(5.0);
-            let mut units = vec![
-                new_unit(UnitKind::Marine, Team::Ally, at, at, 1.0),
-                new_unit(UnitKind::Marine, Team::Enemy, 30.0, 30.0, 1.0),
-            ];
-            let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let mut opponent = Opponent::new(1);
-            (0..3 * n)
-                .map(|step| {
-                    if shot == Some(step) {
-                        units[1].health -= 6.0;
-                    }
-                    opponent.decide(
-                        &profile,
-                        &Mechanics::SC2,
-                        &mut units,
-                        1,
-                        (10.0, 10.0),
-                        (30.0, 30.0),
-                        &mut rng,
-                    );
-                    units[1].order
-                })
-                .collect::<Vec<_>>()
-        };
         // Nothing ever landed: an approach, never counted, as long as it lasts.
-        assert!(orders(None).iter().all(|o| *o == to_start));
+        let (never, ..) = orders_with_a_shot(Ladder::V13, 3 * n, None);
+        assert!(never.iter().all(|o| *o == to_start));
         // A shot landed on step 7 and nothing since: the march after 20 quiet steps.
-        let stopped = orders(Some(7));
+        let (stopped, ..) = orders_with_a_shot(Ladder::V13, 3 * n, Some(7));
         assert!(
             stopped[..7 + n].iter().all(|o| *o == to_start),
             "{stopped:?}"
