@@ -325,6 +325,20 @@ fn qmix_learns_3m_and_eval_reads_the_checkpoint() {
         assert_eq!(b["steps"], e["steps"]);
         assert_eq!(b["outcome"] == "won", e["won"] == true, "{b} against {e}");
     }
+    // A file that cannot be written is refused before any game is played.
+    let out = clmarl(&[
+        "eval",
+        "--checkpoint",
+        ckpt,
+        "--episodes-out",
+        "/nonexistent/dir/ends.jsonl",
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("cannot write the episodes to /nonexistent/dir/ends.jsonl"),
+        "{}",
+        text(&out)
+    );
     // Each episode of a level has a seed of its own.
     let seeds: std::collections::BTreeSet<u64> = ends[..8]
         .iter()

@@ -125,6 +125,16 @@ pub fn evaluate_checkpoint_episodes(
 
 pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
     torch_env::configure(threads);
+    // Opened before the games, so a path that cannot be written costs none of them.
+    let episodes_out = args
+        .episodes_out
+        .as_deref()
+        .map(|path| {
+            std::fs::File::create(path)
+                .map(|f| (path, f))
+                .with_context(|| format!("cannot write the episodes to {}", path.display()))
+        })
+        .transpose()?;
     let (run_cfg, ckpt, levels) = evaluate_checkpoint_episodes(
         &args.checkpoint,
         &args.difficulty.0,
@@ -134,8 +144,8 @@ pub fn eval(args: &EvalArgs, threads: Threads) -> Result<ExitCode> {
         Default::default(),
         args.rrd.as_deref(),
     )?;
-    if let Some(path) = &args.episodes_out {
-        write_episodes(path, levels.iter().flat_map(|(_, e)| e))?;
+    if let Some((path, file)) = episodes_out {
+        write_episodes(path, file, levels.iter().flat_map(|(_, e)| e))?;
     }
     let results: Vec<EvalSummary> = levels.into_iter().map(|(s, _)| s).collect();
     let ladder = args.ladder.unwrap_or(run_cfg.env.ladder);
@@ -182,11 +192,13 @@ impl Sink for SharedRecording {
     }
 }
 
-/// `episodes` as JSON lines in `path` (replacing it).
-fn write_episodes<'a>(path: &Path, episodes: impl Iterator<Item = &'a EvalEpisode>) -> Result<()> {
+/// `episodes` as JSON lines in `file`, opened at `path`.
+fn write_episodes<'a>(
+    path: &Path,
+    file: std::fs::File,
+    episodes: impl Iterator<Item = &'a EvalEpisode>,
+) -> Result<()> {
     use std::io::Write;
-    let file = std::fs::File::create(path)
-        .with_context(|| format!("cannot write the episodes to {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
     for e in episodes {
         serde_json::to_writer(&mut w, e)?;
