@@ -9,9 +9,11 @@
 //! back. v2's upper levels mix the two: on each step a unit plays v1's focus fire with
 //! probability `chase_focus`, else fires at the focus target if it is in reach with
 //! probability `reach_focus`, else attack-moves as at 7. v5's easier levels break a
-//! stalemate: once no agent has been in sight (from v11: within scan range) for
-//! `hunt_after_unseen` steps, the enemy attack-moves on the nearest agent instead of the
-//! agents' start.
+//! stalemate: once `hunt_after_unseen` steps have passed with no agent in sight, the
+//! enemy attack-moves on the nearest agent instead of the agents' start (v11 counts steps
+//! with no agent in scan range instead, v12 steps in which nothing landed; v13, the
+//! default, counts as v5 and also marches after as many steps with nothing landed once a
+//! fight began: `HuntCount`).
 
 use super::difficulty::{HuntCount, LevelProfile, TargetRule};
 use super::mechanics::Mechanics;
@@ -132,10 +134,9 @@ impl Opponent {
         }
     }
 
-    /// After `after` counted steps (`counts`: no agent in sight, none within scan range,
-    /// nothing landed, or either of no agent in sight and nothing landed since something
-    /// did), every enemy attack-moves on its nearest living agent (engaging
-    /// what it meets on the way), for the episode's rest.
+    /// After `after` steps of the stalemate `counts` names, every enemy attack-moves on
+    /// its nearest living agent (engaging what it meets on the way), for the episode's
+    /// rest.
     fn hunt_if_stalemate(
         &mut self,
         after: u32,
