@@ -333,6 +333,25 @@ mod tests {
     use crate::arena::world::new_unit;
     use rand::SeedableRng;
 
+    /// One decision of the enemy's, one agent, the agents' start at (10, 10) and the
+    /// enemy's at (30, 30), on SC2's mechanics.
+    fn decide(
+        opponent: &mut Opponent,
+        profile: &LevelProfile,
+        units: &mut [Unit],
+        rng: &mut ChaCha8Rng,
+    ) {
+        opponent.decide(
+            profile,
+            &Mechanics::SC2,
+            units,
+            1,
+            (10.0, 10.0),
+            (30.0, 30.0),
+            rng,
+        );
+    }
+
     /// One marine per side, far out of each other's sight; the orders the enemy gets on
     /// each of `steps` steps, with the agent moved into sight on `glimpse`.
     fn enemy_orders(ladder: Ladder, level: i64, steps: u32, glimpse: Option<u32>) -> Vec<Order> {
@@ -354,21 +373,12 @@ mod tests {
             new_unit(UnitKind::Marine, Team::Ally, 2.0, 2.0, 1.0),
             new_unit(UnitKind::Marine, Team::Enemy, 30.0, 30.0, 1.0),
         ];
-        let (home, enemy_home) = ((10.0, 10.0), (30.0, 30.0));
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut opponent = Opponent::new(1);
         (0..steps)
             .map(|step| {
                 (units[0].x, units[0].y) = (at(step), at(step));
-                opponent.decide(
-                    &profile,
-                    &Mechanics::SC2,
-                    &mut units,
-                    1,
-                    home,
-                    enemy_home,
-                    &mut rng,
-                );
+                decide(&mut opponent, &profile, &mut units, &mut rng);
                 units[1].order
             })
             .collect()
@@ -452,15 +462,7 @@ mod tests {
                 if shot == Some(step) {
                     units[0].health -= 6.0;
                 }
-                opponent.decide(
-                    &profile,
-                    &Mechanics::SC2,
-                    &mut units,
-                    1,
-                    (10.0, 10.0),
-                    (30.0, 30.0),
-                    &mut rng,
-                );
+                decide(&mut opponent, &profile, &mut units, &mut rng);
                 units[1].order
             })
             .collect();
@@ -489,15 +491,7 @@ mod tests {
         units[0].health = 45.0;
         let profile = *Difficulty::new(2).unwrap().profile_on(Ladder::V12);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        opponent.decide(
-            &profile,
-            &Mechanics::SC2,
-            &mut units,
-            1,
-            (10.0, 10.0),
-            (30.0, 30.0),
-            &mut rng,
-        );
+        decide(&mut opponent, &profile, &mut units, &mut rng);
         assert_eq!(opponent.unseen_steps, 1);
     }
 
