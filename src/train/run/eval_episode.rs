@@ -84,7 +84,7 @@ impl EvalEpisode {
             episode,
             env_seed,
             won,
-            timed_out: !won && allies_alive > 0 && enemies_alive > 0,
+            timed_out: out.timed_out(env.n_agents()),
             steps,
             episode_return,
             allies_alive,

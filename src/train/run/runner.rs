@@ -144,6 +144,14 @@ pub struct EpisodeOutcome {
     pub dead_enemies: usize,
 }
 
+impl EpisodeOutcome {
+    /// The time limit ran out with both sides standing (of `n_allies` agents): a policy
+    /// that stalls reads apart from one that loses the fight.
+    pub fn timed_out(&self, n_allies: usize) -> bool {
+        !self.won && self.dead_allies < n_allies
+    }
+}
+
 /// Run one episode (env already reset). Records it into `record` when given; calls
 /// `on_step` after every env step (telemetry).
 pub fn run_episode(

@@ -1070,7 +1070,7 @@ impl Trainer {
                 ));
             }
             wins += usize::from(out.won);
-            timeouts += usize::from(!out.won && out.dead_allies < n_allies);
+            timeouts += usize::from(out.timed_out(n_allies));
             steps += u64::from(out.steps);
             ret += out.episode_return;
         }
