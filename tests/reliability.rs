@@ -478,6 +478,67 @@ fn a_resume_says_what_changed_and_a_failed_one_changes_nothing() {
     );
 }
 
+/// Every part of a run logs its CPU and kernel path, and a part on another one says so
+/// (under --quiet too): a resume is bit for bit only where the arithmetic rounds as
+/// before, and the kernels' SIMD path is what `CLMARL_SIMD` can narrow on one machine.
+#[test]
+fn a_resume_on_another_kernel_path_says_so() {
+    use clmarl::train::kernels::simd::{self, Simd};
+    let narrower = match simd::process() {
+        Simd::Avx512 => Simd::Avx2,
+        Simd::Avx2 => Simd::Portable,
+        Simd::Portable => {
+            eprintln!("skipped: this CPU has no kernel path narrower than the portable one");
+            return;
+        }
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    finished_run(dir);
+    let of_kind = |kind: &str| -> Vec<String> {
+        events_of(dir)
+            .into_iter()
+            .filter(|e| e.kind == kind)
+            .map(|e| e.message)
+            .collect()
+    };
+    let first = of_kind("host");
+    assert_eq!(first.len(), 1, "{first:?}");
+    assert!(
+        first[0].contains(&format!("kernels on the {} path", simd::process())),
+        "{first:?}"
+    );
+
+    let out = resume(dir, &["--no-rrd", "--headless"], &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(of_kind("host"), [first[0].clone(), first[0].clone()]);
+    assert!(of_kind("rehost").is_empty(), "the same host is no change");
+
+    let narrowed = [("CLMARL_SIMD", narrower.name())];
+    let more = ["--no-rrd", "--headless", "--set", "t_max=2000"];
+    let out = resume(dir, &more, &narrowed);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("warning: [rehost]"), "{}", text(&out));
+    let said = of_kind("rehost");
+    assert_eq!(said.len(), 1, "{said:?}");
+    assert!(
+        said[0].contains(&format!("{} path; now", simd::process()))
+            && said[0].contains(&format!("{narrower} path)")),
+        "{said:?}"
+    );
+    assert!(
+        of_kind("host")
+            .last()
+            .unwrap()
+            .contains(&format!("{narrower} path"))
+    );
+    let metrics = read_jsonl(&dir.join("metrics.jsonl")).unwrap();
+    assert!(
+        metrics.last().unwrap().env_steps >= 2000,
+        "the part on the narrower path trained"
+    );
+}
+
 #[test]
 fn a_run_killed_before_its_first_checkpoint_restarts_with_one_flag() {
     let tmp = tempfile::tempdir().unwrap();

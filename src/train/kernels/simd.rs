@@ -137,18 +137,30 @@ pub fn fused_kernels_pay(path: Simd) -> bool {
     path >= Simd::Avx2
 }
 
-/// The CPU's model name (`/proc/cpuinfo`), for benchmark figures: speeds are compared
-/// only as ratios within one machine, and the docs name the CPU beside every figure.
+/// The CPU's model name with its family and model numbers (`/proc/cpuinfo`), for
+/// benchmark figures and a run's `host` events: speeds are compared only as ratios within
+/// one machine, and the docs name the CPU beside every figure. The numbers tell apart
+/// CPUs a VM names alike ("AMD EPYC" is Zen 1, Zen 3 or Zen 5 here).
 pub fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|t| {
-            t.lines()
-                .find_map(|l| l.strip_prefix("model name"))
-                .and_then(|rest| rest.split_once(':'))
-                .map(|(_, name)| name.trim().to_string())
-        })
+        .and_then(|t| cpu_model_of(&t))
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+/// `cpu_model` of a `/proc/cpuinfo` text (its first processor's fields).
+fn cpu_model_of(cpuinfo: &str) -> Option<String> {
+    let field = |name: &str| {
+        cpuinfo.lines().find_map(|l| {
+            let (key, value) = l.split_once(':')?;
+            (key.trim() == name).then(|| value.trim().to_string())
+        })
+    };
+    let name = field("model name")?;
+    Some(match (field("cpu family"), field("model")) {
+        (Some(family), Some(model)) => format!("{name} (family {family} model {model})"),
+        _ => name,
+    })
 }
 
 #[cfg(test)]
@@ -168,6 +180,18 @@ mod tests {
         assert!(note.unwrap().contains("use portable, avx2 or avx512"));
         assert!(Simd::Portable.available());
         assert!(Simd::ALL.windows(2).all(|w| w[0] < w[1]));
+    }
+
+    #[test]
+    fn the_cpu_is_named_with_its_family_and_model() {
+        let zen5 = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\nstepping\t: 1\n\nprocessor\t: 1\nmodel\t\t: 9\n";
+        assert_eq!(
+            cpu_model_of(zen5).as_deref(),
+            Some("AMD EPYC (family 26 model 2)")
+        );
+        let bare = "model name : Some CPU\n";
+        assert_eq!(cpu_model_of(bare).as_deref(), Some("Some CPU"));
+        assert_eq!(cpu_model_of("flags : avx2\n"), None);
     }
 
     #[test]

@@ -105,7 +105,7 @@ pub fn mix_seed(seed: u64, stream: u64, index: u64) -> u64 {
 }
 
 /// Event kinds that say something went wrong or changed: on the terminal with --quiet too.
-const WARNINGS: [&str; 4] = ["recover", "nan", "config", "rebuild"];
+const WARNINGS: [&str; 5] = ["recover", "nan", "config", "rebuild", "rehost"];
 
 /// Config keys a resume cannot change: they define the run (its map, its method's
 /// bundle of fields, the model it started from).
@@ -322,6 +322,7 @@ impl Trainer {
             let mut t = Self::build(cfg, opts, None, lock)?;
             t.metrics.commit()?;
             t.event("build", crate::train::run::build_id::current().0)?;
+            t.event("host", crate::train::run::host_id::current())?;
             if let Some(src) = t.cfg.init_from.clone() {
                 t.load_initial_model(&src)?;
             }
@@ -498,6 +499,14 @@ impl Trainer {
             _ => {}
         }
         t.event("build", build)?;
+        let host = crate::train::run::host_id::current();
+        let before = crate::train::run::host_id::last_of_run(run_dir);
+        if let Some(said) =
+            before.and_then(|b| crate::train::run::host_id::change(&b, &host, t.state.t_env))
+        {
+            t.event("rehost", said)?;
+        }
+        t.event("host", host)?;
         if let Some(d) = t.opts.device.filter(|d| *d != t.cfg.device) {
             let started = t.cfg.device;
             t.event(
