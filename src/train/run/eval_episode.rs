@@ -84,7 +84,7 @@ impl EvalEpisode {
             episode,
             env_seed,
             won,
-            timed_out: out.timed_out(env.n_agents()),
+            timed_out: out.timed_out(),
             steps,
             episode_return,
             allies_alive,

@@ -142,13 +142,17 @@ pub struct EpisodeOutcome {
     pub won: bool,
     pub dead_allies: usize,
     pub dead_enemies: usize,
+    /// The episode limit ended it (the env's `truncated`), not the battle.
+    #[serde(default)]
+    pub truncated: bool,
 }
 
 impl EpisodeOutcome {
-    /// The time limit ran out with both sides standing (of `n_allies` agents): a policy
-    /// that stalls reads apart from one that loses the fight.
-    pub fn timed_out(&self, n_allies: usize) -> bool {
-        !self.won && self.dead_allies < n_allies
+    /// The time limit ran out with both sides standing: a policy that stalls reads apart
+    /// from one that loses the fight. Read from the env's truncation, not from who died:
+    /// a battle lost with only Medivacs left (SMAC's rule) ends with agents alive.
+    pub fn timed_out(&self) -> bool {
+        self.truncated
     }
 }
 
@@ -186,6 +190,7 @@ pub fn run_episode(
             out.won = r.battle_won;
             out.dead_allies = r.dead_allies;
             out.dead_enemies = r.dead_enemies;
+            out.truncated = r.truncated;
             return Ok(out);
         }
     }
@@ -221,5 +226,47 @@ mod tests {
             select_actions(&q, &avail, &d, 1.0, &mut rng, &mut out);
             assert!(avail[out[0]] == 1 && avail[3 + out[1]] == 1);
         }
+    }
+
+    /// MMM's battles are lost when only the Medivac is left (SMAC's rule), with an agent
+    /// still alive: such a loss is no timeout, and only the limit's truncation is one.
+    #[test]
+    fn a_loss_with_only_the_medivac_left_is_no_timeout() {
+        use crate::arena::{EnvConfig, maps::map_by_name};
+        let mut env = Env::new(map_by_name("MMM").unwrap(), EnvConfig::default());
+        let info = env.info();
+        let d = Dims::from_info(&info);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let net = AgentNet::new(
+            &vs.root(),
+            d.agent_input() as i64,
+            64,
+            d.n_actions as i64,
+            &mut rng,
+        );
+        let mut actor = Actor::new(d, 64);
+        let (mut medivac_losses, mut timeouts) = (0, 0);
+        for seed in 0..24 {
+            env.reset(seed);
+            let out =
+                run_episode(&mut env, &net, &mut actor, 1.0, &mut rng, None, |_, _| ()).unwrap();
+            let lost_standing = !out.won && out.dead_allies < d.n_agents;
+            if out.timed_out() {
+                timeouts += 1;
+                assert_eq!(
+                    out.steps, info.episode_limit,
+                    "a timeout before the limit: {out:?}"
+                );
+                assert!(!out.won);
+            } else if lost_standing {
+                medivac_losses += 1;
+                assert!(out.steps < info.episode_limit, "{out:?}");
+            }
+        }
+        assert!(
+            medivac_losses > 0,
+            "no battle lost with the Medivac alive ({timeouts} timeouts)"
+        );
     }
 }

@@ -1028,7 +1028,6 @@ impl Trainer {
         let level = difficulty.level();
         let (mut wins, mut ret) = (0usize, 0.0f64);
         let (mut timeouts, mut steps) = (0usize, 0u64);
-        let n_allies = self.eval_env.n_agents();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let stream_id = match (stream, self.cfg.curriculum_eval_seeds) {
             (EvalStream::Curriculum, CurriculumSeeds::Own) => CURRICULUM_STREAM + level as u64,
@@ -1079,7 +1078,7 @@ impl Trainer {
                 ));
             }
             wins += usize::from(out.won);
-            timeouts += usize::from(out.timed_out(n_allies));
+            timeouts += usize::from(out.timed_out());
             steps += u64::from(out.steps);
             ret += out.episode_return;
         }
