@@ -271,38 +271,17 @@ pub fn played_buffer(
     crate::train::learn::buffer::ReplayBuffer,
     crate::arena::EnvInfo,
 )> {
-    use crate::train::learn::buffer::{Dims, Episode, ReplayBuffer};
-    use crate::train::learn::nets::AgentNet;
-    use crate::train::run::runner::{Actor, run_episode};
-    let mut env = Env::new(map_by_name(map)?, EnvConfig::default());
-    let info = env.info();
-    let d = Dims::from_info(&info);
+    use crate::train::learn::buffer::{Episode, ReplayBuffer};
+    use crate::train::run::runner::RandomPlay;
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let net = AgentNet::new(
-        &vs.root(),
-        d.agent_input() as i64,
-        64,
-        d.n_actions as i64,
-        &mut rng,
-    );
-    let mut actor = Actor::new(d, 64);
-    let mut buf = ReplayBuffer::new(d, episodes);
+    let mut play = RandomPlay::new(map, &mut rng)?;
+    let mut buf = ReplayBuffer::new(play.dims, episodes);
     for i in 0..episodes {
-        env.reset(i as u64);
-        let mut e = Episode::new(&d, info.episode_limit as usize);
-        run_episode(
-            &mut env,
-            &net,
-            &mut actor,
-            1.0,
-            &mut rng,
-            Some(&mut e),
-            |_, _| (),
-        )?;
+        let mut e = Episode::new(&play.dims, play.info.episode_limit as usize);
+        play.episode(i as u64, &mut rng, Some(&mut e))?;
         buf.insert(e);
     }
-    Ok((buf, info))
+    Ok((buf, play.info))
 }
 
 /// Env steps per second of a real training run (in a scratch run directory), and the

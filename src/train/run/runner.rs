@@ -196,6 +196,65 @@ pub fn run_episode(
     }
 }
 
+/// An untrained agent network playing a map at epsilon 1 (uniform valid actions): the
+/// battles a benchmark's played batches and a test of the env's outcomes need, without
+/// a learner or a run around them.
+pub struct RandomPlay {
+    pub env: Env,
+    pub info: crate::arena::EnvInfo,
+    pub dims: Dims,
+    net: AgentNet,
+    actor: Actor,
+    // The net's variables live here; kept so that the net outlives no store of its own.
+    _vs: tch::nn::VarStore,
+}
+
+impl RandomPlay {
+    /// The map's env at its default config, and a fresh 64-unit agent network drawn
+    /// from `rng`.
+    pub fn new(map: &str, rng: &mut rand_chacha::ChaCha8Rng) -> anyhow::Result<Self> {
+        use crate::arena::{EnvConfig, maps::map_by_name};
+        let env = Env::new(map_by_name(map)?, EnvConfig::default());
+        let info = env.info();
+        let dims = Dims::from_info(&info);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let net = AgentNet::new(
+            &vs.root(),
+            dims.agent_input() as i64,
+            64,
+            dims.n_actions as i64,
+            rng,
+        );
+        Ok(RandomPlay {
+            env,
+            info,
+            dims,
+            net,
+            actor: Actor::new(dims, 64),
+            _vs: vs,
+        })
+    }
+
+    /// One battle from `seed`'s start, recorded into `record` when given.
+    pub fn episode(
+        &mut self,
+        seed: u64,
+        rng: &mut impl Rng,
+        record: Option<&mut Episode>,
+    ) -> anyhow::Result<EpisodeOutcome> {
+        self.env.reset(seed);
+        run_episode(
+            &mut self.env,
+            &self.net,
+            &mut self.actor,
+            1.0,
+            rng,
+            record,
+            |_, _| (),
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -232,25 +291,12 @@ mod tests {
     /// still alive: such a loss is no timeout, and only the limit's truncation is one.
     #[test]
     fn a_loss_with_only_the_medivac_left_is_no_timeout() {
-        use crate::arena::{EnvConfig, maps::map_by_name};
-        let mut env = Env::new(map_by_name("MMM").unwrap(), EnvConfig::default());
-        let info = env.info();
-        let d = Dims::from_info(&info);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-        let net = AgentNet::new(
-            &vs.root(),
-            d.agent_input() as i64,
-            64,
-            d.n_actions as i64,
-            &mut rng,
-        );
-        let mut actor = Actor::new(d, 64);
+        let mut play = RandomPlay::new("MMM", &mut rng).unwrap();
+        let (info, d) = (play.info.clone(), play.dims);
         let (mut medivac_losses, mut timeouts) = (0, 0);
         for seed in 0..24 {
-            env.reset(seed);
-            let out =
-                run_episode(&mut env, &net, &mut actor, 1.0, &mut rng, None, |_, _| ()).unwrap();
+            let out = play.episode(seed, &mut rng, None).unwrap();
             let lost_standing = !out.won && out.dead_allies < d.n_agents;
             if out.timed_out() {
                 timeouts += 1;
