@@ -113,6 +113,33 @@ impl Default for CgrpaConfig {
     }
 }
 
+/// How a method reads CGRPA's KL term: its weight, its group policy and what pi_i is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KlReading {
+    pub beta: f64,
+    pub group_policy: GroupPolicy,
+    pub policy: PolicySource,
+}
+
+impl KlReading {
+    pub fn apply(self, c: &mut CgrpaConfig) {
+        c.beta = self.beta;
+        c.group_policy = self.group_policy;
+        c.policy = self.policy;
+    }
+}
+
+/// `cl-marl`'s KL reading (and `qmix+cgrpa`'s, CGRPA without the curriculum), frozen
+/// by the screen whose rule docs/results.md wrote before its runs ("CL-MARL's default:
+/// the rule, written before its screen"); the other candidates are `cl-marl` with
+/// `--set` of these fields. Set here, not in `CgrpaConfig::default`, whose values are
+/// what a run's config read without a field meant when it was written.
+pub const CL_MARL_KL: KlReading = KlReading {
+    beta: 0.1,
+    group_policy: GroupPolicy::LivingMean,
+    policy: PolicySource::SoftmaxQ,
+};
+
 impl CgrpaConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.temperature <= 0.0 {

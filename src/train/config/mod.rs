@@ -396,8 +396,14 @@ impl TrainConfig {
             "vdn" => (MixerKind::Vdn, AT_7, CgrpaVariant::Off),
             "iql" => (MixerKind::None, AT_7, CgrpaVariant::Off),
             "qmix+flexdiff" => (MixerKind::Qmix, ScheduleSpec::FlexDiff, CgrpaVariant::Off),
-            "qmix+cgrpa" => (MixerKind::Qmix, AT_7, CgrpaVariant::Paper),
-            "cl-marl" => (MixerKind::Qmix, ScheduleSpec::FlexDiff, CgrpaVariant::Paper),
+            "qmix+cgrpa" => {
+                cgrpa::CL_MARL_KL.apply(&mut self.cgrpa);
+                (MixerKind::Qmix, AT_7, CgrpaVariant::Paper)
+            }
+            "cl-marl" => {
+                cgrpa::CL_MARL_KL.apply(&mut self.cgrpa);
+                (MixerKind::Qmix, ScheduleSpec::FlexDiff, CgrpaVariant::Paper)
+            }
             "cl-marl-paper" => {
                 // The paper as it is written: its FlexDiff rule with the zeta gate, and
                 // CGRPA as Algorithm 2 has it (the policy-gradient term, the target
@@ -518,6 +524,12 @@ impl TrainConfig {
                 .clone()
                 .try_into()
                 .context("the run's [flexdiff] section")?;
+        }
+        // Likewise a CGRPA field the run lacks was added after it: the run read it as
+        // `CgrpaConfig`'s default (the living agents' mean, the softmax of Q, one joint
+        // loss), whatever the method means now.
+        if let Some(c) = file.get("cgrpa") {
+            self.cgrpa = c.clone().try_into().context("the run's [cgrpa] section")?;
         }
         if let Some(rule) = ran_preset {
             self.flexdiff = rule;
@@ -1109,5 +1121,55 @@ mod tests {
         let mut c = TrainConfig::pymarl();
         c.apply_method("qmix+flexdiff").unwrap();
         assert_eq!(c.schedule, ScheduleSpec::FlexDiff);
+    }
+
+    /// `cl-marl` and `qmix+cgrpa` mean the frozen KL reading whatever the config held
+    /// before, `--set` after the method still names another candidate, and a run written
+    /// before a CGRPA field existed reads it as what it ran then.
+    #[test]
+    fn cl_marl_is_the_frozen_kl_reading_and_old_runs_keep_theirs() {
+        use crate::train::config::cgrpa::{CL_MARL_KL, GroupPolicy, PolicySource};
+        for method in ["cl-marl", "qmix+cgrpa"] {
+            let mut c = TrainConfig::pymarl();
+            c.cgrpa.beta = 3.0;
+            c.cgrpa.group_policy = GroupPolicy::Available;
+            c.cgrpa.policy = PolicySource::Network;
+            c.apply_method(method).unwrap();
+            assert_eq!(
+                (c.cgrpa.beta, c.cgrpa.group_policy, c.cgrpa.policy),
+                (CL_MARL_KL.beta, CL_MARL_KL.group_policy, CL_MARL_KL.policy),
+                "{method}"
+            );
+        }
+        let mut c = TrainConfig::pymarl();
+        c.apply_method("cl-marl").unwrap();
+        c.set("cgrpa.beta=0").unwrap();
+        c.set("cgrpa.group_policy=available").unwrap();
+        assert_eq!(
+            (c.cgrpa.beta, c.cgrpa.group_policy),
+            (0.0, GroupPolicy::Available)
+        );
+
+        // An old run: its resolved config without the fields added since.
+        let mut file: toml::Table = toml::Table::try_from(&c).unwrap();
+        let cgrpa = file.get_mut("cgrpa").unwrap().as_table_mut().unwrap();
+        cgrpa.remove("group_policy");
+        cgrpa.remove("policy");
+        cgrpa.remove("losses");
+        let text = toml::to_string(&file).unwrap();
+        let mut old = TrainConfig::pymarl();
+        old.merge_run_toml(&text).unwrap();
+        assert_eq!(old.method, "cl-marl");
+        assert_eq!(old.cgrpa.beta, 0.0);
+        assert_eq!(
+            (old.cgrpa.group_policy, old.cgrpa.policy),
+            (GroupPolicy::LivingMean, PolicySource::SoftmaxQ)
+        );
+        // A run that names them keeps them.
+        let mut named = TrainConfig::pymarl();
+        named
+            .merge_run_toml(&toml::to_string(&toml::Table::try_from(&c).unwrap()).unwrap())
+            .unwrap();
+        assert_eq!(named.cgrpa, c.cgrpa);
     }
 }
