@@ -5,7 +5,10 @@
 //! pg_coef = 0 are the project's (the paper gives no numbers for them). beta was 0.01
 //! until the sensitivity study (docs/history/results.md, "Can CGRPA change learning at all?"):
 //! on 5m_vs_6m at 1M env steps beta 0.1 beats QMIX over five seeds each where 0.01 could
-//! not be told from it; runs record the beta they used.
+//! not be told from it; runs record the beta they used. `cl-marl` and `qmix+cgrpa` read
+//! the KL on the availability-aware group policy (`CL_MARL_KL`, chosen by a screen whose
+//! rule was written before its runs); the struct's own default keeps the living mean,
+//! what a run's config without the field meant.
 
 use serde::{Deserialize, Serialize};
 
@@ -131,12 +134,14 @@ impl KlReading {
 
 /// `cl-marl`'s KL reading (and `qmix+cgrpa`'s, CGRPA without the curriculum), frozen
 /// by the screen whose rule docs/results.md wrote before its runs ("CL-MARL's default:
-/// the rule, written before its screen"); the other candidates are `cl-marl` with
-/// `--set` of these fields. Set here, not in `CgrpaConfig::default`, whose values are
-/// what a run's config read without a field meant when it was written.
+/// the rule, written before its screen"): beta 0.1 on the availability-aware group
+/// policy, pi_i the softmax of Q, the highest mean of the six candidates with no
+/// collapse. The other candidates are `cl-marl` with `--set` of these fields. Set here,
+/// not in `CgrpaConfig::default`, whose values are what a run's config read without a
+/// field meant when it was written.
 pub const CL_MARL_KL: KlReading = KlReading {
     beta: 0.1,
-    group_policy: GroupPolicy::LivingMean,
+    group_policy: GroupPolicy::Available,
     policy: PolicySource::SoftmaxQ,
 };
 
