@@ -135,8 +135,9 @@ impl KlReading {
 /// `cl-marl`'s KL reading (and `qmix+cgrpa`'s, CGRPA without the curriculum), frozen
 /// by the screen whose rule docs/results.md wrote before its runs ("CL-MARL's default:
 /// the rule, written before its screen"): beta 0.1 on the availability-aware group
-/// policy, pi_i the softmax of Q, the highest mean of the six candidates with no
-/// collapse. The other candidates are `cl-marl` with `--set` of these fields. Set here,
+/// policy, pi_i the softmax of Q, the highest mean of the six candidates, tied within
+/// the rule's 0.05 with beta 0 on the living mean and chosen by the rule's tie-break.
+/// The other candidates are `cl-marl` with `--set` of these fields. Set here,
 /// not in `CgrpaConfig::default`, whose values are what a run's config read without a
 /// field meant when it was written.
 pub const CL_MARL_KL: KlReading = KlReading {

@@ -200,12 +200,12 @@ pub fn run_episode(
 /// battles a benchmark's played batches and a test of the env's outcomes need, without
 /// a learner or a run around them.
 pub struct RandomPlay {
-    pub env: Env,
+    env: Env,
     pub info: crate::arena::EnvInfo,
     pub dims: Dims,
     net: AgentNet,
     actor: Actor,
-    // The net's variables live here; kept so that the net outlives no store of its own.
+    // The store the net's variables were made in, kept as long as the net.
     _vs: tch::nn::VarStore,
 }
 
