@@ -10,6 +10,7 @@
 use crate::arena::Ladder;
 use clmarl_core::stats::{median, median_if_any, quantile};
 use serde::Serialize;
+use std::collections::BTreeMap;
 
 /// One evaluation cycle of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -46,6 +47,10 @@ pub struct RunSeries {
     pub game: String,
     /// The run's budget (config.toml's `t_max`; None where the config lacks it).
     pub t_max: Option<u64>,
+    /// Its resolved config as `dotted.key -> value`, less the fields that do not change
+    /// what it learns or that the report states on their own lines (seed, budget,
+    /// threads, ladder, game): what runs pooled in one group must agree on.
+    pub settings: BTreeMap<String, String>,
     pub points: Vec<Point>,
 }
 
@@ -205,6 +210,9 @@ pub struct GroupSummary {
     pub ladders: Vec<Ladder>,
     /// The games its runs played, sorted (more than one: the report warns).
     pub games: Vec<String>,
+    /// The settings its runs disagree on, each as `key a (seeds 1, 2) / b (seed 3)`
+    /// (any: the group pools runs of different experiments, and the report warns).
+    pub differing_settings: Vec<String>,
     pub runs: Vec<RunFigures>,
     pub curve: Vec<CurvePoint>,
 }
@@ -300,6 +308,38 @@ pub fn curve(runs: &[&RunSeries]) -> Vec<CurvePoint> {
     out
 }
 
+/// The settings that differ among `runs` (sorted by seed), each as
+/// `key a (seeds 1, 2) / b (seed 3)`, a run without the key reading `(unset)`.
+pub fn differing_settings(runs: &[&RunSeries]) -> Vec<String> {
+    let keys: std::collections::BTreeSet<&String> =
+        runs.iter().flat_map(|r| r.settings.keys()).collect();
+    let unset = "(unset)".to_string();
+    keys.into_iter()
+        .filter_map(|k| {
+            // Each value with the seeds that ran it, in the order first met.
+            let mut values: Vec<(&String, Vec<u64>)> = vec![];
+            for r in runs {
+                let v = r.settings.get(k).unwrap_or(&unset);
+                match values.iter_mut().find(|(x, _)| *x == v) {
+                    Some((_, seeds)) => seeds.push(r.seed),
+                    None => values.push((v, vec![r.seed])),
+                }
+            }
+            (values.len() > 1).then(|| {
+                let each: Vec<String> = values
+                    .iter()
+                    .map(|(v, seeds)| {
+                        let list: Vec<String> = seeds.iter().map(u64::to_string).collect();
+                        let word = if seeds.len() == 1 { "seed" } else { "seeds" };
+                        format!("{v} ({word} {})", list.join(", "))
+                    })
+                    .collect();
+                format!("{k} {}", each.join(" / "))
+            })
+        })
+        .collect()
+}
+
 /// Group runs by (map, label), in first-seen order, and summarise each group.
 pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
     let mut keys: Vec<(String, String)> = vec![];
@@ -329,6 +369,7 @@ pub fn summarise(runs: &[RunSeries], reach: f64) -> Vec<GroupSummary> {
             GroupSummary {
                 ladders,
                 games,
+                differing_settings: differing_settings(&members),
                 method: members[0].method.clone(),
                 variant: members[0].variant.clone(),
                 seeds: members.iter().map(|r| r.seed).collect(),
@@ -478,6 +519,7 @@ mod tests {
             ladder: Ladder::V1,
             game: "SMAC, fixed spawns".into(),
             t_max: None,
+            settings: BTreeMap::new(),
             map: "3m".into(),
             method: method.into(),
             variant: "base".into(),
@@ -640,6 +682,33 @@ mod tests {
         other.points[0].difficulty = 6.0;
         let g = summarise(&[fixed(1, Ladder::V1), climbed, other], 0.8);
         assert_eq!(g[0].ladders, vec![Ladder::V3, Ladder::V4]);
+    }
+
+    #[test]
+    fn a_group_names_the_settings_its_runs_disagree_on() {
+        let with = |seed, pairs: &[(&str, &str)]| RunSeries {
+            settings: pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            ..run("cl-marl", seed, &[0.2, 0.5])
+        };
+        let same = [("lr", "0.0005"), ("cgrpa.beta", "0.1")];
+        let g = summarise(&[with(1, &same), with(2, &same)], 0.8);
+        assert!(g[0].differing_settings.is_empty(), "{:?}", g[0]);
+        let other = [
+            ("lr", "0.0005"),
+            ("cgrpa.beta", "0.0"),
+            ("td_lambda", "0.4"),
+        ];
+        let g = summarise(&[with(3, &other), with(1, &same), with(2, &same)], 0.8);
+        assert_eq!(
+            g[0].differing_settings,
+            vec![
+                "cgrpa.beta 0.1 (seeds 1, 2) / 0.0 (seed 3)".to_string(),
+                "td_lambda (unset) (seeds 1, 2) / 0.4 (seed 3)".to_string(),
+            ]
+        );
     }
 
     #[test]

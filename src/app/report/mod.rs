@@ -151,7 +151,78 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
         ladder,
         game,
         t_max,
+        settings: settings_of_run(dir, &text),
         points,
+    })
+}
+
+/// Config fields a group's runs may differ in: the seed, the budget (the report's
+/// short-of-budget note covers it), where and how fast the step ran (the same loss and
+/// gradients), checkpoint spacing, and the ladder and game (their own lines say which
+/// and warn).
+const NOT_COMPARED: &[&str] = &[
+    "seed",
+    "t_max",
+    "learner_threads",
+    "device",
+    "fused_kernels",
+    "packed_sequences",
+    "save_every_cycles",
+    "save_every_secs",
+    "env.ladder",
+    "env.smacv2",
+    "env.start_positions",
+    "env.mechanics",
+];
+
+/// A run's settings as it ran them: its config read the way resume reads it (a field
+/// added after the run takes the value the run played), flattened, less `NOT_COMPARED`
+/// and the sections the run never read (`[cgrpa]` with CGRPA off, `[flexdiff]` under a
+/// fixed or linear schedule); the file's own fields where it does not read as a config.
+fn settings_of_run(dir: &Path, text: &str) -> std::collections::BTreeMap<String, String> {
+    use crate::train::config::{TrainConfig, cgrpa::CgrpaVariant, flat_settings};
+    use crate::train::curriculum::schedule::ScheduleSpec;
+    let resolved = TrainConfig::of_run(dir).and_then(|c| {
+        let mut unread: Vec<&str> = vec![];
+        if c.cgrpa.variant == CgrpaVariant::Off {
+            unread.push("cgrpa");
+        }
+        if matches!(
+            c.schedule,
+            ScheduleSpec::Fixed(_) | ScheduleSpec::Linear(..)
+        ) {
+            unread.push("flexdiff");
+        }
+        let mut flat = flat_settings(&c.to_toml()?)?;
+        flat.retain(|k, _| k == "cgrpa.variant" || !unread.iter().any(|u| in_section(k, u)));
+        Ok(flat)
+    });
+    let mut settings = resolved
+        .or_else(|_| flat_settings(text))
+        .unwrap_or_default();
+    settings.retain(|k, _| !NOT_COMPARED.iter().any(|n| in_section(k, n)));
+    settings
+}
+
+/// Whether dotted `key` is `name` or a field under it.
+fn in_section(key: &str, name: &str) -> bool {
+    key.strip_prefix(name)
+        .is_some_and(|rest| rest.is_empty() || rest.starts_with('.'))
+}
+
+/// One line naming the groups on `map` that pool runs of different settings, and the
+/// settings; None where every group's runs agree.
+fn settings_line(groups: &[GroupSummary], map: &str) -> Option<String> {
+    let pooled: Vec<String> = groups
+        .iter()
+        .filter(|g| g.map == map && !g.differing_settings.is_empty())
+        .map(|g| format!("{}: {}", g.label, g.differing_settings.join("; ")))
+        .collect();
+    (!pooled.is_empty()).then(|| {
+        format!(
+            "**Warning:** groups pool runs whose configs differ (compare them only as such, or give each setting its own group): {}.",
+            pooled.join(". ")
+        )
     })
 }
 
@@ -218,6 +289,9 @@ pub fn markdown(
         let _ = writeln!(s, "## {map}\n");
         let _ = writeln!(s, "{}\n", game_line(groups, map));
         let _ = writeln!(s, "{}\n", ladder_line(groups, map));
+        if let Some(line) = settings_line(groups, map) {
+            let _ = writeln!(s, "{line}\n");
+        }
         let _ = writeln!(
             s,
             "| method | seeds | env steps | updates | curriculum evals | final (mean +- sd) | final (median) | best (median) | TOP-20 (median) | steps to peak (median) | first >= {reach:.2} (median) | final return (mean) | d mean / final | CGRPA shift / KL share |"
@@ -684,6 +758,58 @@ mod tests {
     }
 
     #[test]
+    fn the_report_warns_when_a_group_pools_runs_of_different_configs() {
+        let tmp = tempfile::tempdir().unwrap();
+        let write_as = |method: &str, seed: u64, extra: &str| {
+            let dir = tmp.path().join(format!("sw/3m/{method}/base/seed{seed}"));
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(
+                dir.join("config.toml"),
+                format!(
+                    "map = \"3m\"\nmethod = \"{method}\"\nseed = {seed}\nlearner_threads = {seed}\n{extra}"
+                ),
+            )
+            .unwrap();
+            std::fs::write(dir.join("metrics.jsonl"), "").unwrap();
+            load_run(&dir).unwrap()
+        };
+        let write = |seed: u64, extra: &str| write_as("cl-marl", seed, extra);
+        // Seed 1 was written before `group_policy` existed: it ran the living mean, as
+        // seed 2 names it; their thread counts differ, which changes nothing learned.
+        let cgrpa = "[cgrpa]\nvariant = \"paper\"\nbeta = 0.1\n";
+        let old = write(1, cgrpa);
+        let named = write(2, &format!("{cgrpa}group_policy = \"living_mean\"\n"));
+        assert_eq!(
+            old.settings.get("cgrpa.group_policy").map(String::as_str),
+            Some("\"living_mean\"")
+        );
+        assert!(!old.settings.contains_key("learner_threads"));
+        let g = aggregate::summarise(&[old.clone(), named], 0.8);
+        assert_eq!(settings_line(&g, "3m"), None);
+        let other = write(3, &format!("{cgrpa}group_policy = \"available\"\n"));
+        let g = aggregate::summarise(&[old, other], 0.8);
+        let line = settings_line(&g, "3m").expect("a warning");
+        assert!(
+            line.ends_with(
+                "cl-marl: cgrpa.group_policy \"living_mean\" (seed 1) / \"available\" (seed 3)."
+            ),
+            "{line}"
+        );
+        assert!(markdown("t", 0.8, &g, &[], &[]).contains(&line));
+        // A section the runs never read: QMIX at level 7 ignores [cgrpa] and [flexdiff].
+        let qmix = |seed: u64, beta: f64, window: u64| {
+            let fixed = "schedule = \"fixed:7\"";
+            write_as(
+                "qmix",
+                seed,
+                &format!("{fixed}\n[cgrpa]\nbeta = {beta}\n[flexdiff]\nwindow = {window}\n"),
+            )
+        };
+        let g = aggregate::summarise(&[qmix(4, 0.01, 10), qmix(5, 0.1, 15)], 0.8);
+        assert_eq!(settings_line(&g, "3m"), None);
+    }
+
+    #[test]
     fn the_report_says_which_ladder_and_warns_when_a_group_pools_two() {
         use Ladder::{V1, V3, V4};
         let group = |label: &str, ladders: &[Ladder]| GroupSummary {
@@ -694,6 +820,7 @@ mod tests {
             seeds: vec![1],
             ladders: ladders.to_vec(),
             games: vec!["SMAC, fixed spawns".into()],
+            differing_settings: vec![],
             runs: vec![],
             curve: vec![],
         };
@@ -746,6 +873,7 @@ mod tests {
             seeds: vec![1],
             ladders: vec![],
             games: games.iter().map(|g| g.to_string()).collect(),
+            differing_settings: vec![],
             runs: vec![],
             curve: vec![],
         };

@@ -765,8 +765,9 @@ impl TrainConfig {
     }
 }
 
-/// Every key whose value differs between two configs (TOML), as `key: old -> new`.
-pub fn changes(before: &str, now: &str) -> Result<Vec<String>> {
+/// A config (TOML) as one `dotted.key -> value` map, sections flattened, values as TOML
+/// writes them: what two configs are compared by.
+pub fn flat_settings(text: &str) -> Result<std::collections::BTreeMap<String, String>> {
     fn flatten(
         prefix: &str,
         t: &toml::Table,
@@ -786,9 +787,14 @@ pub fn changes(before: &str, now: &str) -> Result<Vec<String>> {
             }
         }
     }
-    let (mut a, mut b) = (Default::default(), Default::default());
-    flatten("", &toml::from_str(before)?, &mut a);
-    flatten("", &toml::from_str(now)?, &mut b);
+    let mut out = Default::default();
+    flatten("", &toml::from_str(text)?, &mut out);
+    Ok(out)
+}
+
+/// Every key whose value differs between two configs (TOML), as `key: old -> new`.
+pub fn changes(before: &str, now: &str) -> Result<Vec<String>> {
+    let (a, b) = (flat_settings(before)?, flat_settings(now)?);
     let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
     let none = "(unset)".to_string();
     Ok(keys
