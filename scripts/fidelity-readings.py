@@ -8,6 +8,10 @@ the median curve).
     scripts/fidelity-readings.py results/runs/fidelity-smacv2-5v5-protocol --budget 1000000
     scripts/fidelity-readings.py results/runs/fidelity-smac-5m_vs_6m --budget 2000000
 
+Each run's line also gives the env steps of its first evaluation at or above each of
+`--reach` (0.8 and 0.9 unless told), as the table's prose quotes them ("first reaches 0.8
+at 341k"), or "never" up to the budget.
+
 With several seeds of one setting (run directories that differ only in their last
 component, `seedN`), it also prints the maximum over training of their median curve, the
 SMAC paper's Table 2 reading: the median across seeds of each evaluation (the k-th of
@@ -29,6 +33,17 @@ def readings(metrics: pathlib.Path, budget: int):
     return sum(window) / len(window), max(r["test_win_rate"] for r in upto), len(window)
 
 
+def first_reach(metrics: pathlib.Path, budget: int, threshold: float):
+    """Env steps of the first evaluation at or above `threshold` up to the budget, or None."""
+    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    for r in rows:
+        if r["env_steps"] > budget + 100:
+            break
+        if r.get("test_win_rate") is not None and r["test_win_rate"] >= threshold:
+            return r["env_steps"]
+    return None
+
+
 def median_curve_max(runs, budget: int):
     """The maximum of the seeds' median test win rate per evaluation, up to the budget."""
     curves = []
@@ -44,6 +59,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", type=pathlib.Path)
     ap.add_argument("--budget", type=int, required=True)
+    ap.add_argument("--reach", type=lambda v: [float(x) for x in v.split(",")], default=[0.8, 0.9],
+                    help="win rates whose first crossing each run's line gives (comma-separated)")
     a = ap.parse_args()
     for m in sorted(a.root.rglob("metrics.jsonl")):
         if "checkpoints" in m.parts:
@@ -54,7 +71,12 @@ def main() -> None:
             print(f"{run}: short of {a.budget} env steps")
         else:
             mean, best, n = r
-            print(f"{run}: mean {mean:.3f} over the last 100k ({n} evaluations), max {best:.3f}")
+            firsts = []
+            for t in a.reach:
+                at = first_reach(m, a.budget, t)
+                firsts.append(f"first >= {t:g} {'never' if at is None else f'at {at}'}")
+            print(f"{run}: mean {mean:.3f} over the last 100k ({n} evaluations), max {best:.3f}, "
+                  + ", ".join(firsts))
     settings = {}
     for m in sorted(a.root.rglob("metrics.jsonl")):
         if "checkpoints" in m.parts or readings(m, a.budget) is None:
