@@ -178,7 +178,8 @@ const NOT_COMPARED: &[&str] = &[
 /// A run's settings as it ran them: its config read the way resume reads it (a field
 /// added after the run takes the value the run played), flattened, less `NOT_COMPARED`
 /// and the sections the run never read (`[cgrpa]` with CGRPA off, `[flexdiff]` under a
-/// fixed or linear schedule); the file's own fields where it does not read as a config.
+/// fixed or linear schedule, the curriculum evaluation's seeds at a fixed level); the
+/// file's own fields where it does not read as a config.
 fn settings_of_run(dir: &Path, text: &str) -> std::collections::BTreeMap<String, String> {
     use crate::train::config::{TrainConfig, cgrpa::CgrpaVariant, flat_settings};
     use crate::train::curriculum::schedule::ScheduleSpec;
@@ -192,6 +193,10 @@ fn settings_of_run(dir: &Path, text: &str) -> std::collections::BTreeMap<String,
             ScheduleSpec::Fixed(_) | ScheduleSpec::Linear(..)
         ) {
             unread.push("flexdiff");
+        }
+        // A fixed level plays no curriculum evaluation, so it draws no seeds for one.
+        if matches!(c.schedule, ScheduleSpec::Fixed(_)) {
+            unread.push("curriculum_eval_seeds");
         }
         let mut flat = flat_settings(&c.to_toml()?)?;
         flat.retain(|k, _| k == "cgrpa.variant" || !unread.iter().any(|u| in_section(k, u)));
@@ -798,7 +803,8 @@ mod tests {
         assert!(markdown("t", 0.8, &g, &[], &[]).contains(&line));
         // A section the runs never read: QMIX at level 7 ignores [cgrpa] and [flexdiff].
         let qmix = |seed: u64, beta: f64, window: u64| {
-            let fixed = "schedule = \"fixed:7\"";
+            let seeds = ["own", "test"][seed as usize % 2];
+            let fixed = format!("schedule = \"fixed:7\"\ncurriculum_eval_seeds = \"{seeds}\"");
             write_as(
                 "qmix",
                 seed,
@@ -807,6 +813,15 @@ mod tests {
         };
         let g = aggregate::summarise(&[qmix(4, 0.01, 10), qmix(5, 0.1, 15)], 0.8);
         assert_eq!(settings_line(&g, "3m"), None);
+        // The curriculum evaluation's seeds differing under FlexDiff do count.
+        let climbing = |seed: u64, seeds: &str| {
+            let file = format!("schedule = \"flexdiff\"\ncurriculum_eval_seeds = \"{seeds}\"\n");
+            write_as("qmix+flexdiff", seed, &file)
+        };
+        let g = aggregate::summarise(&[climbing(6, "own"), climbing(7, "test")], 0.8);
+        let line = settings_line(&g, "3m").expect("a warning");
+        let expected = "curriculum_eval_seeds \"own\" (seed 6) / \"test\" (seed 7)";
+        assert!(line.contains(expected), "{line}");
     }
 
     #[test]
