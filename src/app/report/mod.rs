@@ -151,7 +151,7 @@ pub fn load_run(dir: &Path) -> Result<RunSeries> {
         ladder,
         game,
         t_max,
-        settings: settings_of_run(dir, &text),
+        settings: settings_of_run(&text),
         points,
     })
 }
@@ -175,15 +175,15 @@ const NOT_COMPARED: &[&str] = &[
     "env.mechanics",
 ];
 
-/// A run's settings as it ran them: its config read the way resume reads it (a field
+/// A run's settings as it ran them: its config text read the way resume reads it (a field
 /// added after the run takes the value the run played), flattened, less `NOT_COMPARED`
 /// and the sections the run never read (`[cgrpa]` with CGRPA off, `[flexdiff]` under a
 /// fixed or linear schedule, the curriculum evaluation's seeds at a fixed level); the
 /// file's own fields where it does not read as a config.
-fn settings_of_run(dir: &Path, text: &str) -> std::collections::BTreeMap<String, String> {
+fn settings_of_run(text: &str) -> std::collections::BTreeMap<String, String> {
     use crate::train::config::{TrainConfig, cgrpa::CgrpaVariant, flat_settings};
     use crate::train::curriculum::schedule::ScheduleSpec;
-    let resolved = TrainConfig::of_run(dir).and_then(|c| {
+    let resolved = TrainConfig::from_run_toml(text).and_then(|c| {
         let mut unread: Vec<&str> = vec![];
         if c.cgrpa.variant == CgrpaVariant::Off {
             unread.push("cgrpa");

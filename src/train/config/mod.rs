@@ -492,9 +492,15 @@ impl TrainConfig {
                 path.display()
             )
         })?;
+        TrainConfig::from_run_toml(&text)
+            .with_context(|| format!("{} is not a valid run config", path.display()))
+    }
+
+    /// A run's resolved config from the text of its `config.toml` (`of_run` without the
+    /// read, for a caller that holds the text already).
+    pub fn from_run_toml(text: &str) -> Result<TrainConfig> {
         let mut cfg = TrainConfig::pymarl();
-        cfg.merge_run_toml(&text)
-            .with_context(|| format!("{} is not a valid run config", path.display()))?;
+        cfg.merge_run_toml(text)?;
         Ok(cfg)
     }
 
