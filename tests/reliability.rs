@@ -4,12 +4,15 @@
 //! The kill and disk-full hooks are `src/train/run/durable.rs`'s test-only env variables.
 
 mod common;
+#[path = "common/reseal.rs"]
+mod reseal;
 
 use clmarl::train::config::TrainConfig;
 use clmarl::train::run::checkpoint;
 use clmarl::train::run::metrics::{CycleRecord, read_jsonl};
 use clmarl::train::run::trainer::{RunOptions, Trainer};
 use common::text;
+use reseal::reseal;
 use std::collections::BTreeMap;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
@@ -234,32 +237,6 @@ fn resume_err(dir: &Path) -> String {
         Ok(_) => panic!("{} resumed", dir.display()),
         Err(e) => format!("{e:#}"),
     }
-}
-
-/// Rewrite a checkpoint's manifest to match its files as they are now (the buffer
-/// segments it names outside its directory kept as they were).
-fn reseal(ckpt: &Path) {
-    let mut m = checkpoint::Manifest::default();
-    if let Ok(text) = std::fs::read_to_string(ckpt.join(checkpoint::MANIFEST_FILE)) {
-        let old: checkpoint::Manifest = serde_json::from_str(&text).unwrap();
-        m.files
-            .extend(old.files.into_iter().filter(|(k, _)| k.starts_with("../")));
-    }
-    for e in std::fs::read_dir(ckpt).unwrap() {
-        let p = e.unwrap().path();
-        let name = p.file_name().unwrap().to_string_lossy().to_string();
-        if name == checkpoint::MANIFEST_FILE {
-            continue;
-        }
-        let bytes = std::fs::read(&p).unwrap();
-        let sum = checkpoint::FileSum {
-            bytes: bytes.len() as u64,
-            crc32: crc32fast::hash(&bytes),
-        };
-        m.files.insert(name, sum);
-    }
-    let text = serde_json::to_string_pretty(&m).unwrap();
-    std::fs::write(ckpt.join(checkpoint::MANIFEST_FILE), text).unwrap();
 }
 
 #[test]

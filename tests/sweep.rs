@@ -577,3 +577,110 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// An experiment of one 3m QMIX run (`steps` env steps, learning rate `lr`) at `path`.
+fn screen_experiment(path: &Path, name: &str, steps: u64, seeds: &str, lr: &str) {
+    let text = format!(
+        "name = \"{name}\"\nmaps = [\"3m\"]\nmethods = [\"qmix\"]\nseeds = [{seeds}]\nsteps = {steps}\n[set]\ntest_interval = 500\ntest_nepisode = 4\nbatch_size = 4\nbuffer_size = 32\nlr = {lr}\n"
+    );
+    std::fs::write(path, text).unwrap();
+}
+
+fn metrics_without_wall_time(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            for k in ["wall_time_s", "steps_per_second"] {
+                v.as_object_mut().unwrap().remove(k);
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_longer_sweep_extends_its_screen_into_the_runs_it_would_have_trained() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = |s: &str| tmp.path().join(s);
+    let s = |path: &Path| path.to_str().unwrap().to_string();
+    screen_experiment(&p("screen.toml"), "screen", 1700, "1", "0.0005");
+    screen_experiment(&p("long.toml"), "long", 3000, "1, 2", "0.0005");
+    let screen = clmarl(&["sweep", &s(&p("screen.toml")), "--out", &s(&p("screen"))]);
+    assert!(screen.status.success(), "{}", text(&screen));
+    let screen_before = std::fs::read(p("screen/3m/qmix/base/seed1/metrics.jsonl")).unwrap();
+    // The reference: the longer experiment from step 0.
+    let direct = clmarl(&[
+        "sweep",
+        &s(&p("long.toml")),
+        "--out",
+        &s(&p("direct")),
+        "--index",
+        "0",
+    ]);
+    assert!(direct.status.success(), "{}", text(&direct));
+
+    let out = s(&p("long"));
+    let dry = clmarl(&[
+        "sweep",
+        &s(&p("long.toml")),
+        "--out",
+        &out,
+        "--extend-from",
+        &s(&p("screen")),
+        "--dry-run",
+    ]);
+    let t = text(&dry);
+    assert!(t.contains("3m/qmix/base/seed1 (extends "), "{t}");
+    assert!(
+        !t.contains("seed2 (extends"),
+        "the screen has no seed 2: {t}"
+    );
+    let long = clmarl(&[
+        "sweep",
+        &s(&p("long.toml")),
+        "--out",
+        &out,
+        "--extend-from",
+        &s(&p("screen")),
+        "--index",
+        "0",
+    ]);
+    assert!(long.status.success(), "{}", text(&long));
+    let run = p("long/3m/qmix/base/seed1");
+    assert_eq!(
+        metrics_without_wall_time(&run),
+        metrics_without_wall_time(&p("direct/3m/qmix/base/seed1")),
+        "the extended screen is the longer run"
+    );
+    let events = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
+    assert!(
+        events.contains("\"extend\"") && events.contains("never plays"),
+        "{events}"
+    );
+    assert_eq!(
+        std::fs::read(p("screen/3m/qmix/base/seed1/metrics.jsonl")).unwrap(),
+        screen_before,
+        "the screen is never written"
+    );
+
+    // A screen of another experiment (another learning rate) is refused before anything
+    // starts, naming what differs.
+    screen_experiment(&p("other.toml"), "other", 3000, "1", "0.001");
+    let other = clmarl(&[
+        "sweep",
+        &s(&p("other.toml")),
+        "--out",
+        &s(&p("other")),
+        "--extend-from",
+        &s(&p("screen")),
+    ]);
+    let t = text(&other);
+    assert!(!other.status.success(), "{t}");
+    assert!(
+        t.contains("lr: 0.0005 -> 0.001") && t.contains("not this run"),
+        "{t}"
+    );
+    assert!(!p("other/3m").exists(), "nothing started: {t}");
+}

@@ -2,6 +2,8 @@
 //! evaluation of a checkpoint, and the pinned difficulty reaching the arena.
 
 mod common;
+#[path = "common/reseal.rs"]
+mod reseal;
 
 use clmarl::arena::Difficulty;
 use clmarl::train::config::TrainConfig;
@@ -147,6 +149,100 @@ fn a_killed_run_resumes_to_the_uninterrupted_result() {
     assert_eq!(comparable(&resumed), comparable(&reference));
     let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
     assert!(events.contains("\"resume\""));
+}
+
+/// A finished run continued in the binary with `--set t_max=3000`; its events.
+fn extend_to_3000(dir: &Path) -> String {
+    let out = clmarl(&[
+        "train",
+        "--quiet",
+        "--resume",
+        dir.to_str().unwrap(),
+        "--set",
+        "t_max=3000",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    std::fs::read_to_string(dir.join("events.jsonl")).unwrap()
+}
+
+/// The latest checkpoint's state.json as a build before runs kept the state before
+/// their end evaluation wrote it.
+fn forget_the_state_before_the_end(dir: &Path) {
+    let ckpt = clmarl::train::run::checkpoint::latest(dir).unwrap();
+    let path = ckpt.join("state.json");
+    let mut state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let kept = state.as_object_mut().unwrap().remove("before_end_eval");
+    assert!(
+        kept.is_some(),
+        "the run kept the state before its end evaluation"
+    );
+    std::fs::write(&path, serde_json::to_string(&state).unwrap()).unwrap();
+    reseal::reseal(&ckpt);
+}
+
+#[test]
+fn a_finished_run_continued_to_a_longer_budget_is_the_longer_run() {
+    for method in ["qmix", "qmix+flexdiff"] {
+        let long = run(small(method, 3000), tempfile::tempdir().unwrap().path());
+        // 1700 env steps end between the evaluations due every 500: the run's end
+        // evaluation is one the 3000-step run never plays.
+        let dir = tempfile::tempdir().unwrap();
+        let short = run(small(method, 1700), dir.path());
+        let (end, before) = (&short[short.len() - 1], &short[short.len() - 2]);
+        assert!(end.env_steps - before.env_steps < 500, "{method}: {end:?}");
+        assert!(long.iter().all(|r| r.env_steps != end.env_steps));
+        let events = extend_to_3000(dir.path());
+        assert!(events.contains("never plays"), "{method}: {events}");
+        let extended = read_jsonl(&dir.path().join("metrics.jsonl")).unwrap();
+        assert_eq!(comparable(&extended), comparable(&long), "{method}");
+    }
+    // A checkpoint of an earlier build on a fixed level: the state is rebuilt from the
+    // end row; every evaluation and every training figure but the next row's means the same.
+    let long = run(small("qmix", 3000), tempfile::tempdir().unwrap().path());
+    let dir = tempfile::tempdir().unwrap();
+    let short = run(small("qmix", 1700), dir.path());
+    forget_the_state_before_the_end(dir.path());
+    let events = extend_to_3000(dir.path());
+    assert!(events.contains("rebuilt from its row"), "{events}");
+    let extended = comparable(&read_jsonl(&dir.path().join("metrics.jsonl")).unwrap());
+    let long = comparable(&long);
+    assert_eq!(extended.len(), long.len());
+    let next = short.len() - 1;
+    for (k, (a, b)) in extended.iter().zip(&long).enumerate() {
+        if k != next {
+            assert_eq!(a, b, "row {k}");
+            continue;
+        }
+        let close = |x: Option<f64>, y: Option<f64>| {
+            let (x, y) = (x.unwrap(), y.unwrap());
+            (x - y).abs() <= 1e-9 * y.abs().max(1.0)
+        };
+        assert!(
+            close(a.loss, b.loss) && close(a.train_return, b.train_return),
+            "{a:?} {b:?}"
+        );
+        assert_eq!(a.train_episodes, b.train_episodes);
+        let same = CycleRecord {
+            loss: b.loss,
+            td_loss: b.td_loss,
+            grad_norm: b.grad_norm,
+            td_error_abs: b.td_error_abs,
+            q_taken_mean: b.q_taken_mean,
+            target_mean: b.target_mean,
+            train_return: b.train_return,
+            train_win_rate: b.train_win_rate,
+            ..a.clone()
+        };
+        assert_eq!(&same, b, "row {k} but for its training means");
+    }
+    // A curriculum's end evaluation moved FlexDiff: without the state it stays, and the
+    // run says it is not the longer run.
+    let dir = tempfile::tempdir().unwrap();
+    run(small("qmix+flexdiff", 1700), dir.path());
+    forget_the_state_before_the_end(dir.path());
+    let events = extend_to_3000(dir.path());
+    assert!(events.contains("it is not that run"), "{events}");
 }
 
 #[test]

@@ -7,6 +7,7 @@
 //! runs one entry, which is all a batch scheduler's job array needs (docs/results.md).
 
 pub mod execution;
+pub mod extend;
 pub mod plan;
 
 use anyhow::{Context, Result, bail};
@@ -52,6 +53,21 @@ pub struct SweepArgs {
     /// keeps its own.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<execution::ExecutionSet>,
+    /// Start each run from the finished run at the same place in SCREEN (another
+    /// sweep's output, of a shorter budget) instead of from step 0, where the two differ
+    /// in nothing but t_max and how they execute: the screen's run is copied and goes on
+    /// as a run given this budget from the start would (its `extend` event says how);
+    /// SCREEN is never written. Runs SCREEN lacks start from step 0.
+    #[arg(long, value_name = "SCREEN")]
+    pub extend_from: Option<PathBuf>,
+}
+
+/// One run this invocation may start: where it serves and where it begins.
+#[derive(Debug, Clone)]
+struct Job {
+    run: PlannedRun,
+    serve: Option<std::net::SocketAddr>,
+    start: extend::Start,
 }
 
 /// Where run `index` of a sweep served from `base` serves: the port `index` above.
@@ -248,10 +264,24 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         Some(i) => vec![runs[i].clone()],
         None => runs.clone(),
     };
+    // Where each run begins, every screen run checked before anything starts.
+    let starts: Vec<extend::Start> = selected
+        .iter()
+        .map(|r| match &args.extend_from {
+            Some(screen) if run_state(&out.join(&r.id)) == RunState::Missing => {
+                extend::start_of(r, screen)
+            }
+            _ => Ok(extend::Start::Fresh),
+        })
+        .collect::<Result<_>>()?;
     if args.dry_run {
-        for r in &selected {
+        for (r, start) in selected.iter().zip(&starts) {
+            let from = match start {
+                extend::Start::Extend { from, .. } => format!(" (extends {})", from.display()),
+                extend::Start::Fresh => String::new(),
+            };
             println!(
-                "{:>4} {:<11?} {}",
+                "{:>4} {:<11?} {}{from}",
                 r.index,
                 run_state(&out.join(&r.id)),
                 r.id
@@ -281,8 +311,12 @@ pub fn sweep(args: &SweepArgs) -> Result<ExitCode> {
         .iter()
         .map(|r| args.serve.map(|b| served_at(b, r.index)).transpose())
         .collect::<Result<_>>()?;
-    let selected: Vec<(PlannedRun, Option<std::net::SocketAddr>)> =
-        selected.into_iter().zip(serve).collect();
+    let selected: Vec<Job> = selected
+        .into_iter()
+        .zip(serve)
+        .zip(starts)
+        .map(|((run, serve), start)| Job { run, serve, start })
+        .collect();
     std::fs::create_dir_all(out.join("logs"))
         .with_context(|| format!("cannot create {}", out.display()))?;
     std::fs::write(out.join("experiment.toml"), &text)?;
@@ -346,12 +380,7 @@ fn shell_words(args: &[String]) -> String {
 /// Run the selected runs on `jobs` worker threads, each waiting on one child process.
 /// Ctrl-C / SIGTERM stops launching and forwards SIGTERM to the children, which
 /// checkpoint and exit; the next invocation resumes them.
-fn execute(
-    exe: &Path,
-    out: &Path,
-    selected: Vec<(PlannedRun, Option<std::net::SocketAddr>)>,
-    jobs: usize,
-) -> Result<Vec<Outcome>> {
+fn execute(exe: &Path, out: &Path, selected: Vec<Job>, jobs: usize) -> Result<Vec<Outcome>> {
     let stop = Arc::new(AtomicBool::new(false));
     let children: Arc<Mutex<Vec<u32>>> = Arc::default();
     {
@@ -368,7 +397,7 @@ fn execute(
         });
     }
     let total = selected.len();
-    let (tx, rx) = crossbeam::channel::unbounded::<(PlannedRun, Option<std::net::SocketAddr>)>();
+    let (tx, rx) = crossbeam::channel::unbounded::<Job>();
     for r in selected {
         tx.send(r).expect("queue");
     }
@@ -380,12 +409,12 @@ fn execute(
             let (rx, done_tx, stop, children) =
                 (rx.clone(), done_tx.clone(), stop.clone(), children.clone());
             scope.spawn(move || {
-                while let Ok((run, serve)) = rx.recv() {
+                while let Ok(job) = rx.recv() {
                     if stop.load(Ordering::SeqCst) {
-                        let log = log_path(out, &run);
+                        let log = log_path(out, &job.run);
                         let _ = done_tx.send(Outcome {
-                            index: run.index,
-                            id: run.id.clone(),
+                            index: job.run.index,
+                            id: job.run.id.clone(),
                             status: "interrupted",
                             exit_code: None,
                             seconds: 0.0,
@@ -393,7 +422,7 @@ fn execute(
                         });
                         continue;
                     }
-                    let _ = done_tx.send(run_one(exe, out, &run, serve, &children));
+                    let _ = done_tx.send(run_one(exe, out, &job, &children));
                 }
             });
         }
@@ -418,13 +447,8 @@ fn execute(
     Ok(outcomes)
 }
 
-fn run_one(
-    exe: &Path,
-    out: &Path,
-    run: &PlannedRun,
-    serve: Option<std::net::SocketAddr>,
-    children: &Mutex<Vec<u32>>,
-) -> Outcome {
+fn run_one(exe: &Path, out: &Path, job: &Job, children: &Mutex<Vec<u32>>) -> Outcome {
+    let (run, serve) = (&job.run, job.serve);
     let dir = out.join(&run.id);
     let log = log_path(out, run);
     let started = Instant::now();
@@ -454,6 +478,18 @@ fn run_one(
             return outcome("failed", None);
         }
         state = RunState::Missing;
+    }
+    if let (RunState::Missing, extend::Start::Extend { from, t_max }) = (state, &job.start) {
+        let copied = dir
+            .parent()
+            .map_or(Ok(()), std::fs::create_dir_all)
+            .map_err(anyhow::Error::from)
+            .and_then(|()| extend::copy_run(from, &dir, *t_max));
+        if let Err(e) = copied {
+            let _ = std::fs::write(&log, format!("could not copy the screen's run: {e:#}\n"));
+            return outcome("failed", None);
+        }
+        state = RunState::Resumable;
     }
     let spawn = || -> std::io::Result<std::process::Child> {
         if let Some(parent) = dir.parent() {

@@ -7,6 +7,7 @@ pub mod build_id;
 pub mod checkpoint;
 pub mod durable;
 pub mod eval_episode;
+pub mod extend;
 pub mod host_id;
 pub mod metrics;
 pub mod progress;

@@ -11,6 +11,7 @@ use crate::train::run::buffer_log::BufferLog;
 use crate::train::run::checkpoint;
 use crate::train::run::durable;
 use crate::train::run::eval_episode::{EpisodeMilestones, EvalEpisode};
+use crate::train::run::extend;
 use crate::train::run::metrics::{CycleRecord, MetricsWriter, StatsMean};
 use crate::train::run::progress::Progress;
 use crate::train::run::runner::{Actor, EpisodeOutcome, epsilon, run_episode};
@@ -46,6 +47,11 @@ pub struct TrainerState {
     /// changed in `config.toml` since, instead of mixing two configs without a word.
     #[serde(default)]
     pub config: Option<String>,
+    /// The state just before the end-of-budget evaluation, when that evaluation fell
+    /// between two scheduled ones: a run continued to a longer budget goes on from it, as
+    /// the run that had the longer budget from the start (`extend`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub before_end_eval: Option<Box<TrainerState>>,
 }
 
 static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -423,6 +429,7 @@ impl Trainer {
     pub fn resume_with(run_dir: &Path, mut opts: RunOptions, sets: &[String]) -> Result<Trainer> {
         install_interrupt_handler();
         let mut cfg = TrainConfig::of_run(run_dir)?;
+        let budget_in_file = cfg.t_max;
         for s in sets {
             let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k).trim();
             if FIXED_ON_RESUME.contains(&key) {
@@ -450,7 +457,18 @@ impl Trainer {
         )
         .with_context(|| format!("{} is damaged", state_path.display()))?;
         let trained_with = state.config.clone();
+        // The budget the run reached: its checkpoint's config says it (config.toml may
+        // already name a longer one, as a sweep's copy of a screen does).
+        let budget = trained_with
+            .as_deref()
+            .and_then(|c| TrainConfig::from_run_toml(c).ok())
+            .map_or(budget_in_file, |c| c.t_max);
+        let rows = crate::train::run::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))
+            .unwrap_or_default();
+        let (state, extension) =
+            extend::continue_from(state, budget, cfg.t_max, cfg.test_interval, &rows);
         opts.run_dir = run_dir.to_path_buf();
+        let new_budget = cfg.t_max;
         let mut t = Self::build(cfg, opts, Some(state), lock)?;
         checkpoint::load_model(
             &mut t.learner,
@@ -485,6 +503,13 @@ impl Trainer {
                     t.state.t_env
                 ),
             )?;
+        }
+        if let Some(x) = &extension {
+            let said = x.message(budget, new_budget);
+            if !x.is_exact() && !t.opts.progress {
+                eprintln!("warning: [extend] {said}");
+            }
+            t.event("extend", said)?;
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
         let (build, key) = crate::train::run::build_id::current();
@@ -555,6 +580,7 @@ impl Trainer {
                 cycle_wins: 0,
                 cycle_return: 0.0,
                 config: None,
+                before_end_eval: None,
             },
         };
         let keep = if resumed {
@@ -851,7 +877,9 @@ impl Trainer {
             }
         }
         if !self.stop_requested && self.state.last_test_t != Some(self.state.t_env) {
+            let before = (!self.eval_due()).then(|| self.snapshot()).transpose()?;
             self.timed_evaluate_cycle()?;
+            self.state.before_end_eval = before.map(Box::new);
         }
         let p = self.checkpoint()?;
         let timing = self.clock.shares().line();
@@ -1203,12 +1231,26 @@ impl Trainer {
         Ok(())
     }
 
+    /// The state as a checkpoint taken now would hold it.
+    fn snapshot(&self) -> Result<TrainerState> {
+        Ok(TrainerState {
+            wall_time_s: self.wall(),
+            optimizer_steps: self.learner.optimizer.steps,
+            config: Some(self.cfg.to_toml()?),
+            before_end_eval: None,
+            ..self.state.clone()
+        })
+    }
+
     /// Save a checkpoint of everything needed to continue exactly.
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
         let saving = Instant::now();
-        self.state.wall_time_s = self.wall();
-        self.state.optimizer_steps = self.learner.optimizer.steps;
-        self.state.config = Some(self.cfg.to_toml()?);
+        let now = self.snapshot()?;
+        (
+            self.state.wall_time_s,
+            self.state.optimizer_steps,
+            self.state.config,
+        ) = (now.wall_time_s, now.optimizer_steps, now.config);
         let json = serde_json::to_string(&self.state)?;
         let name = format!("cycle_{:06}", self.state.cycle);
         let p = checkpoint::save(
