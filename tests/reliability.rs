@@ -106,10 +106,15 @@ fn final_state(run_dir: &Path) -> serde_json::Value {
         .join(checkpoint::STATE_FILE);
     let mut v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
-    // The config it trained with differs by `save_every_secs` where a test sets it.
-    for field in ["wall_time_s", "config"] {
-        v.as_object_mut().unwrap().remove(field);
+    // The config it trained with differs by `save_every_secs` where a test sets it; the
+    // state kept from before the end evaluation holds both too.
+    let o = v.as_object_mut().unwrap();
+    if let Some(before) = o.get_mut("before_end_eval").and_then(|b| b.as_object_mut()) {
+        before.remove("wall_time_s");
+        before.remove("config");
     }
+    o.remove("wall_time_s");
+    o.remove("config");
     v
 }
 
