@@ -683,4 +683,43 @@ fn a_longer_sweep_extends_its_screen_into_the_runs_it_would_have_trained() {
         "{t}"
     );
     assert!(!p("other/3m").exists(), "nothing started: {t}");
+
+    // Once the screen is archived and its buffers dropped, it cannot go on as the longer
+    // run: the sweep refuses, and a resume by hand says so as it continues.
+    let archived = clmarl(&[
+        "archive",
+        &s(&p("screen")),
+        &s(&p("archive")),
+        "--with-policy",
+        "--drop-buffers",
+    ]);
+    assert!(archived.status.success(), "{}", text(&archived));
+    let refused = clmarl(&[
+        "sweep",
+        &s(&p("long.toml")),
+        "--out",
+        &s(&p("late")),
+        "--extend-from",
+        &s(&p("screen")),
+    ]);
+    let t = text(&refused);
+    assert!(
+        !refused.status.success() && t.contains("keeps no replay buffer"),
+        "{t}"
+    );
+    copy_dir(&p("screen/3m/qmix/base/seed1"), &p("by-hand"));
+    let by_hand = clmarl(&[
+        "train",
+        "--quiet",
+        "--resume",
+        &s(&p("by-hand")),
+        "--set",
+        "t_max=3000",
+    ]);
+    let t = text(&by_hand);
+    assert!(by_hand.status.success(), "{t}");
+    assert!(
+        t.contains("warning: [recover]") && t.contains("keeps no replay buffer"),
+        "{t}"
+    );
 }

@@ -9,6 +9,7 @@ use super::execution::ExecutionKey;
 use super::plan::PlannedRun;
 use super::{RunState, run_state};
 use crate::train::config::{TrainConfig, flat_settings};
+use crate::train::run::checkpoint;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 
@@ -34,6 +35,14 @@ pub fn start_of(run: &PlannedRun, screen: &Path) -> Result<Start> {
             run.id,
             from.display()
         ),
+    }
+    let kept = checkpoint::latest(&from).is_ok_and(|c| checkpoint::has_buffer(&c));
+    if !kept {
+        bail!(
+            "run {}: the screen's run {} keeps no replay buffer (dropped once it was archived, `clmarl archive --drop-buffers`), so it cannot go on as the longer run: leave --extend-from out to start this run from step 0",
+            run.id,
+            from.display()
+        );
     }
     let ours = {
         let mut c = run.config()?;

@@ -13,6 +13,7 @@ pub mod plan;
 use anyhow::{Context, Result, bail};
 use plan::{Experiment, PlannedRun};
 use serde::Serialize;
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -520,6 +521,14 @@ fn run_one(exe: &Path, out: &Path, job: &Job, children: &Mutex<Vec<u32>>) -> Out
         .expect("child list")
         .retain(|&p| p != child.id());
     let code = status.as_ref().ok().and_then(|s| s.code());
+    if let Some(signal) = status.as_ref().ok().and_then(|s| s.signal()) {
+        // The run could write nothing itself: its log says what ended it.
+        let line = format!("{}\n", signal_words(signal));
+        let _ = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&log)
+            .and_then(|mut f| std::io::Write::write_all(&mut f, line.as_bytes()));
+    }
     let interrupted = code == Some(i32::from(crate::app::train_cmd::EXIT_INTERRUPTED));
     match (status.map(|s| s.success()), run_state(&dir)) {
         (Ok(true), RunState::Finished) => outcome("finished", code),
@@ -529,9 +538,48 @@ fn run_one(exe: &Path, out: &Path, job: &Job, children: &Mutex<Vec<u32>>) -> Out
     }
 }
 
+/// A run a signal ended, in words for its log: SIGKILL is what the kernel's
+/// out-of-memory killer sends, and it leaves the run no moment to say so.
+fn signal_words(signal: i32) -> String {
+    let name = match signal {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        _ => "a signal",
+    };
+    let why = if signal == libc::SIGKILL {
+        ": the kernel's out-of-memory killer sends it when the machine's memory runs out (`dmesg | grep -i oom` says whether it did); the run resumes from its last checkpoint when the sweep runs again, best with fewer runs beside it (a run's replay buffer grows to its full `buffer_size` of episodes)"
+    } else {
+        ""
+    };
+    format!("the run was ended by signal {signal} ({name}){why}")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_ended_by_a_signal_is_said_in_words() {
+        use std::os::unix::process::ExitStatusExt;
+        let killed = Command::new("sh")
+            .args(["-c", "kill -9 $$"])
+            .status()
+            .unwrap();
+        let said = signal_words(killed.signal().unwrap());
+        assert!(
+            said.starts_with("the run was ended by signal 9 (SIGKILL)"),
+            "{said}"
+        );
+        assert!(said.contains("out-of-memory"), "{said}");
+        assert_eq!(
+            signal_words(libc::SIGSEGV),
+            "the run was ended by signal 11 (SIGSEGV)"
+        );
+    }
 
     #[test]
     fn run_state_reads_the_run_directory() {

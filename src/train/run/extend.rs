@@ -9,7 +9,7 @@
 //! it, and its row leaves metrics.jsonl (said in the run's `extend` event).
 
 use crate::train::run::metrics::{CycleRecord, StatsMean};
-use crate::train::run::trainer::TrainerState;
+use crate::train::run::state::TrainerState;
 
 /// How a finished run goes on past its budget.
 #[derive(Debug, Clone, PartialEq)]

@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod progress;
 pub mod runner;
 pub mod stamp;
+pub mod state;
 pub mod telemetry;
 pub mod timing;
 pub mod trainer;

@@ -26,33 +26,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// Counters and random state that a checkpoint restores.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainerState {
-    pub cycle: u64,
-    pub t_env: u64,
-    pub episodes: u64,
-    pub updates: u64,
-    pub last_target_update_episode: u64,
-    pub last_test_t: Option<u64>,
-    pub rng: ChaCha8Rng,
-    pub schedule: Schedule,
-    pub wall_time_s: f64,
-    pub optimizer_steps: i64,
-    pub stats: StatsMean,
-    pub cycle_episodes: u64,
-    pub cycle_wins: u64,
-    pub cycle_return: f64,
-    /// The config (TOML) the run trained with up to this checkpoint: a resume says what
-    /// changed in `config.toml` since, instead of mixing two configs without a word.
-    #[serde(default)]
-    pub config: Option<String>,
-    /// The state just before the end-of-budget evaluation, when that evaluation fell
-    /// between two scheduled ones: a run continued to a longer budget goes on from it, as
-    /// the run that had the longer budget from the start (`extend`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub before_end_eval: Option<Box<TrainerState>>,
-}
+pub use crate::train::run::state::TrainerState;
 
 static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
@@ -475,7 +449,9 @@ impl Trainer {
             &ckpt.join(checkpoint::MODEL_FILE),
             t.state.optimizer_steps,
         )?;
-        if let Some((buffer, log)) = checkpoint::load_checkpoint_buffer(ckpt)? {
+        let buffer = checkpoint::load_checkpoint_buffer(ckpt)?;
+        let bufferless = buffer.is_none() && t.state.t_env < t.cfg.t_max;
+        if let Some((buffer, log)) = buffer {
             (t.buffer, t.buffer_log) = (buffer, log);
         }
         // Everything has loaded: from here on the run's files change.
@@ -510,6 +486,16 @@ impl Trainer {
                 eprintln!("warning: [extend] {said}");
             }
             t.event("extend", said)?;
+        }
+        if bufferless {
+            t.event(
+                "recover",
+                format!(
+                    "{} keeps no replay buffer (`clmarl archive --drop-buffers` frees a finished run's): training goes on from an empty buffer, so from env step {} the run is not the one it would have been",
+                    ckpt.display(),
+                    t.state.t_env
+                ),
+            )?;
         }
         t.event("resume", format!("resumed from {}", ckpt.display()))?;
         let (build, key) = crate::train::run::build_id::current();
