@@ -600,6 +600,20 @@ fn metrics_without_wall_time(run: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// `clmarl sweep EXP --out OUT --extend-from SCREEN` with `extra` arguments.
+fn sweep_extending(exp: &Path, out: &Path, screen: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "sweep",
+        exp.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--extend-from",
+        screen.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    clmarl(&args)
+}
+
 #[test]
 fn a_longer_sweep_extends_its_screen_into_the_runs_it_would_have_trained() {
     let tmp = tempfile::tempdir().unwrap();
@@ -621,32 +635,14 @@ fn a_longer_sweep_extends_its_screen_into_the_runs_it_would_have_trained() {
     ]);
     assert!(direct.status.success(), "{}", text(&direct));
 
-    let out = s(&p("long"));
-    let dry = clmarl(&[
-        "sweep",
-        &s(&p("long.toml")),
-        "--out",
-        &out,
-        "--extend-from",
-        &s(&p("screen")),
-        "--dry-run",
-    ]);
+    let dry = sweep_extending(&p("long.toml"), &p("long"), &p("screen"), &["--dry-run"]);
     let t = text(&dry);
     assert!(t.contains("3m/qmix/base/seed1 (extends "), "{t}");
     assert!(
         !t.contains("seed2 (extends"),
         "the screen has no seed 2: {t}"
     );
-    let long = clmarl(&[
-        "sweep",
-        &s(&p("long.toml")),
-        "--out",
-        &out,
-        "--extend-from",
-        &s(&p("screen")),
-        "--index",
-        "0",
-    ]);
+    let long = sweep_extending(&p("long.toml"), &p("long"), &p("screen"), &["--index", "0"]);
     assert!(long.status.success(), "{}", text(&long));
     let run = p("long/3m/qmix/base/seed1");
     assert_eq!(
@@ -668,14 +664,7 @@ fn a_longer_sweep_extends_its_screen_into_the_runs_it_would_have_trained() {
     // A screen of another experiment (another learning rate) is refused before anything
     // starts, naming what differs.
     screen_experiment(&p("other.toml"), "other", 3000, "1", "0.001");
-    let other = clmarl(&[
-        "sweep",
-        &s(&p("other.toml")),
-        "--out",
-        &s(&p("other")),
-        "--extend-from",
-        &s(&p("screen")),
-    ]);
+    let other = sweep_extending(&p("other.toml"), &p("other"), &p("screen"), &[]);
     let t = text(&other);
     assert!(!other.status.success(), "{t}");
     assert!(
@@ -694,14 +683,7 @@ fn a_longer_sweep_extends_its_screen_into_the_runs_it_would_have_trained() {
         "--drop-buffers",
     ]);
     assert!(archived.status.success(), "{}", text(&archived));
-    let refused = clmarl(&[
-        "sweep",
-        &s(&p("long.toml")),
-        "--out",
-        &s(&p("late")),
-        "--extend-from",
-        &s(&p("screen")),
-    ]);
+    let refused = sweep_extending(&p("long.toml"), &p("late"), &p("screen"), &[]);
     let t = text(&refused);
     assert!(
         !refused.status.success() && t.contains("keeps no replay buffer"),

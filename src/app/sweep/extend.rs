@@ -8,7 +8,7 @@
 use super::execution::ExecutionKey;
 use super::plan::PlannedRun;
 use super::{RunState, run_state};
-use crate::train::config::{TrainConfig, flat_settings};
+use crate::train::config::{TrainConfig, changes_except};
 use crate::train::run::checkpoint;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -79,22 +79,9 @@ pub fn start_of(run: &PlannedRun, screen: &Path) -> Result<Start> {
 
 /// The settings two configs differ in, budget and execution aside, as `key: a -> b`.
 fn differing(a: &str, b: &str) -> Result<Vec<String>> {
-    let skip = |k: &str| k == "t_max" || ExecutionKey::ALL.iter().any(|e| e.name() == k);
-    let (a, b) = (flat_settings(a)?, flat_settings(b)?);
-    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-    let none = "(unset)".to_string();
-    Ok(keys
-        .into_iter()
-        .filter(|k| !skip(k))
-        .filter(|k| a.get(*k) != b.get(*k))
-        .map(|k| {
-            format!(
-                "{k}: {} -> {}",
-                a.get(k).unwrap_or(&none),
-                b.get(k).unwrap_or(&none)
-            )
-        })
-        .collect())
+    changes_except(a, b, |k| {
+        k == "t_max" || ExecutionKey::ALL.iter().any(|e| e.name() == k)
+    })
 }
 
 /// Files of a run directory that belong to the process that trained it, not the run.

@@ -800,11 +800,17 @@ pub fn flat_settings(text: &str) -> Result<std::collections::BTreeMap<String, St
 
 /// Every key whose value differs between two configs (TOML), as `key: old -> new`.
 pub fn changes(before: &str, now: &str) -> Result<Vec<String>> {
+    changes_except(before, now, |_| false)
+}
+
+/// `changes`, leaving out the keys `skip` names.
+pub fn changes_except(before: &str, now: &str, skip: impl Fn(&str) -> bool) -> Result<Vec<String>> {
     let (a, b) = (flat_settings(before)?, flat_settings(now)?);
     let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
     let none = "(unset)".to_string();
     Ok(keys
         .into_iter()
+        .filter(|k| !skip(k))
         .filter(|k| a.get(*k) != b.get(*k))
         .map(|k| {
             format!(

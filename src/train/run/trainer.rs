@@ -437,8 +437,13 @@ impl Trainer {
             .as_deref()
             .and_then(|c| TrainConfig::from_run_toml(c).ok())
             .map_or(budget_in_file, |c| c.t_max);
-        let rows = crate::train::run::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))
-            .unwrap_or_default();
+        // The end rows are read only where a finished run may be continued.
+        let rows = if state.t_env >= budget && cfg.t_max > state.t_env {
+            crate::train::run::metrics::read_jsonl(&run_dir.join("metrics.jsonl"))
+                .unwrap_or_default()
+        } else {
+            vec![]
+        };
         let (state, extension) =
             extend::continue_from(state, budget, cfg.t_max, cfg.test_interval, &rows);
         opts.run_dir = run_dir.to_path_buf();
@@ -1217,12 +1222,18 @@ impl Trainer {
         Ok(())
     }
 
+    /// Bring the state's saved-only fields (wall time, optimizer steps, config) up to now.
+    fn refresh_saved_fields(&mut self) -> Result<()> {
+        self.state.wall_time_s = self.wall();
+        self.state.optimizer_steps = self.learner.optimizer.steps;
+        self.state.config = Some(self.cfg.to_toml()?);
+        Ok(())
+    }
+
     /// The state as a checkpoint taken now would hold it.
-    fn snapshot(&self) -> Result<TrainerState> {
+    fn snapshot(&mut self) -> Result<TrainerState> {
+        self.refresh_saved_fields()?;
         Ok(TrainerState {
-            wall_time_s: self.wall(),
-            optimizer_steps: self.learner.optimizer.steps,
-            config: Some(self.cfg.to_toml()?),
             before_end_eval: None,
             ..self.state.clone()
         })
@@ -1231,12 +1242,7 @@ impl Trainer {
     /// Save a checkpoint of everything needed to continue exactly.
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
         let saving = Instant::now();
-        let now = self.snapshot()?;
-        (
-            self.state.wall_time_s,
-            self.state.optimizer_steps,
-            self.state.config,
-        ) = (now.wall_time_s, now.optimizer_steps, now.config);
+        self.refresh_saved_fields()?;
         let json = serde_json::to_string(&self.state)?;
         let name = format!("cycle_{:06}", self.state.cycle);
         let p = checkpoint::save(
