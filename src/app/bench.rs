@@ -305,7 +305,7 @@ fn whole_run_rate(
     let start = Instant::now();
     t.run()?;
     let rate = t.metrics().last().map_or(0, |r| r.env_steps) as f64 / start.elapsed().as_secs_f64();
-    let buffer_mb = t.buffer.reserved_bytes() as f64 / (1024.0 * 1024.0);
+    let buffer_mb = t.buffer_reserved_bytes() as f64 / (1024.0 * 1024.0);
     let _ = std::fs::remove_dir_all(&dir);
     Ok((rate, buffer_mb))
 }

@@ -62,6 +62,18 @@ impl Episode {
         }
     }
 
+    /// Empty the episode, keeping its room, to collect the next one into (the buffer
+    /// stores exact copies, so the room reserved for the episode limit is taken once).
+    pub fn clear(&mut self) {
+        self.len = 0;
+        self.obs.clear();
+        self.state.clear();
+        self.avail.clear();
+        self.actions.clear();
+        self.reward.clear();
+        self.terminated.clear();
+    }
+
     /// Record the observation of the current step.
     pub fn push_obs(&mut self, obs: &[f32], state: &[f32], avail: &[u8]) {
         self.obs.extend_from_slice(obs);

@@ -238,7 +238,17 @@ pub struct Trainer {
     pub opts: RunOptions,
     pub state: TrainerState,
     pub learner: Learner,
-    pub buffer: ReplayBuffer,
+    buffer: ReplayBuffer,
+    /// A resumed run's checkpoint whose replay buffer `run` reads, on the thread that
+    /// trains: glibc gives each thread its own malloc arena and never lends one thread's
+    /// freed memory to another's new allocations, so a buffer read on the resuming
+    /// thread stayed resident beside the episodes that replaced it (a resumed
+    /// 27m_vs_30m run held its 6 GB buffer twice over and was killed for memory).
+    pending_buffer: Option<PathBuf>,
+    /// The episode being collected, room for the episode limit reserved once: the buffer
+    /// stores an exact copy of each, never an allocation cut down to its length (which
+    /// left the allocator's heap full of holes no later episode fits).
+    collecting: Option<Episode>,
     env: Env,
     eval_env: Env,
     actor: Actor,
@@ -454,10 +464,12 @@ impl Trainer {
             &ckpt.join(checkpoint::MODEL_FILE),
             t.state.optimizer_steps,
         )?;
-        let buffer = checkpoint::load_checkpoint_buffer(ckpt)?;
-        let bufferless = buffer.is_none() && t.state.t_env < t.cfg.t_max;
-        if let Some((buffer, log)) = buffer {
-            (t.buffer, t.buffer_log) = (buffer, log);
+        // `resume_point` has verified the buffer's files against the manifest; `run`
+        // reads them (see `pending_buffer`).
+        let has_buffer = checkpoint::has_buffer(ckpt);
+        let bufferless = !has_buffer && t.state.t_env < t.cfg.t_max;
+        if has_buffer {
+            t.pending_buffer = Some(ckpt.clone());
         }
         // Everything has loaded: from here on the run's files change.
         if !sets.is_empty() {
@@ -605,6 +617,8 @@ impl Trainer {
             started: Instant::now(),
             clock: RunClock::start(),
             buffer_log: BufferLog::default(),
+            pending_buffer: None,
+            collecting: None,
             last_save: Instant::now(),
         })
     }
@@ -817,6 +831,7 @@ impl Trainer {
     /// Run the whole schedule. Returns when t_max is reached or a Stop arrives.
     pub fn run(&mut self) -> Result<()> {
         install_interrupt_handler();
+        self.load_pending_buffer()?;
         if self.opts.progress {
             self.progress = Some(Progress::start(self.state.t_env, self.cfg.t_max));
         }
@@ -920,7 +935,11 @@ impl Trainer {
         self.env
             .reset(mix_seed(self.cfg.seed, 0, self.state.episodes));
         let eps = self.epsilon_now();
-        let mut ep = Episode::new(&self.buffer.dims, self.env.info().episode_limit as usize);
+        let (dims, limit) = (self.buffer.dims, self.env.info().episode_limit as usize);
+        let ep = self
+            .collecting
+            .get_or_insert_with(|| Episode::new(&dims, limit));
+        ep.clear();
         let record = std::mem::take(&mut self.record_next);
         let sinks = &mut self.sinks;
         let (episode, t_env) = (self.state.episodes, self.state.t_env);
@@ -932,7 +951,7 @@ impl Trainer {
             &mut self.actor,
             eps,
             &mut self.state.rng,
-            Some(&mut ep),
+            Some(&mut *ep),
             |env, r| {
                 if record || live {
                     let frame = StepFrame {
@@ -949,7 +968,7 @@ impl Trainer {
                 }
             },
         )?;
-        self.buffer.insert(ep);
+        self.buffer.insert(ep.clone());
         self.clock.add(Phase::Acting, acting.elapsed());
         self.state.t_env += out.steps as u64;
         self.state.episodes += 1;
@@ -1239,8 +1258,26 @@ impl Trainer {
         })
     }
 
+    /// Read a resumed run's replay buffer, once, on the calling thread (`run`'s).
+    fn load_pending_buffer(&mut self) -> Result<()> {
+        if let Some(ckpt) = self.pending_buffer.take()
+            && let Some((buffer, log)) = checkpoint::load_checkpoint_buffer(&ckpt)?
+        {
+            (self.buffer, self.buffer_log) = (buffer, log);
+        }
+        Ok(())
+    }
+
+    /// The replay buffer's heap bytes, reserved room included (a resumed run's buffer
+    /// is read when it starts running).
+    pub fn buffer_reserved_bytes(&self) -> usize {
+        self.buffer.reserved_bytes()
+    }
+
     /// Save a checkpoint of everything needed to continue exactly.
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
+        // Never a checkpoint of a resumed run without the buffer it resumed with.
+        self.load_pending_buffer()?;
         let saving = Instant::now();
         self.refresh_saved_fields()?;
         let json = serde_json::to_string(&self.state)?;
