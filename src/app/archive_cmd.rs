@@ -22,7 +22,9 @@ pub struct ArchiveArgs {
     #[arg(long)]
     pub with_policy: bool,
     /// Once a finished run is archived, delete the replay buffer of its checkpoints in
-    /// SRC (a finished run never reads it again; 0.5-1 GB for an 8m_vs_9m run).
+    /// SRC (0.5-1 GB for an 8m_vs_9m run). Only for a run that will not be continued to
+    /// a longer budget: `clmarl train --resume RUN --set t_max=N` and `clmarl sweep
+    /// --extend-from` need it.
     #[arg(long)]
     pub drop_buffers: bool,
 }
