@@ -244,6 +244,27 @@ fn resume_err(dir: &Path) -> String {
     }
 }
 
+/// A resumed run reads its replay buffer when it starts running (on the thread that
+/// trains, docs/training.md "Memory"); a checkpoint taken before that still holds every
+/// episode it resumed with, never an empty buffer.
+#[test]
+fn a_checkpoint_before_a_resumed_run_runs_keeps_its_buffer() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    run_in_process(small(1500), &run);
+    let resumed_from = checkpoint::resume_point(&run).unwrap().dir;
+    let (before, _) = checkpoint::load_checkpoint_buffer(&resumed_from)
+        .unwrap()
+        .unwrap();
+    assert!(before.len() >= 20, "{} episodes", before.len());
+    let mut t = Trainer::resume_with(&run, RunOptions::default(), &["t_max=3000".into()]).unwrap();
+    let saved = t.checkpoint().unwrap();
+    let (after, _) = checkpoint::load_checkpoint_buffer(&saved).unwrap().unwrap();
+    assert_eq!(after.len(), before.len());
+    assert_eq!(after.inserted(), before.inserted());
+    assert!(after.episodes_ref() == before.episodes_ref());
+}
+
 #[test]
 fn a_damaged_checkpoint_is_an_error_naming_the_file_and_resume_falls_back() {
     let tmp = tempfile::tempdir().unwrap();

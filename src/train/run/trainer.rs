@@ -1258,13 +1258,16 @@ impl Trainer {
         })
     }
 
-    /// Read a resumed run's replay buffer, once, on the calling thread (`run`'s).
+    /// Read a resumed run's replay buffer, once, on the calling thread (`run`'s). A read
+    /// that fails leaves it pending, so no checkpoint is written without it.
     fn load_pending_buffer(&mut self) -> Result<()> {
-        if let Some(ckpt) = self.pending_buffer.take()
-            && let Some((buffer, log)) = checkpoint::load_checkpoint_buffer(&ckpt)?
-        {
+        let Some(ckpt) = &self.pending_buffer else {
+            return Ok(());
+        };
+        if let Some((buffer, log)) = checkpoint::load_checkpoint_buffer(ckpt)? {
             (self.buffer, self.buffer_log) = (buffer, log);
         }
+        self.pending_buffer = None;
         Ok(())
     }
 
